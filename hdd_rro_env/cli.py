@@ -1,0 +1,68 @@
+"""``hdd-rro``: command-line front end. Every subcommand only calls the public API."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from pathlib import Path
+
+
+def _drives(args) -> int:
+    from . import analysis, drives
+
+    rows = []
+    for name in drives.names():
+        d = drives.load(name)
+        m = analysis.margins(d.open_loop_ss())
+        s = d.spec
+        rows.append({"name": name, "fs_hz": s.fs_hz, "rpm": s.rpm, "sectors": s.sectors,
+                     "multirate": s.multirate, "track_pitch_nm": s.track_pitch_nm,
+                     "crossover_hz": m.crossover_hz, "gm_db": m.gm_db, "pm_deg": m.pm_deg})
+    if args.format == "json":
+        print(json.dumps(rows, indent=2))
+        return 0
+    print("| name | fs [Hz] | rpm | sectors | N | pitch [nm] | crossover [Hz] | GM [dB] | PM [deg] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['name']} | {r['fs_hz']:.0f} | {r['rpm']:.0f} | {r['sectors']} | {r['multirate']} | "
+              f"{r['track_pitch_nm']:g} | {r['crossover_hz']:.0f} | {r['gm_db']:.2f} | {r['pm_deg']:.1f} |")
+    return 0
+
+
+def _reproduce(args) -> int:
+    from .reproduce import format_table, to_json
+
+    mod = importlib.import_module(f".reproduce.{args.paper}", __package__)
+    rows = mod.rows()
+    print(to_json(rows) if args.format == "json" else format_table(rows))
+    if args.out:
+        for p in mod.figures(Path(args.out)):
+            print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .reproduce import PAPERS
+
+    p = argparse.ArgumentParser(prog="hdd-rro", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("drives", help="list the drive presets with their loop margins")
+    d.add_argument("--format", choices=("table", "json"), default="table")
+    d.set_defaults(func=_drives)
+    r = sub.add_parser("reproduce", help="reproduce a paper's numbers (and figures with --out)")
+    r.add_argument("paper", choices=PAPERS)
+    r.add_argument("--format", choices=("table", "json"), default="table")
+    r.add_argument("--out", help="directory for the figures")
+    r.set_defaults(func=_reproduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Thum et al. 2009 from the package's own models: φ_i (eq. 12), ζ0/ζ∞ (eqs. 30-31), Table II
+margins, Table I extra attenuation, closed-loop stability under ±10 % resonance variation (Fig. 4),
+and the frequency-domain figures (Figs. 8-9)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import analysis, drives
+from ..compensators.group_filter import GroupFilter, damping_for_gain
+from ..designs import THUM2009, THUM2009_REMARK4, THUM2009_REMARK5
+from ..drives import PlantVariation
+from . import Row
+
+#: Printed values (Thum et al. eqs. 47-54, 57, 61, Table II, Table I).
+PAPER = {
+    "phi_700Hz_deg": -37.0, "phi_1000Hz_deg": -58.4, "phi_2000Hz_deg": -109.4, "phi_3000Hz_deg": -148.4,
+    "zeta0_1": 0.0445, "zetainf_1": 0.0133, "zeta0_2": 0.0267, "zetainf_2": 0.0053,
+    "gm_nominal_db": 10.0, "pm_nominal_deg": 45.0, "crossover_nominal_hz": 1150.0,
+    "gm_lti1_db": 5.0, "pm_lti1_deg": 30.0, "crossover_lti1_hz": 1320.0,
+    "gm_steady_db": 8.0, "pm_steady_deg": 40.0, "crossover_steady_hz": 1210.0,
+    "extra_atten_700Hz_db": 17.0, "extra_atten_2000Hz_db": 14.0,  # Table I: required minima
+}
+F_DESIGN_DB = 15.0  # eq. 46: |F^1(jω1)| = |F^2(jω2)| = 15 dB
+T_STEADY = 1.0  # s: "t = ∞" for the schedules (every exponential has decayed below 1e-45)
+
+
+def group_filter(drive=None) -> tuple[GroupFilter, object]:
+    drive = drive or drives.load("thum2009")
+    return GroupFilter.for_drive(drive, THUM2009), drive
+
+
+def frozen_filters(drive=None) -> dict[str, object]:
+    """F_LTI1 (t = 0), steady-state F_t = F_LTI2 (t = ∞) as discrete state-space systems."""
+    gf, drive = group_filter(drive)
+    out = {}
+    for name, t in (("lti1", 0.0), ("steady", T_STEADY)):
+        K, Z = THUM2009.gains_at(t)
+        out[name] = gf.discrete(K, Z)
+    return out
+
+
+def rows() -> list[Row]:
+    drive = drives.load("thum2009")
+    out: list[Row] = []
+    for f in (700, 1000, 2000, 3000):
+        out.append(Row(f"phi_{f}Hz_deg", PAPER[f"phi_{f}Hz_deg"], drive.T0_phase_deg(f), "deg"))
+    Fmag = 10 ** (F_DESIGN_DB / 20)
+    for i, sf in enumerate(THUM2009.subfilters, start=1):
+        out.append(Row(f"zeta0_{i}", PAPER[f"zeta0_{i}"], damping_for_gain(sf.K0, Fmag), "-"))
+        out.append(Row(f"zetainf_{i}", PAPER[f"zetainf_{i}"], damping_for_gain(sf.Kinf, Fmag), "-"))
+    filt = frozen_filters(drive)
+    for name, F in (("nominal", None), ("lti1", filt["lti1"]), ("steady", filt["steady"])):
+        m = analysis.margins(drive.open_loop_ss(F))
+        out += [Row(f"gm_{name}_db", PAPER[f"gm_{name}_db"], m.gm_db, "dB"),
+                Row(f"pm_{name}_deg", PAPER[f"pm_{name}_deg"], m.pm_deg, "deg"),
+                Row(f"crossover_{name}_hz", PAPER[f"crossover_{name}_hz"], m.crossover_hz, "Hz")]
+    for f in (700, 2000):
+        s0 = abs(drive.sensitivity(f)[0])
+        s = abs(drive.sensitivity(f, filt["steady"])[0])
+        out.append(Row(f"extra_atten_{f}Hz_db", PAPER[f"extra_atten_{f}Hz_db"], 20 * np.log10(s0 / s), "dB"))
+    for label, v in (("minus10", 0.9), ("plus10", 1.1)):
+        d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
+        F = frozen_filters(drive)["steady"]  # the filter designed on the nominal plant
+        out.append(Row(f"stable_steady_res_{label}", 1.0,
+                       float(analysis.is_stable(d.open_loop_ss(F))), "1=stable"))
+    return out
+
+
+def figures(out_dir: Path) -> list[Path]:
+    """Fig. 4 (closed-loop poles, nominal and ±10 % resonances), Fig. 8 (|S|), Fig. 9 (Bode of L),
+    and the Remark 4-5 sub-filters' |S| (Fig. 21)."""
+    from .. import plots
+
+    drive = drives.load("thum2009")
+    filt = frozen_filters(drive)
+    f = np.union1d(np.geomspace(50, 0.5 / drive.Ts * 0.999, 4000), [700.0, 1000.0, 2000.0, 3000.0])
+    cases = {"no add-on": None, "F_LTI1 (t = 0)": filt["lti1"], "F_t steady = F_LTI2": filt["steady"]}
+    out_dir = Path(out_dir)
+    paths = [
+        plots.sensitivity_plot({k: drive.sensitivity(f, F) for k, F in cases.items()}, f,
+                               out_dir / "thum2009_fig8_sensitivity.png",
+                               "Thum et al. Fig. 8: |S| at steady state"),
+        plots.bode_plot({k: drive.open_loop_response(f, F) for k, F in cases.items()}, f,
+                        out_dir / "thum2009_fig9_open_loop.png", "Thum et al. Fig. 9: open loop L"),
+    ]
+    poles = {}
+    for label, v in (("nominal", 1.0), ("-10 % resonances", 0.9), ("+10 % resonances", 1.1)):
+        d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
+        poles[label] = analysis.closed_loop_poles(d.open_loop_ss(filt["steady"]))
+    paths.append(plots.pole_map(poles, out_dir / "thum2009_fig4_poles.png",
+                                "Thum et al. Fig. 4: closed-loop poles with steady-state F_t"))
+    extra = {}
+    for design in (THUM2009_REMARK4, THUM2009_REMARK5):
+        gf = GroupFilter.for_drive(drive, design)
+        K, Z = design.gains_at(T_STEADY)
+        extra[design.name] = gf.discrete(K, Z)
+    rem = {"no add-on": None, "F_t^3 (3 kHz) steady": extra["thum2009-remark4"],
+           "F_t^4 (1 kHz) steady": extra["thum2009-remark5"]}
+    paths.append(plots.sensitivity_plot({k: drive.sensitivity(f, F) for k, F in rem.items()}, f,
+                                        out_dir / "thum2009_fig21_remarks.png",
+                                        "Thum et al. Remarks 4-5: |S| with F_t^3, F_t^4"))
+    return paths
