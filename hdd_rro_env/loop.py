@@ -14,7 +14,7 @@ from . import lti
 from .drives import ControllerModel, DriveSpec, PlantModel, PlantVariation, Section
 from .lti import StateSpace
 
-__all__ = ["Drive"]
+__all__ = ["Drive", "closed_loop_noise_variances"]
 
 
 def _continuous_plant(p: PlantModel) -> StateSpace:
@@ -122,5 +122,89 @@ class Drive:
         """S = 1/(1 + L) at ``f_hz`` (discrete loop)."""
         return 1.0 / (1.0 + self.open_loop_response(f_hz, addon))
 
+    # ---- the fast part and the closed loop, for simulation and exact noise analysis -----------
+    def fast_system(self) -> StateSpace:
+        """Fast controller part + plant at Tu with inputs [v (controller output), w (added at the
+        plant input: torque noise, feedforward)] and outputs [position (nm), plant input u]."""
+        cf, p = self.fast_d, self.plant_d
+        nc, n_p = cf.order, p.order
+        A = np.block([[cf.A, np.zeros((nc, n_p))], [p.B @ cf.C, p.A]])
+        B = np.block([[cf.B, np.zeros((nc, 1))], [p.B @ cf.D, p.B]])
+        C = np.block([[np.zeros((1, nc)), p.C], [cf.C, np.zeros((1, n_p))]])
+        D = np.array([[0.0, 0.0], [cf.D[0, 0], 1.0]])
+        return StateSpace(A, B, C, D, self.Tu)
+
+    def closed_loop(self, addon: StateSpace | None = None) -> StateSpace:
+        """The loop at the PES rate with inputs [d (output disturbance), n (sensor noise),
+        w_0..w_{N-1} (plant-input disturbance per fast sub-sample)] and outputs [y (PES), z (true
+        position error)], add-on frozen. Exact (lifted) for N > 1."""
+        fs = self.fast_system()
+        N = self.N
+        Af, Bv, Bw, Cy = fs.A, fs.B[:, :1], fs.B[:, 1:], fs.C[:1]
+        Ab = np.linalg.matrix_power(Af, N)
+        Bvb = sum(np.linalg.matrix_power(Af, j) for j in range(N)) @ Bv
+        Bwb = np.hstack([np.linalg.matrix_power(Af, N - 1 - j) @ Bw for j in range(N)])
+        c = self.controller_d
+        F = addon if addon is not None else StateSpace.gain(0.0, self.Ts)
+        nf, nc, nF = Af.shape[0], c.order, F.order
+        ni = 2 + N
+        # y = Cy xf + d + n ;  e = (1 + DF) y + CF xF ;  v = -Cc xc - Dc e
+        Y_x = np.hstack([Cy, np.zeros((1, nc + nF))])
+        Y_i = np.hstack([[[1.0, 1.0]], np.zeros((1, N))])
+        dF = 1.0 + F.D[0, 0]
+        E_x = dF * Y_x + np.hstack([np.zeros((1, nf + nc)), F.C])
+        E_i = dF * Y_i
+        V_x = -np.hstack([np.zeros((1, nf)), c.C, np.zeros((1, nF))]) - c.D[0, 0] * E_x
+        V_i = -c.D[0, 0] * E_i
+        A = np.zeros((nf + nc + nF,) * 2)
+        B = np.zeros((nf + nc + nF, ni))
+        A[:nf, :nf] = Ab
+        A[:nf] += Bvb @ V_x
+        B[:nf] = Bvb @ V_i
+        B[:nf, 2:] += Bwb
+        A[nf : nf + nc, nf : nf + nc] = c.A
+        A[nf : nf + nc] += c.B @ E_x
+        B[nf : nf + nc] = c.B @ E_i
+        A[nf + nc :, nf + nc :] = F.A
+        A[nf + nc :] += F.B @ Y_x
+        B[nf + nc :] = F.B @ Y_i
+        C = np.vstack([Y_x, Y_x])
+        D = np.vstack([Y_i, Y_i - np.hstack([[[0.0, 1.0]], np.zeros((1, N))])])
+        return StateSpace(A, B, C, D, self.Ts)
+
     def __repr__(self) -> str:
         return f"Drive({self.spec.name!r}, fs={self.spec.fs_hz:g} Hz, N={self.N})"
+
+
+def closed_loop_noise_variances(drive: Drive, sensor_sigma: float, force_sigma: float, modes,
+                                addon: StateSpace | None = None) -> float:
+    """Stationary variance (nm²) of the PES for white sensor noise (σ, nm, PES rate), white
+    plant-input noise (σ, input unit, each fast sample) and output-disturbance modes
+    ``(Φ, L, C)`` (x[k+1] = Φx + Lw, d = Cx, w ~ N(0, I)), from the discrete Lyapunov equation."""
+    cl = drive.closed_loop(addon)
+    Phi, L, Cm = modes
+    n, nm, N = cl.order, Phi.shape[0], drive.N
+    A = np.block([[cl.A, cl.B[:, :1] @ Cm], [np.zeros((nm, n)), Phi]])
+    Bn = np.vstack([cl.B[:, 1:2] * sensor_sigma, np.zeros((nm, 1))])
+    Bw = np.vstack([cl.B[:, 2:] * force_sigma, np.zeros((nm, N))])
+    Bm = np.vstack([np.zeros((n, L.shape[1])), L])
+    B = np.hstack([Bn, Bw, Bm])
+    C = np.hstack([cl.C[:1], cl.D[:1, :1] @ Cm])
+    D = np.hstack([cl.D[:1, 1:2] * sensor_sigma, cl.D[:1, 2:] * force_sigma, np.zeros((1, L.shape[1]))])
+    P = dlyap_doubling(A, B @ B.T)
+    return float((C @ P @ C.T + D @ D.T)[0, 0])
+
+
+def dlyap_doubling(A: np.ndarray, Q: np.ndarray, max_iter: int = 80) -> np.ndarray:
+    """P = Σ_k A^k Q A^kᵀ (the solution of P = A P Aᵀ + Q) by Smith's doubling, robust for the
+    lightly damped, deadbeat and z = -1-adjacent poles of HDD loops where scipy's bilinear
+    transformation method is not."""
+    if np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
+        raise ValueError("dlyap_doubling needs a stable A (spectral radius < 1)")
+    P, Ak = Q.copy(), A.copy()
+    for _ in range(max_iter):
+        P = P + Ak @ P @ Ak.T
+        Ak = Ak @ Ak
+        if np.max(np.abs(Ak)) < 1e-18:
+            break
+    return P

@@ -76,17 +76,18 @@ class SubFilterSchedule:
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"SubFilterSchedule.{name} must be >= 0, got {v}")
 
-    def gain(self, t) -> np.ndarray:
+    def gain(self, t, _exp=None) -> np.ndarray:
         """K(t), eq. 33 (t in s since arrival)."""
         t = np.asarray(t, dtype=np.float64)
-        return self.Kinf + (self.K0 - self.Kinf) * np.exp(-self.beta * t)
+        e = _exp(self.beta, 0.0) if _exp else np.exp(-self.beta * t)
+        return self.Kinf + (self.K0 - self.Kinf) * e
 
-    def damping(self, t) -> np.ndarray:
+    def damping(self, t, _exp=None) -> np.ndarray:
         """ζ(t), eq. 34 (t in s since arrival), clipped to [0, 1]."""
         t = np.asarray(t, dtype=np.float64)
-        z = (self.zetainf + (self.zeta0 - self.zetainf) * np.exp(-self.gamma * t)
-             - self.zetainf * np.exp(-self.lam * np.abs(t - self.sigma)))
-        return np.clip(z, 0.0, 1.0)
+        eg = _exp(self.gamma, 0.0) if _exp else np.exp(-self.gamma * t)
+        el = _exp(self.lam, self.sigma) if _exp else np.exp(-self.lam * np.abs(t - self.sigma))
+        return np.clip(self.zetainf + (self.zeta0 - self.zetainf) * eg - self.zetainf * el, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -103,8 +104,17 @@ class GroupFilterDesign:
 
     def gains_at(self, t) -> tuple[np.ndarray, np.ndarray]:
         """(K, ζ) of every sub-filter at times ``t`` (s): arrays of shape t.shape + (n,)."""
-        K = np.stack([s.gain(t) for s in self.subfilters], axis=-1)
-        Z = np.stack([s.damping(t) for s in self.subfilters], axis=-1)
+        t = np.asarray(t, dtype=np.float64)
+        cache: dict[tuple[float, float], np.ndarray] = {}
+
+        def exp(rate: float, shift: float) -> np.ndarray:  # sub-filters often share their rates
+            key = (rate, shift)
+            if key not in cache:
+                cache[key] = np.exp(-rate * (np.abs(t - shift) if shift else t))
+            return cache[key]
+
+        K = np.stack([s.gain(t, exp) for s in self.subfilters], axis=-1)
+        Z = np.stack([s.damping(t, exp) for s in self.subfilters], axis=-1)
         return K, Z
 
 

@@ -22,9 +22,18 @@ PAPER = {
     "gm_lti1_db": 5.0, "pm_lti1_deg": 30.0, "crossover_lti1_hz": 1320.0,
     "gm_steady_db": 8.0, "pm_steady_deg": 40.0, "crossover_steady_hz": 1210.0,
     "extra_atten_700Hz_db": 17.0, "extra_atten_2000Hz_db": 14.0,  # Table I: required minima
+    # Figs. 5-7 "approx. transient settling time"
+    "settle_700Hz_ltv_ms": 3.0, "settle_700Hz_lti1_ms": 2.5, "settle_700Hz_lti2_ms": 6.5,
+    "settle_2000Hz_ltv_ms": 1.8, "settle_2000Hz_lti1_ms": 1.5, "settle_2000Hz_lti2_ms": 6.5,
+    "settle_both_ltv_ms": 3.0,
 }
 F_DESIGN_DB = 15.0  # eq. 46: |F^1(jω1)| = |F^2(jω2)| = 15 dB
 T_STEADY = 1.0  # s: "t = ∞" for the schedules (every exponential has decayed below 1e-45)
+#: the simulations of section IV-E: tones (Hz, amplitude nm) injected at t = 0 with random phase
+TONES = {"700Hz": ((700.0, 400.0),), "2000Hz": ((2000.0, 100.0),), "both": ((700.0, 400.0), (2000.0, 100.0))}
+SCHEDULES = {"ltv": None, "lti1": 0.0, "lti2": T_STEADY}  # None: F_t; else gains frozen at that t
+N_PHASES = 6  # random phase draws averaged per case (seeded)
+SIM_S = 0.04  # s simulated per response
 
 
 def group_filter(drive=None) -> tuple[GroupFilter, object]:
@@ -61,11 +70,47 @@ def rows() -> list[Row]:
         s0 = abs(drive.sensitivity(f)[0])
         s = abs(drive.sensitivity(f, filt["steady"])[0])
         out.append(Row(f"extra_atten_{f}Hz_db", PAPER[f"extra_atten_{f}Hz_db"], 20 * np.log10(s0 / s), "dB"))
+    out += time_domain_rows(drive)
     for label, v in (("minus10", 0.9), ("plus10", 1.1)):
         d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
         F = frozen_filters(drive)["steady"]  # the filter designed on the nominal plant
         out.append(Row(f"stable_steady_res_{label}", 1.0,
                        float(analysis.is_stable(d.open_loop_ss(F))), "1=stable"))
+    return out
+
+
+def disturbance_response(drive, tones, schedule: str, phases) -> tuple[np.ndarray, np.ndarray]:
+    """True position error (nm) for ``tones`` injected at t = 0 as an output disturbance with the
+    group filter on ``schedule`` ('ltv': F_t, eqs. 47-54; 'lti1'/'lti2': frozen at t = 0/∞)."""
+    from ..simulate import ServoLoop
+
+    gf, _ = group_filter(drive)
+    n = int(round(SIM_S / drive.Ts))
+    t = np.arange(n) * drive.Ts
+    d = sum(a * np.sin(2 * np.pi * f * t + p) for (f, a), p in zip(tones, phases))
+    frozen = SCHEDULES[schedule]
+    K, Z = THUM2009.gains_at(t if frozen is None else np.full(n, frozen))
+    loop = ServoLoop([drive], gf)
+    z, *_ = loop.advance(d[None], np.zeros((1, n)), np.zeros((1, n * drive.N)), K[None], Z[None])
+    return t, z[0]
+
+
+def time_domain_rows(drive) -> list[Row]:
+    """Settling times (ms) of Figs. 5-7, the mean over N_PHASES seeded random phases."""
+    from ..pes import settling_time
+
+    phases = np.random.default_rng(2009).uniform(0, 2 * np.pi, (N_PHASES, 2))
+    out = []
+    for case, tones in TONES.items():
+        period = 1.0 / min(f for f, _ in tones)
+        initial = sum(a * abs(drive.sensitivity(f)[0]) for f, a in tones)
+        for sched in SCHEDULES:
+            q = f"settle_{case}_{sched}_ms"
+            if case == "both" and sched != "ltv":
+                continue
+            ts = [settling_time(disturbance_response(drive, tones, sched, ph)[1], 1 / drive.Ts,
+                                period, initial) for ph in phases]
+            out.append(Row(q, PAPER[q], 1e3 * float(np.mean(ts)), "ms"))
     return out
 
 
@@ -102,4 +147,13 @@ def figures(out_dir: Path) -> list[Path]:
     paths.append(plots.sensitivity_plot({k: drive.sensitivity(f, F) for k, F in rem.items()}, f,
                                         out_dir / "thum2009_fig21_remarks.png",
                                         "Thum et al. Remarks 4-5: |S| with F_t^3, F_t^4"))
+    phases = np.random.default_rng(2009).uniform(0, 2 * np.pi, 2)
+    for fig, case in (("fig5", "700Hz"), ("fig6", "2000Hz"), ("fig7", "both")):
+        traces = {}
+        for sched, label in (("ltv", "F_t (LTV)"), ("lti1", "F_LTI1"), ("lti2", "F_LTI2")):
+            t, z = disturbance_response(drive, TONES[case], sched, phases)
+            traces[label] = z
+        paths.append(plots.time_traces(t[: int(0.02 / drive.Ts)], {k: v[: int(0.02 / drive.Ts)] for k, v in traces.items()},
+                                       out_dir / f"thum2009_{fig}_{case}.png",
+                                       f"Thum et al. {fig.replace('fig', 'Fig. ')}: response to {case} RRO"))
     return paths

@@ -1,0 +1,99 @@
+"""``hdd-rro perf``: how fast the compiled loop is, measured against baselines in the same run.
+
+Workload: thum2009 with the two-sub-filter LTV group filter (Thum et al. eqs. 47-54) and full
+runout (RRO table + NRRO modes, sensor and torque noise), ``seconds`` of drive time at 40 kHz.
+``samples_per_s`` and ``realtime_factor`` time the whole simulation (runout generation, gain
+schedules and loop; the one-time model set-up excluded). The speedups compare the same LTI computation on identical inputs (the
+group filter frozen at its t = 0 gains): our kernel vs ``scipy.signal.dlsim`` on the loop's
+closed-loop state-space model, and vs a plain per-sample numpy loop (timed on a shorter stretch
+and scaled per sample, since it is slow).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.signal as sg
+
+from . import drives
+from .compensators.group_filter import GroupFilter
+from .designs import THUM2009
+from .simulate import RunoutStream, ServoLoop
+
+__all__ = ["benchmark"]
+
+
+def _best(f, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _numpy_loop(cl, u: np.ndarray) -> np.ndarray:
+    A, B, C, D = cl.A, cl.B, cl.C, cl.D
+    x = np.zeros(A.shape[0])
+    y = np.empty((len(u), C.shape[0]))
+    for k in range(len(u)):
+        y[k] = C @ x + D @ u[k]
+        x = A @ x + B @ u[k]
+    return y
+
+
+def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:
+    """Run the benchmark; returns the ``hdd-rro perf --format json`` object."""
+    if seconds < 0.1:
+        raise ValueError(f"seconds must be >= 0.1, got {seconds}")
+    drive = drives.load("thum2009")
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    n = int(round(seconds / drive.Ts))
+    t = np.arange(n) * drive.Ts
+
+    # set-up (model building, runout calibration) is done once per drive and is not timed
+    stream = RunoutStream(drive, seed=1)
+    loop = ServoLoop([drive], gf)
+
+    def full():
+        loop.reset()
+        K, Z = THUM2009.gains_at(t)
+        rro, nro, sen, frc = stream.next(n)
+        return loop.advance((rro + nro)[None], sen[None], frc[None], K[None], Z[None])
+
+    full()  # compile / warm caches
+    t_full = _best(full, repeat)
+
+    # the same LTI loop three ways, identical inputs
+    K0, Z0 = THUM2009.gains_at(0.0)
+    stream = RunoutStream(drive, seed=2)
+    rro, nro, sen, frc = stream.next(n)
+    loop = ServoLoop([drive], gf)
+    Kc = np.broadcast_to(K0, (1, n, gf.n))
+    Zc = np.broadcast_to(Z0, (1, n, gf.n))
+
+    def ours():
+        loop.reset()
+        return loop.advance((rro + nro)[None], sen[None], frc[None], Kc, Zc)
+
+    ours()
+    t_ours = _best(ours, repeat)
+    cl = drive.closed_loop(gf.discrete(K0, Z0))
+    u = np.column_stack([rro + nro, sen, frc])
+    dl = cl.to_dlti()
+    t_dlsim = _best(lambda: sg.dlsim(dl, u), 3)
+    m = min(n, 20_000)
+    t_np = _best(lambda: _numpy_loop(cl, u[:m]), 1) * n / m
+    out = {
+        "samples_per_s": n / t_full,
+        "realtime_factor": (n * drive.Ts) / t_full,
+        "speedup_vs_dlsim": t_dlsim / t_ours,
+        "speedup_vs_numpy_loop": t_np / t_ours,
+        "kernel_samples_per_s": n / t_ours,
+        "drive_seconds": n * drive.Ts,
+        "samples": n,
+    }
+    if extra:
+        out.update(extra)
+    return out
