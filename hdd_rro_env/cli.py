@@ -43,6 +43,26 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _perf(args) -> int:
+    from .perf import benchmark
+
+    r = benchmark(args.seconds)
+    if args.format == "json":
+        print(json.dumps(r, indent=2))
+        return 0
+    print(f"thum2009 + 2-sub-filter LTV group filter + full runout, {r['drive_seconds']:g} s drive time "
+          f"({r['samples']} samples at 40 kHz)")
+    print(f"  samples/s (whole simulation)   {r['samples_per_s']:,.0f}")
+    print(f"  × real time                    {r['realtime_factor']:.0f}")
+    print(f"  speedup vs scipy.signal.dlsim  {r['speedup_vs_dlsim']:.0f}×  (same LTI loop, same inputs)")
+    print(f"  speedup vs numpy per-sample    {r['speedup_vs_numpy_loop']:.0f}×")
+    for k, v in r.items():
+        if k not in {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop",
+                     "drive_seconds", "samples"}:
+            print(f"  {k:<30} {v:,.4g}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .reproduce import PAPERS
 
@@ -56,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--format", choices=("table", "json"), default="table")
     r.add_argument("--out", help="directory for the figures")
     r.set_defaults(func=_reproduce)
+    f = sub.add_parser("perf", help="benchmark the compiled loop against dlsim and a numpy loop")
+    f.add_argument("--seconds", type=float, default=2.0, help="drive time to simulate (s)")
+    f.add_argument("--format", choices=("table", "json"), default="table")
+    f.set_defaults(func=_perf)
     return p
 
 

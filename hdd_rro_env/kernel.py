@@ -2,7 +2,9 @@
 in the sample loop. :mod:`hdd_rro_env.simulate` wraps it.
 
 Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
-    z = Cy·xf + d[k]                    true position error (nm)
+    r = table[sector];  sector ← (sector + 1) mod S          RRO of the current track (nm)
+    m = Σ C_m·x_m + σ_e·e[k];  x_m ← Φ_m x_m + G_m σ_e e[k]  NRRO modes, innovations form
+    z = Cy·xf + r + m + d[k]            true position error (nm; d: any extra output disturbance)
     y = z + n[k]                        measured PES
     uF = Σ_i F_i(y)                     LTV group filter, trapezoidal (prewarped bilinear)
     e = y + uF
@@ -18,36 +20,43 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["run_loop", "run_modes"]
+__all__ = ["run_loop"]
 
 
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
 # holds; results are deterministic for a given build whatever the block sizes
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc, Dc,
-             gf_w, gf_sin, gf_cos, gf_c, K, Z,
+             gf_w, gf_sin, gf_cos, gf_c, K, Z, hold,
+             table, sector, mPhi, mG, mC, mse, xm, em,
              d, n, w,
              xf, xc, gp, active, limit,
-             z_out, y_out, u_out, uf_out, fail_step):
+             z_out, y_out, u_out, uf_out, rro_out, nrro_out, fail_step):
     """Advance every active batch member ``n_steps`` PES samples.
 
     Shapes (B batch, nf fast states, nc controller states, ng sub-filters):
     Af (B,nf,nf) with row i nonzero only in columns Af_lo[b,i]:Af_hi[b,i] (modal or Schur form),
     Bv/Bw/Cy/Cu (B,nf), Du0/Du1 (B,), Ac (B,nc,nc), Bc/Cc (B,nc), Dc (B,);
-    gf_* (B,ng); K, Z (B,n_steps,ng); d, n (B,n_steps); w (B,n_steps*N);
+    gf_* (B,ng); K, Z (B,ceil(n_steps/hold),ng): gains, each row held for ``hold`` samples;
+    table (B,S) RRO per sector, sector (B,) carried; modes mPhi (B,M,2,2), mG/mC (B,M,2), mse (B,),
+    xm (B,M,2) carried, em (B,n_steps) unit normals; d, n (B,n_steps); w (B,n_steps*N);
     state xf (B,nf), xc (B,nc), gp (B,ng,2) (the trapezoid's carried term), active (B,) bool;
-    outputs z/y/uf (B,n_steps), u (B,n_steps*N), fail_step (B,) int (-1: none).
+    outputs z/y/uf/rro/nrro (B,n_steps), u (B,n_steps*N), fail_step (B,) int (-1: none).
     A member whose |z| exceeds ``limit`` or turns non-finite stops (active = False) and records
-    the sample in fail_step; its outputs from then on are left as they were (zero-filled by the caller).
+    the sample in fail_step; its outputs from then on are zero (the caller may pass np.empty).
     """
     B = xf.shape[0]
     nf = xf.shape[1]
     nc = xc.shape[1]
     ng = gp.shape[1]
+    S = table.shape[1]
+    M = xm.shape[1]
     tmpf = np.empty(nf)
     tmpc = np.empty(nc)
+    co = np.empty((ng, 9))
     for b in range(B):
         if not active[b]:
+            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out)
             continue
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
         A = Af[b]
@@ -75,31 +84,66 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
         db = d[b]
         nb = n[b]
         wb = w[b]
+        tab = table[b]
+        sec = sector[b]
+        Pm = mPhi[b]
+        Gm = mG[b]
+        Cm = mC[b]
+        se = mse[b]
+        xmb = xm[b]
+        eb = em[b]
+        gi = 0
+        cnt = 0
         for k in range(n_steps):
             # plant output at the sample instant
-            zk = db[k]
+            rk = tab[sec]
+            sec += 1
+            if sec == S:
+                sec = 0
+            ek = se * eb[k]
+            mk = ek
+            for m in range(M):
+                x0 = xmb[m, 0]
+                x1 = xmb[m, 1]
+                mk += Cm[m, 0] * x0 + Cm[m, 1] * x1
+                xmb[m, 0] = Pm[m, 0, 0] * x0 + Pm[m, 0, 1] * x1 + Gm[m, 0] * ek
+                xmb[m, 1] = Pm[m, 1, 0] * x0 + Pm[m, 1, 1] * x1 + Gm[m, 1] * ek
+            zk = rk + mk + db[k]
             for i in range(nf):
                 zk += cy[i] * x[i]
             yk = zk + nb[k]
-            # group filter (trapezoidal LTV update, state kept across gain changes)
+            # group filter (trapezoidal LTV update, state kept across gain changes); the
+            # coefficients depend on the gains only, so they are refreshed when a gain row starts
+            if cnt == 0:
+                for i in range(ng):
+                    wi = gw[i]
+                    ci = gc[i]
+                    zeta = Zb[gi, i]
+                    Kk = Kb[gi, i]
+                    si = gs[i]
+                    m11 = 1.0 + 2.0 * ci * wi * zeta
+                    inv = 1.0 / (m11 + ci * ci * wi * wi)
+                    co[i, 0] = m11 * inv                    # x0 = co0·p0 + co1·p1
+                    co[i, 1] = ci * inv
+                    co[i, 2] = -ci * wi * wi * inv          # x1 = co2·p0 + co3·p1
+                    co[i, 3] = inv
+                    co[i, 4] = Kk * wi * wi * si            # uF_i = co4·x0 + co5·x1 - co6·y
+                    co[i, 5] = Kk * (wi * gco[i] + 2.0 * wi * zeta * si)
+                    co[i, 6] = Kk * si
+                    co[i, 7] = -ci * wi * wi                # p1' = co7·x0 + co8·x1 + c·y
+                    co[i, 8] = 1.0 - 2.0 * ci * wi * zeta
             uf = 0.0
             for i in range(ng):
-                wi = gw[i]
                 ci = gc[i]
-                zeta = Zb[k, i]
-                Kk = Kb[k, i]
                 # x = M^-1 (p + c·[0, y]),  M = I - c·A
                 p0 = g[i, 0]
                 p1 = g[i, 1] + ci * yk
-                m11 = 1.0 + 2.0 * ci * wi * zeta
-                det = m11 + ci * ci * wi * wi
-                x0 = (m11 * p0 + ci * p1) / det
-                x1 = (-ci * wi * wi * p0 + p1) / det
-                si = gs[i]
-                uf += Kk * (wi * wi * si * x0 + (wi * gco[i] + 2.0 * wi * zeta * si) * x1) - Kk * si * yk
+                x0 = co[i, 0] * p0 + co[i, 1] * p1
+                x1 = co[i, 2] * p0 + co[i, 3] * p1
+                uf += co[i, 4] * x0 + co[i, 5] * x1 - co[i, 6] * yk
                 # carried term p = (I + cA) x + c·[0, y]
                 g[i, 0] = x0 + ci * x1
-                g[i, 1] = x1 + ci * (-wi * wi * x0 - 2.0 * wi * zeta * x1) + ci * yk
+                g[i, 1] = co[i, 7] * x0 + co[i, 8] * x1 + ci * yk
             e = yk + uf
             # slow controller
             v = -dc * e
@@ -129,24 +173,27 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
             z_out[b, k] = zk
             y_out[b, k] = yk
             uf_out[b, k] = uf
+            rro_out[b, k] = rk
+            nrro_out[b, k] = mk
+            cnt += 1
+            if cnt == hold:
+                cnt = 0
+                gi += 1
             if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf)):
                 active[b] = False
                 fail_step[b] = k
+                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out)
                 break
+        sector[b] = sec
 
 
 @njit(cache=True)
-def run_modes(Phi, G, C, se, x, e, out):
-    """NRRO modes in innovations form: out[k] = Σ_m C_m·x_m[k] + σ_e·e[k],
-    x_m[k+1] = Φ_m x_m[k] + G_m σ_e e[k]. Phi (M,2,2), G, C (M,2), x (M,2) carried, e (n,) N(0,1)."""
-    M = Phi.shape[0]
-    for k in range(e.shape[0]):
-        ek = se * e[k]
-        acc = ek
-        for m in range(M):
-            x0 = x[m, 0]
-            x1 = x[m, 1]
-            acc += C[m, 0] * x0 + C[m, 1] * x1
-            x[m, 0] = Phi[m, 0, 0] * x0 + Phi[m, 0, 1] * x1 + G[m, 0] * ek
-            x[m, 1] = Phi[m, 1, 0] * x0 + Phi[m, 1, 1] * x1 + G[m, 1] * ek
-        out[k] = acc
+def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out):
+    for k in range(k0, z_out.shape[1]):
+        z_out[b, k] = 0.0
+        y_out[b, k] = 0.0
+        uf_out[b, k] = 0.0
+        rro_out[b, k] = 0.0
+        nrro_out[b, k] = 0.0
+        for j in range(N):
+            u_out[b, k * N + j] = 0.0

@@ -8,6 +8,7 @@ parallel (so L = C·P·(1 + F), S = S0/(1 + T0·F), Thum et al. eqs. 5-8). Posit
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.signal as sg
 
 from . import lti
@@ -68,6 +69,7 @@ class Drive:
         self.plant_d = lti.zoh(self.plant_c, self.Tu, self.plant_model.dead_time_s)
         self.fast_d = _discrete_chain(c.fast_sections, self.Tu, 1.0)
         self.controller_d = _discrete_chain(c.sections, self.Ts, c.gain / c.input_nm)
+        self._fast: StateSpace | None = None
 
     # ---- the loop at the PES rate ------------------------------------------------------------
     @property
@@ -125,14 +127,26 @@ class Drive:
     # ---- the fast part and the closed loop, for simulation and exact noise analysis -----------
     def fast_system(self) -> StateSpace:
         """Fast controller part + plant at Tu with inputs [v (controller output), w (added at the
-        plant input: torque noise, feedforward)] and outputs [position (nm), plant input u]."""
-        cf, p = self.fast_d, self.plant_d
-        nc, n_p = cf.order, p.order
-        A = np.block([[cf.A, np.zeros((nc, n_p))], [p.B @ cf.C, p.A]])
-        B = np.block([[cf.B, np.zeros((nc, 1))], [p.B @ cf.D, p.B]])
-        C = np.block([[np.zeros((1, nc)), p.C], [cf.C, np.zeros((1, n_p))]])
-        D = np.array([[0.0, 0.0], [cf.D[0, 0], 1.0]])
-        return StateSpace(A, B, C, D, self.Tu)
+        plant input: torque noise, feedforward)] and outputs [position (nm), plant input u].
+
+        Returned in sparse coordinates, computed once: the real modal (2×2 block-diagonal) form
+        when the eigenvectors are well conditioned, else real Schur (orthogonal, quasi-triangular,
+        e.g. with dead-time shift registers). The compiled kernel skips the zeros, and
+        :meth:`closed_loop` uses the very same matrices, so the simulation and its LTI oracle
+        share one realization (the loop's slow dynamics turn any change of realization into
+        ~1e-8 relative differences of rounding)."""
+        if self._fast is None:
+            cf, p = self.fast_d, self.plant_d
+            nc, n_p = cf.order, p.order
+            A = np.block([[cf.A, np.zeros((nc, n_p))], [p.B @ cf.C, p.A]])
+            B = np.block([[cf.B, np.zeros((nc, 1))], [p.B @ cf.D, p.B]])
+            C = np.block([[np.zeros((1, nc)), p.C], [cf.C, np.zeros((1, n_p))]])
+            D = np.array([[0.0, 0.0], [cf.D[0, 0], 1.0]])
+            T, Ti = _sparsifying_transform(A)
+            At = Ti @ A @ T
+            At[np.abs(At) < 1e-13 * np.max(np.abs(At))] = 0.0
+            self._fast = StateSpace(At, Ti @ B, C @ T, D, self.Tu)
+        return self._fast
 
     def closed_loop(self, addon: StateSpace | None = None) -> StateSpace:
         """The loop at the PES rate with inputs [d (output disturbance), n (sensor noise),
@@ -174,6 +188,22 @@ class Drive:
 
     def __repr__(self) -> str:
         return f"Drive({self.spec.name!r}, fs={self.spec.fs_hz:g} Hz, N={self.N})"
+
+
+def _sparsifying_transform(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(T, T⁻¹) to the real modal form of A if its eigenvalues are distinct and the eigenvector
+    matrix has cond < 1e4, else to real Schur form (T orthogonal)."""
+    n = A.shape[0]
+    if n == 0:
+        return np.eye(0), np.eye(0)
+    lam, V = np.linalg.eig(A)
+    gaps = np.abs(lam[:, None] - lam[None, :]) + np.eye(n)
+    if np.min(gaps) > 1e-8 and np.linalg.cond(V) < 1e4:
+        _, T = sla.cdf2rdf(lam, V)
+        T = np.real(T)
+        return T, np.linalg.inv(T)
+    _, Q = sla.schur(A, output="real")
+    return Q, Q.T
 
 
 def closed_loop_noise_variances(drive: Drive, sensor_sigma: float, force_sigma: float, modes,

@@ -53,34 +53,31 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
     t = np.arange(n) * drive.Ts
 
     # set-up (model building, runout calibration) is done once per drive and is not timed
-    stream = RunoutStream(drive, seed=1)
-    loop = ServoLoop([drive], gf)
+    loop = ServoLoop([drive], gf, streams=[RunoutStream(drive, seed=1)])
 
     def full():
         loop.reset()
         K, Z = THUM2009.gains_at(t)
-        rro, nro, sen, frc = stream.next(n)
-        return loop.advance((rro + nro)[None], sen[None], frc[None], K[None], Z[None])
+        return loop.run(n, K[None], Z[None])
 
     full()  # compile / warm caches
     t_full = _best(full, repeat)
 
-    # the same LTI loop three ways, identical inputs
+    # the same LTI loop three ways, identical inputs: runout and noise as recorded by a run
     K0, Z0 = THUM2009.gains_at(0.0)
-    stream = RunoutStream(drive, seed=2)
-    rro, nro, sen, frc = stream.next(n)
-    loop = ServoLoop([drive], gf)
-    Kc = np.broadcast_to(K0, (1, n, gf.n))
-    Zc = np.broadcast_to(Z0, (1, n, gf.n))
+    rec = ServoLoop([drive], gf, streams=[RunoutStream(drive, seed=2)]).run(n, K0[None, None], Z0[None, None], hold=n)
+    _, sen, frc = RunoutStream(drive, seed=2).draw(n)  # the same draws the recorded run used
+    dn = rec.rro + rec.nrro_out
+    bare = ServoLoop([drive], gf)
 
     def ours():
-        loop.reset()
-        return loop.advance((rro + nro)[None], sen[None], frc[None], Kc, Zc)
+        bare.reset()
+        return bare.run(n, K0[None, None], Z0[None, None], hold=n, d=dn, w=frc[None], sensor=sen[None])
 
     ours()
     t_ours = _best(ours, repeat)
     cl = drive.closed_loop(gf.discrete(K0, Z0))
-    u = np.column_stack([rro + nro, sen, frc])
+    u = np.column_stack([dn[0], sen, frc])
     dl = cl.to_dlti()
     t_dlsim = _best(lambda: sg.dlsim(dl, u), 3)
     m = min(n, 20_000)

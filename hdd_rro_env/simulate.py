@@ -4,7 +4,8 @@
 may carry its own plant variation) and advances them in blocks of PES samples with the state kept
 between blocks, so ``run(10_000)`` equals 100 × ``run(100)`` bit for bit. :class:`RunoutStream`
 produces one member's disturbances block by block from its own random streams (sensor, torque,
-modes), so the same seed gives the same samples whatever the block sizes.
+modes), so the same seed gives the same samples whatever the block sizes. The RRO table
+lookup and the NRRO mode filters run inside the compiled per-sample loop.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ __all__ = ["ServoLoop", "RunoutStream", "Block", "simulate"]
 @dataclass
 class Block:
     """Per-sample records of one block for B members (nm unless noted), shape (B, n); ``u`` is
-    (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the output-disturbance parts
-    (``d = rro + nrro_out``), ``sensor`` the measurement noise; ``fail_step`` (B,) is the sample of
+    (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the runout's output-disturbance
+    parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise (y = z + sensor); ``fail_step`` (B,) is the sample of
     this block where a member left the off-track limit or went non-finite (-1: none)."""
 
     z: np.ndarray
@@ -36,123 +37,6 @@ class Block:
     nrro_out: np.ndarray
     sensor: np.ndarray
     fail_step: np.ndarray
-
-
-class ServoLoop:
-    """B copies of a drive's closed loop with an optional LTV group filter.
-
-    ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
-    structure, e.g. plant variations of one preset). ``offtrack_limit_nm``: a member whose |z|
-    exceeds it stops (reported in ``Block.fail_step``); ``inf`` never stops except on non-finite.
-    """
-
-    def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
-                 offtrack_limit_nm: float = np.inf) -> None:
-        if not drives:
-            raise ValueError("ServoLoop needs at least one drive")
-        self.drives = list(drives)
-        d0 = drives[0]
-        self.N, self.Ts = d0.N, d0.Ts
-        B = len(drives)
-        fs = [_structured(d.fast_system()) for d in drives]
-        cs = [d.controller_d for d in drives]
-        if len({f.order for f in fs}) > 1 or len({c.order for c in cs}) > 1 or len({d.N for d in drives}) > 1:
-            raise ValueError("all members of a ServoLoop must share the drive structure")
-        self.Af = np.stack([f.A for f in fs])
-        nz = np.abs(self.Af) > 0
-        nf = self.Af.shape[1]
-        self.Af_lo = np.where(nz.any(-1), np.argmax(nz, -1), 0).astype(np.int64)
-        self.Af_hi = np.where(nz.any(-1), nf - np.argmax(nz[..., ::-1], -1), 0).astype(np.int64)
-        self.Bv = np.stack([f.B[:, 0] for f in fs])
-        self.Bw = np.stack([f.B[:, 1] for f in fs])
-        self.Cy = np.stack([f.C[0] for f in fs])
-        self.Cu = np.stack([f.C[1] for f in fs])
-        self.Du0 = np.array([f.D[1, 0] for f in fs])
-        self.Du1 = np.array([f.D[1, 1] for f in fs])
-        self.Ac = np.stack([c.A for c in cs])
-        self.Bc = np.stack([c.B[:, 0] for c in cs])
-        self.Cc = np.stack([c.C[0] for c in cs])
-        self.Dc = np.array([c.D[0, 0] for c in cs])
-        self.gf = group_filter
-        ng = group_filter.n if group_filter is not None else 0
-        self.ng = ng
-        tile = lambda a: np.tile(np.asarray(a, dtype=np.float64), (B, 1)) if ng else np.zeros((B, 0))  # noqa: E731
-        self.gf_w = tile(group_filter.w) if ng else np.zeros((B, 0))
-        self.gf_sin = tile(np.sin(group_filter.phis)) if ng else np.zeros((B, 0))
-        self.gf_cos = tile(np.cos(group_filter.phis)) if ng else np.zeros((B, 0))
-        self.gf_c = tile(group_filter.c) if ng else np.zeros((B, 0))
-        self.limit = float(offtrack_limit_nm)
-        self.B = B
-        self.reset()
-
-    def reset(self, members=None) -> None:
-        """Zero the loop state (all members, or the given indices) and re-activate them."""
-        if members is None:
-            self.xf = np.zeros(self.Af.shape[:2])
-            self.xc = np.zeros(self.Ac.shape[:2])
-            self.gp = np.zeros((self.B, self.ng, 2))
-            self.active = np.ones(self.B, dtype=np.bool_)
-        else:
-            m = np.asarray(members)
-            self.xf[m] = 0.0
-            self.xc[m] = 0.0
-            self.gp[m] = 0.0
-            self.active[m] = True
-
-    def advance(self, d: np.ndarray, n: np.ndarray, w: np.ndarray,
-                K: np.ndarray | None = None, Z: np.ndarray | None = None):
-        """Run len(d[0]) PES samples: output disturbance ``d`` and sensor noise ``n`` (B, n) in
-        nm, plant-input disturbance ``w`` (B, n·N) in the input unit, group-filter gains ``K``,
-        ``Z`` (B, n, ng). Returns (z, y, u, uf, fail_step)."""
-        B = self.B
-        d = np.ascontiguousarray(d, dtype=np.float64).reshape(B, -1)
-        nsteps = d.shape[1]
-        n = np.ascontiguousarray(n, dtype=np.float64).reshape(B, nsteps)
-        w = np.ascontiguousarray(w, dtype=np.float64).reshape(B, nsteps * self.N)
-        if self.ng:
-            if K is None or Z is None:
-                raise ValueError("this loop has a group filter: give K and Z of shape (B, n, ng)")
-            K = np.ascontiguousarray(np.broadcast_to(K, (B, nsteps, self.ng)), dtype=np.float64)
-            Z = np.ascontiguousarray(np.broadcast_to(Z, (B, nsteps, self.ng)), dtype=np.float64)
-        else:
-            K = Z = np.zeros((B, nsteps, 0))
-        z = np.zeros((B, nsteps))
-        y = np.zeros((B, nsteps))
-        uf = np.zeros((B, nsteps))
-        u = np.zeros((B, nsteps * self.N))
-        fail = np.full(B, -1, dtype=np.int64)
-        kernel.run_loop(nsteps, self.N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu, self.Du0, self.Du1,
-                        self.Ac, self.Bc, self.Cc, self.Dc, self.gf_w, self.gf_sin, self.gf_cos, self.gf_c,
-                        K, Z, d, n, w, self.xf, self.xc, self.gp, self.active, self.limit,
-                        z, y, u, uf, fail)
-        return z, y, u, uf, fail
-
-
-def _structured(sys):
-    """The same system in coordinates where A is sparse: real block-diagonal modal form when the
-    eigenvectors are well conditioned (distinct resonances), else real Schur (quasi-triangular,
-    orthogonal, e.g. with dead-time shift registers). Cuts the per-sample work of the kernel."""
-    import scipy.linalg as sla
-
-    A = sys.A
-    n = A.shape[0]
-    if n == 0:
-        return sys
-    try:
-        lam, V = np.linalg.eig(A)
-        if len(np.unique(np.round(lam, 12))) == n and np.linalg.cond(V) < 1e6:
-            D, T = sla.cdf2rdf(lam, V)
-            T = np.real(T)
-            Ti = np.linalg.inv(T)
-            Ad = Ti @ A @ T
-            Ad[np.abs(Ad) < 1e-14 * np.max(np.abs(Ad))] = 0.0
-            return type(sys)(Ad, Ti @ sys.B, sys.C @ T, sys.D, sys.dt)
-    except np.linalg.LinAlgError:
-        pass
-    Tq, Z = sla.schur(A, output="real")
-    Tq[np.abs(Tq) < 1e-300] = 0.0
-    Tq = np.triu(Tq, -1)
-    return type(sys)(Tq, Z.T @ sys.B, sys.C @ Z, sys.D, sys.dt)
 
 
 class RunoutStream:
@@ -173,9 +57,8 @@ class RunoutStream:
         self._g_sensor, self._g_force, self._g_modes = (np.random.Generator(np.random.SFC64(s))
                                                        for s in ss.spawn(3))
         Phi, G, C, se = self.nrro.mode_innovations
-        self._modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C), se)
-        self._xm = np.zeros((len(Phi), 2))
-        self.sector = 0
+        self.modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C), se)
+        self.version = 0
         self.set_track(track)
 
     def set_track(self, track: int, table: np.ndarray | None = None) -> None:
@@ -185,45 +68,182 @@ class RunoutStream:
         if t.shape != (self.drive.spec.sectors,):
             raise ValueError(f"RRO table must have {self.drive.spec.sectors} sectors, got {t.shape}")
         self.table = self.rro_scale * t
+        self.version += 1
 
-    def next(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(rro, nrro_out, sensor, force) for the next ``n`` PES samples (force: n·N samples)."""
-        S = len(self.table)
-        idx = (self.sector + np.arange(n)) % S
-        self.sector = int((self.sector + n) % S)
-        rro = self.table[idx]
+    def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The random inputs of the next ``n`` PES samples: unit innovations of the NRRO modes,
+        sensor noise (nm) and torque noise (input unit, n·N samples)."""
+        e = self._g_modes.standard_normal(n)
         sensor = self.nrro.sensor_sigma_nm * self._g_sensor.standard_normal(n)
         force = self.nrro.force_sigma * self._g_force.standard_normal(n * self.N)
-        out = np.zeros(n)
-        if self._modes[0].shape[0]:
-            kernel.run_modes(*self._modes, self._xm, self._g_modes.standard_normal(n), out)
-        return rro, out, sensor, force
+        return e, sensor, force
+
+
+class ServoLoop:
+    """B copies of a drive's closed loop with an optional LTV group filter and their runout.
+
+    ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
+    structure, e.g. plant variations of one preset); ``streams`` one :class:`RunoutStream` each
+    (None: no runout). ``offtrack_limit_nm``: a member whose |z| exceeds it stops (reported in
+    ``Block.fail_step``); ``inf`` never stops except on a non-finite value.
+    """
+
+    def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
+                 offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None) -> None:
+        if not drives:
+            raise ValueError("ServoLoop needs at least one drive")
+        self.drives = list(drives)
+        d0 = drives[0]
+        self.N, self.Ts, self.S = d0.N, d0.Ts, d0.spec.sectors
+        B = len(drives)
+        fs = [d.fast_system() for d in drives]
+        cs = [d.controller_d for d in drives]
+        if (len({f.order for f in fs}) > 1 or len({c.order for c in cs}) > 1
+                or len({(d.N, d.spec.sectors) for d in drives}) > 1):
+            raise ValueError("all members of a ServoLoop must share the drive structure")
+        self.Af = np.stack([f.A for f in fs])
+        nz = np.abs(self.Af) > 0
+        nf = self.Af.shape[1]
+        self.Af_lo = np.where(nz.any(-1), np.argmax(nz, -1), 0).astype(np.int64)
+        self.Af_hi = np.where(nz.any(-1), nf - np.argmax(nz[..., ::-1], -1), 0).astype(np.int64)
+        self.Bv = np.stack([f.B[:, 0] for f in fs])
+        self.Bw = np.stack([f.B[:, 1] for f in fs])
+        self.Cy = np.stack([f.C[0] for f in fs])
+        self.Cu = np.stack([f.C[1] for f in fs])
+        self.Du0 = np.array([f.D[1, 0] for f in fs])
+        self.Du1 = np.array([f.D[1, 1] for f in fs])
+        self.Ac = np.stack([c.A for c in cs])
+        self.Bc = np.stack([c.B[:, 0] for c in cs])
+        self.Cc = np.stack([c.C[0] for c in cs])
+        self.Dc = np.array([c.D[0, 0] for c in cs])
+        self.gf = group_filter
+        ng = group_filter.n if group_filter is not None else 0
+        self.ng = ng
+
+        def per_member(a):
+            return np.tile(np.asarray(a, dtype=np.float64), (B, 1)) if ng else np.zeros((B, 0))
+
+        self.gf_w = per_member(group_filter.w if ng else [])
+        self.gf_sin = per_member(np.sin(group_filter.phis) if ng else [])
+        self.gf_cos = per_member(np.cos(group_filter.phis) if ng else [])
+        self.gf_c = per_member(group_filter.c if ng else [])
+        self.limit = float(offtrack_limit_nm)
+        self.B = B
+        self.streams: list[RunoutStream | None] = list(streams) if streams is not None else [None] * B
+        if len(self.streams) != B:
+            raise ValueError(f"give one stream per member: {B} members, {len(self.streams)} streams")
+        M = max((len(st.modes[0]) for st in self.streams if st is not None), default=0)
+        self.table = np.zeros((B, self.S))
+        self.mPhi = np.zeros((B, M, 2, 2))
+        self.mG = np.zeros((B, M, 2))
+        self.mC = np.zeros((B, M, 2))
+        self.mse = np.zeros(B)
+        self._versions = [-1] * B
+        self.reset()
+
+    def reset(self, members=None) -> None:
+        """Zero the loop, filter and mode states (all members, or the given indices), re-activate
+        them and restart their angular position at sector 0."""
+        if members is None:
+            self.xf = np.zeros(self.Af.shape[:2])
+            self.xc = np.zeros(self.Ac.shape[:2])
+            self.gp = np.zeros((self.B, self.ng, 2))
+            self.xm = np.zeros(self.mC.shape)
+            self.sector = np.zeros(self.B, dtype=np.int64)
+            self.active = np.ones(self.B, dtype=np.bool_)
+        else:
+            m = np.asarray(members)
+            for a in (self.xf, self.xc, self.gp, self.xm, self.sector):
+                a[m] = 0
+            self.active[m] = True
+
+    def set_stream(self, member: int, stream: RunoutStream | None) -> None:
+        """Give ``member`` a new runout stream (e.g. at an environment reset)."""
+        self.streams[member] = stream
+        self._versions[member] = -1
+
+    def _sync(self) -> None:
+        for b, st in enumerate(self.streams):
+            if st is None:
+                if self._versions[b] != -2:
+                    self.table[b] = 0.0
+                    self.mse[b] = 0.0
+                    self.mC[b] = 0.0
+                    self._versions[b] = -2
+            elif st.version != self._versions[b]:
+                Phi, G, C, se = st.modes
+                m = len(Phi)
+                if m > self.mC.shape[1]:
+                    raise ValueError("a stream has more NRRO modes than this loop was built for")
+                self.table[b] = st.table
+                self.mPhi[b, :m], self.mG[b, :m], self.mC[b, :m], self.mse[b] = Phi, G, C, se
+                self.mPhi[b, m:], self.mG[b, m:], self.mC[b, m:] = 0.0, 0.0, 0.0
+                self._versions[b] = st.version
+
+    def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None) -> Block:
+        """Advance every member ``n_steps`` PES samples with its runout stream.
+
+        ``K``, ``Z``: group-filter gains (B, ceil(n/hold), ng), each row held ``hold`` samples
+        (hold = n_steps: frozen). ``d`` (B, n) extra output disturbance in nm, ``w`` (B, n·N) extra
+        plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra measurement
+        noise in nm; all optional.
+        """
+        B, N = self.B, self.N
+        hold = int(hold)
+        if hold < 1:
+            raise ValueError(f"hold must be >= 1 sample, got {hold}")
+        rows = -(-n_steps // hold)
+        if self.ng:
+            if K is None or Z is None:
+                raise ValueError("this loop has a group filter: give K and Z of shape (B, rows, ng)")
+            K = np.ascontiguousarray(np.broadcast_to(K, (B, rows, self.ng)), dtype=np.float64)
+            Z = np.ascontiguousarray(np.broadcast_to(Z, (B, rows, self.ng)), dtype=np.float64)
+        else:
+            K = Z = np.zeros((B, rows, 0))
+        self._sync()
+        em = np.zeros((B, n_steps))
+        sen = np.zeros((B, n_steps))
+        frc = np.zeros((B, n_steps * N))
+        for b, st in enumerate(self.streams):
+            if st is not None:
+                em[b], sen[b], frc[b] = st.draw(n_steps)
+        dd = np.zeros((B, n_steps)) if d is None else np.ascontiguousarray(d, dtype=np.float64).reshape(B, n_steps)
+        ww = frc if w is None else frc + np.asarray(w, dtype=np.float64).reshape(B, n_steps * N)
+        if sensor is not None:
+            sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
+        out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
+                    *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64))
+        kernel.run_loop(n_steps, N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
+                        self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc, self.gf_w, self.gf_sin,
+                        self.gf_cos, self.gf_c, K, Z, hold, self.table, self.sector, self.mPhi, self.mG,
+                        self.mC, self.mse, self.xm, em, dd, sen, ww, self.xf, self.xc, self.gp,
+                        self.active, self.limit, out.z, out.y, out.u, out.uf, out.rro, out.nrro_out,
+                        out.fail_step)
+        return out
 
 
 def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
              group_filter: GroupFilter | None = None, K=None, Z=None, block: int | None = None,
-             offtrack_limit_nm: float = np.inf) -> Block:
-    """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks) and
-    return its records with a leading batch axis of 1. ``K``/``Z``: group-filter gains, (n_steps, ng)
-    or broadcastable."""
-    loop = ServoLoop([drive], group_filter, offtrack_limit_nm)
-    stream = stream or RunoutStream(drive)
-    ng = loop.ng
+             offtrack_limit_nm: float = np.inf, d=None, w=None) -> Block:
+    """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks of
+    ``block``) and return its records with a leading batch axis of 1. ``K``/``Z``: group-filter
+    gains, (n_steps, ng) or broadcastable; ``d``/``w``: optional extra output disturbance (nm,
+    n_steps) and plant-input signal (n_steps·N)."""
+    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream])
+    ng, N = loop.ng, drive.N
     if ng:
         K = np.broadcast_to(np.asarray(K, dtype=np.float64), (n_steps, ng))
         Z = np.broadcast_to(np.asarray(Z, dtype=np.float64), (n_steps, ng))
     block = block or n_steps
     parts = []
-    for start in range(0, n_steps, block):
-        m = min(block, n_steps - start)
-        rro, nro, sen, frc = stream.next(m)
-        kk = K[start:start + m][None] if ng else None
-        zz = Z[start:start + m][None] if ng else None
-        z, y, u, uf, fail = loop.advance((rro + nro)[None], sen[None], frc[None], kk, zz)
-        parts.append((z, y, u, uf, rro[None], nro[None], sen[None], np.where(fail >= 0, fail + start, -1)))
-        if fail[0] >= 0:
-            break
-    cat = [np.concatenate([p[i] for p in parts], axis=1) for i in range(7)]
-    fails = np.array([p[7][0] for p in parts])
-    fs = fails[fails >= 0]
-    return Block(*cat, fail_step=np.array([fs[0] if len(fs) else -1]))
+    for s0 in range(0, n_steps, block):
+        m = min(block, n_steps - s0)
+        b = loop.run(m, K[None, s0:s0 + m] if ng else None, Z[None, s0:s0 + m] if ng else None,
+                     d=None if d is None else np.asarray(d)[None, s0:s0 + m],
+                     w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N])
+        b.fail_step = np.where(b.fail_step >= 0, b.fail_step + s0, -1)
+        parts.append(b)
+    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor")
+    cat = {f: np.concatenate([getattr(p, f) for p in parts], axis=1) for f in fields}
+    fails = [int(p.fail_step[0]) for p in parts if p.fail_step[0] >= 0]
+    return Block(**cat, fail_step=np.array([fails[0] if fails else -1]))

@@ -10,8 +10,13 @@ import scipy.signal as sg
 
 from hdd_rro_env import analysis, drives, lti
 from hdd_rro_env.cli import main
-from hdd_rro_env.compensators.group_filter import (GroupFilter, SubFilterSchedule, damping_for_gain,
-                                                   initial_gain_for_bandwidth, settling_bandwidth)
+from hdd_rro_env.compensators.group_filter import (
+    GroupFilter,
+    SubFilterSchedule,
+    damping_for_gain,
+    initial_gain_for_bandwidth,
+    settling_bandwidth,
+)
 from hdd_rro_env.designs import THUM2009
 from hdd_rro_env.reproduce import thum2009 as rep
 

@@ -113,8 +113,12 @@ class GroupFilterDesign:
                 cache[key] = np.exp(-rate * (np.abs(t - shift) if shift else t))
             return cache[key]
 
-        K = np.stack([s.gain(t, exp) for s in self.subfilters], axis=-1)
-        Z = np.stack([s.damping(t, exp) for s in self.subfilters], axis=-1)
+        n = len(self.subfilters)
+        K = np.empty(t.shape + (n,))
+        Z = np.empty(t.shape + (n,))
+        for i, s in enumerate(self.subfilters):
+            K[..., i] = s.gain(t, exp)
+            Z[..., i] = s.damping(t, exp)
         return K, Z
 
 

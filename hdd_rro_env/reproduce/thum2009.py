@@ -71,6 +71,7 @@ def rows() -> list[Row]:
         s = abs(drive.sensitivity(f, filt["steady"])[0])
         out.append(Row(f"extra_atten_{f}Hz_db", PAPER[f"extra_atten_{f}Hz_db"], 20 * np.log10(s0 / s), "dB"))
     out += time_domain_rows(drive)
+    out += runout_rows(drive)
     for label, v in (("minus10", 0.9), ("plus10", 1.1)):
         d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
         F = frozen_filters(drive)["steady"]  # the filter designed on the nominal plant
@@ -90,9 +91,7 @@ def disturbance_response(drive, tones, schedule: str, phases) -> tuple[np.ndarra
     d = sum(a * np.sin(2 * np.pi * f * t + p) for (f, a), p in zip(tones, phases))
     frozen = SCHEDULES[schedule]
     K, Z = THUM2009.gains_at(t if frozen is None else np.full(n, frozen))
-    loop = ServoLoop([drive], gf)
-    z, *_ = loop.advance(d[None], np.zeros((1, n)), np.zeros((1, n * drive.N)), K[None], Z[None])
-    return t, z[0]
+    return t, ServoLoop([drive], gf).run(n, K[None], Z[None], d=d[None]).z[0]
 
 
 def time_domain_rows(drive) -> list[Row]:
@@ -111,6 +110,27 @@ def time_domain_rows(drive) -> list[Row]:
             ts = [settling_time(disturbance_response(drive, tones, sched, ph)[1], 1 / drive.Ts,
                                 period, initial) for ph in phases]
             out.append(Row(q, PAPER[q], 1e3 * float(np.mean(ts)), "ms"))
+    return out
+
+
+def runout_rows(drive, revolutions: int = 200, n_pairs: int = 200) -> list[Row]:
+    """The default runout on the uncompensated loop: σ(RPES)/σ(NRPES) from a simulated trace
+    (Wu & Tomizuka's recorded tracks span 0.64-0.90), and the written-in RRO correlation between
+    tracks Δ = 1 and Δ = 1000 apart (mean over ``n_pairs`` track pairs)."""
+    from ..pes import pes_stats
+    from ..runout import TrackRunout
+    from ..simulate import RunoutStream, simulate
+
+    S = drive.spec.sectors
+    stream = RunoutStream(drive, seed=7, track=1000)
+    b = simulate(drive, (revolutions + 5) * S, stream)
+    st = pes_stats(b.y[0, 5 * S:], S)  # skip the first revolutions (loop transient)
+    rro = TrackRunout(drive, seed=7)
+    out = [Row("rpes_nrpes_ratio", None, st.rpes_nrpes_ratio, "-")]
+    for delta in (1, 1000):
+        c = [np.corrcoef(rro.written_in_coefficients(t), rro.written_in_coefficients(t + delta))[0, 1]
+             for t in range(0, 50 * n_pairs, 50)]
+        out.append(Row(f"written_in_corr_delta{delta}", None, float(np.mean(c)), "-"))
     return out
 
 

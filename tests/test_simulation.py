@@ -1,0 +1,244 @@
+"""The compiled loop against LTI oracles, block-stepping exactness, runout statistics, PES
+analysis, recorded-runout validation and the time-domain reproduction of Thum et al."""
+
+import json
+
+import numpy as np
+import pytest
+import scipy.signal as sg
+
+from hdd_rro_env import drives, pes
+from hdd_rro_env.cli import main
+from hdd_rro_env.compensators import GroupFilter
+from hdd_rro_env.designs import THUM2009
+from hdd_rro_env.reproduce import thum2009 as rep
+from hdd_rro_env.runout import NRROModel, NRROSpec, RROSpec, TrackRunout, load_recorded
+from hdd_rro_env.simulate import RunoutStream, ServoLoop, simulate
+
+
+def _inputs(drive, n, seed=0):
+    g = np.random.default_rng(seed)
+    d = 50 * np.sin(2 * np.pi * 700 * np.arange(n) * drive.Ts) + 5 * g.standard_normal(n)
+    return d, 2 * g.standard_normal(n), 1e-3 * g.standard_normal(n * drive.N)
+
+
+@pytest.mark.parametrize("name,variant,with_filter", [("thum2009", None, True),
+                                                       ("fujimoto2005", "L", False),
+                                                       ("nishina2009", None, False)])
+def test_compiled_loop_equals_dlsim_on_the_frozen_lti_loop(name, variant, with_filter):
+    drive = drives.load(name, variant=variant)
+    n = 100_000
+    d, s, w = _inputs(drive, n)
+    if with_filter:
+        gf = GroupFilter.for_drive(drive, THUM2009)
+        K0, Z0 = THUM2009.gains_at(0.0)
+        F = gf.discrete(K0, Z0)
+        b = ServoLoop([drive], gf).run(n, K0[None, None], Z0[None, None], hold=n, d=d[None], w=w[None],
+                                       sensor=s[None])
+    else:
+        F = None
+        b = ServoLoop([drive]).run(n, d=d[None], w=w[None], sensor=s[None])
+    cl = drive.closed_loop(F)
+    u = np.column_stack([d, s, w.reshape(n, drive.N)])
+    _, yz, _ = sg.dlsim(cl.to_dlti(), u)
+    for ours, ref in ((b.y[0], yz[:, 0]), (b.z[0], yz[:, 1])):
+        assert np.max(np.abs(ours - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
+def test_block_stepping_is_bit_exact_and_seeded():
+    drive = drives.load("thum2009")
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    n = 10_000
+    K, Z = THUM2009.gains_at(np.arange(n) * drive.Ts)
+    one = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, K, Z)
+    many = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, K, Z, block=100)
+    for f in ("z", "y", "u", "uf", "rro", "nrro_out", "sensor"):
+        assert np.array_equal(getattr(one, f), getattr(many, f)), f
+    other = simulate(drive, n, RunoutStream(drive, seed=6, track=42), gf, K, Z)
+    assert not np.array_equal(one.y, other.y)
+
+
+def test_batched_members_equal_single_runs():
+    drive = drives.load("thum2009")
+    var = drives.load("thum2009", drives.PlantVariation(freq=1.05, damping=0.95, gain=1.05))
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    K, Z = THUM2009.gains_at(np.arange(2000) * drive.Ts)
+    loop = ServoLoop([drive, var], gf, streams=[RunoutStream(drive, seed=1), RunoutStream(var, seed=2)])
+    both = loop.run(2000, np.stack([K, K]), np.stack([Z, Z]))
+    for i, (dr, seed) in enumerate(((drive, 1), (var, 2))):
+        single = simulate(dr, 2000, RunoutStream(dr, seed=seed), gf, K, Z)
+        assert np.array_equal(both.y[i], single.y[0])
+
+
+def test_unstable_loop_stops_with_flag_and_no_nan():
+    drive = drives.load("thum2009")
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    n = 4000
+    b = simulate(drive, n, RunoutStream(drive, seed=0), gf, np.full((n, 2), 40.0), np.full((n, 2), 0.001),
+                 offtrack_limit_nm=1e4)
+    assert b.fail_step[0] >= 0
+    assert np.all(np.isfinite(b.y)) and np.all(b.y[0, b.fail_step[0] + 1:] == 0)
+
+
+def test_default_runout_ratio_on_thum_is_inside_wu_tomizuka_range():
+    rows = {r.quantity: r.ours for r in rep.runout_rows(drives.load("thum2009"))}
+    assert 0.64 <= rows["rpes_nrpes_ratio"] <= 0.90
+    assert rows["written_in_corr_delta1"] > 0.9
+    assert rows["written_in_corr_delta1000"] < 0.3
+
+
+def test_rpes_nrpes_ratio_is_adjustable():
+    drive = drives.load("thum2009")
+    S = drive.spec.sectors
+    for ratio in (0.5, 1.5):
+        rro = TrackRunout(drive, seed=3)
+        stream = RunoutStream(drive, rro, NRROModel(drive, NRROSpec(rpes_nrpes_ratio=ratio), rro), seed=3)
+        b = simulate(drive, 105 * S, stream)
+        st = pes.pes_stats(b.y[0, 5 * S:], S)
+        # one track's RRO scatters around the expected spectrum: within 35 %
+        assert st.rpes_nrpes_ratio == pytest.approx(ratio, rel=0.35)
+
+
+def test_simulated_nrpes_variance_matches_lyapunov():
+    drive = drives.load("thum2009")
+    rro = TrackRunout(drive, RROSpec(ecc_amplitude_tracks=0.0, written_in_rms_tracks=0.0), seed=1)
+    model = NRROModel(drive, NRROSpec(scale=1.0), rro)
+    b = simulate(drive, 400_000, RunoutStream(drive, rro, model, seed=1))
+    assert np.var(b.y[0, 4000:]) == pytest.approx(model.nrpes_variance(), rel=0.05)
+
+
+def test_track_runout_is_deterministic_and_periodic():
+    drive = drives.load("thum2009")
+    a, b = TrackRunout(drive, seed=9), TrackRunout(drive, seed=9)
+    assert np.array_equal(a.table(12345), b.table(12345))
+    assert not np.array_equal(a.table(12345), TrackRunout(drive, seed=10).table(12345))
+    stream = RunoutStream(drive, a, seed=0, track=7)
+    loop = ServoLoop([drive], streams=[stream])
+    blk = loop.run(3 * drive.spec.sectors)
+    S = drive.spec.sectors
+    assert np.array_equal(blk.rro[0, :S], blk.rro[0, S:2 * S])
+    assert np.allclose(blk.rro[0, :S], a.table(7))
+
+
+def test_mid_frequency_lines_land_on_their_harmonics():
+    drive = drives.load("thum2009")
+    rro = TrackRunout(drive, RROSpec(ecc_amplitude_tracks=0, written_in_rms_tracks=0,
+                                     lines=((700.0, 0.4), (2000.0, 0.1))), seed=0)
+    tab = rro.table(0)
+    c = pes.harmonic_phasors(tab, drive.spec.fs_hz, [700.0, 2000.0])
+    pitch = drive.spec.track_pitch_nm
+    assert np.abs(c) == pytest.approx([0.4 * pitch, 0.1 * pitch], rel=0.06)  # spindle_variation 5 %
+    with pytest.raises(ValueError, match="not a harmonic"):
+        TrackRunout(drive, RROSpec(lines=((30000.0, 0.1),)))
+
+
+def test_split_repeatable_recovers_a_periodic_signal():
+    g = np.random.default_rng(0)
+    S = 50
+    r = np.sin(2 * np.pi * 3 * np.arange(S) / S)
+    x = np.tile(r, 400) + 0.1 * g.standard_normal(400 * S)
+    rp, nr = pes.split_repeatable(x, S)
+    assert np.allclose(rp[:S], r, atol=0.02)
+    st = pes.pes_stats(x, S)
+    assert st.sigma_rpes == pytest.approx(np.std(r), rel=0.02)
+    assert st.sigma_nrpes == pytest.approx(0.1, rel=0.03)
+    assert st.three_sigma == pytest.approx(3 * st.sigma)
+    with pytest.raises(ValueError, match="at least 2 revolutions"):
+        pes.split_repeatable(x[: S + 1], S)
+
+
+def test_settling_time_of_a_known_exponential_envelope():
+    fs, f = 40e3, 700.0
+    t = np.arange(int(0.05 * fs)) / fs
+    tau = 2e-3
+    z = (100 * np.exp(-t / tau) + 10) * np.sin(2 * np.pi * f * t)
+    # settles once 100 e^{-t/τ} < 0.1·(initial - final) = 0.1·100: t = τ ln 10 (+ one window)
+    ts = pes.settling_time(z, fs, 1 / f, initial=110.0)
+    assert ts == pytest.approx(tau * np.log(10), abs=1.5 / f)
+
+
+def test_settling_times_reproduce_thum_figs_5_to_7():
+    rows = {r.quantity: r for r in rep.time_domain_rows(drives.load("thum2009"))}
+    v = {k: r.ours for k, r in rows.items()}
+    assert v["settle_700Hz_ltv_ms"] <= 4.0 and v["settle_2000Hz_ltv_ms"] <= 2.0  # Table I
+    for f in ("700Hz", "2000Hz"):
+        assert v[f"settle_{f}_lti1_ms"] <= v[f"settle_{f}_ltv_ms"] < v[f"settle_{f}_lti2_ms"]
+    for r in rows.values():
+        assert abs(r.ours - r.paper) <= 0.5 * r.paper, r.quantity
+
+
+def test_amplitude_spectrum_reads_a_sinusoid():
+    fs = 40e3
+    t = np.arange(40000) / fs
+    f, a = pes.amplitude_spectrum(3.0 * np.sin(2 * np.pi * 1000 * t), fs)
+    assert f[np.argmax(a)] == pytest.approx(1000, abs=1)
+    assert a.max() == pytest.approx(3.0, rel=0.01)
+
+
+# ---- recorded runout -----------------------------------------------------------------------------
+def test_recorded_runout_round_trips_and_drives_the_loop(tmp_path):
+    drive = drives.load("thum2009")
+    S = drive.spec.sectors
+    rro = np.random.default_rng(0).standard_normal((3, S))
+    np.savez(tmp_path / "r.npz", rro=rro, track_ids=np.array([10, 11, 12]), nrro=np.zeros((3, 100)))
+    rec = load_recorded(tmp_path / "r.npz", S)
+    assert np.array_equal(rec.table(11), rro[1])
+    stream = RunoutStream(drive, seed=0)
+    stream.set_track(11, rec.table(11))
+    b = ServoLoop([drive], streams=[stream]).run(S)
+    assert np.array_equal(b.rro[0], rro[1])
+    np.savetxt(tmp_path / "r.csv", np.column_stack([[5, 6, 7], rro]), delimiter=",", header="track,sectors...")
+    assert np.array_equal(load_recorded(tmp_path / "r.csv", S).table(6), rro[1])
+
+
+@pytest.mark.parametrize("case,msg", [
+    ("sectors", "has 399 sectors per track, the drive has 400"),
+    ("nan", "non-finite value at track row 1, sector 5"),
+    ("ndim", "must be 2-D"),
+    ("missing", "missing array 'rro'"),
+    ("ids", "track ids must be distinct integers"),
+    ("nrro", "'nrro' must be"),
+])
+def test_malformed_recorded_runout_names_the_problem(tmp_path, case, msg):
+    S = 400
+    good = np.zeros((3, S))
+    arrays = {"rro": good}
+    if case == "sectors":
+        arrays["rro"] = np.zeros((3, S - 1))
+    elif case == "nan":
+        good[1, 5] = np.nan
+    elif case == "ndim":
+        arrays["rro"] = np.zeros(S)
+    elif case == "missing":
+        arrays = {"runout": good}
+    elif case == "ids":
+        arrays["track_ids"] = np.array([1, 1, 2])
+    elif case == "nrro":
+        arrays["nrro"] = np.zeros((2, 10))
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ValueError, match=msg):
+        load_recorded(tmp_path / "bad.npz", S)
+
+
+def test_recorded_runout_rejects_unknown_format(tmp_path):
+    (tmp_path / "x.txt").write_text("1,2,3")
+    with pytest.raises(ValueError, match=".npz or .csv"):
+        load_recorded(tmp_path / "x.txt", 2)
+
+
+# ---- CLI --------------------------------------------------------------------------------------------
+def test_perf_cli_reports_the_ratios_as_json(capsys):
+    assert main(["perf", "--seconds", "0.2", "--format", "json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    for k in ("samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop"):
+        assert r[k] > 0
+    assert r["realtime_factor"] == pytest.approx(r["samples_per_s"] / 40e3)
+
+
+def test_reproduce_writes_the_time_domain_figures(tmp_path, capsys):
+    assert main(["reproduce", "thum2009", "--out", str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    for fig in ("fig4_poles", "fig5_700Hz", "fig6_2000Hz", "fig7_both", "fig8_sensitivity", "fig9_open_loop"):
+        assert any(fig in n for n in names), fig
+    out = capsys.readouterr().out
+    assert "settle_both_ltv_ms" in out
