@@ -26,8 +26,9 @@ __all__ = ["ServoLoop", "RunoutStream", "Block", "simulate"]
 class Block:
     """Per-sample records of one block for B members (nm unless noted), shape (B, n); ``u`` is
     (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the runout's output-disturbance
-    parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise (y = z + sensor); ``fail_step`` (B,) is the sample of
-    this block where a member left the off-track limit or went non-finite (-1: none)."""
+    parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise
+    (y = z + sensor); ``fail_step`` (B,) is the sample of this block where a member left the
+    off-track limit or went non-finite (-1: none)."""
 
     z: np.ndarray
     y: np.ndarray

@@ -173,7 +173,8 @@ def figures(out_dir: Path) -> list[Path]:
         for sched, label in (("ltv", "F_t (LTV)"), ("lti1", "F_LTI1"), ("lti2", "F_LTI2")):
             t, z = disturbance_response(drive, TONES[case], sched, phases)
             traces[label] = z
-        paths.append(plots.time_traces(t[: int(0.02 / drive.Ts)], {k: v[: int(0.02 / drive.Ts)] for k, v in traces.items()},
+        m = int(0.02 / drive.Ts)
+        paths.append(plots.time_traces(t[:m], {k: v[:m] for k, v in traces.items()},
                                        out_dir / f"thum2009_{fig}_{case}.png",
                                        f"Thum et al. {fig.replace('fig', 'Fig. ')}: response to {case} RRO"))
     return paths
