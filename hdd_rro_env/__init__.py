@@ -7,6 +7,9 @@ analysis (:mod:`~hdd_rro_env.analysis`).
 
 from . import analysis, designs, drives, lti
 from .drives import PlantVariation, load
+from .envs import register_envs
 
-__all__ = ["analysis", "designs", "drives", "lti", "load", "PlantVariation"]
+register_envs()
+
+__all__ = ["analysis", "designs", "drives", "lti", "load", "PlantVariation", "register_envs"]
 __version__ = "0.1.0"

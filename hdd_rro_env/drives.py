@@ -129,6 +129,9 @@ class DriveSpec:
     track_pitch_nm: float
     multirate: int = 1
     variants: dict[str, PlantVariation] = field(default_factory=dict, compare=False)
+    #: output-disturbance NRRO modes (Hz, ζ, amplitude in tracks); None = the IEEJ benchmark's
+    #: disk-flutter and suspension modes (hdd_rro_env.runout.IEEJ_NRRO_MODES)
+    nrro_modes: tuple[tuple[float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         if not (self.rpm > 0 and math.isfinite(self.rpm)):
@@ -209,6 +212,10 @@ _THUM = DriveSpec(
     sectors=400,
     track_pitch_nm=100.0,  # choice: not printed; ~254 kTPI class drive of that time (0.4 µm RRO = 4 tracks)
     multirate=1,
+    # Thum's testbed is a dissected drive whose head position is read by a laser vibrometer: no
+    # spinning disk under a servo pattern, so no disk flutter or windage; its NRRO is sensor and
+    # driver (torque) noise only.
+    nrro_modes=(),
 )
 
 

@@ -5,8 +5,8 @@ runout (RRO table + NRRO modes, sensor and torque noise), ``seconds`` of drive t
 ``samples_per_s`` and ``realtime_factor`` time the whole simulation (runout generation, gain
 schedules and loop; the one-time model set-up excluded). The speedups compare the same LTI
 computation on identical inputs (the group filter frozen at its t = 0 gains): our kernel vs
-``scipy.signal.dlsim`` on the loop's closed-loop state-space model, and vs a plain per-sample numpy loop (timed on a shorter stretch
-and scaled per sample, since it is slow).
+``scipy.signal.dlsim`` on the loop's closed-loop state-space model, and vs a plain per-sample
+numpy loop (timed on a shorter stretch and scaled per sample, since it is slow).
 """
 
 from __future__ import annotations

@@ -79,11 +79,12 @@ class NRROSpec:
     """NRRO sources before the per-drive scale: sensor noise 1σ (tracks), torque noise 1σ (A of
     the IEEJ plant, converted to the drive's input through the ratio of acceleration constants),
     and modes (Hz, ζ, A in tracks): A·√(2Ts)·2ζω²/(s² + 2ζωs + ω²) of unit-intensity white noise,
-    sampled exactly (Van Loan). ``rpes_nrpes_ratio`` sets the overall scale; ``scale`` overrides it."""
+    sampled exactly (Van Loan); ``modes=None`` takes the drive preset's ``nrro_modes`` (IEEJ's
+    by default). ``rpes_nrpes_ratio`` sets the overall scale; ``scale`` overrides it."""
 
     sensor_sigma_tracks: float = 1.5e-2
     force_sigma_A: float = 1.0e-4
-    modes: tuple[tuple[float, float, float], ...] = IEEJ_NRRO_MODES
+    modes: tuple[tuple[float, float, float], ...] | None = None
     rpes_nrpes_ratio: float = 0.77
     scale: float | None = None
 
@@ -123,6 +124,7 @@ class TrackRunout:
         coh = np.zeros(H)
         for i, r in enumerate(spec.ecc_ratios[:H]):
             coh[i] = spec.ecc_amplitude_tracks * r * pitch
+        self._ecc_amp = coh.copy()
         for f, a in spec.lines:
             h = int(round(f / fr))
             if not 1 <= h <= H:
@@ -170,12 +172,14 @@ class TrackRunout:
         """One revolution of RRO at the servo sectors of ``track`` (nm), sector 0 first."""
         return self._basis @ self.coefficients(track)
 
-    def harmonic_variance(self) -> np.ndarray:
-        """Expected per-harmonic variance (nm²) of the RRO, averaged over tracks: (H,)."""
+    def harmonic_variance(self, lines: bool = True) -> np.ndarray:
+        """Expected per-harmonic variance (nm²) of the RRO, averaged over tracks: (H,); without
+        the mid-frequency ``lines`` if ``lines=False``."""
         # a·cos + b·sin has power (a² + b²)/2: amp²/2 for the coherent part (times the mean
         # square 1 + v² of its slow variation), σ² for independent a, b of std σ
         v = self.spec.spindle_variation
-        return self.coherent_amp**2 * (1 + v * v) / 2 + self.written_in_std**2
+        coh = self.coherent_amp if lines else self._ecc_amp
+        return coh**2 * (1 + v * v) / 2 + self.written_in_std**2
 
     def harmonic_freqs_hz(self) -> np.ndarray:
         return self.drive.spec.spindle_hz * np.arange(1, self.H + 1)
@@ -213,7 +217,8 @@ class NRROModel:
         base_sensor = spec.sensor_sigma_tracks * pitch
         base_force = spec.force_sigma_A * _IEEJ_ACCEL_NM / accel_constant(drive)
         blocks = []
-        for f, z, a in spec.modes:
+        modes = spec.modes if spec.modes is not None else drive.spec.nrro_modes
+        for f, z, a in (IEEJ_NRRO_MODES if modes is None else modes):
             w = 2 * math.pi * f
             A = np.array([[0.0, 1.0], [-w * w, -2 * z * w]])
             B = np.array([[0.0], [1.0]])
@@ -277,9 +282,12 @@ class NRROModel:
         return math.sqrt(closed_loop_noise_variances(self.drive, sensor, force, self.dense(self._blocks)))
 
     def calibrate(self, rro: TrackRunout, ratio: float) -> float:
-        """The scale that makes E[σ(RPES)]/σ(NRPES) = ratio on the uncompensated nominal loop."""
+        """The scale that makes E[σ(RPES)]/σ(NRPES) = ratio on the uncompensated nominal loop,
+        for the drive's own RRO: eccentricity and written-in. Mid-frequency ``lines`` are left out
+        (they are the disturbance a compensator is asked to remove; NRRO is a property of the
+        drive and does not grow with them)."""
         S = self.drive.sensitivity(rro.harmonic_freqs_hz())
-        rpes = math.sqrt(float(np.sum(rro.harmonic_variance() * np.abs(S) ** 2)))
+        rpes = math.sqrt(float(np.sum(rro.harmonic_variance(lines=False) * np.abs(S) ** 2)))
         n1 = self.nrpes_sigma_unscaled()
         return rpes / (ratio * n1) if n1 > 0 else 0.0
 

@@ -47,18 +47,20 @@ class RunoutStream:
 
     def __init__(self, drive: Drive, rro: TrackRunout | None = None, nrro: NRROModel | None = None,
                  seed: int = 0, track: int = 0, rro_spec: RROSpec = RROSpec(),
-                 nrro_spec: NRROSpec = NRROSpec(), rro_scale: float = 1.0) -> None:
+                 nrro_spec: NRROSpec = NRROSpec(), rro_scale: float = 1.0, nrro_level: float = 1.0) -> None:
         self.drive = drive
         self.rro = rro if rro is not None else TrackRunout(drive, rro_spec, seed)
         self.nrro = nrro if nrro is not None else NRROModel(drive, nrro_spec, self.rro)
         self.N = drive.N
         self.rro_scale = float(rro_scale)
+        self.nrro_level = float(nrro_level)  # multiplies every NRRO source of the model
         ss = np.random.SeedSequence([int(seed), 0x4E52_524F])  # "NRRO"
         # SFC64: the fastest of numpy's bit generators, and the noise draws dominate the run time
         self._g_sensor, self._g_force, self._g_modes = (np.random.Generator(np.random.SFC64(s))
                                                        for s in ss.spawn(3))
         Phi, G, C, se = self.nrro.mode_innovations
-        self.modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C), se)
+        self.modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C),
+                      se * self.nrro_level)
         self.version = 0
         self.set_track(track)
 
@@ -75,8 +77,8 @@ class RunoutStream:
         """The random inputs of the next ``n`` PES samples: unit innovations of the NRRO modes,
         sensor noise (nm) and torque noise (input unit, n·N samples)."""
         e = self._g_modes.standard_normal(n)
-        sensor = self.nrro.sensor_sigma_nm * self._g_sensor.standard_normal(n)
-        force = self.nrro.force_sigma * self._g_force.standard_normal(n * self.N)
+        sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * self._g_sensor.standard_normal(n)
+        force = (self.nrro_level * self.nrro.force_sigma) * self._g_force.standard_normal(n * self.N)
         return e, sensor, force
 
 
@@ -102,21 +104,16 @@ class ServoLoop:
         if (len({f.order for f in fs}) > 1 or len({c.order for c in cs}) > 1
                 or len({(d.N, d.spec.sectors) for d in drives}) > 1):
             raise ValueError("all members of a ServoLoop must share the drive structure")
-        self.Af = np.stack([f.A for f in fs])
-        nz = np.abs(self.Af) > 0
-        nf = self.Af.shape[1]
-        self.Af_lo = np.where(nz.any(-1), np.argmax(nz, -1), 0).astype(np.int64)
-        self.Af_hi = np.where(nz.any(-1), nf - np.argmax(nz[..., ::-1], -1), 0).astype(np.int64)
-        self.Bv = np.stack([f.B[:, 0] for f in fs])
-        self.Bw = np.stack([f.B[:, 1] for f in fs])
-        self.Cy = np.stack([f.C[0] for f in fs])
-        self.Cu = np.stack([f.C[1] for f in fs])
-        self.Du0 = np.array([f.D[1, 0] for f in fs])
-        self.Du1 = np.array([f.D[1, 1] for f in fs])
-        self.Ac = np.stack([c.A for c in cs])
-        self.Bc = np.stack([c.B[:, 0] for c in cs])
-        self.Cc = np.stack([c.C[0] for c in cs])
-        self.Dc = np.array([c.D[0, 0] for c in cs])
+        nf, nc = fs[0].order, cs[0].order
+        self.Af = np.zeros((B, nf, nf))
+        self.Af_lo = np.zeros((B, nf), dtype=np.int64)
+        self.Af_hi = np.zeros((B, nf), dtype=np.int64)
+        self.Bv, self.Bw, self.Cy, self.Cu = (np.zeros((B, nf)) for _ in range(4))
+        self.Du0, self.Du1, self.Dc = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.Ac = np.zeros((B, nc, nc))
+        self.Bc, self.Cc = np.zeros((B, nc)), np.zeros((B, nc))
+        for i, d in enumerate(drives):
+            self.set_drive(i, d)
         self.gf = group_filter
         ng = group_filter.n if group_filter is not None else 0
         self.ng = ng
@@ -141,6 +138,23 @@ class ServoLoop:
         self.mse = np.zeros(B)
         self._versions = [-1] * B
         self.reset()
+
+    def set_drive(self, member: int, drive: Drive) -> None:
+        """Give ``member`` another drive of the same structure (e.g. a plant variation)."""
+        f, c = drive.fast_system(), drive.controller_d
+        if f.order != self.Af.shape[1] or c.order != self.Ac.shape[1] or drive.N != self.N:
+            raise ValueError("set_drive needs a drive of the loop's structure")
+        i = member
+        self.drives[i] = drive
+        self.Af[i] = f.A
+        nz = np.abs(f.A) > 0
+        n = f.order
+        self.Af_lo[i] = np.where(nz.any(-1), np.argmax(nz, -1), 0)
+        self.Af_hi[i] = np.where(nz.any(-1), n - np.argmax(nz[:, ::-1], -1), 0)
+        self.Bv[i], self.Bw[i] = f.B[:, 0], f.B[:, 1]
+        self.Cy[i], self.Cu[i] = f.C[0], f.C[1]
+        self.Du0[i], self.Du1[i] = f.D[1, 0], f.D[1, 1]
+        self.Ac[i], self.Bc[i], self.Cc[i], self.Dc[i] = c.A, c.B[:, 0], c.C[0], c.D[0, 0]
 
     def reset(self, members=None) -> None:
         """Zero the loop, filter and mode states (all members, or the given indices), re-activate
@@ -174,8 +188,12 @@ class ServoLoop:
             elif st.version != self._versions[b]:
                 Phi, G, C, se = st.modes
                 m = len(Phi)
-                if m > self.mC.shape[1]:
-                    raise ValueError("a stream has more NRRO modes than this loop was built for")
+                if m > self.mC.shape[1]:  # grow the mode arrays (new slots start at rest)
+                    grow = m - self.mC.shape[1]
+                    self.mPhi = np.pad(self.mPhi, ((0, 0), (0, grow), (0, 0), (0, 0)))
+                    self.mG = np.pad(self.mG, ((0, 0), (0, grow), (0, 0)))
+                    self.mC = np.pad(self.mC, ((0, 0), (0, grow), (0, 0)))
+                    self.xm = np.pad(self.xm, ((0, 0), (0, grow), (0, 0)))
                 self.table[b] = st.table
                 self.mPhi[b, :m], self.mG[b, :m], self.mC[b, :m], self.mse[b] = Phi, G, C, se
                 self.mPhi[b, m:], self.mG[b, m:], self.mC[b, m:] = 0.0, 0.0, 0.0

@@ -1,0 +1,126 @@
+"""Environment configuration: every ``gym.make`` keyword, validated, with its default.
+
+Units: times in ms (as users think of servo intervals), positions in track pitches, frequencies
+in Hz. Each field says its allowed range; bad values raise ValueError naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from .. import designs, drives
+
+__all__ = ["TrackFollowConfig", "TrackSeekConfig"]
+
+
+def _check(name: str, ok: bool, allowed: str, value) -> None:
+    if not ok:
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TrackFollowConfig:
+    """HDDTrackFollow-v0: the head has just arrived on a track; the add-on group filter starts
+    from rest; the agent sets its gains once per decision interval."""
+
+    drive: str = "thum2009"  # a preset of hdd_rro_env.drives
+    design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
+    episode_ms: float = 20.0  # drive time per episode
+    decision_ms: float = 0.5  # gains are held for this long
+    offtrack_limit_tracks: float = 0.5  # |PES| beyond this ends the episode (terminated)
+    termination_penalty: float = 100.0  # subtracted from the reward of a terminating step
+    reward_scale: float = 100.0  # reward = -reward_scale · mean((PES / pitch)²) over the interval
+    rro_lines: tuple[tuple[float, float], ...] = ((700.0, 0.15), (2000.0, 0.05))  # mid-f RRO (Hz, tracks)
+    ecc_amplitude_tracks: float = 0.3  # 1× runout (2×, 3× in the IEEJ ratio 1 : 0.2 : 0.04)
+    written_in_rms_tracks: float = 0.015  # broadband written-in RRO, RMS
+    rpes_nrpes_ratio: float = 0.77  # NRRO set so σ(RPES)/σ(NRPES) = this for the RRO without lines
+    nrro_level_range: tuple[float, float] = (0.75, 1.25)  # NRRO level drawn at reset (× calibrated)
+    n_tracks: int = 100_000  # track index drawn uniformly in [0, n_tracks) at reset
+    disk_seed: int = 0  # which disk surface (its RRO map); episodes draw tracks on it
+    plant_variation: float = 0.0  # ± fraction drawn at reset for resonance ω, ζ and loop gain
+    k_max_scale: float = 1.5  # K_i ∈ [0, k_max_scale · K0_i of the design]
+    zeta_range: tuple[float, float] = (0.002, 0.1)  # ζ_i, mapped logarithmically
+    harmonic_window_ms: float = 2.0  # window of the PES harmonic estimates in the observation
+    pes_obs_scale_tracks: float = 0.05  # PES features are divided by this (tracks)
+    phase: str = "continuous"  # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop
+
+    def __post_init__(self) -> None:
+        _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
+        _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
+               self.design)
+        _check("episode_ms", 1.0 <= self.episode_ms <= 10_000.0, "in [1, 10000] ms", self.episode_ms)
+        _check("decision_ms", 0.05 <= self.decision_ms <= self.episode_ms,
+               f"in [0.05, episode_ms={self.episode_ms}] ms", self.decision_ms)
+        _check("offtrack_limit_tracks", 0.05 <= self.offtrack_limit_tracks <= 100.0, "in [0.05, 100] tracks",
+               self.offtrack_limit_tracks)
+        _check("termination_penalty", 0.0 <= self.termination_penalty <= 1e6, "in [0, 1e6]",
+               self.termination_penalty)
+        _check("reward_scale", 0.0 < self.reward_scale <= 1e6, "in (0, 1e6]", self.reward_scale)
+        for f, a in self.rro_lines:
+            _check("rro_lines", f > 0 and 0 <= a <= 10, "(Hz > 0, amplitude in [0, 10] tracks) pairs", (f, a))
+        for name in ("ecc_amplitude_tracks", "written_in_rms_tracks"):
+            v = getattr(self, name)
+            _check(name, 0.0 <= v <= 10.0, "in [0, 10] tracks", v)
+        _check("rpes_nrpes_ratio", 0.05 <= self.rpes_nrpes_ratio <= 20.0, "in [0.05, 20]", self.rpes_nrpes_ratio)
+        lo, hi = self.nrro_level_range
+        _check("nrro_level_range", 0.0 <= lo <= hi <= 10.0, "(lo, hi) with 0 <= lo <= hi <= 10",
+               self.nrro_level_range)
+        _check("n_tracks", 1 <= self.n_tracks <= 10_000_000, "in [1, 1e7]", self.n_tracks)
+        _check("plant_variation", 0.0 <= self.plant_variation <= 0.3, "in [0, 0.3]", self.plant_variation)
+        _check("k_max_scale", 0.0 < self.k_max_scale <= 2.0, "in (0, 2]", self.k_max_scale)
+        zl, zh = self.zeta_range
+        _check("zeta_range", 0.0 < zl < zh <= 1.0, "(lo, hi) with 0 < lo < hi <= 1", self.zeta_range)
+        _check("harmonic_window_ms", self.decision_ms <= self.harmonic_window_ms <= self.episode_ms,
+               f"in [decision_ms, episode_ms] = [{self.decision_ms}, {self.episode_ms}] ms",
+               self.harmonic_window_ms)
+        _check("pes_obs_scale_tracks", 1e-4 <= self.pes_obs_scale_tracks <= 10.0, "in [1e-4, 10] tracks",
+               self.pes_obs_scale_tracks)
+        _check("phase", self.phase in ("continuous", "discrete"), "'continuous' or 'discrete'", self.phase)
+        for name in ("episode_ms", "decision_ms"):
+            _check(name, math.isfinite(getattr(self, name)), "finite", getattr(self, name))
+
+    @classmethod
+    def from_kwargs(cls, **kwargs) -> TrackFollowConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = set(kwargs) - names
+        if unknown:
+            raise TypeError(f"unknown keyword(s) {sorted(unknown)} for {cls.__name__}; "
+                            f"allowed: {sorted(names)}")
+        return cls(**{k: (tuple(map(tuple, v)) if k == "rro_lines" else tuple(v) if isinstance(v, list) else v)
+                      for k, v in kwargs.items()})
+
+
+@dataclass(frozen=True)
+class TrackSeekConfig(TrackFollowConfig):
+    """HDDTrackSeek-v0: every ``revs_per_track`` revolutions the head seeks to another track,
+    whose RRO is correlated with the previous one's by their distance."""
+
+    episode_ms: float = 0.0  # derived: (n_seeks + 1) · revs_per_track revolutions (0 = derive)
+    revs_per_track: int = 2
+    n_seeks: int = 5
+    seek_tracks: tuple[int, int] = (1, 20)  # |Δ| drawn uniformly in [lo, hi], random sign
+    track_sequence: tuple[int, ...] | None = None  # e.g. 40000, 40010, ..., 40100 (overrides)
+    seek_mode: str = "move"  # 'move': minimum-jerk feedforward move; 'instant': runout switches
+    seek_time_ms: float = 1.0  # duration of the feedforward move
+
+    def __post_init__(self) -> None:
+        _check("revs_per_track", 1 <= self.revs_per_track <= 1000, "in [1, 1000]", self.revs_per_track)
+        seq = self.track_sequence
+        if seq is not None:
+            _check("track_sequence", len(seq) >= 2 and all(int(t) == t and t >= 0 for t in seq),
+                   "at least two track indices >= 0", seq)
+        n_seeks = len(seq) - 1 if seq is not None else self.n_seeks
+        _check("n_seeks", 0 <= n_seeks <= 1000, "in [0, 1000]", n_seeks)
+        lo, hi = self.seek_tracks
+        _check("seek_tracks", 1 <= lo <= hi <= 100_000, "(lo, hi) with 1 <= lo <= hi <= 1e5", self.seek_tracks)
+        _check("seek_mode", self.seek_mode in ("move", "instant"), "'move' or 'instant'", self.seek_mode)
+        _check("seek_time_ms", 0.05 <= self.seek_time_ms <= 20.0, "in [0.05, 20] ms", self.seek_time_ms)
+        rev_ms = 1e3 / drives.spec(self.drive).spindle_hz if self.drive in drives.PRESETS else 0.0
+        if self.episode_ms == 0.0 and rev_ms:
+            object.__setattr__(self, "episode_ms", (n_seeks + 1) * self.revs_per_track * rev_ms)
+        super().__post_init__()
+
+    @property
+    def seeks(self) -> int:
+        return len(self.track_sequence) - 1 if self.track_sequence is not None else self.n_seeks

@@ -1,0 +1,363 @@
+"""The batched environment core: B independent episodes advanced by one compiled call per step.
+
+Single environments (B = 1), the Gymnasium vector environment and the SB3 VecEnv adapter all
+run this class, so a member of a batch reproduces the single environment of the same seed bit
+for bit. Decisions → gains (:class:`GainMap`), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
+signals → observation and reward.
+
+Observation (float32, ``obs_names`` lists them in order):
+  pes_rms        RMS PES of the last interval / pes_obs_scale (tracks), clipped to [0, 50]
+  pes_peak       max |PES| of the last interval / off-track limit, clipped to [0, 2]
+  pes_rms_window RMS PES over the harmonic window / pes_obs_scale, clipped to [0, 50]
+  h{f}_amp, h{f}_cos, h{f}_sin  per compensated harmonic f: amplitude of the PES at f over the
+                 harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
+                 disk's angular position (servo sector 0 = phase 0)
+  a_K{i}, a_zeta{i}  the gains in force (as actions in [-1, 1])
+  t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
+  (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
+Everything is measurable on a drive: the true RRO never enters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import designs, drives
+from ..compensators.group_filter import GroupFilter
+from ..drives import PlantVariation
+from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
+from ..simulate import RunoutStream, ServoLoop
+from .config import TrackFollowConfig, TrackSeekConfig
+
+__all__ = ["GainMap", "BatchedCore"]
+
+
+@dataclass(frozen=True)
+class GainMap:
+    """Action a ∈ [-1, 1] ↔ physical gains: K_i = K_max,i·(a + 1)/2 (linear, a = -1 is K = 0,
+    no compensation), ζ_i = ζ_lo·(ζ_hi/ζ_lo)^((a + 1)/2) (logarithmic). Action layout:
+    [K_1..K_n, ζ_1..ζ_n]."""
+
+    k_max: tuple[float, ...]
+    zeta_lo: float
+    zeta_hi: float
+
+    @property
+    def n(self) -> int:
+        return len(self.k_max)
+
+    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        n = self.n
+        u = (a + 1.0) / 2.0
+        K = u[..., :n] * np.asarray(self.k_max)
+        Z = self.zeta_lo * (self.zeta_hi / self.zeta_lo) ** u[..., n:]
+        return K, Z
+
+    def action(self, K, zeta) -> np.ndarray:
+        """Inverse map (gains outside the box are clipped to it)."""
+        K = np.asarray(K, dtype=np.float64)
+        Z = np.clip(np.asarray(zeta, dtype=np.float64), self.zeta_lo, self.zeta_hi)
+        aK = 2.0 * np.clip(K / np.asarray(self.k_max), 0.0, 1.0) - 1.0
+        aZ = 2.0 * np.log(Z / self.zeta_lo) / math.log(self.zeta_hi / self.zeta_lo) - 1.0
+        return np.concatenate([aK, aZ], axis=-1)
+
+
+def _episode_rng(seed: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x45_50])))  # "EP"
+
+
+class BatchedCore:
+    """B episodes of HDDTrackFollow (or HDDTrackSeek when ``config`` is a TrackSeekConfig)."""
+
+    def __init__(self, config: TrackFollowConfig, num_envs: int = 1) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.cfg = c = config
+        self.seek = isinstance(c, TrackSeekConfig)
+        self.B = num_envs
+        self.drive = drives.load(c.drive)
+        self.design = designs.GROUP_FILTERS[c.design]
+        self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
+        self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
+        pitch = self.pitch = self.drive.spec.track_pitch_nm
+        Ts = self.drive.Ts
+        self.n_interval = max(1, int(round(c.decision_ms * 1e-3 / Ts)))
+        self.n_steps = max(1, int(round(c.episode_ms / c.decision_ms)))
+        self.n_window = max(self.n_interval, int(round(c.harmonic_window_ms * 1e-3 / Ts)))
+        rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks,
+                           written_in_rms_tracks=c.written_in_rms_tracks, lines=tuple(c.rro_lines))
+        self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
+        self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
+        self.loop = ServoLoop([self.drive] * self.B, self.gf, offtrack_limit_nm=1e3 * pitch,
+                              streams=[None] * self.B)
+        self.offtrack_nm = c.offtrack_limit_tracks * pitch
+        # observation layout
+        names = ["pes_rms", "pes_peak", "pes_rms_window"]
+        for f in self.design.freqs_hz:
+            names += [f"h{f:g}_amp", f"h{f:g}_cos", f"h{f:g}_sin"]
+        names += [f"a_K{i + 1}" for i in range(self.gf.n)] + [f"a_zeta{i + 1}" for i in range(self.gf.n)]
+        names += ["t_since"] + (["seek_dist"] if self.seek else [])
+        self.obs_names = tuple(names)
+        self.obs_dim = len(names)
+        self.act_dim = 2 * self.gf.n
+        lo = np.zeros(self.obs_dim, dtype=np.float32)
+        hi = np.zeros(self.obs_dim, dtype=np.float32)
+        for i, nme in enumerate(names):
+            lo[i], hi[i] = ((-1.0, 1.0) if nme.endswith(("_cos", "_sin")) or nme.startswith(("a_", "seek_dist"))
+                            else (0.0, 2.0) if nme == "pes_peak" else (0.0, 1.0) if nme == "t_since"
+                            else (0.0, 50.0))
+        self.obs_low, self.obs_high = lo, hi
+        # harmonic estimator: complex exponentials against the disk angle (sector index)
+        S = self.drive.spec.sectors
+        self._harm_w = 2 * np.pi * np.asarray(self.design.freqs_hz) * Ts  # rad per sample
+        self._S = S
+        self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
+                               else c.episode_ms * 1e-3)
+        self._alloc()
+
+    # ---- state ---------------------------------------------------------------------------------
+    def _alloc(self) -> None:
+        B, W = self.B, self.n_window
+        self.step_count = np.zeros(B, dtype=np.int64)
+        self.since = np.zeros(B, dtype=np.int64)  # samples since arrival / last seek
+        self.window = np.zeros((B, W))
+        self.action = -np.ones((B, self.act_dim))
+        self.sum_y = np.zeros(B)
+        self.sum_y2 = np.zeros(B)
+        self.count = np.zeros(B, dtype=np.int64)
+        self.tracks = np.zeros(B, dtype=np.int64)
+        self.streams: list[RunoutStream | None] = [None] * B
+        self.seek_plan: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # (step, new track)
+        self.last_seek = np.zeros(B)
+        self.offset_nm = np.zeros(B)  # accumulated target move since the episode's first track
+        self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
+        self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
+        self.variation: list[PlantVariation] = [PlantVariation()] * B
+        self.nrro_level = np.ones(B)
+
+    def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
+        """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
+        (× calibrated NRRO), ``variation`` (a PlantVariation or dict), ``track_sequence`` (seek)."""
+        c = self.cfg
+        opts = dict(options or {})
+        unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: track, nrro_level, "
+                             "variation, track_sequence")
+        g = _episode_rng(seed)
+        track = int(g.integers(0, c.n_tracks))
+        level = float(g.uniform(*c.nrro_level_range))
+        pv = c.plant_variation
+        var = (PlantVariation(*(1.0 + g.uniform(-pv, pv, 3))) if pv > 0 else PlantVariation())
+        stream_seed = int(g.integers(0, 2**62))
+        if "track" in opts:
+            track = int(opts["track"])
+            if not 0 <= track:
+                raise ValueError(f"option track must be >= 0, got {track}")
+        if "nrro_level" in opts:
+            level = float(opts["nrro_level"])
+            if not 0.0 <= level <= 10.0:
+                raise ValueError(f"option nrro_level must be in [0, 10], got {level}")
+        if "variation" in opts:
+            v = opts["variation"]
+            var = v if isinstance(v, PlantVariation) else PlantVariation(**v)
+        plan: list[tuple[int, int]] = []
+        if self.seek:
+            seq = opts.get("track_sequence", c.track_sequence)
+            if seq is not None:
+                seq = [int(t) for t in seq]
+                track = seq[0]
+                targets = seq[1:]
+            else:
+                targets, t = [], track
+                for _ in range(c.seeks):
+                    dist = int(g.integers(c.seek_tracks[0], c.seek_tracks[1] + 1)) * (1 if g.random() < 0.5 else -1)
+                    t = t + dist if t + dist >= 0 else t - dist
+                    targets.append(t)
+            steps_per_track = max(1, int(round(self.reset_period_s / (self.n_interval * self.drive.Ts))))
+            plan = [((k + 1) * steps_per_track, tr) for k, tr in enumerate(targets)]
+        self.seek_plan[i] = plan
+        if var != self.variation[i] or self.loop.drives[i].variation != var:
+            self.loop.set_drive(i, drives.load(c.drive, var) if var != PlantVariation() else self.drive)
+        self.variation[i] = var
+        self.nrro_level[i] = level
+        st = RunoutStream(self.drive, self.rro, self.nrro, seed=stream_seed, track=track, nrro_level=level)
+        self.streams[i] = st
+        self.loop.set_stream(i, st)
+        self.loop.reset([i])
+        self.tracks[i] = track
+        self.step_count[i] = 0
+        self.since[i] = 0
+        self.window[i] = 0.0
+        self.action[i] = -1.0
+        self.sum_y[i] = self.sum_y2[i] = 0.0
+        self.count[i] = 0
+        self.last_seek[i] = 0.0
+        self.offset_nm[i] = 0.0
+        self.bias[i] = 0.0
+        self.profile[i] = None
+        return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
+
+    # ---- seeks ---------------------------------------------------------------------------------
+    def _rigid_body(self) -> tuple[float, float, float]:
+        """(g, a1, a0) of the nominal rigid-body model g/(s² + a1 s + a0) in nm per input unit:
+        the preset's first plant section (e.g. Thum eq. 35, with its pivot spring a0)."""
+        d = self.drive
+        sec = d.plant_model.sections[0]
+        g = d.plant_model.gain * d.plant_model.output_nm * sec.num[-1]
+        a1, a0 = (sec.den[1], sec.den[2]) if len(sec.den) == 3 else (0.0, 0.0)
+        return g, a1, a0
+
+    def _seek_profile(self, dist_nm: float) -> tuple[np.ndarray, np.ndarray]:
+        """Minimum-jerk move r(t) = D(10s³ - 15s⁴ + 6s⁵), s = t/T, and its feedforward through the
+        nominal rigid-body model: u = (r'' + a1 r' + a0 r)/g. Returned as the extra output
+        disturbance -r at the PES rate (the target moves; the coordinates stay those of the
+        episode's first track) and u at Tu. The static part a0·D/g stays on after the move as a
+        bias (a pivot spring needs a holding current), see ``bias``."""
+        d = self.drive
+        g, a1, a0 = self._rigid_body()
+        # seek_time_ms is for up to 10 tracks; longer moves keep the peak acceleration (T ∝ √D)
+        T = self.cfg.seek_time_ms * 1e-3 * math.sqrt(max(abs(dist_nm) / self.pitch, 10.0) / 10.0)
+        n = int(math.ceil(T / d.Ts))
+        tu = np.arange(n * d.N) * d.Tu
+        s = np.clip(tu / T, 0.0, 1.0)
+        r = dist_nm * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        rd = dist_nm / T * (30 * s**2 - 60 * s**3 + 30 * s**4)
+        rdd = dist_nm / T**2 * (60 * s - 180 * s**2 + 120 * s**3)
+        u = (rdd + a1 * rd + a0 * r) / g
+        return -r[:: d.N], u
+
+    # ---- stepping ------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray, members: np.ndarray | None = None):
+        """Advance the given members (default all) one decision interval with ``actions``
+        (B, act_dim) in [-1, 1] (clipped; NaN/inf raise). Returns obs, reward, terminated,
+        truncated (arrays over all B; rows of other members untouched and meaningless) and the
+        interval's Block."""
+        a = np.asarray(actions, dtype=np.float64).reshape(self.B, self.act_dim)
+        if not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0]
+            raise ValueError(f"action contains NaN or inf (env {bad[0]}, component {bad[1]}); "
+                             f"actions must be finite, in [-1, 1]")
+        a = np.clip(a, -1.0, 1.0)
+        sel = np.arange(self.B) if members is None else np.asarray(members)
+        self.action[sel] = a[sel]
+        K, Z = self.gain_map.gains(self.action)
+        n, N = self.n_interval, self.drive.N
+        d = np.zeros((self.B, n))
+        w = np.zeros((self.B, n * N))
+        active = self.loop.active.copy()
+        self.loop.active[:] = False
+        self.loop.active[sel] = active[sel]
+        for i in sel:
+            self._apply_seek(i, d, w)
+        moving = np.array([self.profile[i] is not None for i in range(self.B)])
+        blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
+        self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
+        y = blk.y
+        unstable = blk.fail_step >= 0
+        # the off-track limit guards track following: not checked while a seek move is under way
+        offtrack = np.any(np.abs(y) > self.offtrack_nm, axis=1) & ~moving
+        ms = np.mean((y / self.pitch) ** 2, axis=1)
+        reward = -self.cfg.reward_scale * ms
+        terminated = unstable | offtrack
+        reward = np.where(terminated, reward - self.cfg.termination_penalty, reward)
+        self.step_count[sel] += 1
+        self.since[sel] += n
+        self.sum_y[sel] += y[sel].sum(axis=1)
+        self.sum_y2[sel] += (y[sel] ** 2).sum(axis=1)
+        self.count[sel] += n
+        W = self.n_window
+        if n >= W:
+            self.window[sel] = y[sel, -W:]
+        else:
+            self.window[sel] = np.concatenate([self.window[sel, n:], y[sel]], axis=1)
+        truncated = (self.step_count >= self.n_steps) & ~terminated
+        obs = self._obs(np.arange(self.B), y)
+        self.last_block = blk
+        self.last_unstable, self.last_offtrack = unstable, offtrack
+        return obs, reward, terminated, truncated, blk
+
+    def _apply_seek(self, i: int, d: np.ndarray, w: np.ndarray) -> None:
+        plan = self.seek_plan[i]
+        if plan and plan[0][0] == self.step_count[i]:
+            _, new = plan.pop(0)
+            dist = new - int(self.tracks[i])
+            self.tracks[i] = new
+            self.streams[i].set_track(new)
+            self.since[i] = 0
+            self.last_seek[i] = dist
+            if self.cfg.seek_mode == "move":
+                dr, u = self._seek_profile(dist * self.pitch)
+                self.profile[i] = (dr - self.offset_nm[i], u + self.bias[i])
+                self.offset_nm[i] += dist * self.pitch
+                g, _, a0 = self._rigid_body()
+                self.bias[i] = a0 * self.offset_nm[i] / g
+        n, N = self.n_interval, self.drive.N
+        prof = self.profile[i]
+        d[i] = -self.offset_nm[i]
+        w[i] = self.bias[i]
+        if prof is not None:
+            dr, u = prof
+            m = min(n, len(dr))
+            d[i, :m] = dr[:m]
+            w[i, : m * N] = u[: m * N]
+            self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
+
+    def _obs(self, rows: np.ndarray, yr: np.ndarray) -> np.ndarray:
+        """Observations of ``rows`` given their last interval's PES ``yr`` (len(rows), n)."""
+        c = self.cfg
+        scale = c.pes_obs_scale_tracks * self.pitch
+        o = np.zeros((len(rows), self.obs_dim), dtype=np.float64)
+        o[:, 0] = np.sqrt(np.mean(yr**2, axis=1)) / scale
+        o[:, 1] = np.max(np.abs(yr), axis=1) / self.offtrack_nm
+        win = self.window[rows]
+        o[:, 2] = np.sqrt(np.mean(win**2, axis=1)) / scale
+        # harmonic phasors over the window, phase referred to the disk angle of each sample
+        sec_end = self.loop.sector[rows]  # sector of the next sample
+        W = self.n_window
+        k = (sec_end[:, None] - W + np.arange(W)[None, :]) % self._S
+        j = 3
+        for wk in self._harm_w:
+            ph = wk * k
+            cc = 2.0 / W * (win * np.cos(ph)).sum(axis=1)
+            ss = 2.0 / W * (win * np.sin(ph)).sum(axis=1)
+            amp = np.hypot(cc, ss)
+            o[:, j] = amp / scale
+            safe = np.where(amp > 0, amp, 1.0)
+            o[:, j + 1] = np.where(amp > 0, cc / safe, 1.0)
+            o[:, j + 2] = np.where(amp > 0, ss / safe, 0.0)
+            j += 3
+        o[:, j: j + self.act_dim] = self.action[rows]
+        j += self.act_dim
+        o[:, j] = self.since[rows] * self.drive.Ts / self.reset_period_s
+        if self.seek:
+            o[:, j + 1] = self.last_seek[rows] / max(1, self.cfg.seek_tracks[1])
+        o = np.clip(o, self.obs_low, self.obs_high)
+        return np.nan_to_num(o, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+
+    # ---- info ----------------------------------------------------------------------------------
+    def sigma3_pct(self, i: int) -> float:
+        """3σ of the PES so far in this episode, % of track pitch."""
+        if self.count[i] == 0:
+            return 0.0
+        m = self.sum_y[i] / self.count[i]
+        var = max(self.sum_y2[i] / self.count[i] - m * m, 0.0)
+        return 300.0 * math.sqrt(var) / self.pitch
+
+    def info(self, i: int, blk) -> dict:
+        K, Z = self.gain_map.gains(self.action[i])
+        return {
+            "pes_nm": blk.y[i].copy(),
+            "rro_nm": blk.rro[i].copy(),
+            "nrro_nm": (blk.nrro_out[i] + blk.sensor[i]).copy(),
+            "sigma3_pct_pitch": self.sigma3_pct(i),
+            "K": K, "zeta": Z,
+            "unstable": bool(self.last_unstable[i]),
+            "offtrack": bool(self.last_offtrack[i]),
+            "track": int(self.tracks[i]),
+            "t_s": float(self.step_count[i] * self.n_interval * self.drive.Ts),
+        }

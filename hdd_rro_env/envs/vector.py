@@ -1,0 +1,192 @@
+"""Batched environments over one :class:`~hdd_rro_env.envs.core.BatchedCore`: a Gymnasium
+``VectorEnv`` (``gym.make_vec(..., vectorization_mode="vector_entry_point")``) and an SB3
+``VecEnv`` adapter. Member i seeded with s_i behaves exactly as the single environment after
+``reset(seed=s_i)``, including the episodes that follow (each member keeps its own ``np_random``)."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .config import TrackFollowConfig, TrackSeekConfig
+from .core import BatchedCore
+
+__all__ = ["BatchedEpisodes", "HDDTrackFollowVectorEnv", "HDDTrackSeekVectorEnv", "SB3VecEnv"]
+
+_INFO_KEYS = ("sigma3_pct_pitch", "track", "unstable", "offtrack", "K", "zeta", "t_s")
+
+
+class BatchedEpisodes:
+    """Per-member seeding and resets around a core (shared by both vector front ends)."""
+
+    def __init__(self, config: TrackFollowConfig, num_envs: int) -> None:
+        self.core = BatchedCore(config, num_envs)
+        self.B = num_envs
+        self.rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
+        single_obs = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
+        single_act = spaces.Box(-1.0, 1.0, shape=(self.core.act_dim,), dtype=np.float32)
+        self.single_observation_space, self.single_action_space = single_obs, single_act
+
+    def reset_member(self, i: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
+        if seed is not None:
+            self.rngs[i], _ = seeding.np_random(int(seed))
+            ep_seed = int(seed)
+        else:
+            ep_seed = int(self.rngs[i].integers(0, 2**62))
+        return self.core.reset_member(i, ep_seed, options)
+
+    def seeds_for(self, seed) -> list[int | None]:
+        if seed is None:
+            return [None] * self.B
+        if isinstance(seed, int | np.integer):
+            return [int(seed) + i for i in range(self.B)]
+        seeds = list(seed)
+        if len(seeds) != self.B:
+            raise ValueError(f"seed list must have num_envs={self.B} entries, got {len(seeds)}")
+        return seeds
+
+    def infos(self, blk, members: np.ndarray) -> dict:
+        c = self.core
+        out: dict = {}
+        rows = [c.info(i, blk) for i in range(self.B)]
+        mask = np.zeros(self.B, dtype=bool)
+        mask[members] = True
+        for k in _INFO_KEYS + ("pes_nm",):
+            out[k] = np.stack([np.asarray(r[k]) for r in rows])
+            out["_" + k] = mask.copy()
+        return out
+
+
+class _HDDVectorEnv(VectorEnv):
+    metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    config_class = TrackFollowConfig
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs) -> None:
+        self.config = self.config_class.from_kwargs(**kwargs)
+        self.episodes = BatchedEpisodes(self.config, num_envs)
+        self.core = self.episodes.core
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.single_observation_space = self.episodes.single_observation_space
+        self.single_action_space = self.episodes.single_action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._obs = np.zeros((num_envs, self.core.obs_dim), dtype=np.float32)
+
+    def reset(self, *, seed=None, options: dict | None = None):
+        super().reset(seed=seed)
+        seeds = self.episodes.seeds_for(seed)
+        for i in range(self.num_envs):
+            self._obs[i] = self.episodes.reset_member(i, seeds[i], options)
+        self._needs_reset[:] = False
+        return self._obs.copy(), {"track": self.core.tracks.copy(), "_track": np.ones(self.num_envs, bool)}
+
+    def step(self, actions):
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        redo = np.nonzero(self._needs_reset)[0]
+        run = np.nonzero(~self._needs_reset)[0]
+        for i in redo:  # next-step autoreset: these members only reset this call
+            self._obs[i] = self.episodes.reset_member(i)
+        rew = np.zeros(self.num_envs)
+        term = np.zeros(self.num_envs, dtype=bool)
+        trunc = np.zeros(self.num_envs, dtype=bool)
+        if len(run):
+            a = np.where(self._needs_reset[:, None], 0.0, actions)
+            obs, r, te, tr, blk = self.core.step(a, run)
+            self._obs[run] = obs[run]
+            rew[run], term[run], trunc[run] = r[run], te[run], tr[run]
+            infos = self.episodes.infos(blk, run)
+        else:
+            infos = {}
+        self._needs_reset = term | trunc
+        return self._obs.copy(), rew, term, trunc, infos
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .render import render_frame
+
+        blk = getattr(self.core, "last_block", None)
+        hist = {"pes": [] if blk is None else [blk.y[0]], "K": [], "zeta": [], "t": []}
+        return render_frame(hist, self.core)
+
+
+class HDDTrackFollowVectorEnv(_HDDVectorEnv):
+    """``num_envs`` HDDTrackFollow-v0 episodes advanced by one compiled call per step."""
+
+    config_class = TrackFollowConfig
+
+
+class HDDTrackSeekVectorEnv(_HDDVectorEnv):
+    """``num_envs`` HDDTrackSeek-v0 episodes advanced by one compiled call per step."""
+
+    config_class = TrackSeekConfig
+
+
+def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | None = None, **kwargs):
+    """An SB3 ``VecEnv`` over the batched core of ``env_id`` (SB3 does not take Gymnasium vector
+    envs). Done members reset at once, with ``terminal_observation`` and ``TimeLimit.truncated``
+    in their infos, as SB3 expects. Needs the ``train`` extra."""
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from . import ENV_CONFIGS
+
+    if env_id not in ENV_CONFIGS:
+        raise ValueError(f"unknown env id {env_id!r}; ids: {list(ENV_CONFIGS)}")
+
+    class _SB3VecEnv(VecEnv):
+        def __init__(self) -> None:
+            self.config = ENV_CONFIGS[env_id].from_kwargs(**kwargs)
+            self.episodes = BatchedEpisodes(self.config, num_envs)
+            self.core = self.episodes.core
+            self.env_id = env_id
+            self.render_mode = None
+            super().__init__(num_envs, self.episodes.single_observation_space,
+                             self.episodes.single_action_space)
+            if seed is not None:
+                self.seed(seed)
+            self._actions = None
+
+        def reset(self):
+            obs = np.zeros((self.num_envs, self.core.obs_dim), dtype=np.float32)
+            for i in range(self.num_envs):
+                obs[i] = self.episodes.reset_member(i, self._seeds[i], self._options[i] or None)
+            self._reset_seeds()
+            self._reset_options()
+            return obs
+
+        def step_async(self, actions: np.ndarray) -> None:
+            self._actions = np.asarray(actions, dtype=np.float64)
+
+        def step_wait(self):
+            obs, r, te, tr, blk = self.core.step(self._actions)
+            done = te | tr
+            infos = [{} for _ in range(self.num_envs)]
+            for i in range(self.num_envs):
+                infos[i]["sigma3_pct_pitch"] = self.core.sigma3_pct(i)
+                if done[i]:
+                    infos[i]["terminal_observation"] = obs[i].copy()
+                    infos[i]["TimeLimit.truncated"] = bool(tr[i] and not te[i])
+                    obs[i] = self.episodes.reset_member(i)
+            return obs, r.astype(np.float32), done, infos
+
+        def close(self) -> None:
+            pass
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+        def set_attr(self, attr_name, value, indices=None) -> None:
+            setattr(self, attr_name, value)
+
+        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+            return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False for _ in self._get_indices(indices)]
+
+    return _SB3VecEnv()

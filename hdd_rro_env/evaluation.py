@@ -1,0 +1,96 @@
+"""One evaluation harness for reference policies and learned agents: identical held-out episodes
+(seeds from ``EVAL_SEED0``; training uses seeds below it), run batched."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .envs import ENV_CONFIGS
+from .envs.vector import BatchedEpisodes
+
+__all__ = ["EVAL_SEED0", "EvalResult", "evaluate_policy", "make_eval_env"]
+
+EVAL_SEED0 = 1_000_000  # held-out seeds: EVAL_SEED0, EVAL_SEED0 + 1, ...; training stays below
+
+
+@dataclass
+class EvalResult:
+    """Per-episode returns and PES; ``sigma3_pct_pitch`` is 3σ of all PES samples pooled over
+    the episodes, % of track pitch. ``pes_nm`` (episodes, samples) is zero after a termination;
+    ``gains`` (episodes, steps, 2n) the physical [K..., ζ...] applied at each step."""
+
+    returns: np.ndarray
+    pes_nm: np.ndarray
+    lengths: np.ndarray
+    terminated: np.ndarray
+    gains: np.ndarray
+    pitch_nm: float
+    seeds: list[int] = field(default_factory=list)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.returns)
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std_return(self) -> float:
+        return float(np.std(self.returns))
+
+    @property
+    def sigma3_pct_pitch(self) -> float:
+        y = np.concatenate([p[:n] for p, n in zip(self.pes_nm, self.lengths)])
+        return float(300.0 * np.std(y) / self.pitch_nm)
+
+    def summary(self) -> dict:
+        return {"mean_return": self.mean_return, "std_return": self.std_return,
+                "sigma3_pct_pitch": self.sigma3_pct_pitch, "episodes": self.episodes}
+
+
+def make_eval_env(env_id: str, episodes: int, **kwargs) -> BatchedEpisodes:
+    if env_id not in ENV_CONFIGS:
+        raise ValueError(f"unknown env id {env_id!r}; ids: {list(ENV_CONFIGS)}")
+    return BatchedEpisodes(ENV_CONFIGS[env_id].from_kwargs(**kwargs), episodes)
+
+
+def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes: int = 20,
+                    seed0: int = EVAL_SEED0, options: list[dict] | None = None, obs_transform=None,
+                    **env_kwargs) -> EvalResult:
+    """Run ``episodes`` held-out episodes (seeds seed0 + i) of ``env_id`` at once.
+
+    ``policy_factory(env)`` returns an object with SB3's ``predict``; ``env`` offers ``core``
+    (for reference policies) and ``observation_space``/``action_space``. ``obs_transform`` maps raw
+    observations before ``predict`` (e.g. a saved VecNormalize). ``options``: per-episode reset
+    options (e.g. plant cases)."""
+    ep = make_eval_env(env_id, episodes, **env_kwargs)
+    policy = policy_factory(ep)
+    core = ep.core
+    seeds = [seed0 + i for i in range(episodes)]
+    obs = np.stack([ep.reset_member(i, seeds[i], (options or [None] * episodes)[i]) for i in range(episodes)])
+    n, T = core.n_interval, core.n_steps
+    pes = np.zeros((episodes, n * T))
+    gains = np.zeros((episodes, T, core.act_dim))
+    returns = np.zeros(episodes)
+    lengths = np.zeros(episodes, dtype=np.int64)
+    term = np.zeros(episodes, dtype=bool)
+    alive = np.ones(episodes, dtype=bool)
+    for k in range(T):
+        o = obs_transform(obs) if obs_transform is not None else obs
+        act, _ = policy.predict(o, deterministic=True)
+        run = np.nonzero(alive)[0]
+        obs_new, r, te, tr, blk = core.step(np.asarray(act, dtype=np.float64), run)
+        K, Z = core.gain_map.gains(core.action)
+        gains[run, k] = np.concatenate([K, Z], axis=1)[run]
+        pes[run, k * n:(k + 1) * n] = blk.y[run]
+        returns[run] += r[run]
+        lengths[run] += n
+        obs[run] = obs_new[run]
+        term[run] |= te[run]
+        alive[run] = ~(te[run] | tr[run])
+        if not alive.any():
+            break
+    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds)
