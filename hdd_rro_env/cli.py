@@ -63,6 +63,30 @@ def _perf(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from .evaluation import EVAL_SEED0, evaluate_policy
+
+    if args.model:
+        from agents.load import load_agent
+
+        factory = load_agent(args.model, args.env)
+        name = args.model
+    else:
+        from baselines import make_policy
+
+        factory = lambda env: make_policy(args.policy, env)  # noqa: E731
+        name = args.policy
+    r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0)
+    out = r.summary()
+    if args.format == "json":
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{name} on {args.env}, {out['episodes']} held-out episodes:")
+        print(f"  return      {out['mean_return']:.3f} ± {out['std_return']:.3f}")
+        print(f"  3σ PES      {out['sigma3_pct_pitch']:.2f} % of track pitch")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .reproduce import PAPERS
 
@@ -80,6 +104,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seconds", type=float, default=2.0, help="drive time to simulate (s)")
     f.add_argument("--format", choices=("table", "json"), default="table")
     f.set_defaults(func=_perf)
+    e = sub.add_parser("evaluate", help="score a reference policy or a trained agent on held-out episodes")
+    who = e.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="reference policy: none, thum-ltv, thum-lti1, thum-lti2")
+    who.add_argument("--model", help="a trained agent (.zip saved by hdd-rro train)")
+    e.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
+    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
+    e.add_argument("--format", choices=("table", "json"), default="table")
+    e.set_defaults(func=_evaluate)
     return p
 
 

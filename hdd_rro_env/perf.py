@@ -21,7 +21,7 @@ from .compensators.group_filter import GroupFilter
 from .designs import THUM2009
 from .simulate import RunoutStream, ServoLoop
 
-__all__ = ["benchmark"]
+__all__ = ["benchmark", "vector_speedup"]
 
 
 def _best(f, repeat: int) -> float:
@@ -41,6 +41,30 @@ def _numpy_loop(cl, u: np.ndarray) -> np.ndarray:
         y[k] = C @ x + D @ u[k]
         x = A @ x + B @ u[k]
     return y
+
+
+def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
+    """Env-steps/s of the batched HDDTrackFollow-v0 vector env against gymnasium's SyncVectorEnv
+    over ``num_envs`` single envs, same seeds and actions."""
+    import gymnasium as gym
+
+    from .envs.vector import HDDTrackFollowVectorEnv
+
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (steps, num_envs, 4)).astype(np.float32)
+
+    def run(env) -> float:
+        env.reset(seed=0)
+        env.step(acts[0])
+        t0 = time.perf_counter()
+        for a in acts[1:]:
+            env.step(a)
+        return (steps - 1) * num_envs / (time.perf_counter() - t0)
+
+    batched = run(HDDTrackFollowVectorEnv(num_envs=num_envs))
+    sync = run(gym.vector.SyncVectorEnv([lambda: gym.make("HDDTrackFollow-v0") for _ in range(num_envs)]))
+    return {"vector_env_steps_per_s": batched, "sync_env_steps_per_s": sync,
+            "vector_speedup_vs_sync": batched / sync}
 
 
 def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:
@@ -91,6 +115,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
         "drive_seconds": n * drive.Ts,
         "samples": n,
     }
+    out.update(vector_speedup())
     if extra:
         out.update(extra)
     return out

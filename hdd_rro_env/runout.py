@@ -31,7 +31,7 @@ from . import lti
 
 __all__ = ["RROSpec", "NRROSpec", "TrackRunout", "NRROModel", "RecordedRunout", "load_recorded"]
 
-N_FEATURES = 64  # random Fourier features per coefficient: ρ(Δ) is exact in expectation
+N_FEATURES = 32  # random Fourier features per coefficient: ρ(Δ) is exact in expectation
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,8 @@ class TrackRunout:
         # coherent part: a disk-wide amplitude and phase per harmonic, plus a slow variation
         phase = g_mean.uniform(0, 2 * np.pi, H)
         self._coh_mean = np.concatenate([coh * np.cos(phase), coh * np.sin(phase)])
-        self._coh_feat = self._features(g_coh, 2 * H, spec.spindle_corr_tracks)
+        self._coh_idx = np.nonzero(self._coh_mean)[0]  # only these coefficients vary coherently
+        self._coh_feat = self._features(g_coh, len(self._coh_idx), spec.spindle_corr_tracks)
         self._wi_feat = self._features(g_wi, 2 * H, spec.written_in_corr_tracks)
         k = np.arange(S)
         ang = 2 * np.pi * np.outer(k, np.arange(1, H + 1)) / S
@@ -160,9 +161,9 @@ class TrackRunout:
         """[a_1..a_H, b_1..b_H] in nm for ``track`` (any integer ≥ 0)."""
         if track < 0:
             raise ValueError(f"track must be >= 0, got {track}")
-        coh = self._coh_mean * (1.0 + self.spec.spindle_variation * self._gp(self._coh_feat, track))
-        wi = np.concatenate([self.written_in_std, self.written_in_std]) * self._gp(self._wi_feat, track)
-        return coh + wi
+        coh = self._coh_mean.copy()
+        coh[self._coh_idx] *= 1.0 + self.spec.spindle_variation * self._gp(self._coh_feat, track)
+        return coh + self.written_in_coefficients(track)
 
     def written_in_coefficients(self, track: int) -> np.ndarray:
         """The written-in part alone (nm)."""

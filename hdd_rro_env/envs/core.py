@@ -252,9 +252,10 @@ class BatchedCore:
         active = self.loop.active.copy()
         self.loop.active[:] = False
         self.loop.active[sel] = active[sel]
-        for i in sel:
-            self._apply_seek(i, d, w)
-        moving = np.array([self.profile[i] is not None for i in range(self.B)])
+        moving = np.zeros(self.B, dtype=bool)  # a seek move plays during this interval
+        if self.seek:
+            for i in sel:
+                moving[i] = self._apply_seek(i, d, w)
         blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = blk.y
@@ -281,7 +282,9 @@ class BatchedCore:
         self.last_unstable, self.last_offtrack = unstable, offtrack
         return obs, reward, terminated, truncated, blk
 
-    def _apply_seek(self, i: int, d: np.ndarray, w: np.ndarray) -> None:
+    def _apply_seek(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
+        """Fill member i's extra output disturbance and feedforward for this interval (starting a
+        planned seek if one is due); True while a move plays."""
         plan = self.seek_plan[i]
         if plan and plan[0][0] == self.step_count[i]:
             _, new = plan.pop(0)
@@ -306,6 +309,8 @@ class BatchedCore:
             d[i, :m] = dr[:m]
             w[i, : m * N] = u[: m * N]
             self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
+            return True
+        return False
 
     def _obs(self, rows: np.ndarray, yr: np.ndarray) -> np.ndarray:
         """Observations of ``rows`` given their last interval's PES ``yr`` (len(rows), n)."""

@@ -16,9 +16,6 @@ from .core import BatchedCore
 
 __all__ = ["BatchedEpisodes", "HDDTrackFollowVectorEnv", "HDDTrackSeekVectorEnv", "SB3VecEnv"]
 
-_INFO_KEYS = ("sigma3_pct_pitch", "track", "unstable", "offtrack", "K", "zeta", "t_s")
-
-
 class BatchedEpisodes:
     """Per-member seeding and resets around a core (shared by both vector front ends)."""
 
@@ -49,14 +46,25 @@ class BatchedEpisodes:
         return seeds
 
     def infos(self, blk, members: np.ndarray) -> dict:
+        """Gymnasium vector infos: one array per key over all members, with its ``_key`` mask
+        (True for the members stepped this call)."""
         c = self.core
-        out: dict = {}
-        rows = [c.info(i, blk) for i in range(self.B)]
+        K, Z = c.gain_map.gains(c.action)
+        mean = c.sum_y / np.maximum(c.count, 1)
+        var = np.maximum(c.sum_y2 / np.maximum(c.count, 1) - mean**2, 0.0)
+        out = {
+            "pes_nm": blk.y.copy(),
+            "sigma3_pct_pitch": 300.0 * np.sqrt(var) / c.pitch,
+            "track": c.tracks.copy(),
+            "unstable": c.last_unstable.copy(),
+            "offtrack": c.last_offtrack.copy(),
+            "K": K, "zeta": Z,
+            "t_s": c.step_count * c.n_interval * c.drive.Ts,
+        }
         mask = np.zeros(self.B, dtype=bool)
         mask[members] = True
-        for k in _INFO_KEYS + ("pes_nm",):
-            out[k] = np.stack([np.asarray(r[k]) for r in rows])
-            out["_" + k] = mask.copy()
+        for k in list(out):
+            out["_" + k] = mask
         return out
 
 
