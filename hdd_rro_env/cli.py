@@ -87,6 +87,30 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from agents.train import train
+
+    out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
+                progress_bar=not args.no_progress)
+    print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import format_markdown, run_bench, write_outputs
+
+    per_case = args.episodes or (4 if args.quick else 50)
+    rows, results = run_bench(per_case, progress=not args.no_progress)
+    if args.format == "json":
+        print(json.dumps([r.as_dict() for r in rows], indent=2))
+    else:
+        print(format_markdown(rows))
+    if args.out:
+        for p in write_outputs(rows, results, Path(args.out), plots=not args.no_plots):
+            print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .reproduce import PAPERS
 
@@ -113,6 +137,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.set_defaults(func=_evaluate)
+    t = sub.add_parser("train", help="train an SB3 agent that schedules the compensator gains")
+    t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
+    t.add_argument("--compensator", default="group-filter", choices=("group-filter",))
+    t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default="runs/agent")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train)
+    b = sub.add_parser("bench", help="every reference policy and shipped agent on the held-out scenario set")
+    b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
+    b.add_argument("--episodes", type=int, default=None, help="episodes per plant case (overrides --quick)")
+    b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots")
+    b.add_argument("--format", choices=("table", "json"), default="table")
+    b.add_argument("--no-plots", action="store_true")
+    b.add_argument("--no-progress", action="store_true")
+    b.set_defaults(func=_bench)
     return p
 
 

@@ -1,5 +1,7 @@
-"""One evaluation harness for reference policies and learned agents: identical held-out episodes
-(seeds from ``EVAL_SEED0``; training uses seeds below it), run batched."""
+"""One evaluation harness for reference policies and learned agents: identical held-out episodes,
+run batched. Held-out episode seeds are EVAL_SEED0 + i (below 2**32); training starts from
+TRAIN_SEED0 + seed and every later episode draws its seed in [2**32, 2**62), so training and
+evaluation episodes are disjoint by construction."""
 
 from __future__ import annotations
 
@@ -10,9 +12,10 @@ import numpy as np
 from .envs import ENV_CONFIGS
 from .envs.vector import BatchedEpisodes
 
-__all__ = ["EVAL_SEED0", "EvalResult", "evaluate_policy", "make_eval_env"]
+__all__ = ["EVAL_SEED0", "TRAIN_SEED0", "EvalResult", "evaluate_policy", "make_eval_env"]
 
-EVAL_SEED0 = 1_000_000  # held-out seeds: EVAL_SEED0, EVAL_SEED0 + 1, ...; training stays below
+EVAL_SEED0 = 1_000_000  # held-out seeds: EVAL_SEED0 + i (< 2**32)
+TRAIN_SEED0 = 2**40  # training resets start here; later episodes draw seeds in [2**32, 2**62)
 
 
 @dataclass
@@ -28,6 +31,7 @@ class EvalResult:
     gains: np.ndarray
     pitch_nm: float
     seeds: list[int] = field(default_factory=list)
+    core: object = None  # the BatchedCore that ran them (drive, gain map, timing)
 
     @property
     def episodes(self) -> int:
@@ -59,17 +63,19 @@ def make_eval_env(env_id: str, episodes: int, **kwargs) -> BatchedEpisodes:
 
 def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes: int = 20,
                     seed0: int = EVAL_SEED0, options: list[dict] | None = None, obs_transform=None,
-                    **env_kwargs) -> EvalResult:
+                    seeds: list[int] | None = None, **env_kwargs) -> EvalResult:
     """Run ``episodes`` held-out episodes (seeds seed0 + i) of ``env_id`` at once.
 
     ``policy_factory(env)`` returns an object with SB3's ``predict``; ``env`` offers ``core``
     (for reference policies) and ``observation_space``/``action_space``. ``obs_transform`` maps raw
     observations before ``predict`` (e.g. a saved VecNormalize). ``options``: per-episode reset
-    options (e.g. plant cases)."""
+    options (e.g. plant cases); ``seeds`` overrides seed0 + i."""
     ep = make_eval_env(env_id, episodes, **env_kwargs)
     policy = policy_factory(ep)
     core = ep.core
-    seeds = [seed0 + i for i in range(episodes)]
+    seeds = list(seeds) if seeds is not None else [seed0 + i for i in range(episodes)]
+    if len(seeds) != episodes:
+        raise ValueError(f"seeds must have {episodes} entries, got {len(seeds)}")
     obs = np.stack([ep.reset_member(i, seeds[i], (options or [None] * episodes)[i]) for i in range(episodes)])
     n, T = core.n_interval, core.n_steps
     pes = np.zeros((episodes, n * T))
@@ -93,4 +99,4 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         alive[run] = ~(te[run] | tr[run])
         if not alive.any():
             break
-    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds)
+    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, core)

@@ -96,3 +96,73 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     return _save(fig, path)
+
+
+def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
+    """The benchmark's figures: return with 95 % CIs, PES envelopes, gain schedules of the agents
+    against Thum's, and |S| at each policy's final gains (one file per figure and environment)."""
+    plt = _plt()
+    out_dir = Path(out_dir)
+    paths = []
+    for env_id in dict.fromkeys(r.env for r in rows):
+        env_rows = [r for r in rows if r.env == env_id]
+        tag = env_id.split("-")[0].replace("HDD", "").lower()
+        # 1. return with CI
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.errorbar(range(len(env_rows)), [r.mean_return for r in env_rows],
+                    yerr=[r.return_ci95 for r in env_rows], fmt="o", capsize=4)
+        ax.set_xticks(range(len(env_rows)), [r.policy for r in env_rows], rotation=30, ha="right", fontsize=8)
+        ax.set(ylabel="mean episode return (95 % CI)", title=f"{env_id}: return per policy")
+        ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, out_dir / f"bench_{tag}_returns.png"))
+        # 2. PES envelope
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for (e, name), r in results.items():
+            if e != env_id:
+                continue
+            Ts = r.core.drive.Ts
+            env_rms = np.sqrt(np.mean(r.pes_nm**2, axis=0)) / r.pitch_nm
+            w = max(1, int(round(0.5e-3 / Ts)))
+            sm = np.convolve(env_rms**2, np.ones(w) / w, mode="same") ** 0.5
+            ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, lw=0.9, label=name)
+        ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track]", title=f"{env_id}: PES envelope")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+        paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
+        # 3. gain schedules
+        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for (e, name), r in results.items():
+            if e != env_id or not (name == "thum-ltv" or any(x.learned and x.policy == name for x in env_rows)):
+                continue
+            core = r.core
+            n = core.gf.n
+            t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
+            g = r.gains.mean(axis=0)
+            for i in range(n):
+                axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}",
+                             ls="-" if name == "thum-ltv" else "--")
+                axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}",
+                             ls="-" if name == "thum-ltv" else "--")
+        axes[0].set(ylabel="K (mean over episodes)", title=f"{env_id}: gain schedules")
+        axes[1].set(xlabel="time [ms]", ylabel="ζ", yscale="log")
+        for a in axes:
+            a.grid(True, alpha=0.3)
+            a.legend(fontsize=6, ncol=2)
+        paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
+        # 4. |S| at final gains
+        fig, ax = plt.subplots(figsize=(8, 4))
+        for (e, name), r in results.items():
+            if e != env_id:
+                continue
+            core = r.core
+            n = core.gf.n
+            last = np.maximum(r.lengths // core.n_interval - 1, 0)
+            final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
+            f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.design.freqs_hz)
+            S = core.drive.sensitivity(f, core.gf.discrete(final[:n], final[n:]))
+            ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
+        ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB]", title=f"{env_id}: |S| at the final gains")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        paths.append(_save(fig, out_dir / f"bench_{tag}_sensitivity.png"))
+    return paths

@@ -10,8 +10,8 @@ import hdd_rro_env  # noqa: F401  (registers the ids)
 from baselines import make_policy
 from hdd_rro_env import analysis, drives
 from hdd_rro_env.cli import main
-from hdd_rro_env.envs.core import BatchedCore
 from hdd_rro_env.envs.config import TrackFollowConfig, TrackSeekConfig
+from hdd_rro_env.envs.core import BatchedCore
 from hdd_rro_env.envs.vector import HDDTrackFollowVectorEnv, SB3VecEnv
 from hdd_rro_env.evaluation import evaluate_policy
 
@@ -72,7 +72,7 @@ def test_reset_options_fix_track_level_and_plant():
 def test_episode_truncates_at_its_drive_time_and_info_has_the_signals():
     env = gym.make("HDDTrackFollow-v0", episode_ms=5.0, decision_ms=0.5)
     env.reset(seed=0)
-    for k in range(10):
+    for _k in range(10):
         obs, r, te, tr, info = env.step(env.action_space.sample())
     assert tr and not te
     assert info["pes_nm"].shape == (20,) and info["rro_nm"].shape == (20,)
@@ -160,7 +160,7 @@ def test_seek_moves_the_head_and_changes_the_runout():
     core = env.unwrapped.core
     tables = [core.streams[0].table.copy()]
     peaks = []
-    for k in range(core.n_steps):
+    for _k in range(core.n_steps):
         obs, r, te, tr, info = env.step(-np.ones(4, dtype=np.float32))
         peaks.append(np.abs(info["pes_nm"]).max())
         if te or tr:
@@ -211,7 +211,7 @@ def test_sb3_vecenv_adapter_resets_done_members_with_terminal_observation():
     venv = SB3VecEnv("HDDTrackFollow-v0", num_envs=4, seed=0, episode_ms=2.0)
     obs = venv.reset()
     assert obs.shape == (4, 14) and obs.dtype == np.float32
-    for k in range(4):
+    for _k in range(4):
         obs, r, done, infos = venv.step(np.zeros((4, 4)))
     assert done.all()
     assert all("terminal_observation" in i and i["TimeLimit.truncated"] for i in infos)

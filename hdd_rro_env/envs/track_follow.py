@@ -40,7 +40,7 @@ class HDDTrackFollowEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         # the episode's draws come from one integer taken from the seeded np_random
-        ep_seed = int(self.np_random.integers(0, 2**62)) if seed is None else int(seed)
+        ep_seed = int(self.np_random.integers(2**32, 2**62)) if seed is None else int(seed)
         self._episode_seed = ep_seed
         obs = self.core.reset_member(0, ep_seed, options)
         self._history = {"pes": [], "K": [], "zeta": [], "t": []}

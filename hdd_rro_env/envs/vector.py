@@ -32,7 +32,7 @@ class BatchedEpisodes:
             self.rngs[i], _ = seeding.np_random(int(seed))
             ep_seed = int(seed)
         else:
-            ep_seed = int(self.rngs[i].integers(0, 2**62))
+            ep_seed = int(self.rngs[i].integers(2**32, 2**62))
         return self.core.reset_member(i, ep_seed, options)
 
     def seeds_for(self, seed) -> list[int | None]:
@@ -135,10 +135,12 @@ class HDDTrackSeekVectorEnv(_HDDVectorEnv):
     config_class = TrackSeekConfig
 
 
-def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | None = None, **kwargs):
+def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | None = None,
+              fixed_seeds: bool = False, **kwargs):
     """An SB3 ``VecEnv`` over the batched core of ``env_id`` (SB3 does not take Gymnasium vector
     envs). Done members reset at once, with ``terminal_observation`` and ``TimeLimit.truncated``
-    in their infos, as SB3 expects. Needs the ``train`` extra."""
+    in their infos, as SB3 expects. ``fixed_seeds``: every ``reset()`` restarts members at
+    seed + i (a fixed validation set for EvalCallback). Needs the ``train`` extra."""
     from stable_baselines3.common.vec_env import VecEnv
 
     from . import ENV_CONFIGS
@@ -160,6 +162,8 @@ def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | 
             self._actions = None
 
         def reset(self):
+            if fixed_seeds and seed is not None:
+                self.seed(seed)
             obs = np.zeros((self.num_envs, self.core.obs_dim), dtype=np.float32)
             for i in range(self.num_envs):
                 obs[i] = self.episodes.reset_member(i, self._seeds[i], self._options[i] or None)

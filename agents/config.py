@@ -1,0 +1,50 @@
+"""Hyperparameters per environment and algorithm (rl-baselines3-zoo style: one readable entry per
+pair). Every agent trains with the plant randomized at each reset (resonance frequency, damping
+and loop gain within ±10 %, ``plant_variation=0.1``): trained on the nominal plant only, agents
+learn F_LTI1-like wide notches whose margins fail on the ±10 % plants of the benchmark. Budgets are sized for a 2-core CPU with torch.set_num_threads(1): SB3 2.9 runs PPO at
+~1,700 steps/s there, SAC at ~50-60 and TD3 at ~110 gradient steps/s, so SAC/TD3 take one
+gradient step per vector step of several envs."""
+
+from __future__ import annotations
+
+TRAIN_ENV = dict(plant_variation=0.1)
+
+HYPERPARAMS: dict[tuple[str, str], dict] = {
+    ("HDDTrackFollow-v0", "ppo"): dict(
+        n_envs=16, normalize=True, timesteps=200_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(n_steps=128, batch_size=256, n_epochs=10, gamma=0.98, gae_lambda=0.95,
+                    learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0)),
+    ),
+    ("HDDTrackFollow-v0", "sac"): dict(
+        n_envs=4, normalize=True, timesteps=30_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(buffer_size=100_000, learning_starts=2_000, batch_size=256, tau=0.01, gamma=0.98,
+                    learning_rate=5e-4, train_freq=1, gradient_steps=1,
+                    policy_kwargs=dict(net_arch=[64, 64])),
+    ),
+    ("HDDTrackFollow-v0", "td3"): dict(
+        n_envs=4, normalize=True, timesteps=30_000, action_noise=0.1, env_kwargs=TRAIN_ENV,
+        kwargs=dict(buffer_size=100_000, learning_starts=2_000, batch_size=256, tau=0.01, gamma=0.98,
+                    learning_rate=5e-4, train_freq=1, gradient_steps=1,
+                    policy_kwargs=dict(net_arch=[64, 64])),
+    ),
+    ("HDDTrackSeek-v0", "ppo"): dict(
+        n_envs=16, normalize=True, timesteps=300_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(n_steps=256, batch_size=512, n_epochs=10, gamma=0.98, gae_lambda=0.95,
+                    learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0)),
+    ),
+}
+HYPERPARAMS[("HDDTrackSeek-v0", "sac")] = HYPERPARAMS[("HDDTrackFollow-v0", "sac")]
+HYPERPARAMS[("HDDTrackSeek-v0", "td3")] = HYPERPARAMS[("HDDTrackFollow-v0", "td3")]
+
+ALGOS = ("ppo", "sac", "td3")
+
+
+def hyperparams(env_id: str, algo: str) -> dict:
+    """The entry for (env_id, algo); ValueError naming the allowed pairs otherwise."""
+    try:
+        return HYPERPARAMS[(env_id, algo)]
+    except KeyError:
+        raise ValueError(f"no hyperparameters for ({env_id!r}, {algo!r}); known: "
+                         f"{sorted(HYPERPARAMS)}") from None

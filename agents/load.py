@@ -1,0 +1,53 @@
+"""Load a trained agent as a policy factory for :func:`hdd_rro_env.evaluation.evaluate_policy`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+__all__ = ["load_agent", "LearnedPolicy"]
+
+
+class LearnedPolicy:
+    """An SB3 model with its saved observation normalization, behind ``predict``."""
+
+    learned = True
+
+    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8, name: str = "agent"):
+        self.model, self.obs_rms, self.clip_obs, self.epsilon, self.name = model, obs_rms, clip_obs, epsilon, name
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        import numpy as np
+
+        o = np.asarray(obs, dtype=np.float32)
+        if self.obs_rms is not None:
+            o = np.clip((o - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+                        -self.clip_obs, self.clip_obs).astype(np.float32)
+        return self.model.predict(o, state=state, episode_start=episode_start, deterministic=deterministic)
+
+
+def load_agent(path: str | Path, env_id: str | None = None):
+    """A policy factory (env -> LearnedPolicy) for the agent saved in ``path`` (a run directory or
+    its ``model.zip``). Checks that the agent was trained on ``env_id`` when given."""
+    import pickle
+
+    from stable_baselines3 import PPO, SAC, TD3
+
+    p = Path(path)
+    run = p if p.is_dir() else p.parent
+    meta_file = run / "train.json"
+    if not meta_file.exists():
+        raise FileNotFoundError(f"{run}: no train.json (was it saved by hdd-rro train?)")
+    meta = json.loads(meta_file.read_text())
+    if env_id is not None and meta["env_id"] != env_id:
+        raise ValueError(f"agent {run} was trained on {meta['env_id']}, not {env_id}")
+    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[meta["algo"]]
+    model = cls.load(run / "model.zip", device="cpu")
+    obs_rms = clip = None
+    norm = run / "vecnormalize.pkl"
+    if norm.exists():
+        with open(norm, "rb") as f:
+            vn = pickle.load(f)
+        obs_rms, clip = vn.obs_rms, vn.clip_obs
+    name = f"{meta['algo']}-seed{meta['seed']}"
+    return lambda env: LearnedPolicy(model, obs_rms, clip or 10.0, name=name)

@@ -1,0 +1,82 @@
+"""Train an SB3 agent that schedules the compensator gains (``hdd-rro train``).
+
+Runs on the batched core through the SB3 VecEnv adapter, normalizes observations and rewards
+(VecNormalize, saved with the model), evaluates on a fixed validation set (EvalCallback), logs
+to TensorBoard, shows a progress bar, and is reproducible by seed (torch single-threaded).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from hdd_rro_env.evaluation import TRAIN_SEED0
+
+from .config import ALGOS, hyperparams
+
+__all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS"]
+
+VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
+COMPENSATORS = {"group-filter": {}}  # compensator name -> env keywords (more arrive with their issues)
+
+
+def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
+          out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
+          eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0) -> Path:
+    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
+    import numpy as np
+    import torch
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from hdd_rro_env.envs.vector import SB3VecEnv
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if compensator not in COMPENSATORS:
+        raise ValueError(f"compensator must be one of {list(COMPENSATORS)}, got {compensator!r}")
+    torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
+    hp = hyperparams(env_id, algo)
+    steps = int(timesteps or hp["timesteps"])
+    if steps < 1:
+        raise ValueError(f"timesteps must be >= 1, got {steps}")
+    kw = {**COMPENSATORS[compensator], **hp.get("env_kwargs", {}), **(env_kwargs or {})}
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))
+    eval_env = VecMonitor(SB3VecEnv(env_id, 8, seed=VALIDATION_SEED0, fixed_seeds=True, **kw))
+    if hp.get("normalize", True):
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["kwargs"].get("gamma", 0.99))
+        eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
+    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+    extra = {}
+    if hp.get("action_noise"):
+        n = venv.action_space.shape[0]
+        extra["action_noise"] = NormalActionNoise(np.zeros(n), hp["action_noise"] * np.ones(n))
+    model = cls("MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=str(out / "tb"),
+                device="cpu", **hp["kwargs"], **extra)
+    episode_steps = venv.unwrapped.core.n_steps
+    ef = eval_freq or max(steps // (10 * hp["n_envs"]), episode_steps)
+    cb = EvalCallback(eval_env, n_eval_episodes=8, eval_freq=ef, best_model_save_path=None,
+                      log_path=str(out / "eval"), deterministic=True, verbose=0)
+    t0 = time.time()
+    model.learn(total_timesteps=steps, callback=cb, progress_bar=progress_bar)
+    wall = time.time() - t0
+    model.save(out / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / "vecnormalize.pkl"))
+    record = {
+        "algo": algo, "env_id": env_id, "compensator": compensator, "timesteps": steps, "seed": seed,
+        "env_kwargs": kw,
+        "hyperparams": {k: v for k, v in hp.items() if k != "kwargs"} | {"kwargs": repr(hp["kwargs"])},
+        "wall_s": wall,
+        "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
+                   f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
+                   f"--timesteps {steps} --seed {seed} --out {out}",
+    }
+    (out / "train.json").write_text(json.dumps(record, indent=2))
+    return out

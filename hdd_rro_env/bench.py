@@ -1,0 +1,218 @@
+"""``hdd-rro bench``: every reference policy and every shipped agent on one fixed held-out
+scenario set (tracks × NRRO realizations × plant cases), for both environments.
+
+Scenario set: episode seeds EVAL_SEED0 + i (each fixes a track, hence its RRO, and the NRRO
+realization and level) crossed with three plant cases — nominal, and resonance frequency, damping
+and loop gain all +10 % or all -10 %. Every policy sees the same episodes, so differences between
+policies are paired.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from . import analysis, pes
+from .drives import PlantVariation
+from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
+
+__all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents"]
+
+PLANT_CASES = {"nominal": {}, "+10%": dict(freq=1.1, damping=1.1, gain=1.1),
+               "-10%": dict(freq=0.9, damping=0.9, gain=0.9)}
+ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
+REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
+ZOO = Path(__file__).resolve().parent.parent / "agents" / "zoo"
+
+
+@dataclass
+class BenchRow:
+    """One (env, compensator, policy) line of the table. Returns are per episode; ``benefit`` is
+    B = J(none) - J(policy) with J = -mean return; ``diff_vs_ltv_ci95`` the 95 % CI of the paired
+    per-episode difference J(policy) - J(thum-ltv) (negative: better than Thum)."""
+
+    env: str
+    compensator: str
+    policy: str
+    learned: bool
+    episodes: int
+    mean_return: float
+    return_ci95: float
+    sigma3_pct_pitch: float
+    sigma_rpes_nm: float
+    sigma_nrpes_nm: float
+    gm_db: float
+    pm_deg: float
+    settle_ms: float
+    benefit: float = float("nan")
+    benefit_ratio_vs_ltv: float = float("nan")
+    diff_vs_ltv: float = float("nan")
+    diff_vs_ltv_ci95: float = float("nan")
+
+    def as_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def _ci95(x: np.ndarray) -> float:
+    n = len(x)
+    return float(stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
+
+
+def shipped_agents(env_id: str, zoo: Path = ZOO) -> list[Path]:
+    """Run directories of the agents shipped for ``env_id`` (those with a train.json)."""
+    out = []
+    for meta in sorted(zoo.glob("*/train.json")):
+        if json.loads(meta.read_text())["env_id"] == env_id and (meta.parent / "model.zip").exists():
+            out.append(meta.parent)
+    return out
+
+
+def _split_stats(r: EvalResult, sectors: int, revs: int) -> tuple[float, float]:
+    """σ(RPES), σ(NRPES) (nm) by synchronous averaging over consecutive blocks of ``revs``
+    revolutions of each episode, pooled."""
+    blk = revs * sectors
+    rp, nr = [], []
+    for y, n in zip(r.pes_nm, r.lengths):
+        for s0 in range(0, int(n) - blk + 1, blk):
+            a, b = pes.split_repeatable(y[s0:s0 + blk], sectors)
+            rp.append(a)
+            nr.append(b)
+    if not rp:
+        return float("nan"), float("nan")
+    return float(np.std(np.concatenate(rp))), float(np.std(np.concatenate(nr)))
+
+
+def _settling_s(y: np.ndarray, Ts: float, period_s: float, band: float = 0.1) -> float:
+    """Settling of the PES power after arrival, averaged over episodes (s): the mean of y² over
+    the episodes and over a sliding window of one period of the lowest compensated harmonic gives
+    p(t); with p_0 its first window and p_∞ its mean over the last quarter, the PES has settled at
+    the first time after which p(t) stays below p_∞ + band·(p_0 - p_∞)."""
+    w = max(1, int(round(period_s / Ts)))
+    p = np.convolve(np.mean(y**2, axis=0), np.ones(w) / w, mode="valid")
+    p0, pinf = p[0], float(np.mean(p[-max(1, len(p) // 4):]))
+    above = np.nonzero(p > pinf + band * (p0 - pinf))[0]
+    return 0.0 if not len(above) else (above[-1] + w) * Ts
+
+
+def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow:
+    d = core.drive
+    revs = core.cfg.revs_per_track if core.seek else max(1, int(round(core.cfg.episode_ms * 1e-3 * d.spec.spindle_hz)))
+    s_rp, s_nr = _split_stats(r, d.spec.sectors, revs)
+    final = np.median(r.gains[np.arange(r.episodes), np.maximum(r.lengths // core.n_interval - 1, 0)], axis=0)
+    n = core.gf.n
+    m = analysis.margins(d.open_loop_ss(core.gf.discrete(final[:n], final[n:])))
+    # settling after arrival (the first track of a seek episode): see _settling_ms
+    first = int(round(core.reset_period_s / d.Ts)) if core.seek else r.pes_nm.shape[1]
+    full = r.lengths >= first  # episodes that ran through the first track (no zero-filled tail)
+    settle = (_settling_s(r.pes_nm[full, :first], d.Ts, 1.0 / min(core.design.freqs_hz)) if full.any()
+              else float("nan"))
+    return BenchRow(env_id, "group-filter", name, learned, r.episodes, r.mean_return, _ci95(r.returns),
+                    r.sigma3_pct_pitch, s_rp, s_nr, m.gm_db, m.pm_deg, 1e3 * settle)
+
+
+def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path = ZOO, progress: bool = True):
+    """Evaluate every policy on the scenario set; returns (rows, results) where results maps
+    (env, policy) to its :class:`EvalResult` (for the plots)."""
+    from agents.load import load_agent
+    from baselines import make_policy
+
+    jobs = []
+    for env_id in envs:
+        jobs += [(env_id, p, False, None) for p in REFERENCES]
+        jobs += [(env_id, run.name, True, run) for run in shipped_agents(env_id, zoo)]
+    options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
+    seeds0 = EVAL_SEED0
+    bar = _progress(jobs, progress)
+    rows, results = [], {}
+    for env_id, name, learned, run in bar:
+        factory = load_agent(run, env_id) if learned else (lambda e, p=name: make_policy(p, e))
+        # the same seeds for each plant case: the case is the only difference between the groups
+        r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
+                            options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))])
+        results[(env_id, name)] = r
+        core = r.core
+        rows.append(_row(env_id, name, learned, r, core))
+    return summarize(rows, results), results
+
+
+def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
+    """Fill benefit, its ratio to Thum's and the paired difference to Thum per environment; add
+    a mean-over-seeds row for every learned algorithm with several seeds."""
+    out = []
+    for env_id in dict.fromkeys(r.env for r in rows):
+        env_rows = [r for r in rows if r.env == env_id]
+        J = {r.policy: -results[(env_id, r.policy)].returns for r in env_rows}
+        if "none" in J and "thum-ltv" in J:
+            b_ltv = float(np.mean(J["none"] - J["thum-ltv"]))
+            for r in env_rows:
+                r.benefit = float(np.mean(J["none"] - J[r.policy]))
+                r.benefit_ratio_vs_ltv = r.benefit / b_ltv if b_ltv else float("nan")
+                dd = J[r.policy] - J["thum-ltv"]
+                r.diff_vs_ltv, r.diff_vs_ltv_ci95 = float(np.mean(dd)), _ci95(dd)
+            groups: dict[str, list[BenchRow]] = {}
+            for r in env_rows:
+                if r.learned and "-seed" in r.policy:
+                    groups.setdefault(r.policy.rsplit("-seed", 1)[0], []).append(r)
+            for algo, rs in groups.items():
+                if len(rs) < 2:
+                    continue
+                Jm = np.mean([J[r.policy] for r in rs], axis=0)
+                dd = Jm - J["thum-ltv"]
+                mean = BenchRow(env_id, "group-filter", f"{algo} (mean of {len(rs)} seeds)", True, rs[0].episodes,
+                                float(np.mean([r.mean_return for r in rs])), _ci95(-Jm),
+                                *(float(np.mean([getattr(r, k) for r in rs])) for k in
+                                  ("sigma3_pct_pitch", "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg",
+                                   "settle_ms")))
+                mean.benefit = float(np.mean(J["none"] - Jm))
+                mean.benefit_ratio_vs_ltv = mean.benefit / b_ltv if b_ltv else float("nan")
+                mean.diff_vs_ltv, mean.diff_vs_ltv_ci95 = float(np.mean(dd)), _ci95(dd)
+                env_rows.append(mean)
+        out += env_rows
+    return out
+
+
+def format_markdown(rows: list[BenchRow]) -> str:
+    head = ("| env | compensator | policy | return (95 % CI) | 3σ PES [% pitch] | σ(RPES) [nm] | σ(NRPES) [nm] "
+            "| GM [dB] | PM [deg] | settle [ms] | B/B(thum-ltv) | J − J(thum-ltv) (95 % CI) |")
+    lines = [head, "|" + "---|" * 12]
+    for r in rows:
+        f = lambda x, d=2: "—" if x is None or not math.isfinite(x) else f"{x:.{d}f}"  # noqa: E731
+        lines.append(f"| {r.env} | {r.compensator} | {r.policy} | {f(r.mean_return)} ± {f(r.return_ci95)} | "
+                     f"{f(r.sigma3_pct_pitch, 1)} | {f(r.sigma_rpes_nm)} | {f(r.sigma_nrpes_nm)} | {f(r.gm_db, 1)} | "
+                     f"{f(r.pm_deg, 1)} | {f(r.settle_ms, 1)} | {f(r.benefit_ratio_vs_ltv, 3)} | "
+                     f"{f(r.diff_vs_ltv)} ± {f(r.diff_vs_ltv_ci95)} |")
+    return "\n".join(lines)
+
+
+def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "bench.md", out / "bench.csv", out / "bench.json"]
+    paths[0].write_text(format_markdown(rows) + "\n")
+    with open(paths[1], "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].as_dict()))
+        w.writeheader()
+        for r in rows:
+            w.writerow(r.as_dict())
+    paths[2].write_text(json.dumps([r.as_dict() for r in rows], indent=2))
+    if plots:
+        from . import plots as P
+
+        paths += P.bench_plots(rows, results, out)
+    return paths
+
+
+def _progress(jobs, enabled: bool):
+    if not enabled:
+        return jobs
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return jobs
+    return tqdm(jobs, desc="bench", unit="policy")

@@ -1,0 +1,126 @@
+"""Training end to end, agent save/load/evaluate, and the bench table builder."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hdd_rro_env.bench import BenchRow, format_markdown, summarize, write_outputs
+from hdd_rro_env.cli import main
+from hdd_rro_env.evaluation import EvalResult, evaluate_policy
+
+pytest.importorskip("stable_baselines3")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from agents.train import train
+
+    out = tmp_path_factory.mktemp("ppo")
+    train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=out, progress_bar=False)
+    return out
+
+
+def test_short_training_saves_model_normalizer_and_record(trained):
+    assert (trained / "model.zip").exists() and (trained / "vecnormalize.pkl").exists()
+    meta = json.loads((trained / "train.json").read_text())
+    assert meta["algo"] == "ppo" and meta["timesteps"] == 2048 and meta["env_kwargs"]["plant_variation"] == 0.1
+    assert any((trained / "tb").iterdir())  # TensorBoard logs
+    assert (trained / "eval" / "evaluations.npz").exists()  # EvalCallback on validation seeds
+
+
+def test_loaded_agent_evaluates_to_the_same_numbers_twice(trained):
+    from agents.load import load_agent
+
+    a = evaluate_policy(load_agent(trained, "HDDTrackFollow-v0"), "HDDTrackFollow-v0", 4)
+    b = evaluate_policy(load_agent(trained / "model.zip"), "HDDTrackFollow-v0", 4)
+    assert np.array_equal(a.returns, b.returns) and np.all(np.isfinite(a.returns))
+
+
+def test_training_is_reproducible_by_seed(trained, tmp_path):
+    from agents.load import load_agent
+    from agents.train import train
+
+    again = train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=tmp_path / "again", progress_bar=False)
+    a = evaluate_policy(load_agent(trained), "HDDTrackFollow-v0", 3)
+    b = evaluate_policy(load_agent(again), "HDDTrackFollow-v0", 3)
+    assert np.array_equal(a.returns, b.returns)
+
+
+def test_loading_an_agent_for_the_wrong_env_is_refused(trained):
+    from agents.load import load_agent
+
+    with pytest.raises(ValueError, match="trained on HDDTrackFollow-v0"):
+        load_agent(trained, "HDDTrackSeek-v0")
+
+
+def test_evaluate_cli_accepts_a_model(trained, capsys):
+    assert main(["evaluate", "--model", str(trained), "--episodes", "3", "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 3
+
+
+def test_unknown_algo_and_pair_are_refused():
+    from agents.config import hyperparams
+    from agents.train import train
+
+    with pytest.raises(ValueError, match="algo must be one of"):
+        train("dqn")
+    with pytest.raises(ValueError, match="no hyperparameters"):
+        hyperparams("CartPole-v1", "ppo")
+
+
+# ---- the bench table builder on a fixture -------------------------------------------------------------
+def _result(returns):
+    r = np.asarray(returns, dtype=float)
+    n = len(r)
+    return EvalResult(r, np.zeros((n, 10)), np.full(n, 10), np.zeros(n, bool), np.zeros((n, 1, 4)), 100.0)
+
+
+def _bench_row(policy, learned=False, mean=0.0):
+    return BenchRow("E", "group-filter", policy, learned, 4, mean, 0.1, 10.0, 1.0, 2.0, 8.0, 40.0, 3.0)
+
+
+def test_summarize_computes_benefits_paired_differences_and_seed_means():
+    results = {("E", "none"): _result([-10, -12, -11, -13]),
+               ("E", "thum-ltv"): _result([-4, -5, -4, -5]),
+               ("E", "ppo-seed0"): _result([-3, -4, -4, -4]),
+               ("E", "ppo-seed1"): _result([-4, -4, -3, -5])}
+    rows = [_bench_row("none"), _bench_row("thum-ltv"), _bench_row("ppo-seed0", True), _bench_row("ppo-seed1", True)]
+    out = {r.policy: r for r in summarize(rows, results)}
+    assert out["thum-ltv"].benefit == pytest.approx(11.5 - 4.5)
+    assert out["thum-ltv"].benefit_ratio_vs_ltv == pytest.approx(1.0)
+    assert out["ppo-seed0"].benefit == pytest.approx(11.5 - 3.75)
+    assert out["ppo-seed0"].diff_vs_ltv == pytest.approx(3.75 - 4.5)
+    mean = out["ppo (mean of 2 seeds)"]
+    assert mean.benefit == pytest.approx(11.5 - 3.875) and mean.learned
+    # paired CI: t(0.975, 3) · std(diff)/2
+    d = np.array([3.5, 4, 3.5, 4.5]) - np.array([4, 5, 4, 5])
+    from scipy import stats
+
+    assert mean.diff_vs_ltv_ci95 == pytest.approx(stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2)
+
+
+def test_markdown_csv_json_outputs_agree(tmp_path):
+    rows = [_bench_row("none", mean=-10.0), _bench_row("thum-ltv", mean=-4.0)]
+    rows[0].benefit_ratio_vs_ltv = float("nan")
+    md = format_markdown(rows)
+    assert md.count("\n") == 3 and "| E | group-filter | thum-ltv | -4.00 ± 0.10 |" in md
+    paths = write_outputs(rows, {}, tmp_path, plots=False)
+    js = json.loads(paths[2].read_text())
+    assert js[1]["policy"] == "thum-ltv" and js[0]["benefit_ratio_vs_ltv"] is None
+    for key in ("env", "compensator", "policy", "learned", "mean_return", "return_ci95", "sigma3_pct_pitch", "episodes"):
+        assert key in js[0]
+    assert paths[1].read_text().splitlines()[0].startswith("env,compensator,policy,learned")
+    assert math.isclose(js[0]["mean_return"], -10.0)
+
+
+def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
+    assert main(["bench", "--episodes", "1", "--format", "json", "--out", str(tmp_path), "--no-progress"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    seen = {(r["env"], r["policy"]) for r in rows}
+    for env in ("HDDTrackFollow-v0", "HDDTrackSeek-v0"):
+        for p in ("none", "thum-ltv", "thum-lti1", "thum-lti2"):
+            assert (env, p) in seen
+    assert all(r["episodes"] == 3 for r in rows if not r["policy"].endswith("seeds)"))
+    assert (tmp_path / "bench_trackfollow_gains.png").exists()
