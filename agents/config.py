@@ -1,9 +1,11 @@
 """Hyperparameters per environment and algorithm (rl-baselines3-zoo style: one readable entry per
 pair). Every agent trains with the plant randomized at each reset (resonance frequency, damping
 and loop gain within ±10 %, ``plant_variation=0.1``): trained on the nominal plant only, agents
-learn F_LTI1-like wide notches whose margins fail on the ±10 % plants of the benchmark. Budgets are sized for a 2-core CPU with torch.set_num_threads(1): SB3 2.9 runs PPO at
-~1,700 steps/s there, SAC at ~50-60 and TD3 at ~110 gradient steps/s, so SAC/TD3 take one
-gradient step per vector step of several envs."""
+learn F_LTI1-like wide notches whose margins fail on the ±10 % plants of the benchmark.
+
+Budgets are sized for a 2-core CPU with torch.set_num_threads(1): SB3 2.9 runs PPO at ~1,700
+steps/s there, SAC at ~50-60 and TD3 at ~110 gradient steps/s, so SAC/TD3 take one gradient step
+per vector step of several envs."""
 
 from __future__ import annotations
 

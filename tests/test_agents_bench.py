@@ -109,7 +109,8 @@ def test_markdown_csv_json_outputs_agree(tmp_path):
     paths = write_outputs(rows, {}, tmp_path, plots=False)
     js = json.loads(paths[2].read_text())
     assert js[1]["policy"] == "thum-ltv" and js[0]["benefit_ratio_vs_ltv"] is None
-    for key in ("env", "compensator", "policy", "learned", "mean_return", "return_ci95", "sigma3_pct_pitch", "episodes"):
+    for key in ("env", "compensator", "policy", "learned", "mean_return", "return_ci95", "sigma3_pct_pitch",
+                "episodes"):
         assert key in js[0]
     assert paths[1].read_text().splitlines()[0].startswith("env,compensator,policy,learned")
     assert math.isclose(js[0]["mean_return"], -10.0)
