@@ -2,9 +2,9 @@
 scenario set (tracks × NRRO realizations × plant cases), for both environments.
 
 Scenario set: episode seeds EVAL_SEED0 + i (each fixes a track, hence its RRO, and the NRRO
-realization and level) crossed with three plant cases — nominal, and resonance frequency, damping
-and loop gain all +10 % or all -10 %. Every policy sees the same episodes, so differences between
-policies are paired.
+realization and level) crossed with three plant cases — nominal, and every resonance's frequency
+and damping +10 % or -10 % (Thum et al.'s robustness test, Fig. 4). Every policy sees the same
+episodes, so differences between policies are paired.
 """
 
 from __future__ import annotations
@@ -24,11 +24,15 @@ from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents"]
 
-PLANT_CASES = {"nominal": {}, "+10%": dict(freq=1.1, damping=1.1, gain=1.1),
-               "-10%": dict(freq=0.9, damping=0.9, gain=0.9)}
+PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
+               "resonances -10%": dict(freq=0.9, damping=0.9)}
 ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
 REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
-ZOO = Path(__file__).resolve().parent.parent / "agents" / "zoo"
+def _zoo() -> Path:
+    """Where the shipped agents live (``agents/zoo``, installed as package data)."""
+    import agents
+
+    return Path(agents.__file__).resolve().parent / "zoo"
 
 
 @dataclass
@@ -64,8 +68,9 @@ def _ci95(x: np.ndarray) -> float:
     return float(stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
 
 
-def shipped_agents(env_id: str, zoo: Path = ZOO) -> list[Path]:
+def shipped_agents(env_id: str, zoo: Path | None = None) -> list[Path]:
     """Run directories of the agents shipped for ``env_id`` (those with a train.json)."""
+    zoo = zoo or _zoo()
     out = []
     for meta in sorted(zoo.glob("*/train.json")):
         if json.loads(meta.read_text())["env_id"] == env_id and (meta.parent / "model.zip").exists():
@@ -116,7 +121,7 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
                     r.sigma3_pct_pitch, s_rp, s_nr, m.gm_db, m.pm_deg, 1e3 * settle)
 
 
-def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path = ZOO, progress: bool = True):
+def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
     (env, policy) to its :class:`EvalResult` (for the plots)."""
     from agents.load import load_agent
