@@ -12,17 +12,22 @@ from __future__ import annotations
 TRAIN_ENV = dict(plant_variation=0.1)
 
 HYPERPARAMS: dict[tuple[str, str], dict] = {
+    # Episodes differ a lot (track, NRRO level, plant) while a gain change moves the return by a
+    # few per cent: large batches, a small step and a small initial action noise keep PPO's
+    # deterministic policy improving (n_steps=128, lr=3e-4, log_std=-1 drifted away from it).
     ("HDDTrackFollow-v0", "ppo"): dict(
-        n_envs=16, normalize=True, timesteps=200_000, env_kwargs=TRAIN_ENV,
-        kwargs=dict(n_steps=128, batch_size=256, n_epochs=10, gamma=0.98, gae_lambda=0.95,
-                    learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
-                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0)),
+        n_envs=16, normalize=True, timesteps=600_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(n_steps=512, batch_size=1024, n_epochs=5, gamma=0.98, gae_lambda=0.9,
+                    learning_rate=1e-4, clip_range=0.1, ent_coef=0.0,
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.6)),
     ),
+    # SAC's automatic entropy starting at 1.0 wandered off the good initial gains; a small fixed
+    # start and a slower learning rate keep it near them.
     ("HDDTrackFollow-v0", "sac"): dict(
-        n_envs=4, normalize=True, timesteps=30_000, env_kwargs=TRAIN_ENV,
+        n_envs=4, normalize=True, timesteps=40_000, env_kwargs=TRAIN_ENV,
         kwargs=dict(buffer_size=100_000, learning_starts=2_000, batch_size=256, tau=0.01, gamma=0.98,
-                    learning_rate=5e-4, train_freq=1, gradient_steps=1,
-                    policy_kwargs=dict(net_arch=[64, 64])),
+                    learning_rate=1e-4, train_freq=1, gradient_steps=1, ent_coef="auto_0.01",
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-2.0)),
     ),
     ("HDDTrackFollow-v0", "td3"): dict(
         n_envs=4, normalize=True, timesteps=30_000, action_noise=0.1, env_kwargs=TRAIN_ENV,
@@ -31,10 +36,10 @@ HYPERPARAMS: dict[tuple[str, str], dict] = {
                     policy_kwargs=dict(net_arch=[64, 64])),
     ),
     ("HDDTrackSeek-v0", "ppo"): dict(
-        n_envs=16, normalize=True, timesteps=300_000, env_kwargs=TRAIN_ENV,
-        kwargs=dict(n_steps=256, batch_size=512, n_epochs=10, gamma=0.98, gae_lambda=0.95,
-                    learning_rate=3e-4, clip_range=0.2, ent_coef=0.0,
-                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0)),
+        n_envs=16, normalize=True, timesteps=600_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(n_steps=512, batch_size=1024, n_epochs=5, gamma=0.98, gae_lambda=0.9,
+                    learning_rate=1e-4, clip_range=0.1, ent_coef=0.0,
+                    policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.6)),
     ),
 }
 HYPERPARAMS[("HDDTrackSeek-v0", "sac")] = HYPERPARAMS[("HDDTrackFollow-v0", "sac")]

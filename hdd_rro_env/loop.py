@@ -124,6 +124,11 @@ class Drive:
         """S = 1/(1 + L) at ``f_hz`` (discrete loop)."""
         return 1.0 / (1.0 + self.open_loop_response(f_hz, addon))
 
+    def complementary_sensitivity(self, f_hz, addon: StateSpace | None = None) -> np.ndarray:
+        """T = L/(1 + L) at ``f_hz`` (discrete loop)."""
+        L = self.open_loop_response(f_hz, addon)
+        return L / (1.0 + L)
+
     # ---- the fast part and the closed loop, for simulation and exact noise analysis -----------
     def fast_system(self) -> StateSpace:
         """Fast controller part + plant at Tu with inputs [v (controller output), w (added at the

@@ -121,6 +121,15 @@ def test_margins_agree_with_dense_grid(thum, case):
     assert f[gc[0]] == pytest.approx(m.crossover_hz, abs=2.0)
 
 
+def test_sensitivity_and_complementary_sensitivity_add_to_one(thum):
+    F = rep.frozen_filters(thum)["steady"]
+    f = np.geomspace(10, 19_000, 50)
+    assert np.allclose(thum.sensitivity(f, F) + thum.complementary_sensitivity(f, F), 1.0, atol=1e-12)
+    # S = S0·S_F with S_F = 1/(1 + T0·F)  (Thum et al. eqs. 5-8)
+    SF = 1 / (1 + thum.complementary_sensitivity(f) * lti.freqresp(F, f))
+    assert np.allclose(thum.sensitivity(f, F), thum.sensitivity(f) * SF, rtol=1e-10)
+
+
 def test_margins_report_every_crossing_of_a_peaked_loop(thum):
     L = thum.open_loop_ss(rep.frozen_filters(thum)["steady"])
     m = analysis.margins(L)
