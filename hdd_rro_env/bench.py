@@ -28,6 +28,9 @@ PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
 ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
 REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
+#: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
+#: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
+BOUND = "bound: mid-f RRO removed"
 def _zoo() -> Path:
     """Where the shipped agents live (``agents/zoo``, installed as package data)."""
     import agents
@@ -129,17 +132,20 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
 
     jobs = []
     for env_id in envs:
-        jobs += [(env_id, p, False, None) for p in REFERENCES]
+        jobs += [(env_id, p, False, None) for p in REFERENCES + (BOUND,)]
         jobs += [(env_id, run.name, True, run) for run in shipped_agents(env_id, zoo)]
     options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
     seeds0 = EVAL_SEED0
     bar = _progress(jobs, progress)
     rows, results = [], {}
     for env_id, name, learned, run in bar:
-        factory = load_agent(run, env_id) if learned else (lambda e, p=name: make_policy(p, e))
+        bound = name == BOUND
+        factory = (load_agent(run, env_id) if learned else
+                   (lambda e, p="none" if bound else name: make_policy(p, e)))
         # the same seeds for each plant case: the case is the only difference between the groups
         r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
-                            options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))])
+                            options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))],
+                            **({"rro_lines": ()} if bound else {}))
         results[(env_id, name)] = r
         core = r.core
         rows.append(_row(env_id, name, learned, r, core))

@@ -121,7 +121,10 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
     rows = json.loads(capsys.readouterr().out)
     seen = {(r["env"], r["policy"]) for r in rows}
     for env in ("HDDTrackFollow-v0", "HDDTrackSeek-v0"):
-        for p in ("none", "thum-ltv", "thum-lti1", "thum-lti2"):
+        for p in ("none", "thum-ltv", "thum-lti1", "thum-lti2", "bound: mid-f RRO removed"):
             assert (env, p) in seen
+    bound = {r["env"]: r for r in rows if r["policy"].startswith("bound")}
+    none = {r["env"]: r for r in rows if r["policy"] == "none"}
+    assert all(bound[e]["mean_return"] > none[e]["mean_return"] for e in bound)
     assert all(r["episodes"] == 3 for r in rows if not r["policy"].endswith("seeds)"))
     assert (tmp_path / "bench_trackfollow_gains.png").exists()
