@@ -99,12 +99,7 @@ class ServoLoop:
         d0 = drives[0]
         self.N, self.Ts, self.S = d0.N, d0.Ts, d0.spec.sectors
         B = len(drives)
-        fs = [d.fast_system() for d in drives]
-        cs = [d.controller_d for d in drives]
-        if (len({f.order for f in fs}) > 1 or len({c.order for c in cs}) > 1
-                or len({(d.N, d.spec.sectors) for d in drives}) > 1):
-            raise ValueError("all members of a ServoLoop must share the drive structure")
-        nf, nc = fs[0].order, cs[0].order
+        nf, nc = d0.fast_system().order, d0.controller_d.order
         self.Af = np.zeros((B, nf, nf))
         self.Af_lo = np.zeros((B, nf), dtype=np.int64)
         self.Af_hi = np.zeros((B, nf), dtype=np.int64)
@@ -142,8 +137,10 @@ class ServoLoop:
     def set_drive(self, member: int, drive: Drive) -> None:
         """Give ``member`` another drive of the same structure (e.g. a plant variation)."""
         f, c = drive.fast_system(), drive.controller_d
-        if f.order != self.Af.shape[1] or c.order != self.Ac.shape[1] or drive.N != self.N:
-            raise ValueError("set_drive needs a drive of the loop's structure")
+        if (f.order != self.Af.shape[1] or c.order != self.Ac.shape[1] or drive.N != self.N
+                or drive.spec.sectors != self.S):
+            raise ValueError("all members of a ServoLoop must share the drive structure "
+                             "(state orders, multirate N, sectors)")
         i = member
         self.drives[i] = drive
         self.Af[i] = f.A
