@@ -1,4 +1,4 @@
-"""``hdd-rro``: command-line front end. Every subcommand only calls the public API."""
+"""hdd-rro: the command-line front end (every subcommand only calls the public API)."""
 
 from __future__ import annotations
 
@@ -114,7 +114,9 @@ def _bench(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from .reproduce import PAPERS
 
-    p = argparse.ArgumentParser(prog="hdd-rro", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="hdd-rro", description="HDD head-positioning servo with repeatable and non-repeatable runout: "
+        "drive presets, paper reproductions, speed, evaluation, training and the benchmark.")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("drives", help="list the drive presets with their loop margins")
     d.add_argument("--format", choices=("table", "json"), default="table")
