@@ -1,8 +1,9 @@
 """Hyperparameters per environment and algorithm (rl-baselines3-zoo style: one readable entry per
 pair). Every agent trains with the plant randomized at each reset (resonance frequency, damping
-and loop gain each within ±15 %, ``plant_variation=0.15``): trained on the nominal plant only,
-agents learn F_LTI1-like wide notches that go unstable on the benchmark's +10 % resonance case,
-and trained within exactly ±10 % they meet that corner too rarely to respect it.
+and loop gain each within ±10 %, ``plant_variation=0.1``). Trained on the nominal plant only,
+agents learn F_LTI1-like wide notches that go unstable on the benchmark's +10 % resonance case;
+within ±10 % they meet that corner too rarely to respect it fully (see the README); ±15 % is too
+harsh a range for this drive: at +15 % resonances the main loop alone keeps 0.7 dB of gain margin.
 
 Budgets are sized for a 2-core CPU with torch.set_num_threads(1): SB3 2.9 runs PPO at ~1,700
 steps/s there, SAC at ~50-60 and TD3 at ~110 gradient steps/s, so SAC/TD3 take one gradient step
@@ -10,7 +11,7 @@ per vector step of several envs."""
 
 from __future__ import annotations
 
-TRAIN_ENV = dict(plant_variation=0.15)
+TRAIN_ENV = dict(plant_variation=0.1)
 
 HYPERPARAMS: dict[tuple[str, str], dict] = {
     # Episodes differ a lot (track, NRRO level, plant) while a gain change moves the return by a
@@ -37,7 +38,7 @@ HYPERPARAMS: dict[tuple[str, str], dict] = {
                     policy_kwargs=dict(net_arch=[64, 64])),
     ),
     ("HDDTrackSeek-v0", "ppo"): dict(
-        n_envs=16, normalize=True, timesteps=1_000_000, env_kwargs=TRAIN_ENV,
+        n_envs=16, normalize=True, timesteps=600_000, env_kwargs=TRAIN_ENV,
         kwargs=dict(n_steps=512, batch_size=1024, n_epochs=5, gamma=0.98, gae_lambda=0.9,
                     learning_rate=1e-4, clip_range=0.1, ent_coef=0.0,
                     policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.6)),

@@ -25,7 +25,7 @@ def trained(tmp_path_factory):
 def test_short_training_saves_model_normalizer_and_record(trained):
     assert (trained / "model.zip").exists() and (trained / "vecnormalize.pkl").exists()
     meta = json.loads((trained / "train.json").read_text())
-    assert meta["algo"] == "ppo" and meta["timesteps"] == 2048 and meta["env_kwargs"]["plant_variation"] == 0.15
+    assert meta["algo"] == "ppo" and meta["timesteps"] == 2048 and meta["env_kwargs"]["plant_variation"] == 0.1
     assert any((trained / "tb").iterdir())  # TensorBoard logs
     assert (trained / "eval" / "evaluations.npz").exists()  # EvalCallback on validation seeds
 
