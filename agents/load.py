@@ -50,4 +50,10 @@ def load_agent(path: str | Path, env_id: str | None = None):
             vn = pickle.load(f)
         obs_rms, clip = vn.obs_rms, vn.clip_obs
     name = f"{meta['algo']}-seed{meta['seed']}"
-    return lambda env: LearnedPolicy(model, obs_rms, clip or 10.0, name=name)
+
+    def factory(env):
+        return LearnedPolicy(model, obs_rms, clip or 10.0, name=name)
+
+    # the action semantics the agent was trained with; evaluation must use them too
+    factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range")}
+    return factory

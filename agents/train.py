@@ -76,7 +76,8 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         "wall_s": wall,
         "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
-                   f"--timesteps {steps} --seed {seed} --out {out}",
+                   f"--timesteps {steps} --seed {seed} --out {out}"
+                   + (" --residual" if kw.get("action_mode") == "residual" else ""),
     }
     (out / "train.json").write_text(json.dumps(record, indent=2))
     return out

@@ -145,7 +145,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         # the same seeds for each plant case: the case is the only difference between the groups
         r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
                             options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))],
-                            **({"rro_lines": ()} if bound else {}))
+                            **({"rro_lines": ()} if bound else getattr(factory, "env_kwargs", {})))
         results[(env_id, name)] = r
         core = r.core
         rows.append(_row(env_id, name, learned, r, core))

@@ -76,7 +76,8 @@ def _evaluate(args) -> int:
 
         factory = lambda env: make_policy(args.policy, env)  # noqa: E731
         name = args.policy
-    r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0)
+    r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0,
+                        **getattr(factory, "env_kwargs", {}))
     out = r.summary()
     if args.format == "json":
         print(json.dumps(out, indent=2))
@@ -91,7 +92,8 @@ def _train(args) -> int:
     from agents.train import train
 
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
-                progress_bar=not args.no_progress)
+                progress_bar=not args.no_progress,
+                env_kwargs={"action_mode": "residual"} if args.residual else None)
     print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
     return 0
 
@@ -146,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent")
+    t.add_argument("--residual", action="store_true",
+                   help="act as log-scale factors on Thum's schedule (action 0 = the paper's schedule)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=_train)
     b = sub.add_parser("bench", help="every reference policy and shipped agent on the held-out scenario set")

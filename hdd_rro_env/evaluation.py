@@ -89,8 +89,7 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         act, _ = policy.predict(o, deterministic=True)
         run = np.nonzero(alive)[0]
         obs_new, r, te, tr, blk = core.step(np.asarray(act, dtype=np.float64), run)
-        K, Z = core.gain_map.gains(core.action)
-        gains[run, k] = np.concatenate([K, Z], axis=1)[run]
+        gains[run, k] = np.concatenate([core.K_applied, core.Z_applied], axis=1)[run]
         pes[run, k * n:(k + 1) * n] = blk.y[run]
         returns[run] += r[run]
         lengths[run] += n

@@ -274,3 +274,27 @@ def test_plant_variation_applies_per_episode():
     _, info = env.reset(seed=5)
     v = info["variation"]
     assert v != drives.PlantVariation() and all(0.9 <= x <= 1.1 for x in (v.freq, v.damping, v.gain))
+
+
+def test_residual_mode_zero_action_is_thums_schedule_restarted_at_seeks():
+    class Zero:
+        def predict(self, obs, **kw):
+            return np.zeros((len(obs), 4), np.float32), None
+
+    for env_id in IDS:
+        res = evaluate_policy(lambda e: Zero(), env_id, 4, action_mode="residual")
+        ltv = evaluate_policy(lambda e: make_policy("thum-ltv", e), env_id, 4)
+        assert np.allclose(res.gains, ltv.gains, rtol=1e-6, atol=1e-7)  # float32 time in the obs
+        assert np.allclose(res.returns, ltv.returns, rtol=1e-5)
+
+
+def test_residual_actions_scale_the_schedule_within_the_box():
+    core = BatchedCore(TrackFollowConfig(action_mode="residual", residual_range=4.0), 1)
+    core.reset_member(0, 0)
+    K0, Z0 = core.gains_for(np.zeros((1, 4)))
+    K1, Z1 = core.gains_for(np.array([[-1.0, -1.0, 0.5, 0.5]]))
+    assert np.allclose(K1, K0 / 4) and np.allclose(Z1, Z0 * 2)
+    Kmax, _ = core.gains_for(np.ones((1, 4)))
+    assert np.all(Kmax <= np.asarray(core.gain_map.k_max) + 1e-12)
+    with pytest.raises(ValueError, match="action_mode must be"):
+        TrackFollowConfig(action_mode="delta")

@@ -44,6 +44,8 @@ class TrackFollowConfig:
     harmonic_window_ms: float = 2.0  # window of the PES harmonic estimates in the observation
     pes_obs_scale_tracks: float = 0.05  # PES features are divided by this (tracks)
     phase: str = "continuous"  # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop
+    action_mode: str = "absolute"  # 'absolute': a sets K, ζ; 'residual': a scales the design's schedule
+    residual_range: float = 4.0  # residual mode: K, ζ = schedule(t) · residual_range^a (then the box)
 
     def __post_init__(self) -> None:
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
@@ -77,6 +79,9 @@ class TrackFollowConfig:
         _check("pes_obs_scale_tracks", 1e-4 <= self.pes_obs_scale_tracks <= 10.0, "in [1e-4, 10] tracks",
                self.pes_obs_scale_tracks)
         _check("phase", self.phase in ("continuous", "discrete"), "'continuous' or 'discrete'", self.phase)
+        _check("action_mode", self.action_mode in ("absolute", "residual"), "'absolute' or 'residual'",
+               self.action_mode)
+        _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
         for name in ("episode_ms", "decision_ms"):
             _check(name, math.isfinite(getattr(self, name)), "finite", getattr(self, name))
 

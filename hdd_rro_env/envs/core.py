@@ -12,7 +12,8 @@ Observation (float32, ``obs_names`` lists them in order):
   h{f}_amp, h{f}_cos, h{f}_sin  per compensated harmonic f: amplitude of the PES at f over the
                  harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
                  disk's angular position (servo sector 0 = phase 0)
-  a_K{i}, a_zeta{i}  the gains in force (as actions in [-1, 1])
+  a_K{i}, a_zeta{i}  the last action in [-1, 1] (absolute mode: the gains in force; residual
+                 mode: their log-scale factors on the design's schedule)
   t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
   (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
 Everything is measurable on a drive: the true RRO never enters.
@@ -56,6 +57,10 @@ class GainMap:
         K = u[..., :n] * np.asarray(self.k_max)
         Z = self.zeta_lo * (self.zeta_hi / self.zeta_lo) ** u[..., n:]
         return K, Z
+
+    def clip(self, K, zeta) -> tuple[np.ndarray, np.ndarray]:
+        """Physical gains clipped to the box."""
+        return (np.clip(K, 0.0, np.asarray(self.k_max)), np.clip(zeta, self.zeta_lo, self.zeta_hi))
 
     def action(self, K, zeta) -> np.ndarray:
         """Inverse map (gains outside the box are clipped to it)."""
@@ -137,6 +142,8 @@ class BatchedCore:
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
         self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
         self.variation: list[PlantVariation] = [PlantVariation()] * B
+        self.K_applied = np.zeros((B, self.gf.n))  # the physical gains in force (last interval)
+        self.Z_applied = np.full((B, self.gf.n), self.gain_map.zeta_lo)
         self.nrro_level = np.ones(B)
 
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
@@ -193,7 +200,8 @@ class BatchedCore:
         self.step_count[i] = 0
         self.since[i] = 0
         self.window[i] = 0.0
-        self.action[i] = -1.0
+        self.action[i] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
+        self.K_applied[i], self.Z_applied[i] = 0.0, self.gain_map.zeta_lo
         self.sum_y[i] = self.sum_y2[i] = 0.0
         self.count[i] = 0
         self.last_seek[i] = 0.0
@@ -245,7 +253,8 @@ class BatchedCore:
         a = np.clip(a, -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
         self.action[sel] = a[sel]
-        K, Z = self.gain_map.gains(self.action)
+        K, Z = self.gains_for(self.action)
+        self.K_applied[sel], self.Z_applied[sel] = K[sel], Z[sel]
         n, N = self.n_interval, self.drive.N
         d = np.zeros((self.B, n))
         w = np.zeros((self.B, n * N))
@@ -281,6 +290,19 @@ class BatchedCore:
         self.last_block = blk
         self.last_unstable, self.last_offtrack = unstable, offtrack
         return obs, reward, terminated, truncated, blk
+
+    def gains_for(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Physical (K, ζ) of every member for ``action`` (B, act_dim) this interval. Absolute
+        mode: the GainMap. Residual mode: the design's schedule (Thum eqs. 33-34) at the middle of
+        the interval, restarted at arrival and at each seek, times residual_range^a, in the box."""
+        if self.cfg.action_mode == "absolute":
+            return self.gain_map.gains(action)
+        dt = self.n_interval * self.drive.Ts
+        t = self.since * self.drive.Ts + 0.5 * dt
+        Kr, Zr = self.design.gains_at(t)
+        n = self.gf.n
+        scale = self.cfg.residual_range ** np.clip(action, -1.0, 1.0)
+        return self.gain_map.clip(Kr * scale[:, :n], Zr * scale[:, n:])
 
     def _apply_seek(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
         """Fill member i's extra output disturbance and feedforward for this interval (starting a
@@ -354,7 +376,7 @@ class BatchedCore:
         return 300.0 * math.sqrt(var) / self.pitch
 
     def info(self, i: int, blk) -> dict:
-        K, Z = self.gain_map.gains(self.action[i])
+        K, Z = self.K_applied[i].copy(), self.Z_applied[i].copy()
         return {
             "pes_nm": blk.y[i].copy(),
             "rro_nm": blk.rro[i].copy(),

@@ -49,7 +49,7 @@ class BatchedEpisodes:
         """Gymnasium vector infos: one array per key over all members, with its ``_key`` mask
         (True for the members stepped this call)."""
         c = self.core
-        K, Z = c.gain_map.gains(c.action)
+        K, Z = c.K_applied.copy(), c.Z_applied.copy()
         mean = c.sum_y / np.maximum(c.count, 1)
         var = np.maximum(c.sum_y2 / np.maximum(c.count, 1) - mean**2, 0.0)
         out = {
