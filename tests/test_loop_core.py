@@ -63,6 +63,7 @@ def test_steady_filter_stable_with_resonances_shifted_10pct(rows):
     assert rows["stable_steady_res_plus10"].ours == 1.0
 
 
+@pytest.mark.filterwarnings("ignore::scipy.signal.BadCoefficients")  # scipy's own ss->tf step, see below
 def test_frequency_response_equals_scipy_on_exported_dlti(thum):
     dl = thum.open_loop()
     assert isinstance(dl, sg.StateSpace) and dl.dt == pytest.approx(1 / 40e3)
