@@ -264,7 +264,7 @@ class BatchedCore:
         moving = np.zeros(self.B, dtype=bool)  # a seek move plays during this interval
         if self.seek:
             for i in sel:
-                moving[i] = self._apply_seek(i, d, w)
+                moving[i] = self._seek_inputs(i, d, w)
         blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = blk.y
@@ -286,6 +286,8 @@ class BatchedCore:
         else:
             self.window[sel] = np.concatenate([self.window[sel, n:], y[sel]], axis=1)
         truncated = (self.step_count >= self.n_steps) & ~terminated
+        if self.seek:
+            self._start_due_seeks(sel)
         obs = self._obs(np.arange(self.B), y)
         self.last_block = blk
         self.last_unstable, self.last_offtrack = unstable, offtrack
@@ -304,11 +306,14 @@ class BatchedCore:
         scale = self.cfg.residual_range ** np.clip(action, -1.0, 1.0)
         return self.gain_map.clip(Kr * scale[:, :n], Zr * scale[:, n:])
 
-    def _apply_seek(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
-        """Fill member i's extra output disturbance and feedforward for this interval (starting a
-        planned seek if one is due); True while a move plays."""
-        plan = self.seek_plan[i]
-        if plan and plan[0][0] == self.step_count[i]:
+    def _start_due_seeks(self, sel: np.ndarray) -> None:
+        """Start the seeks planned for the next interval: the runout becomes the new track's and
+        the move (if any) begins there, so the observation returned now already shows the seek
+        (t_since = 0, its distance) and the next action is chosen for the first interval after it."""
+        for i in sel:
+            plan = self.seek_plan[i]
+            if not plan or plan[0][0] != self.step_count[i]:
+                continue
             _, new = plan.pop(0)
             dist = new - int(self.tracks[i])
             self.tracks[i] = new
@@ -321,18 +326,22 @@ class BatchedCore:
                 self.offset_nm[i] += dist * self.pitch
                 g, _, a0 = self._rigid_body()
                 self.bias[i] = a0 * self.offset_nm[i] / g
+
+    def _seek_inputs(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
+        """Fill member i's extra output disturbance (the moved target) and feedforward for this
+        interval; True while a seek move plays."""
         n, N = self.n_interval, self.drive.N
-        prof = self.profile[i]
         d[i] = -self.offset_nm[i]
         w[i] = self.bias[i]
-        if prof is not None:
-            dr, u = prof
-            m = min(n, len(dr))
-            d[i, :m] = dr[:m]
-            w[i, : m * N] = u[: m * N]
-            self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
-            return True
-        return False
+        prof = self.profile[i]
+        if prof is None:
+            return False
+        dr, u = prof
+        m = min(n, len(dr))
+        d[i, :m] = dr[:m]
+        w[i, : m * N] = u[: m * N]
+        self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
+        return True
 
     def _obs(self, rows: np.ndarray, yr: np.ndarray) -> np.ndarray:
         """Observations of ``rows`` given their last interval's PES ``yr`` (len(rows), n)."""
