@@ -11,8 +11,6 @@ __all__ = ["load_agent", "LearnedPolicy"]
 class LearnedPolicy:
     """An SB3 model with its saved observation normalization, behind ``predict``."""
 
-    learned = True
-
     def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8, name: str = "agent"):
         self.model, self.obs_rms, self.clip_obs, self.epsilon, self.name = model, obs_rms, clip_obs, epsilon, name
 

@@ -19,7 +19,6 @@ class ReferencePolicy(ABC):
     policy says which physical gains (K, ζ) it wants at time ``t_s`` since arrival/seek."""
 
     name = "reference"
-    learned = False
 
     def __init__(self, env) -> None:
         core = getattr(getattr(env, "unwrapped", env), "core", None) or env.core

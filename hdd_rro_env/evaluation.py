@@ -62,14 +62,13 @@ def make_eval_env(env_id: str, episodes: int, **kwargs) -> BatchedEpisodes:
 
 
 def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes: int = 20,
-                    seed0: int = EVAL_SEED0, options: list[dict] | None = None, obs_transform=None,
+                    seed0: int = EVAL_SEED0, options: list[dict] | None = None,
                     seeds: list[int] | None = None, **env_kwargs) -> EvalResult:
     """Run ``episodes`` held-out episodes (seeds seed0 + i) of ``env_id`` at once.
 
     ``policy_factory(env)`` returns an object with SB3's ``predict``; ``env`` offers ``core``
-    (for reference policies) and ``observation_space``/``action_space``. ``obs_transform`` maps raw
-    observations before ``predict`` (e.g. a saved VecNormalize). ``options``: per-episode reset
-    options (e.g. plant cases); ``seeds`` overrides seed0 + i."""
+    (for reference policies) and ``single_observation_space``/``single_action_space``.
+    ``options``: per-episode reset options (e.g. plant cases); ``seeds`` overrides seed0 + i."""
     ep = make_eval_env(env_id, episodes, **env_kwargs)
     policy = policy_factory(ep)
     core = ep.core
@@ -85,8 +84,7 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
     term = np.zeros(episodes, dtype=bool)
     alive = np.ones(episodes, dtype=bool)
     for k in range(T):
-        o = obs_transform(obs) if obs_transform is not None else obs
-        act, _ = policy.predict(o, deterministic=True)
+        act, _ = policy.predict(obs, deterministic=True)
         run = np.nonzero(alive)[0]
         obs_new, r, te, tr, blk = core.step(np.asarray(act, dtype=np.float64), run)
         gains[run, k] = np.concatenate([core.K_applied, core.Z_applied], axis=1)[run]

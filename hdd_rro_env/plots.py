@@ -91,7 +91,7 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     for label, (f, a) in curves.items():
-        ax.semilogy(f, a, label=label, lw=0.8)
+        ax.loglog(f[1:], a[1:], label=label, lw=0.8)
     ax.set(xlabel="frequency [Hz]", ylabel=ylabel, title=title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()

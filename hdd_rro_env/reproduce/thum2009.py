@@ -134,6 +134,27 @@ def runout_rows(drive, revolutions: int = 200, n_pairs: int = 200) -> list[Row]:
     return out
 
 
+def pes_spectrum_figure(drive, out_dir: Path, seconds: float = 0.2) -> Path:
+    """PES amplitude spectra on one track with 700 Hz / 2 kHz RRO and full NRRO: no add-on
+    against the steady-state F_t (after its transient), same runout and noise."""
+    from .. import plots
+    from ..pes import amplitude_spectrum
+    from ..runout import RROSpec
+    from ..simulate import RunoutStream, simulate
+
+    gf, _ = group_filter(drive)
+    n = int(round(seconds / drive.Ts))
+    spec = RROSpec(lines=((700.0, 0.15), (2000.0, 0.05)))
+    curves = {}
+    for label, K in (("no add-on", np.zeros(2)), ("F_t steady", THUM2009.gains_at(T_STEADY)[0])):
+        Z = THUM2009.gains_at(T_STEADY)[1]
+        b = simulate(drive, n, RunoutStream(drive, seed=3, rro_spec=spec), gf, K, Z)
+        y = b.y[0, n // 2:]  # the second half: past the filter's transient
+        curves[label] = amplitude_spectrum(y, 1 / drive.Ts)
+    return plots.spectrum_plot(curves, Path(out_dir) / "thum2009_pes_spectrum.png",
+                               "thum2009: PES spectrum, 700 Hz + 2 kHz RRO, with and without F_t")
+
+
 def figures(out_dir: Path) -> list[Path]:
     """Fig. 4 (closed-loop poles, nominal and ±10 % resonances), Fig. 8 (|S|), Fig. 9 (Bode of L),
     and the Remark 4-5 sub-filters' |S| (Fig. 21)."""
@@ -167,6 +188,7 @@ def figures(out_dir: Path) -> list[Path]:
     paths.append(plots.sensitivity_plot({k: drive.sensitivity(f, F) for k, F in rem.items()}, f,
                                         out_dir / "thum2009_fig21_remarks.png",
                                         "Thum et al. Remarks 4-5: |S| with F_t^3, F_t^4"))
+    paths.append(pes_spectrum_figure(drive, out_dir))
     phases = np.random.default_rng(2009).uniform(0, 2 * np.pi, 2)
     for fig, case in (("fig5", "700Hz"), ("fig6", "2000Hz"), ("fig7", "both")):
         traces = {}
