@@ -28,6 +28,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from . import lti
+from .loop import closed_loop_noise_variances, dlyap_doubling
 
 __all__ = ["RROSpec", "NRROSpec", "TrackRunout", "NRROModel", "RecordedRunout", "load_recorded"]
 
@@ -187,10 +188,6 @@ class TrackRunout:
 
 
 # ---- NRRO -------------------------------------------------------------------------------------
-def dlyap(A: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    from .loop import dlyap_doubling
-
-    return dlyap_doubling(A, Q)
 
 def van_loan(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact sampling of x' = A x + B w, w continuous white noise of unit intensity:
@@ -238,7 +235,7 @@ class NRROModel:
         if M:
             Pd, Ld, Cd = self.dense(self._blocks)
             Q = Ld @ Ld.T
-            var_d = float((Cd @ dlyap(Pd, Q) @ Cd.T)[0, 0])
+            var_d = float((Cd @ dlyap_doubling(Pd, Q) @ Cd.T)[0, 0])
             r = 1e-10 * var_d
             P = sla.solve_discrete_are(Pd.T, Cd.T, Q, np.array([[r]]))
             se2 = float((Cd @ P @ Cd.T)[0, 0]) + r
@@ -270,15 +267,11 @@ class NRROModel:
 
     def nrpes_variance(self, addon=None) -> float:
         """Exact stationary σ²(NRPES) (nm²) of this model on the drive's loop (frozen add-on)."""
-        from .loop import closed_loop_noise_variances
-
         return closed_loop_noise_variances(self.drive, self.sensor_sigma_nm, self.force_sigma,
                                            self.dense(self.mode_blocks), addon)
 
     def nrpes_sigma_unscaled(self) -> float:
         """σ(NRPES) in nm on the nominal loop without add-on for scale 1, exact (Lyapunov)."""
-        from .loop import closed_loop_noise_variances
-
         sensor, force = self._base
         return math.sqrt(closed_loop_noise_variances(self.drive, sensor, force, self.dense(self._blocks)))
 

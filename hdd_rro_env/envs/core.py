@@ -188,7 +188,7 @@ class BatchedCore:
             steps_per_track = max(1, int(round(self.reset_period_s / (self.n_interval * self.drive.Ts))))
             plan = [((k + 1) * steps_per_track, tr) for k, tr in enumerate(targets)]
         self.seek_plan[i] = plan
-        if var != self.variation[i] or self.loop.drives[i].variation != var:
+        if self.loop.drives[i].variation != var:
             self.loop.set_drive(i, drives.load(c.drive, var) if var != PlantVariation() else self.drive)
         self.variation[i] = var
         self.nrro_level[i] = level

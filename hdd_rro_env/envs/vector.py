@@ -103,8 +103,7 @@ class _HDDVectorEnv(VectorEnv):
         term = np.zeros(self.num_envs, dtype=bool)
         trunc = np.zeros(self.num_envs, dtype=bool)
         if len(run):
-            a = np.where(self._needs_reset[:, None], 0.0, actions)
-            obs, r, te, tr, blk = self.core.step(a, run)
+            obs, r, te, tr, blk = self.core.step(actions, run)  # rows outside ``run`` are ignored
             self._obs[run] = obs[run]
             rew[run], term[run], trunc[run] = r[run], te[run], tr[run]
             infos = self.episodes.infos(blk, run)
