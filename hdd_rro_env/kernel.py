@@ -7,8 +7,10 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     z = Cy·xf + r + m + d[k]            true position error (nm; d: any extra output disturbance)
     y = z + n[k]                        measured PES
     uF = Σ_i F_i(y)                     LTV group filter, trapezoidal (prewarped bilinear)
-    e = y + uF
+    a = AFC output (table/LMS/Kalman, :func:`afc_output`)
+    e = y + uF - a   (a injected at the reference)   or  e = y + uF, v += a (at the plant input)
     v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e
+    AFC update from e (:func:`afc_update`)
     for j in 0..N-1:                    input held / changed N times per PES sample
         u = Cu·xf + Du0·v + Du1·w[kN+j];  xf ← Af·xf + Bv·v + Bw·w[kN+j]
 """
@@ -20,7 +22,76 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["run_loop"]
+__all__ = ["run_loop", "afc_output", "afc_update"]
+
+# AFC configuration flags (af_cfg[b] = [adapt, kalman, inject])
+ADAPT_NONE, ADAPT_FX, ADAPT_MFX = 0, 1, 2
+INJECT_REFERENCE, INJECT_INPUT = 0, 1
+
+
+@njit(cache=True, inline="always")
+def afc_output(s, kal, r, w, xo, xv, dh, P):
+    """AFC output for the sample at sector ``s``: returns (z, a).
+
+    z = xᵀ(k)·w (Wu & Tomizuka eq. 2) with the periodic regressor given by its nonzeros: x(k-m)
+    = xv[i] for m = (s - xo[i]) mod S. With ``kal``, the injected a is the Kalman estimate of
+    this sector (eq. 13, R = r·I, one update per visit, i.e. per revolution):
+    a = d̂(l-1);  K = P/(P + r);  d̂(l) = (1 - K)·d̂(l-1) + K·z;  P ← (1 - K)·P.
+    ``kal`` = 2 runs the same filter as an estimator only and injects a = z; 0: no filter, a = z."""
+    S = w.shape[0]
+    z = 0.0
+    for i in range(xo.shape[0]):
+        j = s - xo[i]
+        if j < 0:
+            j += S
+        z += xv[i] * w[j]
+    if kal == 0:
+        return z, z
+    d0 = dh[s]
+    p = P[s]
+    g = p / (p + r)
+    dh[s] = d0 + g * (z - d0)
+    P[s] = p - g * p
+    return z, (d0 if kal == 1 else z)
+
+
+@njit(cache=True, inline="always")
+def afc_update(s, mode, mu, e, a, w, fo, fv, sh, zh, zi):
+    """Coefficient update after the error ``e`` of the sample at sector ``s``; returns the next
+    history index. FX-LMS (eq. 4): w ← w + μ·x'(k)·e(k). MFX-LMS (eqs. 24-27): the error is
+    ε = e + ŝ∗a - x'ᵀw, where a is the signal actually injected (z itself without a Kalman
+    filter, as in eq. 26), so the adaptation does not see the loop's delay. The filtered regressor
+    x' = ŝ∗x is periodic and given by its nonzeros x'(k-m) = fv[i] for m = (s - fo[i]) mod S
+    (for the harmonic AFC of Pérez Arancibia et al. eqs. 14-15 it is the dense phase-advanced
+    cosine pattern)."""
+    S = w.shape[0]
+    eps = e
+    if mode == ADAPT_MFX:
+        L = zh.shape[0]
+        zh[zi] = a
+        zp = 0.0
+        for j in range(L):
+            t = zi - j
+            if t < 0:
+                t += L
+            zp += sh[j] * zh[t]
+        xw = 0.0
+        for i in range(fo.shape[0]):
+            j = s - fo[i]
+            if j < 0:
+                j += S
+            xw += fv[i] * w[j]
+        eps = e + zp - xw
+        zi += 1
+        if zi == L:
+            zi = 0
+    g = mu * eps
+    for i in range(fo.shape[0]):
+        j = s - fo[i]
+        if j < 0:
+            j += S
+        w[j] += g * fv[i]
+    return zi
 
 
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
@@ -30,8 +101,9 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
              gf_w, gf_sin, gf_cos, gf_c, K, Z, hold,
              table, sector, mPhi, mG, mC, mse, xm, em,
              d, n, w,
+             af_cfg, af_w, af_xo, af_xv, af_fo, af_fv, af_s, af_zh, af_zi, af_dh, af_P, MU, RK,
              xf, xc, gp, active, limit,
-             z_out, y_out, u_out, uf_out, rro_out, nrro_out, fail_step):
+             z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, fail_step):
     """Advance every active batch member ``n_steps`` PES samples.
 
     Shapes (B batch, nf fast states, nc controller states, ng sub-filters):
@@ -40,8 +112,13 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     gf_* (B,ng); K, Z (B,ceil(n_steps/hold),ng): gains, each row held for ``hold`` samples;
     table (B,S) RRO per sector, sector (B,) carried; modes mPhi (B,M,2,2), mG/mC (B,M,2), mse (B,),
     xm (B,M,2) carried, em (B,n_steps) unit normals; d, n (B,n_steps); w (B,n_steps*N);
+    AFC: af_cfg (B,3) int [adapt, kalman, inject], table af_w (B,S) and Kalman estimate/variance
+    af_dh, af_P (B,S) carried, regressor nonzeros af_xo/af_xv (B,nx), filtered-regressor
+    nonzeros af_fo/af_fv (B,nfr), Ŝ taps af_s (B,L) with the injected-signal history af_zh (B,L)
+    and its index af_zi (B,) carried, step size MU and Kalman r RK (B,rows) held like K; nx = 0:
+    no AFC;
     state xf (B,nf), xc (B,nc), gp (B,ng,2) (the trapezoid's carried term), active (B,) bool;
-    outputs z/y/uf/rro/nrro (B,n_steps), u (B,n_steps*N), fail_step (B,) int (-1: none).
+    outputs z/y/uf/rro/nrro/a (B,n_steps), u (B,n_steps*N), fail_step (B,) int (-1: none).
     A member whose |z| exceeds ``limit`` or turns non-finite stops (active = False) and records
     the sample in fail_step; its outputs from then on are zero (the caller may pass np.empty).
     """
@@ -56,7 +133,7 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     co = np.empty((ng, 9))
     for b in range(B):
         if not active[b]:
-            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out)
+            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out)
             continue
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
         A = Af[b]
@@ -92,10 +169,27 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
         se = mse[b]
         xmb = xm[b]
         eb = em[b]
+        has_afc = af_xo.shape[1] > 0
+        adapt = af_cfg[b, 0]
+        kal = af_cfg[b, 1]
+        at_input = af_cfg[b, 2] == INJECT_INPUT
+        aw = af_w[b]
+        axo = af_xo[b]
+        axv = af_xv[b]
+        afo = af_fo[b]
+        afv = af_fv[b]
+        ash = af_s[b]
+        azh = af_zh[b]
+        azi = af_zi[b]
+        adh = af_dh[b]
+        aP = af_P[b]
+        MUb = MU[b]
+        RKb = RK[b]
         gi = 0
         cnt = 0
         for k in range(n_steps):
             # plant output at the sample instant
+            sk = sec
             rk = tab[sec]
             sec += 1
             if sec == S:
@@ -145,6 +239,11 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 g[i, 0] = x0 + ci * x1
                 g[i, 1] = co[i, 7] * x0 + co[i, 8] * x1 + ci * yk
             e = yk + uf
+            ak = 0.0
+            if has_afc:
+                _, ak = afc_output(sk, kal, RKb[gi], aw, axo, axv, adh, aP)
+                if not at_input:
+                    e -= ak
             # slow controller
             v = -dc * e
             for i in range(nc):
@@ -156,6 +255,11 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 tmpc[i] = acc
             for i in range(nc):
                 q[i] = tmpc[i]
+            if has_afc:
+                if at_input:
+                    v += ak
+                if adapt != ADAPT_NONE:
+                    azi = afc_update(sk, adapt, MUb[gi], e, ak, aw, afo, afv, ash, azh, azi)
             # fast part: N input sub-samples
             for j in range(N):
                 wj = wb[k * N + j]
@@ -175,21 +279,24 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
             uf_out[b, k] = uf
             rro_out[b, k] = rk
             nrro_out[b, k] = mk
+            a_out[b, k] = ak
             cnt += 1
             if cnt == hold:
                 cnt = 0
                 gi += 1
-            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf)):
+            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ak)):
                 active[b] = False
                 fail_step[b] = k
-                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out)
+                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out)
                 break
         sector[b] = sec
+        af_zi[b] = azi
 
 
 @njit(cache=True)
-def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out):
+def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out):
     for k in range(k0, z_out.shape[1]):
+        a_out[b, k] = 0.0
         z_out[b, k] = 0.0
         y_out[b, k] = 0.0
         uf_out[b, k] = 0.0

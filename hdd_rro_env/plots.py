@@ -98,6 +98,41 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
     return _save(fig, path)
 
 
+def convergence_plot(curves: dict[str, np.ndarray], path: Path, title: str, ylabel: str) -> Path:
+    """Per method, a (revolutions, tracks) array of a score: mean (line with markers) and the
+    spread over tracks (dashed, ± one standard deviation) against revolutions."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, v in curves.items():
+        v = np.asarray(v, dtype=float)
+        rev = np.arange(1, v.shape[0] + 1)
+        m, s = np.nanmean(v, axis=1), np.nanstd(v, axis=1)
+        line, = ax.plot(rev, m, "s-", label=label)
+        ax.plot(rev, m + s, "--", color=line.get_color(), lw=0.8)
+        ax.plot(rev, m - s, "--", color=line.get_color(), lw=0.8)
+    ax.set(xlabel="revolutions", ylabel=ylabel, title=title)
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def fir_model_plot(f_hz: np.ndarray, S: np.ndarray, S_hat: np.ndarray, path: Path, title: str) -> Path:
+    """|S| and |Ŝ| (dB) above, Re[Ŝ/S] with the 1/2 bound of the MFX-LMS condition below."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    a1.semilogx(f_hz, 20 * np.log10(np.abs(S)), label="S")
+    a1.semilogx(f_hz, 20 * np.log10(np.abs(S_hat)), "--", label="Ŝ (FIR)")
+    a1.set(ylabel="magnitude [dB]", title=title)
+    a1.legend()
+    a2.semilogx(f_hz, (S_hat / S).real, label="Re[Ŝ/S]")
+    a2.axhline(0.5, color="k", ls=":", label="1/2 (eq. 28)")
+    a2.set(xlabel="frequency [Hz]", ylabel="Re[Ŝ/S]", ylim=(-0.5, 3))
+    a2.legend()
+    for a in (a1, a2):
+        a.grid(True, which="both", alpha=0.3)
+    return _save(fig, path)
+
+
 def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """The benchmark's figures: return with 95 % CIs, PES envelopes, gain schedules of the agents
     against Thum's, and |S| at each policy's final gains (one file per figure and environment)."""

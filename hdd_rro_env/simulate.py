@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernel
+from .compensators.afc import AFC
 from .compensators.group_filter import GroupFilter
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
@@ -27,7 +28,8 @@ class Block:
     """Per-sample records of one block for B members (nm unless noted), shape (B, n); ``u`` is
     (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the runout's output-disturbance
     parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise
-    (y = z + sensor); ``fail_step`` (B,) is the sample of this block where a member left the
+    (y = z + sensor); ``a`` the AFC signal injected (nm at the reference, or input unit at the
+    plant input); ``fail_step`` (B,) is the sample of this block where a member left the
     off-track limit or went non-finite (-1: none)."""
 
     z: np.ndarray
@@ -38,6 +40,7 @@ class Block:
     nrro_out: np.ndarray
     sensor: np.ndarray
     fail_step: np.ndarray
+    a: np.ndarray | None = None
 
 
 class RunoutStream:
@@ -83,7 +86,9 @@ class RunoutStream:
 
 
 class ServoLoop:
-    """B copies of a drive's closed loop with an optional LTV group filter and their runout.
+    """B copies of a drive's closed loop with an optional LTV group filter, an optional AFC-family
+    compensator (:class:`~hdd_rro_env.compensators.afc.AFC`, the same for every member) and their
+    runout.
 
     ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
     structure, e.g. plant variations of one preset); ``streams`` one :class:`RunoutStream` each
@@ -92,7 +97,8 @@ class ServoLoop:
     """
 
     def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
-                 offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None) -> None:
+                 offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None,
+                 afc: AFC | None = None) -> None:
         if not drives:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
@@ -132,6 +138,24 @@ class ServoLoop:
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
         self._versions = [-1] * B
+        self.afc = afc
+        S = self.S
+        if afc is not None and afc.sectors != S:
+            raise ValueError(f"the AFC was built for {afc.sectors} sectors, the drive has {S}")
+
+        def rows(a, dtype=np.float64):
+            return np.tile(np.asarray(a, dtype=dtype), (B, 1))
+
+        if afc is not None:
+            self.af_cfg = rows([afc.adapt, afc.kalman_mode, afc.inject], np.int64)
+            self.af_xo, self.af_xv = rows(afc.x_offsets, np.int64), rows(afc.x_values)
+            self.af_fo, self.af_fv = rows(afc.f_offsets, np.int64), rows(afc.f_values)
+            self.af_s = rows(afc.s_hat)
+        else:
+            self.af_cfg = np.zeros((B, 3), dtype=np.int64)
+            self.af_xo = self.af_fo = np.zeros((B, 0), dtype=np.int64)
+            self.af_xv = self.af_fv = np.zeros((B, 0))
+            self.af_s = np.zeros((B, 1))
         self.reset()
 
     def set_drive(self, member: int, drive: Drive) -> None:
@@ -163,11 +187,47 @@ class ServoLoop:
             self.xm = np.zeros(self.mC.shape)
             self.sector = np.zeros(self.B, dtype=np.int64)
             self.active = np.ones(self.B, dtype=np.bool_)
+            S = self.S if self.afc is not None else 0
+            self.af_w = np.zeros((self.B, S))  # AFC table (nm), Kalman estimate and variance
+            self.af_dh = np.zeros((self.B, S))
+            self.af_P = np.ones((self.B, S))
+            self.af_zh = np.zeros(self.af_s.shape)
+            self.af_zi = np.zeros(self.B, dtype=np.int64)
         else:
             m = np.asarray(members)
             for a in (self.xf, self.xc, self.gp, self.xm, self.sector):
                 a[m] = 0
+            self.reset_afc(m)
             self.active[m] = True
+
+    def reset_afc(self, members=None) -> None:
+        """Restart the AFC (table, Kalman filter, history) of all or the given members, leaving the
+        loop running: e.g. an estimation that starts after the loop has settled on a track."""
+        m = slice(None) if members is None else np.asarray(members)
+        for a in (self.af_w, self.af_dh, self.af_zh, self.af_zi):
+            a[m] = 0
+        self.af_P[m] = 1.0
+
+    def set_table(self, member: int, table: np.ndarray) -> None:
+        """Load a feedforward table (nm per sector, e.g. a manufacturing-stage RRO estimate) into
+        ``member``'s AFC: the start of its adaptation, and with the Kalman filter its estimate."""
+        if self.afc is None:
+            raise ValueError("this loop has no AFC")
+        t = np.asarray(table, dtype=np.float64)
+        if t.shape != (self.S,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"table must be {self.S} finite values (nm per sector), got shape {t.shape}")
+        self.af_w[member] = t
+        self.af_dh[member] = t
+
+    def afc_table(self, member: int) -> np.ndarray:
+        """``member``'s current output per sector (nm at the reference, input unit at the plant
+        input): the Kalman estimate when the AFC has a Kalman filter, else z = xᵀw."""
+        if self.afc is None:
+            raise ValueError("this loop has no AFC")
+        if self.afc.kalman:
+            return self.af_dh[member].copy()
+        w = self.af_w[member]
+        return sum(v * np.roll(w, o) for o, v in zip(self.afc.x_offsets, self.afc.x_values))
 
     def set_stream(self, member: int, stream: RunoutStream | None) -> None:
         """Give ``member`` a new runout stream (e.g. at an environment reset)."""
@@ -196,13 +256,15 @@ class ServoLoop:
                 self.mPhi[b, m:], self.mG[b, m:], self.mC[b, m:] = 0.0, 0.0, 0.0
                 self._versions[b] = st.version
 
-    def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None) -> Block:
+    def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None,
+            mu=None, r=None) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``K``, ``Z``: group-filter gains (B, ceil(n/hold), ng), each row held ``hold`` samples
-        (hold = n_steps: frozen). ``d`` (B, n) extra output disturbance in nm, ``w`` (B, n·N) extra
-        plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra measurement
-        noise in nm; all optional.
+        (hold = n_steps: frozen). ``mu``, ``r``: the AFC's step size and Kalman r, (B, rows) or
+        broadcastable (default: the design's). ``d`` (B, n) extra output disturbance in nm, ``w``
+        (B, n·N) extra plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra
+        measurement noise in nm; all optional.
         """
         B, N = self.B, self.N
         hold = int(hold)
@@ -216,6 +278,15 @@ class ServoLoop:
             Z = np.ascontiguousarray(np.broadcast_to(Z, (B, rows, self.ng)), dtype=np.float64)
         else:
             K = Z = np.zeros((B, rows, 0))
+        if self.afc is not None:
+            des = self.afc.design
+            MU = np.ascontiguousarray(np.broadcast_to(des.mu if mu is None else mu, (B, rows)), dtype=np.float64)
+            RK = np.ascontiguousarray(np.broadcast_to(des.kalman_r if r is None else r, (B, rows)),
+                                      dtype=np.float64)
+            if not (np.all(np.isfinite(MU)) and np.all(MU >= 0) and np.all(RK > 0)):
+                raise ValueError("AFC step size mu must be finite and >= 0 and Kalman r > 0")
+        else:
+            MU = RK = np.zeros((B, rows))
         self._sync()
         em = np.zeros((B, n_steps))
         sen = np.zeros((B, n_steps))
@@ -228,24 +299,28 @@ class ServoLoop:
         if sensor is not None:
             sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
         out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
-                    *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64))
+                    *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
+                    np.empty((B, n_steps)))
         kernel.run_loop(n_steps, N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                         self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc, self.gf_w, self.gf_sin,
                         self.gf_cos, self.gf_c, K, Z, hold, self.table, self.sector, self.mPhi, self.mG,
-                        self.mC, self.mse, self.xm, em, dd, sen, ww, self.xf, self.xc, self.gp,
-                        self.active, self.limit, out.z, out.y, out.u, out.uf, out.rro, out.nrro_out,
-                        out.fail_step)
+                        self.mC, self.mse, self.xm, em, dd, sen, ww,
+                        self.af_cfg, self.af_w, self.af_xo, self.af_xv, self.af_fo, self.af_fv, self.af_s,
+                        self.af_zh, self.af_zi, self.af_dh, self.af_P, MU, RK,
+                        self.xf, self.xc, self.gp, self.active, self.limit,
+                        out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.fail_step)
         return out
 
 
 def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
              group_filter: GroupFilter | None = None, K=None, Z=None, block: int | None = None,
-             offtrack_limit_nm: float = np.inf, d=None, w=None) -> Block:
+             offtrack_limit_nm: float = np.inf, d=None, w=None, afc: AFC | None = None) -> Block:
     """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks of
     ``block``) and return its records with a leading batch axis of 1. ``K``/``Z``: group-filter
     gains, (n_steps, ng) or broadcastable; ``d``/``w``: optional extra output disturbance (nm,
-    n_steps) and plant-input signal (n_steps·N)."""
-    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream])
+    n_steps) and plant-input signal (n_steps·N); ``afc``: an AFC-family compensator at its
+    design gains."""
+    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream], afc=afc)
     ng, N = loop.ng, drive.N
     if ng:
         K = np.broadcast_to(np.asarray(K, dtype=np.float64), (n_steps, ng))
@@ -259,7 +334,7 @@ def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
                      w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N])
         b.fail_step = np.where(b.fail_step >= 0, b.fail_step + s0, -1)
         parts.append(b)
-    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor")
+    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a")
     cat = {f: np.concatenate([getattr(p, f) for p in parts], axis=1) for f in fields}
     fails = [int(p.fail_step[0]) for p in parts if p.fail_step[0] >= 0]
     return Block(**cat, fail_step=np.array([fails[0] if fails else -1]))

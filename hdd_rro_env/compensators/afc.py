@@ -1,0 +1,331 @@
+"""Adaptive feedforward cancellation (AFC) of RRO and the estimators compared with it.
+
+One mechanism covers them all (run per sample in :mod:`hdd_rro_env.kernel`): a table ``w`` of
+one revolution (S coefficients, one per servo sector) whose output is injected into the loop, and
+an LMS-type update of the table from the error the controller sees.
+
+* FX-LMS (Wu & Tomizuka eqs. 2-9): impulse-train regressor x (eq. 9), so z(k) = w[k mod S]; the
+  filtered regressor x' = ŝ∗x with Ŝ a 10-tap FIR model of the sensitivity S; w ← w + μ x' e.
+* MFX-LMS (eqs. 23-27): the error ε = e + ŝ∗a - x'ᵀw removes the loop's delay from the update;
+  stable while Re[Ŝ/S] > 1/2 (eq. 28), checked by :func:`mfx_condition`.
+* Kalman filtering over revolutions (eqs. 12-13), R = r·I, P(0) = 1: the table estimate injected
+  is d̂(l) = (1 - K_l) d̂(l-1) + K_l z(l), K_l = P/(P + r), time-varying.
+* Frequency-selective estimation (eqs. 35-37): a rectangular-wave regressor of N1 + 1 ones.
+* Repetitive-control estimation (Wu & Tomizuka Fig. 8): PSG + stable inverse of S with gain K_r,
+  d̂ ← d̂ + K_r Ŝ⁻¹ e per revolution, Ŝ⁻¹ the inverse of a 5th-order model of S applied to the
+  stored period (its bounded, non-causal inverse, exact on periodic signals).
+* Standard AFC (Pérez Arancibia et al. eqs. 12-15): selected harmonics at the plant input,
+  phase advance φ_i = ∠G2(e^{jω_i}), G2 the map from the added input to the PES; as a table
+  update it is the dense pattern Σ_i γ_i cos(ω_i(n + 1) + φ_i).
+* Inverse-sensitivity estimation (Wu & Tomizuka III-A-1): open loop, PES averaged over
+  revolutions and filtered by an S-tap circulant FIR equal to S⁻¹ at the harmonics above the
+  third (zero at DC and the first three, the "low gain" that keeps low-frequency NRRO out):
+  :func:`inverse_sensitivity_estimate`.
+
+Units: tables and errors in nm; μ, K_r and r are dimensionless (w in nm per nm of error).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .. import lti
+from ..lti import StateSpace
+
+__all__ = ["AFCDesign", "AFC", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
+           "input_to_pes_system", "fit_sensitivity_fir", "mfx_condition", "reduced_order", "kalman_gains",
+           "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
+           "repetitive_gains", "learning_factors", "periodic_response"]
+
+METHODS = ("fxlms", "mfxlms", "harmonic", "repetitive")
+
+
+@dataclass(frozen=True)
+class AFCDesign:
+    """One AFC-family compensator as data (instances in :mod:`hdd_rro_env.designs`).
+
+    method: ``fxlms`` | ``mfxlms`` | ``harmonic`` (Pérez eqs. 12-15) | ``repetitive``.
+    mu: the step size (LMS μ; harmonic: the fraction of a harmonic's error removed per
+        revolution; repetitive: K_r); mu_range: the range an agent may schedule (log map).
+    kalman: filter the table over revolutions (eq. 13) with R = kalman_r·I, P(0) = 1;
+        kalman_r_range: its schedulable range.
+    regressor: ``impulse`` (eq. 9) or ``rectangular`` with ``rect_n1`` (eqs. 35-37).
+    s_taps: length of the FIR model Ŝ (10 in the paper). harmonics: spindle harmonic numbers of
+    the harmonic AFC. inverse_order: order of the S model whose inverse the repetitive method uses.
+    """
+
+    name: str
+    source: str
+    method: str
+    mu: float
+    mu_range: tuple[float, float]
+    kalman: bool = False
+    kalman_r: float = 1.0
+    kalman_r_range: tuple[float, float] = (0.01, 100.0)
+    kalman_injected: bool = True
+    regressor: str = "impulse"
+    rect_n1: int = 1
+    s_taps: int = 10
+    harmonics: tuple[int, ...] = ()
+    inverse_order: int = 5
+
+    def __post_init__(self) -> None:
+        def bad(field, allowed, v):
+            raise ValueError(f"AFCDesign.{field} must be {allowed}, got {v!r}")
+        if self.method not in METHODS:
+            bad("method", f"one of {METHODS}", self.method)
+        lo, hi = self.mu_range
+        if not (0 < lo <= self.mu <= hi and math.isfinite(hi)):
+            bad("mu", f"in mu_range = {self.mu_range} with 0 < lo", self.mu)
+        lo, hi = self.kalman_r_range
+        if not (0 < lo <= self.kalman_r <= hi and math.isfinite(hi)):
+            bad("kalman_r", f"in kalman_r_range = {self.kalman_r_range} with 0 < lo", self.kalman_r)
+        if self.regressor not in ("impulse", "rectangular"):
+            bad("regressor", "'impulse' or 'rectangular'", self.regressor)
+        if self.rect_n1 < 1:
+            bad("rect_n1", ">= 1", self.rect_n1)
+        if not 1 <= self.s_taps <= 64:
+            bad("s_taps", "in [1, 64]", self.s_taps)
+        if self.method == "harmonic" and (not self.harmonics or min(self.harmonics) < 1):
+            bad("harmonics", "a non-empty tuple of harmonic numbers >= 1", self.harmonics)
+        if not 1 <= self.inverse_order <= 20:
+            bad("inverse_order", "in [1, 20]", self.inverse_order)
+        if self.kalman and self.method == "harmonic":
+            bad("kalman", "False for the harmonic AFC (it has no per-sector table estimate)", self.kalman)
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """The schedulable gains, in action order."""
+        return ("mu", "kalman_r") if self.kalman else ("mu",)
+
+
+# ---- the loop's transfer functions at the PES rate ----------------------------------------------
+def harmonic_freqs_hz(drive) -> np.ndarray:
+    """Ω of eq. 8: f_k = k/(Ts·S), k = 1..⌊S/2⌋ (Hz)."""
+    S = drive.spec.sectors
+    return np.arange(1, S // 2 + 1) / (drive.Ts * S)
+
+
+def sensitivity_system(drive) -> StateSpace:
+    """S: output disturbance → PES, at the PES rate (exact for multirate drives)."""
+    cl = drive.closed_loop()
+    return StateSpace(cl.A, cl.B[:, :1], cl.C[:1], cl.D[:1, :1], cl.dt)
+
+
+def input_to_pes_system(drive) -> StateSpace:
+    """G2 = P·S: a signal added to the controller output (held over the PES sample) → PES."""
+    cl = drive.closed_loop()
+    return StateSpace(cl.A, cl.B[:, 2:].sum(axis=1, keepdims=True), cl.C[:1],
+                      cl.D[:1, 2:].sum(axis=1, keepdims=True), cl.dt)
+
+
+def _fir_response(taps: np.ndarray, f_hz: np.ndarray, Ts: float) -> np.ndarray:
+    return np.exp(-2j * np.pi * np.outer(f_hz * Ts, np.arange(len(taps)))) @ taps
+
+
+def fit_sensitivity_fir(drive, taps: int = 10) -> np.ndarray:
+    """Ŝ: the ``taps``-tap FIR closest to S at the harmonics Ω in least squares (equal weights:
+    the fit is best where |S| is large, i.e. where RRO shows in the PES)."""
+    f = harmonic_freqs_hz(drive)
+    Sk = lti.freqresp(sensitivity_system(drive), f)
+    E = np.exp(-2j * np.pi * np.outer(f * drive.Ts, np.arange(taps)))
+    A = np.vstack([E.real, E.imag])
+    b = np.concatenate([Sk.real, Sk.imag])
+    return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+@dataclass(frozen=True)
+class MFXCondition:
+    """Eq. 28, Re[Ŝ/S] > 1/2: its minimum over the harmonics Ω (the frequencies the periodic
+    regressor contains) and over a dense grid from f_1 to Nyquist."""
+
+    min_re_harmonics: float
+    min_re_dense: float
+    freq_of_min_hz: float
+
+    @property
+    def holds(self) -> bool:
+        return self.min_re_harmonics > 0.5
+
+
+def mfx_condition(drive, s_hat: np.ndarray, n_dense: int = 20000) -> MFXCondition:
+    """Check the MFX-LMS stability condition (Wu & Tomizuka eq. 28) for the model ``s_hat``.
+    Below f_1 the regressor has no energy (and S(1) = 0 with integral action), so the dense grid
+    starts at the fundamental."""
+    Ssys = sensitivity_system(drive)
+    f = harmonic_freqs_hz(drive)
+    rk = (_fir_response(s_hat, f, drive.Ts) / lti.freqresp(Ssys, f)).real
+    fd = np.linspace(f[0], 0.5 / drive.Ts, n_dense)
+    rd = (_fir_response(s_hat, fd, drive.Ts) / lti.freqresp(Ssys, fd)).real
+    return MFXCondition(float(rk.min()), float(rd.min()), float(f[np.argmin(rk)]))
+
+
+def reduced_order(sys: StateSpace, order: int) -> StateSpace:
+    """Square-root balanced truncation of a stable discrete system to ``order`` states."""
+    A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    P = sla.solve_discrete_lyapunov(A, B @ B.T)
+    Q = sla.solve_discrete_lyapunov(A.T, C.T @ C)
+
+    def factor(M):
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        return V * np.sqrt(np.clip(w, 0.0, None))
+
+    Lp, Lq = factor(P), factor(Q)
+    U, s, Vt = np.linalg.svd(Lq.T @ Lp)
+    r = order
+    T = Lp @ Vt[:r].T / np.sqrt(s[:r])
+    Ti = (U[:, :r] / np.sqrt(s[:r])).T @ Lq.T
+    return StateSpace(Ti @ A @ T, Ti @ B, C @ T, D, sys.dt)
+
+
+def kalman_gains(r: float, revolutions: int) -> np.ndarray:
+    """K(l), l = 1..revolutions, of eq. 13 with R = r·I and P(0) = 1 (scalars, computable ahead:
+    K(l) = 1/(r + l))."""
+    P, out = 1.0, []
+    for _ in range(revolutions):
+        K = P / (P + r)
+        out.append(K)
+        P = (1.0 - K) * P
+    return np.array(out)
+
+
+# ---- periodic patterns --------------------------------------------------------------------------
+def regressor_pattern(S: int, kind: str = "impulse", n1: int = 1) -> np.ndarray:
+    """x over one period: eq. 9 (a 1 at k mod S = 0) or eq. 36 (ones at 0..N1)."""
+    x = np.zeros(S)
+    x[: (1 if kind == "impulse" else n1 + 1)] = 1.0
+    return x
+
+
+def filtered_pattern(x: np.ndarray, s_hat: np.ndarray) -> np.ndarray:
+    """x' = ŝ∗x over one period (eq. 3 / 25 in periodic steady state): circular convolution."""
+    S = len(x)
+    h = np.zeros(S)
+    np.add.at(h, np.arange(len(s_hat)) % S, s_hat)
+    return np.real(np.fft.ifft(np.fft.fft(x) * np.fft.fft(h)))
+
+
+def _circulant_taps(Hk: np.ndarray, S: int) -> np.ndarray:
+    """The S-tap circulant FIR whose response at harmonic k (k = 1..⌊S/2⌋) is Hk[k-1] (DC 0;
+    at Nyquist the real part)."""
+    F = np.zeros(S, dtype=complex)
+    k = np.arange(1, len(Hk) + 1)
+    F[k] = Hk
+    F[S - k] = np.conj(Hk)
+    if S % 2 == 0 and len(Hk) == S // 2:
+        F[S // 2] = Hk[-1].real
+    return np.real(np.fft.ifft(F))
+
+
+def periodic_response(H: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Periodic steady state of the filter with harmonic response ``H`` (k = 1..⌊S/2⌋, DC
+    removed) to the S-periodic signal ``x`` (one period)."""
+    return np.real(np.fft.ifft(np.fft.fft(_circulant_taps(H, len(x))) * np.fft.fft(x)))
+
+
+def inverse_sensitivity_gains(drive, skip: int = 3) -> np.ndarray:
+    """Response of the inverse-sensitivity FIR at the harmonics: S⁻¹(e^{jω_k}) for k > skip, 0 at
+    the first ``skip`` harmonics (Wu & Tomizuka Fig. 6)."""
+    f = harmonic_freqs_hz(drive)
+    H = 1.0 / lti.freqresp(sensitivity_system(drive), f)
+    H[:skip] = 0.0
+    return H
+
+
+def inverse_sensitivity_estimate(pes_revs: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """d̂ from PES recorded over whole revolutions (R, S), sector 0 first: the average over the
+    revolutions filtered by the circulant FIR with harmonic response ``H``."""
+    pes_revs = np.asarray(pes_revs, dtype=np.float64)
+    return periodic_response(H, pes_revs.mean(axis=0))
+
+
+def repetitive_gains(drive, order: int = 5) -> np.ndarray:
+    """Ŝ⁻¹ at the harmonics for the repetitive estimator: the inverse of the ``order``-th order
+    balanced truncation of S (Wu & Tomizuka Fig. 9)."""
+    Sr = reduced_order(sensitivity_system(drive).balanced(), order)
+    return 1.0 / lti.freqresp(Sr, harmonic_freqs_hz(drive))
+
+
+def learning_factors(drive, H: np.ndarray, gain: float) -> np.ndarray:
+    """|1 - gain·H·S| per harmonic: the per-revolution contraction of a learning update
+    d̂ ← d̂ + gain·H·e (< 1 everywhere: the repetitive estimator converges)."""
+    S = lti.freqresp(sensitivity_system(drive), harmonic_freqs_hz(drive))
+    return np.abs(1.0 - gain * H * S)
+
+
+# ---- the compiled form --------------------------------------------------------------------------
+def _nonzeros(p: np.ndarray, tol: float = 1e-14) -> tuple[np.ndarray, np.ndarray]:
+    idx = np.nonzero(np.abs(p) > tol * max(1.0, np.abs(p).max()))[0]
+    return idx.astype(np.int64), p[idx].astype(np.float64)
+
+
+@dataclass
+class AFC:
+    """An :class:`AFCDesign` built for one drive: what the kernel needs.
+
+    ``adapt`` 1 FX / 2 MFX update, ``kalman``, ``inject`` 0 at the reference (e = PES - a) or 1
+    at the plant input; regressor and filtered-regressor nonzeros (offsets, values); Ŝ taps.
+    """
+
+    design: AFCDesign
+    sectors: int
+    adapt: int
+    kalman: bool
+    inject: int
+    x_offsets: np.ndarray
+    x_values: np.ndarray
+    f_offsets: np.ndarray
+    f_values: np.ndarray
+    s_hat: np.ndarray
+    condition: MFXCondition | None = None
+
+    @property
+    def kalman_mode(self) -> int:
+        """Kernel flag: 0 no Kalman filter, 1 its estimate injected, 2 estimator only."""
+        return 0 if not self.kalman else (1 if self.design.kalman_injected else 2)
+
+    @classmethod
+    def for_drive(cls, drive, design: AFCDesign, strict: bool = True) -> AFC:
+        """Build ``design`` on ``drive``. MFX-LMS with a Ŝ that breaks eq. 28 raises ValueError
+        (``strict``) or warns."""
+        S = drive.spec.sectors
+        m = design.method
+        s_hat = np.zeros(1)
+        cond = None
+        if m in ("fxlms", "mfxlms"):
+            s_hat = fit_sensitivity_fir(drive, design.s_taps)
+            x = regressor_pattern(S, design.regressor, design.rect_n1)
+            fpat = filtered_pattern(x, s_hat)
+            if m == "mfxlms":
+                cond = mfx_condition(drive, s_hat)
+                if not cond.holds:
+                    msg = (f"MFX-LMS condition (Wu & Tomizuka eq. 28) fails for {design.name} on "
+                           f"{drive.spec.name}: min Re[Ŝ/S] = {cond.min_re_harmonics:.3f} <= 0.5 at "
+                           f"{cond.freq_of_min_hz:.0f} Hz")
+                    if strict:
+                        raise ValueError(msg)
+                    warnings.warn(msg, stacklevel=2)
+            adapt, inject = (1 if m == "fxlms" else 2), 0
+        elif m == "repetitive":
+            x = regressor_pattern(S)
+            h = _circulant_taps(repetitive_gains(drive, design.inverse_order), S)
+            fpat = h[(-np.arange(S)) % S]  # Δw[m] = K_r·h(m - s)·e(s)
+            adapt, inject = 1, 0
+        else:  # harmonic AFC at the plant input, a = -d̂
+            x = -regressor_pattern(S)
+            k = np.asarray(design.harmonics)
+            if k.max() > S // 2:
+                raise ValueError(f"AFCDesign.harmonics must be <= S/2 = {S // 2}, got {k.max()}")
+            G2 = lti.freqresp(input_to_pes_system(drive), k / (drive.Ts * S))
+            th = 2 * np.pi * np.outer(np.arange(S) + 1, k) / S
+            gam = 2.0 / (S * np.abs(G2))  # every harmonic loses the fraction μ of its error per revolution
+            fpat = (gam[None, :] * np.cos(th + np.angle(G2)[None, :])).sum(axis=1)
+            adapt, inject = 1, 1
+        xo, xv = _nonzeros(x)
+        fo, fv = _nonzeros(fpat)
+        return cls(design, S, adapt, bool(design.kalman), inject, xo, xv, fo, fv, s_hat, cond)

@@ -1,0 +1,202 @@
+"""Wu & Tomizuka 2007, the manufacturing-stage scenario: estimate the written-in RRO of 20 tracks
+for 8 revolutions each, with each method; score the estimate as a feedforward table by
+Δσ(RPES) (eq. 32) and Δσ(RTPE) (eq. 38) over the tracks (mean and spread), Table I and Figs.
+7, 10, 13, 14, 17-19.
+
+Scenario choices (the paper's data are recorded and not published), all here:
+  * drive ``wu2007`` (7200 rpm, 180 sectors), its NRRO model; the RRO is the written-in part only
+    (no spindle eccentricity: it is the drive's, not the servo writer's, and the inverse-sensitivity
+    design that leaves f1-f3 out presumes as much);
+  * each track's RRO scaled so σ(RPES)/σ(NRPES) spans the paper's 0.64-0.90 (eq. 29; targets
+    evenly spaced in ``RATIO_TARGETS``, measured back from the simulated PES);
+  * each track sits on its own production unit, a ±``PRODUCTION_SPREAD`` draw of resonance
+    frequencies, dampings and loop gain, while every estimator is designed from the nominal model
+    (how they are deployed; the open-loop inverse-sensitivity method is the one that relies on it);
+  * the loop has settled on the track for ``WARMUP_REVS`` revolutions before the estimation starts
+    at sector 0. Step sizes, r and K_r are in :mod:`hdd_rro_env.designs`, tuned on a disjoint set of
+    tracks and units (``TUNING_SEED``), not on the ones scored here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import designs, drives, lti
+from ..compensators import afc as A
+from ..drives import PlantVariation
+from ..pes import pes_stats
+from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
+from ..simulate import RunoutStream, ServoLoop
+from . import Row
+
+#: Table I (after 8 revolutions) and eq. 29.
+PAPER = {"drpes_inverse_sensitivity_pct": -49.58, "drpes_repetitive_pct": -51.77,
+         "drpes_fxlms_kalman_pct": -51.41, "drpes_mfxlms_kalman_pct": -58.92,
+         "rpes_nrpes_ratio_min": 0.64, "rpes_nrpes_ratio_mean": 0.77, "rpes_nrpes_ratio_max": 0.90}
+N_TRACKS = 20
+REVS = 8
+WARMUP_REVS = 3
+RATIO_REVS = 64  # revolutions of the uncompensated loop behind the measured ratio
+RATIO_TARGETS = np.linspace(0.66, 0.88, N_TRACKS)
+PRODUCTION_SPREAD = 0.10
+SCENARIO_SEED = 2007
+TUNING_SEED = 99
+METHODS = {  # row name -> design (None: inverse sensitivity, open loop)
+    "inverse_sensitivity": None,
+    "repetitive": designs.WU2007_REPETITIVE,
+    "fxlms_kalman": designs.WU2007_FXLMS_KALMAN,
+    "mfxlms_kalman": designs.WU2007_MFXLMS_KALMAN,
+}
+
+
+@dataclass
+class Scenario:
+    """The 20 tracks: nominal drive (the designs' model), the production units, runout, scales."""
+
+    nominal: object
+    units: list
+    rro: TrackRunout
+    nrro: NRROModel
+    tracks: list[int]
+    scales: np.ndarray
+    seed: int
+
+    def table(self, i: int) -> np.ndarray:
+        """True RRO of track i (nm per sector)."""
+        return self.scales[i] * self.rro.table(self.tracks[i])
+
+    def response(self, i: int, kind: str, x: np.ndarray) -> np.ndarray:
+        """Periodic response of unit i's S (``"S"``: RPES, eq. 30) or T (``"T"``: RTPE, eq. 33)."""
+        f = A.harmonic_freqs_hz(self.nominal)
+        S = lti.freqresp(A.sensitivity_system(self.units[i]), f)
+        return A.periodic_response(S if kind == "S" else 1.0 - S, x)
+
+    def delta_sigma_pct(self, i: int, d_hat: np.ndarray, kind: str = "S") -> float:
+        """Eq. 32 (kind "S") or eq. 38 (kind "T") for track i with the estimate ``d_hat``."""
+        d = self.table(i)
+        return 100.0 * (np.std(self.response(i, kind, d - d_hat)) / np.std(self.response(i, kind, d)) - 1.0)
+
+    def loop(self, afc: A.AFC | None, seed_offset: int = 0) -> ServoLoop:
+        streams = [RunoutStream(self.nominal, self.rro, self.nrro, seed=self.seed * 1000 + seed_offset + i,
+                                track=t, rro_scale=s) for i, (t, s) in enumerate(zip(self.tracks, self.scales))]
+        return ServoLoop(self.units, streams=streams, afc=afc)
+
+
+def scenario(seed: int = SCENARIO_SEED, n_tracks: int = N_TRACKS) -> Scenario:
+    """Build the scenario's tracks and units from ``seed`` (TUNING_SEED gives the tuning set)."""
+    nominal = drives.load("wu2007")
+    g = np.random.default_rng(seed)
+    p = PRODUCTION_SPREAD
+    units = [drives.load("wu2007", PlantVariation(*(1.0 + g.uniform(-p, p, 3)))) for _ in range(n_tracks)]
+    rro = TrackRunout(nominal, RROSpec(ecc_amplitude_tracks=0.0), seed)
+    nrro = NRROModel(nominal, NRROSpec(), rro)
+    tracks = sorted(int(t) for t in g.choice(200_000, n_tracks, replace=False))  # far apart: independent
+    sig_n = np.sqrt(nrro.nrpes_variance())
+    f = A.harmonic_freqs_hz(nominal)
+    targets = np.interp(np.arange(n_tracks), np.linspace(0, n_tracks - 1, N_TRACKS), RATIO_TARGETS)
+    scales = []
+    for u, t, ratio in zip(units, tracks, g.permutation(targets)):
+        S = lti.freqresp(A.sensitivity_system(u), f)
+        scales.append(ratio * sig_n / np.std(A.periodic_response(S, rro.table(t))))
+    return Scenario(nominal, units, rro, nrro, tracks, np.array(scales), seed)
+
+
+def measured_ratios(scn: Scenario, revs: int = RATIO_REVS) -> np.ndarray:
+    """σ(RPES)/σ(NRPES) of each track, from ``revs`` revolutions of the uncompensated loop."""
+    loop = scn.loop(None, seed_offset=500)
+    S = scn.nominal.spec.sectors
+    loop.run(WARMUP_REVS * S)
+    b = loop.run(revs * S)
+    return np.array([pes_stats(b.y[i], S).rpes_nrpes_ratio for i in range(len(scn.tracks))])
+
+
+def estimate(scn: Scenario, design: A.AFCDesign | None, revs: int = REVS, mu: float | None = None) -> np.ndarray:
+    """Estimates after each revolution, shape (revs, tracks, S) in nm: the AFC's table (its
+    Kalman estimate where it has one) or, for ``design=None``, the inverse-sensitivity estimate
+    from the PES of the first l revolutions of the uncompensated loop."""
+    S = scn.nominal.spec.sectors
+    afc = A.AFC.for_drive(scn.nominal, design) if design is not None else None
+    loop = scn.loop(afc)
+    loop.run(WARMUP_REVS * S, mu=0.0)
+    n = len(scn.tracks)
+    out = np.zeros((revs, n, S))
+    if afc is not None:
+        loop.reset_afc()
+    H = A.inverse_sensitivity_gains(scn.nominal)
+    pes = np.zeros((n, 0))
+    for r in range(revs):
+        b = loop.run(S, mu=mu)
+        if afc is None:
+            pes = np.concatenate([pes, b.y], axis=1)
+            out[r] = [A.inverse_sensitivity_estimate(pes[i].reshape(r + 1, S), H) for i in range(n)]
+        else:
+            ok = b.fail_step < 0
+            out[r] = [loop.afc_table(i) if ok[i] and loop.active[i] else np.full(S, np.nan) for i in range(n)]
+    return out
+
+
+def scores(scn: Scenario, est: np.ndarray, kind: str = "S") -> np.ndarray:
+    """Δσ (%) per revolution and track, shape (revs, tracks); NaN where the estimator diverged."""
+    return np.array([[scn.delta_sigma_pct(i, e[i], kind) if np.all(np.isfinite(e[i])) else np.nan
+                      for i in range(est.shape[1])] for e in est])
+
+
+def rows() -> list[Row]:
+    scn = scenario()
+    out: list[Row] = []
+    ratios = measured_ratios(scn)
+    for name, design in METHODS.items():
+        s = scores(scn, estimate(scn, design))[-1]
+        out.append(Row(f"drpes_{name}_pct", PAPER[f"drpes_{name}_pct"], float(np.mean(s)), "%"))
+        out.append(Row(f"drpes_{name}_std_pct", None, float(np.std(s)), "% (spread over tracks)"))
+    for stat in ("min", "mean", "max"):
+        out.append(Row(f"rpes_nrpes_ratio_{stat}", PAPER[f"rpes_nrpes_ratio_{stat}"],
+                       float(getattr(np, stat)(ratios)), "-"))
+    for name, design in (("impulse", designs.WU2007_MFXLMS_KALMAN),
+                         ("rectangular", designs.WU2007_MFXLMS_KALMAN_RECT)):
+        s = scores(scn, estimate(scn, design), "T")[-1]
+        out.append(Row(f"drtpe_{name}_pct", None, float(np.mean(s)), "% (MFX-LMS + Kalman)"))
+    cond = A.mfx_condition(scn.nominal, A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps))
+    out.append(Row("mfx_condition_min_re", 0.5, cond.min_re_harmonics, "Re[Ŝ/S] on Ω, > 0.5 (eq. 28)"))
+    worst = min(A.mfx_condition(u, A.fit_sensitivity_fir(scn.nominal, 10)).min_re_harmonics for u in scn.units)
+    out.append(Row("mfx_condition_min_re_units", 0.5, worst, "same, true S of the production units"))
+    # FX-LMS at the MFX-LMS step size: the delay-reduced bound of section II-B
+    s = scores(scn, estimate(scn, designs.WU2007_FXLMS_KALMAN, mu=designs.WU2007_MFXLMS_KALMAN.mu))[-1]
+    out.append(Row("drpes_fxlms_kalman_at_mfx_mu_pct", None, float(np.nanmean(np.clip(s, None, 1e4))),
+                   f"% (μ = {designs.WU2007_MFXLMS_KALMAN.mu:g}; clipped at 1e4)"))
+    return out
+
+
+def figures(out_dir: Path) -> list[Path]:
+    """Figs. 7, 10, 13, 14 (Δσ(RPES) vs revolutions, mean and spread over tracks), 17-18
+    (Δσ(RTPE), impulse vs rectangular regressor), 19 (spectra of d and d̂), 11-12 (S, Ŝ and
+    eq. 28)."""
+    from .. import plots
+
+    out_dir = Path(out_dir)
+    scn = scenario()
+    curves = {name: scores(scn, estimate(scn, d)) for name, d in METHODS.items()}
+    paths = [plots.convergence_plot(curves, out_dir / "wu2007_figs7_10_13_14_rpes.png",
+                                    "Wu & Tomizuka Figs. 7, 10, 13, 14: Δσ(RPES) vs revolutions", "Δσ(RPES) %")]
+    est_i = estimate(scn, designs.WU2007_MFXLMS_KALMAN)
+    est_r = estimate(scn, designs.WU2007_MFXLMS_KALMAN_RECT)
+    rt = {"impulse train": scores(scn, est_i, "T"), "rectangular wave": scores(scn, est_r, "T")}
+    paths.append(plots.convergence_plot(rt, out_dir / "wu2007_figs17_18_rtpe.png",
+                                        "Wu & Tomizuka Figs. 17-18: Δσ(RTPE), MFX-LMS + Kalman", "Δσ(RTPE) %"))
+    S = scn.nominal.spec.sectors
+    f = np.arange(S // 2 + 1) * scn.nominal.spec.spindle_hz  # DC first (the plot skips it)
+    spec = {"d (true RRO)": np.abs(np.fft.fft(scn.table(0))[: S // 2 + 1]) * 2 / S,
+            "d̂ impulse train": np.abs(np.fft.fft(est_i[-1, 0])[: S // 2 + 1]) * 2 / S,
+            "d̂ rectangular wave": np.abs(np.fft.fft(est_r[-1, 0])[: S // 2 + 1]) * 2 / S}
+    paths.append(plots.spectrum_plot({k: (f, v) for k, v in spec.items()}, out_dir / "wu2007_fig19_spectra.png",
+                                     "Wu & Tomizuka Fig. 19: spectra of d and d̂ (first track)"))
+    fd = np.geomspace(f[1], 0.5 / scn.nominal.Ts * 0.999, 2000)
+    s_hat = A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps)
+    Sd = lti.freqresp(A.sensitivity_system(scn.nominal), fd)
+    Sh = np.exp(-2j * np.pi * np.outer(fd * scn.nominal.Ts, np.arange(len(s_hat)))) @ s_hat
+    paths.append(plots.fir_model_plot(fd, Sd, Sh, out_dir / "wu2007_figs11_12_s_hat.png",
+                                      "Wu & Tomizuka Figs. 11-12: S, its 10-tap FIR Ŝ, eq. 28"))
+    return paths
