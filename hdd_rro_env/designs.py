@@ -47,7 +47,8 @@ GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK
 # The papers print the structures (10-tap Ŝ, impulse / rectangular regressor with N1 = 1, R = rI,
 # 5th-order Ŝ⁻¹, gain K_r) but no step sizes. Ours, tuned on the wu2007 scenario's tuning tracks
 # (reproduce.wu2007.TUNING_SEED, disjoint from the scored ones) for Δσ(RPES) after 8 revolutions:
-# FX-LMS μ = 0.4 (it diverges above ≈ 0.6: the loop's delay cuts its bound, section II-B);
+# FX-LMS μ = 0.3 (it diverges from μ ≈ 0.5: the loop's delay cuts its bound, section II-B; 0.4
+# scores 2 points better on the tuning tracks but leaves no margin for a production unit);
 # MFX-LMS μ = 0.6 (eq. 28 holds with margin on the nominal loop, min Re[Ŝ/S] ≈ 0.79); the
 # rectangular regressor (|X|² up to 4× the impulse train's) μ = 0.15; Kalman R = r·I with r = 0.3
 # against P(0) = 1, so K(l) = 1/(l + 0.3); K_r = 0.15. Fig. 4 leaves open whether the Kalman
@@ -56,8 +57,8 @@ GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK
 # estimating from its output (injecting the estimate adds a revolution of lag to its loop and
 # costs ≈ 15 points). The harmonic AFC removes 20 % of each harmonic's error per revolution.
 _WU = "Wu & Tomizuka 2007"
-WU2007_FXLMS = AFCDesign("wu2007-fxlms", f"{_WU}, eqs. 2-9", "fxlms", mu=0.4, mu_range=(0.005, 1.0))
-WU2007_FXLMS_KALMAN = AFCDesign("wu2007-fxlms-kalman", f"{_WU}, eqs. 2-13", "fxlms", mu=0.4,
+WU2007_FXLMS = AFCDesign("wu2007-fxlms", f"{_WU}, eqs. 2-9", "fxlms", mu=0.3, mu_range=(0.005, 1.0))
+WU2007_FXLMS_KALMAN = AFCDesign("wu2007-fxlms-kalman", f"{_WU}, eqs. 2-13", "fxlms", mu=0.3,
                                 mu_range=(0.005, 1.0), kalman=True, kalman_r=0.3, kalman_injected=False)
 WU2007_MFXLMS = AFCDesign("wu2007-mfxlms", f"{_WU}, eqs. 23-28", "mfxlms", mu=0.6, mu_range=(0.005, 1.5))
 WU2007_MFXLMS_KALMAN = AFCDesign("wu2007-mfxlms-kalman", f"{_WU}, eqs. 12-13, 23-28", "mfxlms", mu=0.6,

@@ -1,0 +1,186 @@
+"""The AFC family: update equations against hand computations, the periodic filters against
+scipy, convergence in the closed loop, and the wu2007 manufacturing scenario."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import scipy.signal as sg
+
+from hdd_rro_env import designs, drives, kernel, lti
+from hdd_rro_env.compensators import afc as A
+from hdd_rro_env.simulate import RunoutStream, ServoLoop
+
+
+def test_fxlms_update_matches_hand_computation():
+    # S = 4 sectors, impulse regressor, ŝ = [1, 0.5]: x'(k - m) nonzero at offsets 0 and 1
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    fo, fv = np.array([0, 1]), np.array([1.0, 0.5])
+    kernel.afc_update(2, kernel.ADAPT_FX, 0.1, 0.5, 0.0, w, fo, fv, np.array([1.0, 0.5]), np.zeros(2), 0)
+    # eq. 4: w_2 += μ·1·e, w_1 += μ·0.5·e
+    np.testing.assert_allclose(w, [1.0, 2.0 + 0.1 * 0.5 * 0.5, 3.0 + 0.1 * 0.5, 4.0], rtol=0, atol=1e-15)
+
+
+def test_mfxlms_update_matches_hand_computation():
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    sh = np.array([1.0, 0.5])
+    zh = np.array([0.0, 0.7])  # the injected signal one sample ago sits at index 1
+    fo, fv = np.array([0, 1]), np.array([1.0, 0.5])
+    a, e, mu = 3.0, 0.5, 0.1
+    zi = kernel.afc_update(2, kernel.ADAPT_MFX, mu, e, a, w.copy(), fo, fv, sh, zh.copy(), 0)
+    w2 = w.copy()
+    kernel.afc_update(2, kernel.ADAPT_MFX, mu, e, a, w2, fo, fv, sh, zh.copy(), 0)
+    # eq. 26: ε = e + ŝ∗a - x'ᵀw = 0.5 + (1·3 + 0.5·0.7) - (1·w_2 + 0.5·w_1)
+    eps = e + (1.0 * a + 0.5 * 0.7) - (1.0 * 3.0 + 0.5 * 2.0)
+    np.testing.assert_allclose(w2, [1.0, 2.0 + mu * 0.5 * eps, 3.0 + mu * eps, 4.0], rtol=0, atol=1e-15)
+    assert zi == 1
+
+
+def test_kalman_filter_over_revolutions_matches_eq13():
+    r = 0.3
+    K = A.kalman_gains(r, 3)
+    np.testing.assert_allclose(K, [1 / (r + 1), 1 / (r + 2), 1 / (r + 3)], rtol=1e-14)
+    # one sector visited three times with AFC outputs z = 2, 4, 6: the injected value is the
+    # previous estimate, the estimate is the Kalman recursion
+    w, dh, P = np.zeros(1), np.zeros(1), np.ones(1)
+    xo, xv = np.array([0]), np.array([1.0])
+    injected, est = [], 0.0
+    for k, z in enumerate((2.0, 4.0, 6.0)):
+        w[0] = z
+        _, a = kernel.afc_output(0, 1, r, w, xo, xv, dh, P)
+        injected.append(a)
+        est = (1 - K[k]) * est + K[k] * z
+        assert dh[0] == pytest.approx(est, rel=1e-14)
+    assert injected[0] == 0.0 and injected[1] == pytest.approx(2.0 * K[0])
+    # estimator-only mode injects z itself
+    w[0], dh[0], P[0] = 5.0, 0.0, 1.0
+    z, a = kernel.afc_output(0, 2, r, w, xo, xv, dh, P)
+    assert a == z == 5.0 and dh[0] == pytest.approx(5.0 * K[0])
+
+
+def test_rectangular_regressor_and_filtered_pattern_are_periodic_convolutions():
+    S = 12
+    x = A.regressor_pattern(S, "rectangular", 2)
+    np.testing.assert_array_equal(x, [1, 1, 1] + [0] * 9)
+    s_hat = np.array([1.0, -0.4, 0.2])
+    fp = A.filtered_pattern(x, s_hat)
+    direct = np.convolve(np.tile(x, 3), s_hat)[S: 2 * S]  # periodic steady state
+    np.testing.assert_allclose(fp, direct, atol=1e-14)
+
+
+def test_periodic_response_is_the_steady_state_of_scipy_dlsim():
+    drive = drives.load("wu2007")
+    S = drive.spec.sectors
+    d = np.random.default_rng(1).standard_normal(S)
+    d -= d.mean()
+    H = lti.freqresp(A.sensitivity_system(drive), A.harmonic_freqs_hz(drive))
+    ours = A.periodic_response(H, d)
+    sys = A.sensitivity_system(drive).to_dlti()
+    revs = 400  # the slowest closed-loop pole (|p| ≈ 0.9986) has decayed by e^-100
+    _, y, _ = sg.dlsim(sys, np.tile(d, revs))
+    np.testing.assert_allclose(ours, y[-S:, 0], atol=1e-9 * np.abs(y).max())
+
+
+def test_inverse_sensitivity_recovers_the_rro_above_the_third_harmonic():
+    drive = drives.load("wu2007")
+    S = drive.spec.sectors
+    f = A.harmonic_freqs_hz(drive)
+    Sk = lti.freqresp(A.sensitivity_system(drive), f)
+    d = np.random.default_rng(2).standard_normal(S)
+    pes = np.tile(A.periodic_response(Sk, d), (3, 1))  # noise-free, three revolutions
+    est = A.inverse_sensitivity_estimate(pes, A.inverse_sensitivity_gains(drive, skip=3))
+    D, E = np.fft.fft(d), np.fft.fft(est)
+    np.testing.assert_allclose(E[4:S // 2], D[4:S // 2], atol=1e-9 * np.abs(D).max())
+    np.testing.assert_allclose(E[:4], 0.0, atol=1e-9 * np.abs(D).max())
+
+
+def test_mfx_condition_refuses_a_sensitivity_model_that_breaks_eq28():
+    drive = drives.load("wu2007")
+    assert A.mfx_condition(drive, A.fit_sensitivity_fir(drive, 10)).holds
+    bad = dataclasses.replace(designs.WU2007_MFXLMS, s_taps=1)  # Ŝ a constant: no phase at all
+    assert not A.mfx_condition(drive, A.fit_sensitivity_fir(drive, 1)).holds
+    with pytest.raises(ValueError, match="eq. 28"):
+        A.AFC.for_drive(drive, bad)
+    with pytest.warns(UserWarning, match="eq. 28"):
+        A.AFC.for_drive(drive, bad, strict=False)
+
+
+def test_afc_design_rejects_bad_fields_by_name():
+    with pytest.raises(ValueError, match="AFCDesign.mu"):
+        dataclasses.replace(designs.WU2007_MFXLMS, mu=5.0)
+    with pytest.raises(ValueError, match="AFCDesign.method"):
+        dataclasses.replace(designs.WU2007_MFXLMS, method="nlms")
+    with pytest.raises(ValueError, match="AFCDesign.regressor"):
+        dataclasses.replace(designs.WU2007_MFXLMS, regressor="sine")
+
+
+def _noise_free_loop(design, mu, drive_name="wu2007", revs=25, harmonic=None):
+    drive = drives.load(drive_name)
+    S = drive.spec.sectors
+    st = RunoutStream(drive, seed=3, nrro_level=0.0)
+    if harmonic is not None:
+        k = np.arange(S)
+        st.set_track(0, 20.0 * np.cos(2 * np.pi * harmonic * k / S + 0.4))
+    loop = ServoLoop([drive], streams=[st], afc=A.AFC.for_drive(drive, design))
+    loop.run(3 * S, mu=0.0)
+    loop.reset_afc()
+    rms = []
+    for _ in range(revs):
+        b = loop.run(S, mu=mu)
+        e = b.y - (b.a if loop.afc.inject == 0 else 0.0)  # the error the controller sees
+        rms.append(np.sqrt(np.mean(e**2)))
+    return np.array(rms), loop
+
+
+def test_mfxlms_converges_at_a_step_size_where_fxlms_diverges():
+    mu = 0.6
+    fx, _ = _noise_free_loop(designs.WU2007_FXLMS, mu)
+    mfx, _ = _noise_free_loop(designs.WU2007_MFXLMS, mu)
+    assert mfx[-1] < 0.3 * mfx[0]  # MFX-LMS converges (the 1× runout, where |S| = 0.04, slowest)
+    assert fx[-1] > 2.0 * fx[0] or not np.isfinite(fx[-1])  # FX-LMS: grows
+    # at a small step both converge, MFX-LMS faster
+    fx_s, _ = _noise_free_loop(designs.WU2007_FXLMS, 0.1, revs=8)
+    mfx_s, _ = _noise_free_loop(designs.WU2007_MFXLMS, 0.1, revs=8)
+    assert mfx_s[-1] < fx_s[-1] < fx_s[0]
+
+
+def test_harmonic_afc_cancels_its_harmonic_at_the_plant_input():
+    rms, loop = _noise_free_loop(designs.PEREZ2008_AFC, 0.2, drive_name="perez2008", revs=30, harmonic=5)
+    assert rms[-1] < 0.05 * rms[0]
+
+
+def test_repetitive_estimator_contracts_at_every_harmonic():
+    drive = drives.load("wu2007")
+    H = A.repetitive_gains(drive, designs.WU2007_REPETITIVE.inverse_order)
+    assert np.all(A.learning_factors(drive, H, designs.WU2007_REPETITIVE.mu) < 1.0)
+    rms, _ = _noise_free_loop(designs.WU2007_REPETITIVE, designs.WU2007_REPETITIVE.mu, revs=20)
+    assert rms[-1] < 0.3 * rms[0]
+
+
+def test_afc_loop_is_block_exact_and_deterministic():
+    drive = drives.load("wu2007")
+    S = drive.spec.sectors
+    design = designs.WU2007_MFXLMS_KALMAN
+
+    def run(blocks):
+        loop = ServoLoop([drive], streams=[RunoutStream(drive, seed=9)], afc=A.AFC.for_drive(drive, design))
+        return np.concatenate([loop.run(n).y for n in blocks], axis=1), loop.afc_table(0)
+
+    y1, t1 = run([2 * S])
+    y2, t2 = run([S - 7, 7, S])
+    assert np.array_equal(y1, y2) and np.array_equal(t1, t2)
+
+
+def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
+    from hdd_rro_env.reproduce import wu2007 as W
+
+    scn = W.scenario(W.TUNING_SEED, n_tracks=4)
+    ratios = W.measured_ratios(scn, revs=32)
+    assert np.all((ratios > 0.6) & (ratios < 0.95))
+    s = W.scores(scn, W.estimate(scn, designs.WU2007_MFXLMS_KALMAN))
+    assert s.shape == (W.REVS, 4)
+    assert np.mean(s[-1]) < -35.0 and np.mean(s[-1]) < np.mean(s[1])  # improves with revolutions
+    inv = W.scores(scn, W.estimate(scn, None))[-1]
+    assert np.mean(inv) < -30.0
