@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from hdd_rro_env.bench import AFC_GROUPS
 from hdd_rro_env.evaluation import TRAIN_SEED0
 
 from .config import ALGOS, hyperparams
@@ -19,7 +20,9 @@ from .config import ALGOS, hyperparams
 __all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS"]
 
 VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
-COMPENSATORS = {"group-filter": {}}  # compensator name -> env keywords (more arrive with their issues)
+#: compensator name -> env keywords: Thum's group filter on the default drive, the AFC family on
+#: the drives and episodes of the benchmark's AFC groups (the same the reference rows use)
+COMPENSATORS = {"group-filter": {}, **{c: {**kw, "compensator": c} for _, kw, comps in AFC_GROUPS for c in comps}}
 
 
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,

@@ -1,4 +1,5 @@
-"""Thum et al.'s schedules and their comparison methods as policies.
+"""The papers' gain rules as policies: Thum et al.'s schedules and their comparison methods, and
+the AFC family's fixed gains (Wu & Tomizuka, Pérez Arancibia et al.).
 
 Each policy maps an observation to the action that sets the paper's physical gains, through the
 environment's :class:`~hdd_rro_env.envs.core.GainMap`. The time since arrival (or since the last
@@ -11,7 +12,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "POLICIES", "make_policy"]
+__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "POLICIES", "make_policy"]
 
 
 class ReferencePolicy(ABC):
@@ -77,16 +78,35 @@ class ThumLTI(ReferencePolicy):
         return K, Z
 
 
+class AFCPaper(ReferencePolicy):
+    """An AFC-family compensator at its design's gains (``hdd_rro_env.designs``): the step size μ
+    (or K_r) fixed, the Kalman R = r·I fixed so its gain K(l) = P/(P + r) decreases over the
+    revolutions (Wu & Tomizuka eq. 13: the paper's time-varying gain)."""
+
+    name = "afc-paper"
+
+    def __init__(self, env) -> None:
+        super().__init__(env)
+        if self.core.afc is None:
+            raise ValueError("afc-paper needs an environment with an AFC compensator "
+                             "(compensator='afc-mfxlms-kalman', ...)")
+
+    def gains(self, t_s):
+        return np.tile(self.core.nominal_gains, (len(t_s), 1)), np.zeros((len(t_s), 0))
+
+
 POLICIES = {
     "none": NoCompensation,
     "thum-ltv": ThumLTV,
     "thum-lti1": lambda env: ThumLTI(env, 0.0),
     "thum-lti2": lambda env: ThumLTI(env, 1.0),
+    "afc-paper": AFCPaper,
 }
 
 
 def make_policy(name: str, env) -> ReferencePolicy:
-    """A reference policy by its CLI name (``none``, ``thum-ltv``, ``thum-lti1``, ``thum-lti2``)."""
+    """A reference policy by its CLI name (``none``, ``thum-ltv``, ``thum-lti1``, ``thum-lti2``,
+    ``afc-paper``)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; policies: {', '.join(POLICIES)}")
     return POLICIES[name](env)

@@ -31,6 +31,14 @@ REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
 BOUND = "bound: mid-f RRO removed"
+#: the AFC family on the drives of its papers: (label, env keywords shared by the group, compensators).
+#: Each group's "none" row is the same episodes with no add-on (the group filter at K = 0).
+AFC_GROUPS = (
+    ("wu2007", dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
+     ("afc-fxlms", "afc-fxlms-kalman", "afc-mfxlms", "afc-mfxlms-kalman", "afc-mfxlms-kalman-rect", "repetitive")),
+    ("perez2008", dict(drive="perez2008", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
+     ("afc-harmonic",)),
+)
 def _zoo() -> Path:
     """Where the shipped agents live (``agents/zoo``, installed as package data)."""
     import agents
@@ -71,12 +79,14 @@ def _ci95(x: np.ndarray) -> float:
     return float(stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
 
 
-def shipped_agents(env_id: str, zoo: Path | None = None) -> list[Path]:
-    """Run directories of the agents shipped for ``env_id`` (those with a train.json)."""
+def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "group-filter") -> list[Path]:
+    """Run directories of the agents shipped for ``env_id`` and ``compensator`` (train.json)."""
     zoo = zoo or _zoo()
     out = []
     for meta in sorted(zoo.glob("*/train.json")):
-        if json.loads(meta.read_text())["env_id"] == env_id and (meta.parent / "model.zip").exists():
+        m = json.loads(meta.read_text())
+        if (m["env_id"] == env_id and m.get("compensator", "group-filter") == compensator
+                and (meta.parent / "model.zip").exists()):
             out.append(meta.parent)
     return out
 
@@ -110,45 +120,57 @@ def _settling_s(y: np.ndarray, Ts: float, period_s: float, band: float = 0.1) ->
 
 def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow:
     d = core.drive
-    revs = core.cfg.revs_per_track if core.seek else max(1, int(round(core.cfg.episode_ms * 1e-3 * d.spec.spindle_hz)))
+    revs = (core.cfg.revs_per_track if core.seek
+            else max(1, core.n_steps * core.n_interval // d.spec.sectors))  # whole revolutions per episode
     s_rp, s_nr = _split_stats(r, d.spec.sectors, revs)
     final = np.median(r.gains[np.arange(r.episodes), np.maximum(r.lengths // core.n_interval - 1, 0)], axis=0)
-    n = core.gf.n
-    m = analysis.margins(d.open_loop_ss(core.gf.discrete(final[:n], final[n:])))
+    if core.gf is not None:
+        n = core.gf.n
+        m = analysis.margins(d.open_loop_ss(core.gf.discrete(final[:n], final[n:])))
+        gm, pm, period = m.gm_db, m.pm_deg, 1.0 / min(core.design.freqs_hz)
+    else:  # an adaptive table has no frozen LTI add-on to take margins of
+        gm, pm, period = float("nan"), float("nan"), 1.0 / d.spec.spindle_hz
     # settling after arrival (the first track of a seek episode): see _settling_ms
     first = int(round(core.reset_period_s / d.Ts)) if core.seek else r.pes_nm.shape[1]
     full = r.lengths >= first  # episodes that ran through the first track (no zero-filled tail)
-    settle = (_settling_s(r.pes_nm[full, :first], d.Ts, 1.0 / min(core.design.freqs_hz)) if full.any()
-              else float("nan"))
-    return BenchRow(env_id, "group-filter", name, learned, r.episodes, r.mean_return, _ci95(r.returns),
-                    r.sigma3_pct_pitch, s_rp, s_nr, m.gm_db, m.pm_deg, 1e3 * settle)
+    settle = _settling_s(r.pes_nm[full, :first], d.Ts, period) if full.any() else float("nan")
+    return BenchRow(env_id, core.cfg.compensator, name, learned, r.episodes, r.mean_return, _ci95(r.returns),
+                    r.sigma3_pct_pitch, s_rp, s_nr, gm, pm, 1e3 * settle)
 
 
-def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True):
+def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
+              afc_groups=AFC_GROUPS):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
-    (env, policy) to its :class:`EvalResult` (for the plots)."""
+    (env label, policy) to its :class:`EvalResult` (for the plots). AFC groups are labelled
+    ``HDDTrackFollow-v0 [drive]`` and their policies ``afc-paper: <compensator>``."""
     from agents.load import load_agent
     from baselines import make_policy
 
-    jobs = []
+    jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
     for env_id in envs:
-        jobs += [(env_id, p, False, None) for p in REFERENCES + (BOUND,)]
-        jobs += [(env_id, run.name, True, run) for run in shipped_agents(env_id, zoo)]
+        jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p)
+                 for p in REFERENCES + (BOUND,)]
+        jobs += [(env_id, run.name, True, run, env_id, None, None) for run in shipped_agents(env_id, zoo)]
+    for label, kw, comps in afc_groups:
+        env_label = f"HDDTrackFollow-v0 [{label}]"
+        jobs.append((env_label, "none", False, None, "HDDTrackFollow-v0", kw, "none"))
+        for c in comps:
+            jobs.append((env_label, f"afc-paper: {c}", False, None, "HDDTrackFollow-v0", {**kw, "compensator": c},
+                         "afc-paper"))
+            jobs += [(env_label, run.name, True, run, "HDDTrackFollow-v0", None, None)
+                     for run in shipped_agents("HDDTrackFollow-v0", zoo, c)]
     options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
     seeds0 = EVAL_SEED0
     bar = _progress(jobs, progress)
     rows, results = [], {}
-    for env_id, name, learned, run in bar:
-        bound = name == BOUND
-        factory = (load_agent(run, env_id) if learned else
-                   (lambda e, p="none" if bound else name: make_policy(p, e)))
+    for label, name, learned, run, env_id, kw, pol in bar:
+        factory = load_agent(run, env_id) if learned else (lambda e, p=pol: make_policy(p, e))
         # the same seeds for each plant case: the case is the only difference between the groups
         r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
                             options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))],
-                            **({"rro_lines": ()} if bound else getattr(factory, "env_kwargs", {})))
-        results[(env_id, name)] = r
-        core = r.core
-        rows.append(_row(env_id, name, learned, r, core))
+                            **(getattr(factory, "env_kwargs", {}) if learned else kw))
+        results[(label, name)] = r
+        rows.append(_row(label, name, learned, r, r.core))
     return summarize(rows, results), results
 
 
@@ -159,6 +181,9 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
     for env_id in dict.fromkeys(r.env for r in rows):
         env_rows = [r for r in rows if r.env == env_id]
         J = {r.policy: -results[(env_id, r.policy)].returns for r in env_rows}
+        if "none" in J and "thum-ltv" not in J:  # an AFC group: benefit over no compensation
+            for r in env_rows:
+                r.benefit = float(np.mean(J["none"] - J[r.policy]))
         if "none" in J and "thum-ltv" in J:
             b_ltv = float(np.mean(J["none"] - J["thum-ltv"]))
             for r in env_rows:
@@ -190,13 +215,13 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
 
 def format_markdown(rows: list[BenchRow]) -> str:
     head = ("| env | compensator | policy | return (95 % CI) | 3σ PES [% pitch] | σ(RPES) [nm] | σ(NRPES) [nm] "
-            "| GM [dB] | PM [deg] | settle [ms] | B/B(thum-ltv) | J − J(thum-ltv) (95 % CI) |")
-    lines = [head, "|" + "---|" * 12]
+            "| GM [dB] | PM [deg] | settle [ms] | B = J(none) − J | B/B(thum-ltv) | J − J(thum-ltv) (95 % CI) |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         f = lambda x, d=2: "—" if x is None or not math.isfinite(x) else f"{x:.{d}f}"  # noqa: E731
         lines.append(f"| {r.env} | {r.compensator} | {r.policy} | {f(r.mean_return)} ± {f(r.return_ci95)} | "
                      f"{f(r.sigma3_pct_pitch, 1)} | {f(r.sigma_rpes_nm)} | {f(r.sigma_nrpes_nm)} | {f(r.gm_db, 1)} | "
-                     f"{f(r.pm_deg, 1)} | {f(r.settle_ms, 1)} | {f(r.benefit_ratio_vs_ltv, 3)} | "
+                     f"{f(r.pm_deg, 1)} | {f(r.settle_ms, 1)} | {f(r.benefit)} | {f(r.benefit_ratio_vs_ltv, 3)} | "
                      f"{f(r.diff_vs_ltv)} ± {f(r.diff_vs_ltv_ci95)} |")
     return "\n".join(lines)
 

@@ -144,7 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train an SB3 agent that schedules the compensator gains")
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    t.add_argument("--compensator", default="group-filter", choices=("group-filter",))
+    from .bench import AFC_GROUPS
+
+    t.add_argument("--compensator", default="group-filter",
+                   choices=("group-filter", *(c for _, _, comps in AFC_GROUPS for c in comps)),
+                   help="the add-on whose gains the agent schedules (AFC ones on their papers' drives)")
     t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent")

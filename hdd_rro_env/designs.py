@@ -5,7 +5,7 @@ from __future__ import annotations
 from .compensators.afc import AFCDesign
 from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
 
-__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS"]
+__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ENV_COMPENSATORS"]
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
 THUM2009 = GroupFilterDesign(
@@ -73,3 +73,11 @@ PEREZ2008_AFC = AFCDesign("perez2008-afc", "Pérez Arancibia et al. 2007, eqs. 1
 
 AFC_DESIGNS = {d.name: d for d in (WU2007_FXLMS, WU2007_FXLMS_KALMAN, WU2007_MFXLMS, WU2007_MFXLMS_KALMAN,
                                    WU2007_MFXLMS_KALMAN_RECT, WU2007_REPETITIVE, PEREZ2008_AFC)}
+
+#: the environments' ``compensator=`` names of the AFC family ("group-filter" is Thum's)
+ENV_COMPENSATORS = {
+    "afc-fxlms": WU2007_FXLMS, "afc-fxlms-kalman": WU2007_FXLMS_KALMAN,
+    "afc-mfxlms": WU2007_MFXLMS, "afc-mfxlms-kalman": WU2007_MFXLMS_KALMAN,
+    "afc-mfxlms-kalman-rect": WU2007_MFXLMS_KALMAN_RECT, "repetitive": WU2007_REPETITIVE,
+    "afc-harmonic": PEREZ2008_AFC,
+}

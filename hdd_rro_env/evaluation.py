@@ -88,7 +88,7 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         run = np.nonzero(alive)[0]
         obs_new, r, te, tr, blk = core.step(np.asarray(act, dtype=np.float64), run)
         gains[run, k] = np.concatenate([core.K_applied, core.Z_applied], axis=1)[run]
-        pes[run, k * n:(k + 1) * n] = blk.y[run]
+        pes[run, k * n:(k + 1) * n] = core.error_signal(blk)[run]
         returns[run] += r[run]
         lengths[run] += n
         obs[run] = obs_new[run]

@@ -142,6 +142,8 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     for env_id in dict.fromkeys(r.env for r in rows):
         env_rows = [r for r in rows if r.env == env_id]
         tag = env_id.split("-")[0].replace("HDD", "").lower()
+        if "[" in env_id:  # an AFC group: "HDDTrackFollow-v0 [wu2007]"
+            tag += "_" + env_id.split("[")[1].rstrip("]")
         # 1. return with CI
         fig, ax = plt.subplots(figsize=(8, 4))
         ax.errorbar(range(len(env_rows)), [r.mean_return for r in env_rows],
@@ -164,6 +166,8 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
+        if any(r.core.gf is None for (e, _), r in results.items() if e == env_id):
+            continue  # AFC groups: their gains are fixed and an adaptive table has no frozen |S|
         # 3. gain schedules
         fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for (e, name), r in results.items():
@@ -187,7 +191,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         # 4. |S| at final gains
         fig, ax = plt.subplots(figsize=(8, 4))
         for (e, name), r in results.items():
-            if e != env_id:
+            if e != env_id or r.core.gf is None:
                 continue
             core = r.core
             n = core.gf.n

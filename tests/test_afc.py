@@ -184,3 +184,62 @@ def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
     assert np.mean(s[-1]) < -35.0 and np.mean(s[-1]) < np.mean(s[1])  # improves with revolutions
     inv = W.scores(scn, W.estimate(scn, None))[-1]
     assert np.mean(inv) < -30.0
+
+
+AFC_ENV = dict(drive="wu2007", rro_lines=(), episode_ms=50.0, decision_ms=1.0, harmonic_window_ms=2.0)
+
+
+@pytest.mark.parametrize("comp", ["afc-mfxlms-kalman", "afc-fxlms", "repetitive", "afc-harmonic"])
+def test_afc_compensators_pass_both_check_envs(comp):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env
+
+    kw = {**AFC_ENV, "compensator": comp, **({"drive": "perez2008"} if comp == "afc-harmonic" else {})}
+    env = gym.make("HDDTrackFollow-v0", **kw).unwrapped
+    gym_check_env(env, skip_render_check=True)
+    check_env(env, warn=True)
+    names = ("mu", "kalman_r") if comp == "afc-mfxlms-kalman" else ("mu",)
+    assert env.action_space.shape == (len(names),)
+    assert env.core.obs_names[3:3 + len(names)] == tuple(f"a_{n}" for n in names)
+
+
+def test_afc_env_is_deterministic_and_its_gains_follow_the_action():
+    import gymnasium as gym
+
+    def episode(a):
+        env = gym.make("HDDTrackFollow-v0", **AFC_ENV, compensator="afc-mfxlms-kalman")
+        env.reset(seed=4)
+        out = []
+        for _ in range(20):
+            _, r, *_, info = env.step(np.full(2, a, np.float32))
+            out.append(r)
+        return np.array(out), info
+
+    r1, info = episode(1.0)
+    r2, _ = episode(1.0)
+    assert np.array_equal(r1, r2)
+    lo_mu, hi_mu = designs.WU2007_MFXLMS_KALMAN.mu_range
+    assert info["gains"]["mu"] == pytest.approx(hi_mu)
+    _, info = episode(-1.0)
+    assert info["gains"]["mu"] == pytest.approx(lo_mu)
+
+
+def test_paper_gains_policy_beats_no_compensation_with_mfxlms_kalman():
+    from baselines import make_policy
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    kw = {**AFC_ENV, "episode_ms": 100.0}
+    none = evaluate_policy(lambda e: make_policy("none", e), "HDDTrackFollow-v0", 6, **kw)
+    afc = evaluate_policy(lambda e: make_policy("afc-paper", e), "HDDTrackFollow-v0", 6,
+                          **kw, compensator="afc-mfxlms-kalman")
+    assert afc.mean_return > none.mean_return
+    with pytest.raises(ValueError, match="AFC compensator"):
+        evaluate_policy(lambda e: make_policy("afc-paper", e), "HDDTrackFollow-v0", 1, **kw)
+
+
+def test_unknown_compensator_lists_the_allowed_names():
+    from hdd_rro_env.envs.config import TrackFollowConfig
+
+    with pytest.raises(ValueError, match="compensator must be one of .*afc-mfxlms-kalman"):
+        TrackFollowConfig(compensator="afc-nlms")

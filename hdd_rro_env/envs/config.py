@@ -21,10 +21,11 @@ def _check(name: str, ok: bool, allowed: str, value) -> None:
 
 @dataclass(frozen=True)
 class TrackFollowConfig:
-    """HDDTrackFollow-v0: the head has just arrived on a track; the add-on group filter starts
-    from rest; the agent sets its gains once per decision interval."""
+    """HDDTrackFollow-v0: the head has just arrived on a track; the add-on compensator (group
+    filter or AFC) starts from rest; the agent sets its gains once per decision interval."""
 
     drive: str = "thum2009"  # a preset of hdd_rro_env.drives
+    compensator: str = "group-filter"  # 'group-filter' (Thum) or an AFC-family name (designs.ENV_COMPENSATORS)
     design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
     episode_ms: float = 20.0  # drive time per episode
     decision_ms: float = 0.5  # gains are held for this long
@@ -49,6 +50,8 @@ class TrackFollowConfig:
 
     def __post_init__(self) -> None:
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
+        comps = ["group-filter", *designs.ENV_COMPENSATORS]
+        _check("compensator", self.compensator in comps, f"one of {comps}", self.compensator)
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)
         _check("episode_ms", 1.0 <= self.episode_ms <= 10_000.0, "in [1, 10000] ms", self.episode_ms)

@@ -5,6 +5,12 @@ run this class, so a member of a batch reproduces the single environment of the 
 for bit. Decisions → gains (:class:`GainMap`), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
 signals → observation and reward.
 
+The add-on compensator is the group filter (``compensator="group-filter"``, Thum et al.) or one of
+the AFC family (``designs.ENV_COMPENSATORS``: FX-/MFX-LMS with or without Kalman filtering, the
+repetitive estimator, the harmonic AFC); its schedulable gains are the action. With an AFC at
+the reference, "PES" below (observation, reward, off-track check) is the error the controller
+regulates, PES - a: the head follows the corrected (ideal) track, not the written-in one.
+
 Observation (float32, ``obs_names`` lists them in order):
   pes_rms        RMS PES of the last interval / pes_obs_scale (tracks), clipped to [0, 50]
   pes_peak       max |PES| of the last interval / off-track limit, clipped to [0, 2]
@@ -13,7 +19,8 @@ Observation (float32, ``obs_names`` lists them in order):
                  harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
                  disk's angular position (servo sector 0 = phase 0)
   a_K{i}, a_zeta{i}  the last action in [-1, 1] (absolute mode: the gains in force; residual
-                 mode: their log-scale factors on the design's schedule)
+                 mode: their log-scale factors on the design's schedule); with an AFC a_mu and
+                 (Kalman filter in the loop) a_kalman_r instead, and no harmonic features
   t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
   (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
 Everything is measurable on a drive: the true RRO never enters.
@@ -27,13 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import designs, drives
+from ..compensators.afc import AFC
 from ..compensators.group_filter import GroupFilter
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
 from .config import TrackFollowConfig, TrackSeekConfig
 
-__all__ = ["GainMap", "BatchedCore"]
+__all__ = ["GainMap", "LogGainMap", "BatchedCore"]
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,35 @@ class GainMap:
         return np.concatenate([aK, aZ], axis=-1)
 
 
+@dataclass(frozen=True)
+class LogGainMap:
+    """Action a ∈ [-1, 1] ↔ gains g_i = lo_i·(hi_i/lo_i)^((a_i + 1)/2) (logarithmic: step sizes
+    and noise ratios matter by factors). The same interface as :class:`GainMap`, with the second
+    group (ζ) empty."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        return lo * (hi / lo) ** u, np.zeros(u.shape[:-1] + (0,))
+
+    def clip(self, G, Z=None) -> tuple[np.ndarray, np.ndarray]:
+        G = np.clip(G, np.asarray(self.lo), np.asarray(self.hi))
+        return G, np.zeros(G.shape[:-1] + (0,))
+
+    def action(self, G, Z=None) -> np.ndarray:
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        G = np.clip(np.asarray(G, dtype=np.float64), lo, hi)
+        return 2.0 * np.log(G / lo) / np.log(hi / lo) - 1.0
+
+
 def _episode_rng(seed: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x45_50])))  # "EP"
 
@@ -86,8 +123,19 @@ class BatchedCore:
         self.B = num_envs
         self.drive = drives.load(c.drive)
         self.design = designs.GROUP_FILTERS[c.design]
-        self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
-        self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
+        self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
+        if self.afc_design is None:
+            self.gf, self.afc = GroupFilter.for_drive(self.drive, self.design, c.phase), None
+            self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
+            self.harmonics_hz = tuple(self.design.freqs_hz)
+        else:
+            ad = self.afc_design
+            self.gf, self.afc = None, AFC.for_drive(self.drive, ad)
+            names = ("mu", "kalman_r") if self.afc.kalman_mode == 1 else ("mu",)
+            ranges = (ad.mu_range, ad.kalman_r_range)[: len(names)]
+            self.gain_map = LogGainMap(names, *(tuple(x) for x in zip(*ranges)))
+            self.nominal_gains = np.array([ad.mu, ad.kalman_r][: len(names)])
+            self.harmonics_hz = ()
         pitch = self.pitch = self.drive.spec.track_pitch_nm
         Ts = self.drive.Ts
         self.n_interval = max(1, int(round(c.decision_ms * 1e-3 / Ts)))
@@ -98,17 +146,21 @@ class BatchedCore:
         self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         self.loop = ServoLoop([self.drive] * self.B, self.gf, offtrack_limit_nm=1e3 * pitch,
-                              streams=[None] * self.B)
+                              streams=[None] * self.B, afc=self.afc)
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
-        for f in self.design.freqs_hz:
+        for f in self.harmonics_hz:
             names += [f"h{f:g}_amp", f"h{f:g}_cos", f"h{f:g}_sin"]
-        names += [f"a_K{i + 1}" for i in range(self.gf.n)] + [f"a_zeta{i + 1}" for i in range(self.gf.n)]
+        if self.gf is not None:
+            names += [f"a_K{i + 1}" for i in range(self.gf.n)] + [f"a_zeta{i + 1}" for i in range(self.gf.n)]
+            self.act_dim = 2 * self.gf.n
+        else:
+            names += [f"a_{g}" for g in self.gain_map.names]
+            self.act_dim = self.gain_map.n
         names += ["t_since"] + (["seek_dist"] if self.seek else [])
         self.obs_names = tuple(names)
         self.obs_dim = len(names)
-        self.act_dim = 2 * self.gf.n
         lo = np.zeros(self.obs_dim, dtype=np.float32)
         hi = np.zeros(self.obs_dim, dtype=np.float32)
         for i, nme in enumerate(names):
@@ -118,7 +170,7 @@ class BatchedCore:
         self.obs_low, self.obs_high = lo, hi
         # harmonic estimator: complex exponentials against the disk angle (sector index)
         S = self.drive.spec.sectors
-        self._harm_w = 2 * np.pi * np.asarray(self.design.freqs_hz) * Ts  # rad per sample
+        self._harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * Ts  # rad per sample
         self._S = S
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
@@ -142,9 +194,21 @@ class BatchedCore:
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
         self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
         self.variation: list[PlantVariation] = [PlantVariation()] * B
-        self.K_applied = np.zeros((B, self.gf.n))  # the physical gains in force (last interval)
-        self.Z_applied = np.full((B, self.gf.n), self.gain_map.zeta_lo)
+        # the physical gains in force (last interval): group filter K, ζ; AFC gains and no ζ
+        self.K_applied, self.Z_applied = self._initial_gains(B)
         self.nrro_level = np.ones(B)
+
+    def _initial_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.gf is not None:
+            return np.zeros((n, self.gf.n)), np.full((n, self.gf.n), self.gain_map.zeta_lo)
+        return np.tile(self.nominal_gains, (n, 1)), np.zeros((n, 0))
+
+    def error_signal(self, blk) -> np.ndarray:
+        """The PES the servo regulates (B, n): measured PES, minus the AFC signal where it is
+        injected at the reference."""
+        if self.afc is not None and self.afc.inject == 0:
+            return blk.y - blk.a
+        return blk.y
 
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
@@ -201,7 +265,8 @@ class BatchedCore:
         self.since[i] = 0
         self.window[i] = 0.0
         self.action[i] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
-        self.K_applied[i], self.Z_applied[i] = 0.0, self.gain_map.zeta_lo
+        K0, Z0 = self._initial_gains(1)
+        self.K_applied[i], self.Z_applied[i] = K0[0], Z0[0]
         self.sum_y[i] = self.sum_y2[i] = 0.0
         self.count[i] = 0
         self.last_seek[i] = 0.0
@@ -265,9 +330,12 @@ class BatchedCore:
         if self.seek:
             for i in sel:
                 moving[i] = self._seek_inputs(i, d, w)
-        blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
+        if self.gf is not None:
+            blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
+        else:
+            blk = self.loop.run(n, hold=n, d=d, w=w, mu=K[:, :1], r=K[:, 1:2] if K.shape[1] > 1 else None)
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
-        y = blk.y
+        y = self.error_signal(blk)
         unstable = blk.fail_step >= 0
         # the off-track limit guards track following: not checked while a seek move is under way
         offtrack = np.any(np.abs(y) > self.offtrack_nm, axis=1) & ~moving
@@ -376,6 +444,13 @@ class BatchedCore:
         return np.nan_to_num(o, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
 
     # ---- info ----------------------------------------------------------------------------------
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """Names of the physical gains in action order."""
+        if self.gf is not None:
+            return tuple(f"K{i + 1}" for i in range(self.gf.n)) + tuple(f"zeta{i + 1}" for i in range(self.gf.n))
+        return self.gain_map.names
+
     def sigma3_pct(self, i: int) -> float:
         """3σ of the PES so far in this episode, % of track pitch."""
         if self.count[i] == 0:
@@ -387,11 +462,12 @@ class BatchedCore:
     def info(self, i: int, blk) -> dict:
         K, Z = self.K_applied[i].copy(), self.Z_applied[i].copy()
         return {
-            "pes_nm": blk.y[i].copy(),
+            "pes_nm": self.error_signal(blk)[i].copy(),
             "rro_nm": blk.rro[i].copy(),
             "nrro_nm": (blk.nrro_out[i] + blk.sensor[i]).copy(),
             "sigma3_pct_pitch": self.sigma3_pct(i),
             "K": K, "zeta": Z,
+            "gains": dict(zip(self.gain_names, K if self.gf is None else np.concatenate([K, Z]))),
             "unstable": bool(self.last_unstable[i]),
             "offtrack": bool(self.last_offtrack[i]),
             "track": int(self.tracks[i]),

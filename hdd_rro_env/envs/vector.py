@@ -53,7 +53,7 @@ class BatchedEpisodes:
         mean = c.sum_y / np.maximum(c.count, 1)
         var = np.maximum(c.sum_y2 / np.maximum(c.count, 1) - mean**2, 0.0)
         out = {
-            "pes_nm": blk.y.copy(),
+            "pes_nm": c.error_signal(blk),
             "sigma3_pct_pitch": 300.0 * np.sqrt(var) / c.pitch,
             "track": c.tracks.copy(),
             "unstable": c.last_unstable.copy(),
@@ -118,7 +118,7 @@ class _HDDVectorEnv(VectorEnv):
         from .render import render_frame
 
         blk = getattr(self.core, "last_block", None)
-        hist = {"pes": [] if blk is None else [blk.y[0]], "K": [], "zeta": [], "t": []}
+        hist = {"pes": [] if blk is None else [self.core.error_signal(blk)[0]], "K": [], "zeta": [], "t": []}
         return render_frame(hist, self.core)
 
 
