@@ -30,6 +30,20 @@ INJECT_REFERENCE, INJECT_INPUT = 0, 1
 
 
 @njit(cache=True, inline="always")
+def _table_dot(s, w, off, val):
+    """Σ_i val[i]·w[(s - off[i]) mod S]: a periodic regressor (given by its nonzeros) times the
+    table at sector s."""
+    S = w.shape[0]
+    acc = 0.0
+    for i in range(off.shape[0]):
+        j = s - off[i]
+        if j < 0:
+            j += S
+        acc += val[i] * w[j]
+    return acc
+
+
+@njit(cache=True, inline="always")
 def afc_output(s, kal, r, w, xo, xv, dh, P):
     """AFC output for the sample at sector ``s``: returns (z, a).
 
@@ -38,13 +52,7 @@ def afc_output(s, kal, r, w, xo, xv, dh, P):
     this sector (eq. 13, R = r·I, one update per visit, i.e. per revolution):
     a = d̂(l-1);  K = P/(P + r);  d̂(l) = (1 - K)·d̂(l-1) + K·z;  P ← (1 - K)·P.
     ``kal`` = 2 runs the same filter as an estimator only and injects a = z; 0: no filter, a = z."""
-    S = w.shape[0]
-    z = 0.0
-    for i in range(xo.shape[0]):
-        j = s - xo[i]
-        if j < 0:
-            j += S
-        z += xv[i] * w[j]
+    z = _table_dot(s, w, xo, xv)
     if kal == 0:
         return z, z
     d0 = dh[s]
@@ -75,13 +83,7 @@ def afc_update(s, mode, mu, e, a, w, fo, fv, sh, zh, zi):
             if t < 0:
                 t += L
             zp += sh[j] * zh[t]
-        xw = 0.0
-        for i in range(fo.shape[0]):
-            j = s - fo[i]
-            if j < 0:
-                j += S
-            xw += fv[i] * w[j]
-        eps = e + zp - xw
+        eps = e + zp - _table_dot(s, w, fo, fv)
         zi += 1
         if zi == L:
             zi = 0
