@@ -54,8 +54,9 @@ GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK
 # against P(0) = 1, so K(l) = 1/(l + 0.3); K_r = 0.15. Fig. 4 leaves open whether the Kalman
 # estimate or the LMS output is injected while estimating: for MFX-LMS it makes no difference
 # (ε does not depend on what is injected), FX-LMS is run as in Fig. 3 with the Kalman filter
-# estimating from its output (injecting the estimate adds a revolution of lag to its loop and
-# costs ≈ 15 points). The harmonic AFC removes 20 % of each harmonic's error per revolution.
+# estimating from its output (injecting the estimate puts up to a revolution of lag into the
+# FX-LMS loop, which scored clearly worse on the tuning tracks). The harmonic AFC removes 20 % of
+# each harmonic's error per revolution.
 _WU = "Wu & Tomizuka 2007"
 WU2007_FXLMS = AFCDesign("wu2007-fxlms", f"{_WU}, eqs. 2-9", "fxlms", mu=0.3, mu_range=(0.005, 1.0))
 WU2007_FXLMS_KALMAN = AFCDesign("wu2007-fxlms-kalman", f"{_WU}, eqs. 2-13", "fxlms", mu=0.3,

@@ -29,9 +29,8 @@ def test_mfxlms_update_matches_hand_computation():
     zh = np.array([0.0, 0.7])  # the injected signal one sample ago sits at index 1
     fo, fv = np.array([0, 1]), np.array([1.0, 0.5])
     a, e, mu = 3.0, 0.5, 0.1
-    zi = kernel.afc_update(2, kernel.ADAPT_MFX, mu, e, a, w.copy(), fo, fv, sh, zh.copy(), 0)
     w2 = w.copy()
-    kernel.afc_update(2, kernel.ADAPT_MFX, mu, e, a, w2, fo, fv, sh, zh.copy(), 0)
+    zi = kernel.afc_update(2, kernel.ADAPT_MFX, mu, e, a, w2, fo, fv, sh, zh.copy(), 0)
     # eq. 26: ε = e + ŝ∗a - x'ᵀw = 0.5 + (1·3 + 0.5·0.7) - (1·w_2 + 0.5·w_1)
     eps = e + (1.0 * a + 0.5 * 0.7) - (1.0 * 3.0 + 0.5 * 2.0)
     np.testing.assert_allclose(w2, [1.0, 2.0 + mu * 0.5 * eps, 3.0 + mu * eps, 4.0], rtol=0, atol=1e-15)

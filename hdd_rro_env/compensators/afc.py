@@ -38,7 +38,8 @@ from .. import lti
 from ..lti import StateSpace
 
 __all__ = ["AFCDesign", "AFC", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
-           "input_to_pes_system", "fit_sensitivity_fir", "mfx_condition", "reduced_order", "kalman_gains",
+           "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition", "reduced_order",
+           "kalman_gains",
            "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
            "repetitive_gains", "learning_factors", "periodic_response"]
 
@@ -100,8 +101,19 @@ class AFCDesign:
 
     @property
     def gain_names(self) -> tuple[str, ...]:
-        """The schedulable gains, in action order."""
-        return ("mu", "kalman_r") if self.kalman else ("mu",)
+        """The gains that act on the loop, in action order: μ, and r where the Kalman estimate is
+        what the loop is given."""
+        return ("mu", "kalman_r") if self.kalman and self.kalman_injected else ("mu",)
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        """The design's values of :attr:`gain_names`."""
+        return (self.mu, self.kalman_r)[: len(self.gain_names)]
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        """Their schedulable ranges."""
+        return (self.mu_range, self.kalman_r_range)[: len(self.gain_names)]
 
 
 # ---- the loop's transfer functions at the PES rate ----------------------------------------------
@@ -124,8 +136,13 @@ def input_to_pes_system(drive) -> StateSpace:
                       cl.D[:1, 2:].sum(axis=1, keepdims=True), cl.dt)
 
 
-def _fir_response(taps: np.ndarray, f_hz: np.ndarray, Ts: float) -> np.ndarray:
-    return np.exp(-2j * np.pi * np.outer(f_hz * Ts, np.arange(len(taps)))) @ taps
+def _fir_matrix(f_hz: np.ndarray, Ts: float, taps: int) -> np.ndarray:
+    return np.exp(-2j * np.pi * np.outer(np.asarray(f_hz) * Ts, np.arange(taps)))
+
+
+def fir_response(taps: np.ndarray, f_hz, Ts: float) -> np.ndarray:
+    """Frequency response of the FIR ``taps`` (sample period ``Ts`` s) at ``f_hz``."""
+    return _fir_matrix(f_hz, Ts, len(taps)) @ taps
 
 
 def fit_sensitivity_fir(drive, taps: int = 10) -> np.ndarray:
@@ -133,7 +150,7 @@ def fit_sensitivity_fir(drive, taps: int = 10) -> np.ndarray:
     the fit is best where |S| is large, i.e. where RRO shows in the PES)."""
     f = harmonic_freqs_hz(drive)
     Sk = lti.freqresp(sensitivity_system(drive), f)
-    E = np.exp(-2j * np.pi * np.outer(f * drive.Ts, np.arange(taps)))
+    E = _fir_matrix(f, drive.Ts, taps)
     A = np.vstack([E.real, E.imag])
     b = np.concatenate([Sk.real, Sk.imag])
     return np.linalg.lstsq(A, b, rcond=None)[0]
@@ -142,7 +159,7 @@ def fit_sensitivity_fir(drive, taps: int = 10) -> np.ndarray:
 @dataclass(frozen=True)
 class MFXCondition:
     """Eq. 28, Re[Ŝ/S] > 1/2: its minimum over the harmonics Ω (the frequencies the periodic
-    regressor contains) and over a dense grid from f_1 to Nyquist."""
+    regressor contains) and over a dense grid from f_1 to Nyquist (NaN when not asked for)."""
 
     min_re_harmonics: float
     min_re_dense: float
@@ -156,13 +173,15 @@ class MFXCondition:
 def mfx_condition(drive, s_hat: np.ndarray, n_dense: int = 20000) -> MFXCondition:
     """Check the MFX-LMS stability condition (Wu & Tomizuka eq. 28) for the model ``s_hat``.
     Below f_1 the regressor has no energy (and S(1) = 0 with integral action), so the dense grid
-    starts at the fundamental."""
+    of ``n_dense`` points (0: none) starts at the fundamental."""
     Ssys = sensitivity_system(drive)
     f = harmonic_freqs_hz(drive)
-    rk = (_fir_response(s_hat, f, drive.Ts) / lti.freqresp(Ssys, f)).real
-    fd = np.linspace(f[0], 0.5 / drive.Ts, n_dense)
-    rd = (_fir_response(s_hat, fd, drive.Ts) / lti.freqresp(Ssys, fd)).real
-    return MFXCondition(float(rk.min()), float(rd.min()), float(f[np.argmin(rk)]))
+    rk = (fir_response(s_hat, f, drive.Ts) / lti.freqresp(Ssys, f)).real
+    rd = np.nan
+    if n_dense:
+        fd = np.linspace(f[0], 0.5 / drive.Ts, n_dense)
+        rd = float((fir_response(s_hat, fd, drive.Ts) / lti.freqresp(Ssys, fd)).real.min())
+    return MFXCondition(float(rk.min()), rd, float(f[np.argmin(rk)]))
 
 
 def reduced_order(sys: StateSpace, order: int) -> StateSpace:
@@ -210,22 +229,22 @@ def filtered_pattern(x: np.ndarray, s_hat: np.ndarray) -> np.ndarray:
     return np.real(np.fft.ifft(np.fft.fft(x) * np.fft.fft(h)))
 
 
-def _circulant_taps(Hk: np.ndarray, S: int) -> np.ndarray:
-    """The S-tap circulant FIR whose response at harmonic k (k = 1..⌊S/2⌋) is Hk[k-1] (DC 0;
-    at Nyquist the real part)."""
+def _harmonic_spectrum(Hk: np.ndarray, S: int) -> np.ndarray:
+    """The S-point DFT of a real filter whose response at harmonic k (k = 1..⌊S/2⌋) is Hk[k-1]
+    (DC 0; at Nyquist the real part)."""
     F = np.zeros(S, dtype=complex)
     k = np.arange(1, len(Hk) + 1)
     F[k] = Hk
     F[S - k] = np.conj(Hk)
     if S % 2 == 0 and len(Hk) == S // 2:
         F[S // 2] = Hk[-1].real
-    return np.real(np.fft.ifft(F))
+    return F
 
 
 def periodic_response(H: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Periodic steady state of the filter with harmonic response ``H`` (k = 1..⌊S/2⌋, DC
-    removed) to the S-periodic signal ``x`` (one period)."""
-    return np.real(np.fft.ifft(np.fft.fft(_circulant_taps(H, len(x))) * np.fft.fft(x)))
+    removed) to the S-periodic signal ``x`` (one period): the S-tap circulant FIR applied to it."""
+    return np.real(np.fft.ifft(_harmonic_spectrum(H, len(x)) * np.fft.fft(x)))
 
 
 def inverse_sensitivity_gains(drive, skip: int = 3) -> np.ndarray:
@@ -313,7 +332,7 @@ class AFC:
             adapt, inject = (1 if m == "fxlms" else 2), 0
         elif m == "repetitive":
             x = regressor_pattern(S)
-            h = _circulant_taps(repetitive_gains(drive, design.inverse_order), S)
+            h = np.real(np.fft.ifft(_harmonic_spectrum(repetitive_gains(drive, design.inverse_order), S)))
             fpat = h[(-np.arange(S)) % S]  # Δw[m] = K_r·h(m - s)·e(s)
             adapt, inject = 1, 0
         else:  # harmonic AFC at the plant input, a = -d̂

@@ -131,10 +131,8 @@ class BatchedCore:
         else:
             ad = self.afc_design
             self.gf, self.afc = None, AFC.for_drive(self.drive, ad)
-            names = ("mu", "kalman_r") if self.afc.kalman_mode == 1 else ("mu",)
-            ranges = (ad.mu_range, ad.kalman_r_range)[: len(names)]
-            self.gain_map = LogGainMap(names, *(tuple(x) for x in zip(*ranges)))
-            self.nominal_gains = np.array([ad.mu, ad.kalman_r][: len(names)])
+            self.gain_map = LogGainMap(ad.gain_names, *zip(*ad.gain_ranges))
+            self.nominal_gains = np.array(ad.nominal_gains)
             self.harmonics_hz = ()
         pitch = self.pitch = self.drive.spec.track_pitch_nm
         Ts = self.drive.Ts

@@ -54,10 +54,12 @@ METHODS = {  # row name -> design (None: inverse sensitivity, open loop)
 
 @dataclass
 class Scenario:
-    """The 20 tracks: nominal drive (the designs' model), the production units, runout, scales."""
+    """The 20 tracks: nominal drive (the designs' model), the production units with their true S
+    at the harmonics (``S_units``, one row per unit), runout, scales."""
 
     nominal: object
     units: list
+    S_units: np.ndarray
     rro: TrackRunout
     nrro: NRROModel
     tracks: list[int]
@@ -70,8 +72,7 @@ class Scenario:
 
     def response(self, i: int, kind: str, x: np.ndarray) -> np.ndarray:
         """Periodic response of unit i's S (``"S"``: RPES, eq. 30) or T (``"T"``: RTPE, eq. 33)."""
-        f = A.harmonic_freqs_hz(self.nominal)
-        S = lti.freqresp(A.sensitivity_system(self.units[i]), f)
+        S = self.S_units[i]
         return A.periodic_response(S if kind == "S" else 1.0 - S, x)
 
     def delta_sigma_pct(self, i: int, d_hat: np.ndarray, kind: str = "S") -> float:
@@ -85,23 +86,23 @@ class Scenario:
         return ServoLoop(self.units, streams=streams, afc=afc)
 
 
-def scenario(seed: int = SCENARIO_SEED, n_tracks: int = N_TRACKS) -> Scenario:
-    """Build the scenario's tracks and units from ``seed`` (TUNING_SEED gives the tuning set)."""
+def scenario(seed: int = SCENARIO_SEED, n_tracks: int = N_TRACKS, nrro_modes=None) -> Scenario:
+    """Build the scenario's tracks and units from ``seed`` (TUNING_SEED gives the tuning set);
+    ``nrro_modes`` overrides the drive's NRRO modes (``()``: broadband NRRO only)."""
     nominal = drives.load("wu2007")
     g = np.random.default_rng(seed)
     p = PRODUCTION_SPREAD
     units = [drives.load("wu2007", PlantVariation(*(1.0 + g.uniform(-p, p, 3)))) for _ in range(n_tracks)]
     rro = TrackRunout(nominal, RROSpec(ecc_amplitude_tracks=0.0), seed)
-    nrro = NRROModel(nominal, NRROSpec(), rro)
+    nrro = NRROModel(nominal, NRROSpec(modes=nrro_modes), rro)
     tracks = sorted(int(t) for t in g.choice(200_000, n_tracks, replace=False))  # far apart: independent
     sig_n = np.sqrt(nrro.nrpes_variance())
     f = A.harmonic_freqs_hz(nominal)
+    S_units = np.array([lti.freqresp(A.sensitivity_system(u), f) for u in units])
     targets = np.interp(np.arange(n_tracks), np.linspace(0, n_tracks - 1, N_TRACKS), RATIO_TARGETS)
-    scales = []
-    for u, t, ratio in zip(units, tracks, g.permutation(targets)):
-        S = lti.freqresp(A.sensitivity_system(u), f)
-        scales.append(ratio * sig_n / np.std(A.periodic_response(S, rro.table(t))))
-    return Scenario(nominal, units, rro, nrro, tracks, np.array(scales), seed)
+    scales = [ratio * sig_n / np.std(A.periodic_response(S, rro.table(t)))
+              for S, t, ratio in zip(S_units, tracks, g.permutation(targets))]
+    return Scenario(nominal, units, S_units, rro, nrro, tracks, np.array(scales), seed)
 
 
 def measured_ratios(scn: Scenario, revs: int = RATIO_REVS) -> np.ndarray:
@@ -125,16 +126,16 @@ def estimate(scn: Scenario, design: A.AFCDesign | None, revs: int = REVS, mu: fl
     out = np.zeros((revs, n, S))
     if afc is not None:
         loop.reset_afc()
-    H = A.inverse_sensitivity_gains(scn.nominal)
-    pes = np.zeros((n, 0))
+    else:
+        H = A.inverse_sensitivity_gains(scn.nominal)
+        pes = np.zeros((revs, n, S))
     for r in range(revs):
         b = loop.run(S, mu=mu)
         if afc is None:
-            pes = np.concatenate([pes, b.y], axis=1)
-            out[r] = [A.inverse_sensitivity_estimate(pes[i].reshape(r + 1, S), H) for i in range(n)]
-        else:
-            ok = b.fail_step < 0
-            out[r] = [loop.afc_table(i) if ok[i] and loop.active[i] else np.full(S, np.nan) for i in range(n)]
+            pes[r] = b.y
+            out[r] = [A.inverse_sensitivity_estimate(pes[: r + 1, i], H) for i in range(n)]
+        else:  # a member that left the loop's limits has no estimate
+            out[r] = [loop.afc_table(i) if loop.active[i] else np.full(S, np.nan) for i in range(n)]
     return out
 
 
@@ -159,10 +160,16 @@ def rows() -> list[Row]:
                          ("rectangular", designs.WU2007_MFXLMS_KALMAN_RECT)):
         s = scores(scn, estimate(scn, design), "T")[-1]
         out.append(Row(f"drtpe_{name}_pct", None, float(np.mean(s)), "% (MFX-LMS + Kalman)"))
-    cond = A.mfx_condition(scn.nominal, A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps))
+    s_hat = A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps)
+    cond = A.mfx_condition(scn.nominal, s_hat)
     out.append(Row("mfx_condition_min_re", 0.5, cond.min_re_harmonics, "Re[Ŝ/S] on Ω, > 0.5 (eq. 28)"))
-    worst = min(A.mfx_condition(u, A.fit_sensitivity_fir(scn.nominal, 10)).min_re_harmonics for u in scn.units)
+    worst = min(A.mfx_condition(u, s_hat, n_dense=0).min_re_harmonics for u in scn.units)
     out.append(Row("mfx_condition_min_re_units", 0.5, worst, "same, true S of the production units"))
+    # the same comparison with broadband NRRO (sensor and torque noise, no disk-flutter modes)
+    wide = scenario(nrro_modes=())
+    for name, design in METHODS.items():
+        s = scores(wide, estimate(wide, design))[-1]
+        out.append(Row(f"drpes_{name}_broadband_nrro_pct", None, float(np.mean(s)), "% (no NRRO modes)"))
     # FX-LMS at the MFX-LMS step size: the delay-reduced bound of section II-B
     s = scores(scn, estimate(scn, designs.WU2007_FXLMS_KALMAN, mu=designs.WU2007_MFXLMS_KALMAN.mu))[-1]
     out.append(Row("drpes_fxlms_kalman_at_mfx_mu_pct", None, float(np.nanmean(np.clip(s, None, 1e4))),
@@ -196,7 +203,7 @@ def figures(out_dir: Path) -> list[Path]:
     fd = np.geomspace(f[1], 0.5 / scn.nominal.Ts * 0.999, 2000)
     s_hat = A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps)
     Sd = lti.freqresp(A.sensitivity_system(scn.nominal), fd)
-    Sh = np.exp(-2j * np.pi * np.outer(fd * scn.nominal.Ts, np.arange(len(s_hat)))) @ s_hat
+    Sh = A.fir_response(s_hat, fd, scn.nominal.Ts)
     paths.append(plots.fir_model_plot(fd, Sd, Sh, out_dir / "wu2007_figs11_12_s_hat.png",
                                       "Wu & Tomizuka Figs. 11-12: S, its 10-tap FIR Ŝ, eq. 28"))
     return paths
