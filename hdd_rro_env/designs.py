@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from .compensators.adaptive_repetitive import ARCDesign
 from .compensators.afc import AFCDesign
 from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
 
-__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ENV_COMPENSATORS"]
+__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ARC_DESIGNS",
+           "ENV_COMPENSATORS", "ARC_COMPENSATORS"]
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
 THUM2009 = GroupFilterDesign(
@@ -55,8 +57,10 @@ GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK
 # estimate or the LMS output is injected while estimating: for MFX-LMS it makes no difference
 # (ε does not depend on what is injected), FX-LMS is run as in Fig. 3 with the Kalman filter
 # estimating from its output (injecting the estimate puts up to a revolution of lag into the
-# FX-LMS loop, which scored clearly worse on the tuning tracks). The harmonic AFC removes 20 % of
-# each harmonic's error per revolution.
+# FX-LMS loop, which scored clearly worse on the tuning tracks). The harmonic AFC (n_max is not
+# printed) takes the 16 harmonics up to 1.92 kHz, the band of the adaptive-repetitive q, and
+# removes 5 % of each harmonic's error per revolution (on the perez2008 tuning heads 10 %
+# scored alike and 24 harmonics went unstable on a head whose resonances differ from the model).
 _WU = "Wu & Tomizuka 2007"
 WU2007_FXLMS = AFCDesign("wu2007-fxlms", f"{_WU}, eqs. 2-9", "fxlms", mu=0.3, mu_range=(0.005, 1.0))
 WU2007_FXLMS_KALMAN = AFCDesign("wu2007-fxlms-kalman", f"{_WU}, eqs. 2-13", "fxlms", mu=0.3,
@@ -69,11 +73,43 @@ WU2007_MFXLMS_KALMAN_RECT = AFCDesign("wu2007-mfxlms-kalman-rect", f"{_WU}, eqs.
                                       regressor="rectangular", rect_n1=1)
 WU2007_REPETITIVE = AFCDesign("wu2007-repetitive", f"{_WU}, Figs. 8-9", "repetitive", mu=0.15,
                               mu_range=(0.01, 0.6))
-PEREZ2008_AFC = AFCDesign("perez2008-afc", "Pérez Arancibia et al. 2007, eqs. 10-15", "harmonic", mu=0.2,
-                          mu_range=(0.005, 1.0), harmonics=tuple(range(1, 11)))
+PEREZ2008_AFC = AFCDesign("perez2008-afc", "Pérez Arancibia et al. 2007, eqs. 10-15", "harmonic", mu=0.05,
+                          mu_range=(0.005, 1.0), harmonics=tuple(range(1, 17)))
 
 AFC_DESIGNS = {d.name: d for d in (WU2007_FXLMS, WU2007_FXLMS_KALMAN, WU2007_MFXLMS, WU2007_MFXLMS_KALMAN,
                                    WU2007_MFXLMS_KALMAN_RECT, WU2007_REPETITIVE, PEREZ2008_AFC)}
+
+# ---- Pérez Arancibia, Lin, Tsao & Gibson 2007 (adaptive-repetitive) ----------------------------
+# Printed: F_o of order 36 tuned by RLS, N = 78, N_o = 128 (LMS) and 16, 36 (inverse QR-RLS),
+# γ = 4.5e-7 in their units (the largest of three in ratio 1 : 1/3 : 1/10). Not printed, ours
+# (compensators.adaptive_repetitive explains γ̄): γ̄ = 1; q a 17-tap zero-phase low-pass with a
+# 2 kHz cutoff (1 kHz left the RRO between 1 and 2 kHz that U1 amplifies; Fig. 9's deepest
+# notches are below 960 Hz and shallower ones continue above); F_o tuned on 60 revolutions of
+# PES. LMS μ = 0.02 (normalized by N_o + 1 and the regressor power of the design record; 0.03
+# scores 1 % better on the tuning heads but 0.05 diverges in the start-up transient, so 0.02
+# keeps a margin), RLS 1 - λ = 1e-4 (a memory of ~1 s; 1e-5..1e-3 score alike), both chosen on
+# tuning heads (reproduce.perez2008.TUNING_SEED) disjoint from the scored ones.
+_PEREZ = "Pérez Arancibia et al. 2007"
+PEREZ2008_CU1 = ARCDesign("perez2008-cu1", f"{_PEREZ}, Figs. 1-2 (U1 = F_o(1 + F_o G1)^-1)", "cu1",
+                          gain=1.0, gain_range=(0.05, 1.0))
+PEREZ2008_CU1U2 = ARCDesign("perez2008-cu1u2", f"{_PEREZ}, eqs. 1-5 (U2 = -K_o(1 - K_o G2)^-1)", "cu1u2",
+                            gain=1.0, gain_range=(0.05, 1.0))
+PEREZ2008_K_LMS128 = ARCDesign("perez2008-k-lms128", f"{_PEREZ}, eqs. 6-9, LMS N_o = 128", "lms",
+                               gain=0.02, gain_range=(0.001, 0.1), q_order=128)
+PEREZ2008_K_RLS16 = ARCDesign("perez2008-k-rls16", f"{_PEREZ}, eqs. 6-8, inverse QR-RLS N_o = 16", "rls",
+                              gain=1e-4, gain_range=(1e-6, 1e-2), q_order=16)
+PEREZ2008_K_RLS36 = ARCDesign("perez2008-k-rls36", f"{_PEREZ}, eqs. 6-8, inverse QR-RLS N_o = 36", "rls",
+                              gain=1e-4, gain_range=(1e-6, 1e-2), q_order=36)
+ARC_DESIGNS = {d.name: d for d in (PEREZ2008_CU1, PEREZ2008_CU1U2, PEREZ2008_K_LMS128, PEREZ2008_K_RLS16,
+                                   PEREZ2008_K_RLS36)}
+
+#: the environments' ``compensator=`` names of the adaptive-repetitive family: (add-on stage,
+#: AFC on top of it or None). With an AFC its μ is the action, else the stage's gain.
+ARC_COMPENSATORS = {
+    "arc-cu1": (PEREZ2008_CU1, None), "arc-cu1u2": (PEREZ2008_CU1U2, None),
+    "arc-lms128": (PEREZ2008_K_LMS128, None), "arc-rls16": (PEREZ2008_K_RLS16, None),
+    "arc-rls36": (PEREZ2008_K_RLS36, None), "arc-cu1-afc": (PEREZ2008_CU1, PEREZ2008_AFC),
+}
 
 #: the environments' ``compensator=`` names of the AFC family ("group-filter" is Thum's)
 ENV_COMPENSATORS = {

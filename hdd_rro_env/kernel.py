@@ -11,6 +11,7 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     e = y + uF - a   (a injected at the reference)   or  e = y + uF, v += a (at the plant input)
     v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e
     AFC update from e (:func:`afc_update`)
+    v += adaptive-repetitive add-on U1 + U2 from e (:func:`arc_step`)
     for j in 0..N-1:                    input held / changed N times per PES sample
         u = Cu·xf + Du0·v + Du1·w[kN+j];  xf ← Af·xf + Bv·v + Bw·w[kN+j]
 """
@@ -22,11 +23,20 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["run_loop", "afc_output", "afc_update"]
+from .adaptive_filters import inverse_qr_rls_update, lms_update, ring_dot
+
+__all__ = ["run_loop", "afc_output", "afc_update", "arc_step"]
 
 # AFC configuration flags (af_cfg[b] = [adapt, kalman, inject])
 ADAPT_NONE, ADAPT_FX, ADAPT_MFX = 0, 1, 2
 INJECT_REFERENCE, INJECT_INPUT = 0, 1
+# adaptive-repetitive configuration (ap[0] = ARC_* indices) and its adaptation modes
+ARC_U1, ARC_K, ARC_ADAPT, ARC_N, ARC_MQ, ARC_MH, ARC_CLO, ARC_CHI, ARC_ROLE = range(9)
+ARC_FROZEN, ARC_LMS, ARC_RLS = 0, 1, 2
+# what the schedulable gain does: scale U1's output, scale K_o's output, LMS μ, RLS 1 - λ
+ARC_ROLE_U1, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_FORGET = 0, 1, 2, 3
+# ring buffers of the adaptive-repetitive stage: ŵ1, ŵ2, Dŵ2, R_o ŵ2, δ = R_o D ŵ2, φ = Ĝ2 D ŵ2
+RW1, RW2, RDW, RRHO, RDEL, RPHI = range(6)
 
 
 @njit(cache=True, inline="always")
@@ -96,6 +106,106 @@ def afc_update(s, mode, mu, e, a, w, fo, fv, sh, zh, zi):
     return zi
 
 
+@njit(cache=True, inline="always")
+def _ss_out(C, x):
+    acc = 0.0
+    for i in range(x.shape[0]):
+        acc += C[i] * x[i]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _ss_advance(A, B, x, u, tmp):
+    """x ← A x + B u (small dense SISO model)."""
+    n = x.shape[0]
+    for i in range(n):
+        acc = B[i] * u
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        tmp[i] = acc
+    for i in range(n):
+        x[i] = tmp[i]
+
+
+@njit(cache=True, inline="always")
+def _lagged(ring, p, lag):
+    j = p - lag
+    L = ring.shape[0]
+    while j < 0:
+        j += L
+    return ring[j]
+
+
+@njit(cache=True)
+def arc_step(e, gain, ap, x1, x2, x3, xo, rg, th, Ls, work, tmp, t):
+    """The adaptive-repetitive add-on of Pérez Arancibia et al. (Figs. 1, 3, 7) for the error
+    ``e`` (nm) of sample ``t``; returns the plant-input signal u1 + u2 (input unit).
+
+    U1 = F_o(1 + F_o Ĝ1)⁻¹ as internal-model feedback: ŵ1 = e - Ĝ1 u1, u1 = F_o ŵ1.
+    K = K_o + Q·D on the loop G2 (C and U1 on), also internal-model: ŵ2 = e - Ĝ2 u2, u2 = -K ŵ2,
+    so that e = (1 - G2 K) w2 = R D w2 (eq. 1) when Ĝ2 = G2. With H = (1 - γ G_i* G_i) q and
+    c = γ q G_i* (eq. 4, both non-causal FIRs made causal by z^-N):
+      Dŵ2(k) = ŵ2(k) - Σ_j q_j ŵ2(k-N-j)                  internal model D = 1 - q z^-N
+      ρ(k) = ŵ2(k) + Σ_j h_j ρ(k-N-j)                      R_o ŵ2
+      δ(k) = Dŵ2(k) + Σ_j h_j δ(k-N-j)                     R_o D ŵ2, the desired value of eq. 9
+      u_Ko = G_o⁻¹ [Σ_l c_l ρ(k-N+l)]                       K_o ŵ2
+      φ(k) = Ĝ2 Dŵ2(k)                                     the regressor of eq. 9
+      u2 = -(u_Ko + Σ_i θ_i Dŵ2(k-i))
+    and θ adapted by LMS (eq. 9) or inverse QR-RLS. The schedulable ``gain`` (ap[0][ARC_ROLE])
+    scales u1 or u_Ko, or is the LMS step (times the design's normalization ap[14][1]) or the
+    RLS 1 - λ."""
+    cfg = ap[0]
+    A1, B1, C1, fo = ap[1], ap[2], ap[3], ap[4]
+    A2, B2, C2 = ap[5], ap[6], ap[7]
+    qt, ht, ct = ap[8], ap[9], ap[10]
+    Ao, Bo, Co, fc = ap[11], ap[12], ap[13], ap[14]
+    Lb = rg.shape[1]
+    p = t % Lb
+    u = 0.0
+    if cfg[ARC_U1]:
+        w1 = e - _ss_out(C1, x1)
+        rg[RW1, p] = w1
+        u1 = ring_dot(fo, rg[RW1], p)
+        if cfg[ARC_ROLE] == ARC_ROLE_U1:
+            u1 *= gain
+        _ss_advance(A1, B1, x1, u1, tmp)
+        u += u1
+    if cfg[ARC_K]:
+        N, mq, mH, clo, chi = cfg[ARC_N], cfg[ARC_MQ], cfg[ARC_MH], cfg[ARC_CLO], cfg[ARC_CHI]
+        w2 = e - _ss_out(C2, x2)
+        rg[RW2, p] = w2
+        dw = w2
+        for j in range(-mq, mq + 1):
+            dw -= qt[j + mq] * _lagged(rg[RW2], p, N + j)
+        rg[RDW, p] = dw
+        rho = w2
+        dl = dw
+        for j in range(-mH, mH + 1):
+            h = ht[j + mH]
+            rho += h * _lagged(rg[RRHO], p, N + j)
+            dl += h * _lagged(rg[RDEL], p, N + j)
+        rg[RRHO, p] = rho
+        rg[RDEL, p] = dl
+        kap = 0.0
+        for j in range(clo, chi + 1):
+            kap += ct[j - clo] * _lagged(rg[RRHO], p, N - j)
+        uko = _ss_out(Co, xo) + fc[0] * kap
+        _ss_advance(Ao, Bo, xo, kap, tmp)
+        if cfg[ARC_ROLE] == ARC_ROLE_KO:
+            uko *= gain
+        rg[RPHI, p] = _ss_out(C2, x3)
+        _ss_advance(A2, B2, x3, dw, tmp)
+        u2 = -(uko + ring_dot(th, rg[RDW], p))
+        mode = cfg[ARC_ADAPT]
+        if mode == ARC_LMS:
+            lms_update(th, rg[RPHI], p, gain * fc[1], dl)
+        elif mode == ARC_RLS:
+            inverse_qr_rls_update(th, Ls, rg[RPHI], p, 1.0 - gain, dl, work)
+        _ss_advance(A2, B2, x2, u2, tmp)
+        u += u2
+    return u
+
+
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
 # holds; results are deterministic for a given build whatever the block sizes
 @njit(cache=True, fastmath={"reassoc", "contract"})
@@ -104,8 +214,9 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
              table, sector, mPhi, mG, mC, mse, xm, em,
              d, n, w,
              af_cfg, af_w, af_xo, af_xv, af_fo, af_fv, af_s, af_zh, af_zi, af_dh, af_P, MU, RK,
+             ap, ar_x1, ar_x2, ar_x3, ar_xo, ar_rg, ar_th, ar_L, ar_t, AG,
              xf, xc, gp, active, limit,
-             z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, fail_step):
+             z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out, fail_step):
     """Advance every active batch member ``n_steps`` PES samples.
 
     Shapes (B batch, nf fast states, nc controller states, ng sub-filters):
@@ -119,8 +230,12 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     nonzeros af_fo/af_fv (B,nfr), Ŝ taps af_s (B,L) with the injected-signal history af_zh (B,L)
     and its index af_zi (B,) carried, step size MU and Kalman r RK (B,rows) held like K; nx = 0:
     no AFC;
+    adaptive-repetitive stage (:func:`arc_step`): parameters ``ap`` (a tuple shared by all
+    members; ap[0] all zero: none), states ar_x1/x2/x3/xo (B,·), rings ar_rg (B,6,Lb), taps ar_th
+    (B,M), RLS root ar_L (B,M,M), sample counter ar_t (B,), adaptation gain AG (B,rows) held like K;
     state xf (B,nf), xc (B,nc), gp (B,ng,2) (the trapezoid's carried term), active (B,) bool;
-    outputs z/y/uf/rro/nrro/a (B,n_steps), u (B,n_steps*N), fail_step (B,) int (-1: none).
+    outputs z/y/uf/rro/nrro/a/ar (B,n_steps) (ar: the adaptive-repetitive signal), u (B,n_steps*N),
+    fail_step (B,) int (-1: none).
     A member whose |z| exceeds ``limit`` or turns non-finite stops (active = False) and records
     the sample in fail_step; its outputs from then on are zero (the caller may pass np.empty).
     """
@@ -133,9 +248,13 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     tmpf = np.empty(nf)
     tmpc = np.empty(nc)
     co = np.empty((ng, 9))
+    has_arc = ap[0][ARC_U1] != 0 or ap[0][ARC_K] != 0
+    M_arc = ar_th.shape[1]
+    ar_work = np.empty(2 * M_arc)
+    ar_tmp = np.empty(max(ar_x1.shape[1], ar_x2.shape[1], ar_xo.shape[1], 1))
     for b in range(B):
         if not active[b]:
-            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out)
+            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out)
             continue
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
         A = Af[b]
@@ -187,6 +306,9 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
         aP = af_P[b]
         MUb = MU[b]
         RKb = RK[b]
+        AGb = AG[b]
+        x1b, x2b, x3b, xob, rgb, thb, Lb_ = ar_x1[b], ar_x2[b], ar_x3[b], ar_xo[b], ar_rg[b], ar_th[b], ar_L[b]
+        tb = ar_t[b]
         gi = 0
         cnt = 0
         for k in range(n_steps):
@@ -262,6 +384,11 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                     v += ak
                 if adapt != ADAPT_NONE:
                     azi = afc_update(sk, adapt, MUb[gi], e, ak, aw, afo, afv, ash, azh, azi)
+            ar = 0.0
+            if has_arc:
+                ar = arc_step(e, AGb[gi], ap, x1b, x2b, x3b, xob, rgb, thb, Lb_, ar_work, ar_tmp, tb)
+                tb += 1
+                v += ar
             # fast part: N input sub-samples
             for j in range(N):
                 wj = wb[k * N + j]
@@ -282,23 +409,27 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
             rro_out[b, k] = rk
             nrro_out[b, k] = mk
             a_out[b, k] = ak
+            ar_out[b, k] = ar
             cnt += 1
             if cnt == hold:
                 cnt = 0
                 gi += 1
-            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ak)):
+            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ak)
+                    and math.isfinite(ar)):
                 active[b] = False
                 fail_step[b] = k
-                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out)
+                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out)
                 break
         sector[b] = sec
         af_zi[b] = azi
+        ar_t[b] = tb
 
 
 @njit(cache=True)
-def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out):
+def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out):
     for k in range(k0, z_out.shape[1]):
         a_out[b, k] = 0.0
+        ar_out[b, k] = 0.0
         z_out[b, k] = 0.0
         y_out[b, k] = 0.0
         uf_out[b, k] = 0.0

@@ -133,6 +133,50 @@ def fir_model_plot(f_hz: np.ndarray, S: np.ndarray, S_hat: np.ndarray, path: Pat
     return _save(fig, path)
 
 
+def eq5_plot(f_hz: np.ndarray, conditions: dict, notches: dict[str, np.ndarray], path: Path, title: str) -> Path:
+    """Above: |1 - γ G_i* G_i| per γ against the bound 1/|q| (Pérez Arancibia et al. eq. 5; the
+    condition holds where each curve stays below it). Below: |1 - G2 K_o| = |R_o D| (dB)."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    rhs = None
+    for label, c in conditions.items():
+        a1.semilogy(f_hz, c.lhs, label=label)
+        rhs = c.rhs
+    a1.semilogy(f_hz, rhs, "k--", label="1/|q|")
+    a1.set(ylabel="|1 - γ G_i* G_i|", title=title, ylim=(1e-2, 1e3))
+    a1.legend(fontsize=8)
+    for label, n in notches.items():
+        a2.plot(f_hz, 20 * np.log10(np.maximum(np.abs(n), 1e-6)), lw=0.7, label=label)
+    a2.set(xlabel="frequency [Hz]", ylabel="|1 - G2 K_o| [dB]", ylim=(-60, 15))
+    a2.legend(fontsize=8)
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def psd_histogram_plot(traces: dict[str, np.ndarray], fs_hz: float, spindle_hz: float, path: Path,
+                       title: str) -> Path:
+    """PES (in track pitches) per controller: Welch PSD with the spindle harmonics marked, and a
+    histogram (Pérez Arancibia et al. Fig. 8)."""
+    import scipy.signal as sg
+
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7))
+    for label, y in traces.items():
+        f, P = sg.welch(y, fs=fs_hz, nperseg=min(len(y), 4096))
+        a1.semilogy(f, P, lw=0.7, label=f"{label} (3σ = {300 * np.std(y):.2f} %)")
+        a2.hist(y, bins=80, histtype="step", density=True, label=label)
+    for k in range(1, int(0.5 * fs_hz / spindle_hz) + 1):
+        a1.axvline(k * spindle_hz, color="0.85", lw=0.5, zorder=0)
+    a1.set(xlabel="frequency [Hz]", ylabel="PSD [track²/Hz]", title=title)
+    a1.legend(fontsize=8)
+    a2.set(xlabel="PES [track]", ylabel="density")
+    a2.legend(fontsize=8)
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """The benchmark's figures: return with 95 % CIs, PES envelopes, gain schedules of the agents
     against Thum's, and |S| at each policy's final gains (one file per figure and environment)."""

@@ -41,7 +41,9 @@ class RROSpec:
 
     ecc_amplitude_tracks: amplitude of the 1× component (nm = × pitch); 2× and 3× follow
         ``ecc_ratios``. written_in_rms_tracks: RMS of the broadband written-in part over a
-        revolution. lines: (frequency Hz, amplitude in tracks) of mid-frequency components,
+        revolution; written_in_corner_hz: None for a flat (white) written-in spectrum over the
+        harmonics, else a first-order roll-off above this frequency (amplitude ∝ 1/√(1 + (f/fc)²),
+        the RMS kept). lines: (frequency Hz, amplitude in tracks) of mid-frequency components,
         each snapped to the nearest spindle harmonic.
     """
 
@@ -52,6 +54,7 @@ class RROSpec:
     spindle_corr_tracks: float = 1.0e5
     spindle_variation: float = 0.05  # relative RMS change of the coherent part across the disk
     lines: tuple[tuple[float, float], ...] = ()
+    written_in_corner_hz: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("ecc_amplitude_tracks", "written_in_rms_tracks", "spindle_variation"):
@@ -62,6 +65,9 @@ class RROSpec:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RROSpec.{name} must be > 0 tracks, got {v}")
+        c = self.written_in_corner_hz
+        if c is not None and not (math.isfinite(c) and c > 0):
+            raise ValueError(f"RROSpec.written_in_corner_hz must be None or > 0 Hz, got {c}")
         for f, a in self.lines:
             if not (f > 0 and a >= 0):
                 raise ValueError(f"RROSpec.lines entries must be (freq_hz > 0, amplitude >= 0), got {(f, a)}")
@@ -132,7 +138,10 @@ class TrackRunout:
                 raise ValueError(f"RROSpec.lines: {f} Hz is not a harmonic in 1..{H} of {fr:g} Hz")
             coh[h - 1] = math.hypot(coh[h - 1], a * pitch)
         # written-in: RMS over a revolution = sqrt(Σ σ_h²) for cos/sin coefficients of std σ_h
-        wi = np.full(H, spec.written_in_rms_tracks * pitch / math.sqrt(H))
+        shape = np.ones(H)
+        if spec.written_in_corner_hz is not None:
+            shape = 1.0 / np.sqrt(1.0 + (fr * np.arange(1, H + 1) / spec.written_in_corner_hz) ** 2)
+        wi = spec.written_in_rms_tracks * pitch * shape / math.sqrt(np.sum(shape**2))
         self.coherent_amp, self.written_in_std = coh, wi
         ss = np.random.SeedSequence([self.seed, 0x5252_4F])  # "RRO"
         g_mean, g_coh, g_wi = (np.random.Generator(np.random.PCG64(s)) for s in ss.spawn(3))

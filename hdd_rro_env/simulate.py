@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernel
+from .compensators.adaptive_repetitive import ARC, no_arc_params
 from .compensators.afc import AFC
 from .compensators.group_filter import GroupFilter
 from .loop import Drive
@@ -29,8 +30,9 @@ class Block:
     (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the runout's output-disturbance
     parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise
     (y = z + sensor); ``a`` the AFC signal injected (nm at the reference, or input unit at the
-    plant input); ``fail_step`` (B,) is the sample of this block where a member left the
-    off-track limit or went non-finite (-1: none)."""
+    plant input); ``ar`` the adaptive-repetitive add-on's plant-input signal (input unit);
+    ``fail_step`` (B,) is the sample of this block where a member left the off-track limit or
+    went non-finite (-1: none)."""
 
     z: np.ndarray
     y: np.ndarray
@@ -41,6 +43,7 @@ class Block:
     sensor: np.ndarray
     fail_step: np.ndarray
     a: np.ndarray | None = None
+    ar: np.ndarray | None = None
 
 
 class RunoutStream:
@@ -87,8 +90,9 @@ class RunoutStream:
 
 class ServoLoop:
     """B copies of a drive's closed loop with an optional LTV group filter, an optional AFC-family
-    compensator (:class:`~hdd_rro_env.compensators.afc.AFC`, the same for every member) and their
-    runout.
+    compensator (:class:`~hdd_rro_env.compensators.afc.AFC`, the same for every member), an
+    optional adaptive-repetitive add-on (:class:`~hdd_rro_env.compensators.adaptive_repetitive.ARC`,
+    Pérez Arancibia et al.) and their runout.
 
     ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
     structure, e.g. plant variations of one preset); ``streams`` one :class:`RunoutStream` each
@@ -98,7 +102,7 @@ class ServoLoop:
 
     def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
                  offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None,
-                 afc: AFC | None = None) -> None:
+                 afc: AFC | None = None, arc: ARC | None = None) -> None:
         if not drives:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
@@ -156,6 +160,11 @@ class ServoLoop:
             self.af_xo = self.af_fo = np.zeros((B, 0), dtype=np.int64)
             self.af_xv = self.af_fv = np.zeros((B, 0))
             self.af_s = np.zeros((B, 1))
+        self.arc = arc
+        if arc is not None and (arc.N != S or abs(arc.Ts - self.Ts) > 1e-15 * self.Ts or self.N != 1):
+            raise ValueError("the adaptive-repetitive add-on was built for another drive (sectors, Ts) "
+                             "or the drive is multirate")
+        self.ap = arc.params if arc is not None else no_arc_params()
         self.reset()
 
     def set_drive(self, member: int, drive: Drive) -> None:
@@ -193,11 +202,19 @@ class ServoLoop:
             self.af_P = np.ones((self.B, S))
             self.af_zh = np.zeros(self.af_s.shape)
             self.af_zi = np.zeros(self.B, dtype=np.int64)
+            B = self.B
+            self.ar_state = (self.arc.states(B) if self.arc is not None else
+                             (np.zeros((B, 0)),) * 4 + (np.zeros((B, 6, 1)), np.zeros((B, 1)), np.zeros((B, 1, 1)),
+                                                        np.zeros(B, dtype=np.int64)))
         else:
             m = np.asarray(members)
             for a in (self.xf, self.xc, self.gp, self.xm, self.sector):
                 a[m] = 0
             self.reset_afc(m)
+            if self.arc is not None:
+                fresh = self.arc.states(len(m))
+                for a, f in zip(self.ar_state, fresh):
+                    a[m] = f
             self.active[m] = True
 
     def reset_afc(self, members=None) -> None:
@@ -257,12 +274,13 @@ class ServoLoop:
                 self._versions[b] = st.version
 
     def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None,
-            mu=None, r=None) -> Block:
+            mu=None, r=None, arc_gain=None) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``K``, ``Z``: group-filter gains (B, ceil(n/hold), ng), each row held ``hold`` samples
         (hold = n_steps: frozen). ``mu``, ``r``: the AFC's step size and Kalman r, (B, rows) or
-        broadcastable (default: the design's). ``d`` (B, n) extra output disturbance in nm, ``w``
+        broadcastable (default: the design's); ``arc_gain`` likewise the adaptive-repetitive
+        stage's schedulable gain. ``d`` (B, n) extra output disturbance in nm, ``w``
         (B, n·N) extra plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra
         measurement noise in nm; all optional.
         """
@@ -287,6 +305,16 @@ class ServoLoop:
                 raise ValueError("AFC step size mu must be finite and >= 0 and Kalman r > 0")
         else:
             MU = RK = np.zeros((B, rows))
+        if self.arc is not None:
+            ad = self.arc.design
+            AG = np.ascontiguousarray(np.broadcast_to(ad.gain if arc_gain is None else arc_gain, (B, rows)),
+                                      dtype=np.float64)
+            lo = 0.0 if ad.stage != "rls" else 1e-12
+            if not (np.all(np.isfinite(AG)) and np.all(AG >= lo) and (ad.stage != "rls" or np.all(AG < 1))):
+                raise ValueError(f"adaptive-repetitive gain {ad.gain_names[0]} must be finite and >= 0"
+                                 + (" and < 1 (it is 1 - λ)" if ad.stage == "rls" else ""))
+        else:
+            AG = np.zeros((B, rows))
         self._sync()
         em = np.zeros((B, n_steps))
         sen = np.zeros((B, n_steps))
@@ -300,27 +328,29 @@ class ServoLoop:
             sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
         out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
                     *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
-                    np.empty((B, n_steps)))
+                    np.empty((B, n_steps)), np.empty((B, n_steps)))
         kernel.run_loop(n_steps, N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                         self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc, self.gf_w, self.gf_sin,
                         self.gf_cos, self.gf_c, K, Z, hold, self.table, self.sector, self.mPhi, self.mG,
                         self.mC, self.mse, self.xm, em, dd, sen, ww,
                         self.af_cfg, self.af_w, self.af_xo, self.af_xv, self.af_fo, self.af_fv, self.af_s,
                         self.af_zh, self.af_zi, self.af_dh, self.af_P, MU, RK,
+                        self.ap, *self.ar_state, AG,
                         self.xf, self.xc, self.gp, self.active, self.limit,
-                        out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.fail_step)
+                        out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.ar, out.fail_step)
         return out
 
 
 def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
              group_filter: GroupFilter | None = None, K=None, Z=None, block: int | None = None,
-             offtrack_limit_nm: float = np.inf, d=None, w=None, afc: AFC | None = None) -> Block:
+             offtrack_limit_nm: float = np.inf, d=None, w=None, afc: AFC | None = None,
+             arc: ARC | None = None) -> Block:
     """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks of
     ``block``) and return its records with a leading batch axis of 1. ``K``/``Z``: group-filter
     gains, (n_steps, ng) or broadcastable; ``d``/``w``: optional extra output disturbance (nm,
     n_steps) and plant-input signal (n_steps·N); ``afc``: an AFC-family compensator at its
-    design gains."""
-    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream], afc=afc)
+    design gains; ``arc``: an adaptive-repetitive add-on at its design gain."""
+    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream], afc=afc, arc=arc)
     ng, N = loop.ng, drive.N
     if ng:
         K = np.broadcast_to(np.asarray(K, dtype=np.float64), (n_steps, ng))
@@ -334,7 +364,7 @@ def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
                      w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N])
         b.fail_step = np.where(b.fail_step >= 0, b.fail_step + s0, -1)
         parts.append(b)
-    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a")
+    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a", "ar")
     cat = {f: np.concatenate([getattr(p, f) for p in parts], axis=1) for f in fields}
     fails = [int(p.fail_step[0]) for p in parts if p.fail_step[0] >= 0]
     return Block(**cat, fail_step=np.array([fails[0] if fails else -1]))

@@ -309,9 +309,10 @@ class AFC:
         return 0 if not self.kalman else (1 if self.design.kalman_injected else 2)
 
     @classmethod
-    def for_drive(cls, drive, design: AFCDesign, strict: bool = True) -> AFC:
+    def for_drive(cls, drive, design: AFCDesign, strict: bool = True, g2: StateSpace | None = None) -> AFC:
         """Build ``design`` on ``drive``. MFX-LMS with a Ŝ that breaks eq. 28 raises ValueError
-        (``strict``) or warns."""
+        (``strict``) or warns. ``g2``: the added-input → PES map the harmonic AFC sees when other
+        add-ons are on (default: the drive's loop, P·S), e.g. G2 with Pérez Arancibia et al.'s U1."""
         S = drive.spec.sectors
         m = design.method
         s_hat = np.zeros(1)
@@ -340,7 +341,7 @@ class AFC:
             k = np.asarray(design.harmonics)
             if k.max() > S // 2:
                 raise ValueError(f"AFCDesign.harmonics must be <= S/2 = {S // 2}, got {k.max()}")
-            G2 = lti.freqresp(input_to_pes_system(drive), k / (drive.Ts * S))
+            G2 = lti.freqresp(input_to_pes_system(drive) if g2 is None else g2, k / (drive.Ts * S))
             th = 2 * np.pi * np.outer(np.arange(S) + 1, k) / S
             gam = 2.0 / (S * np.abs(G2))  # every harmonic loses the fraction μ of its error per revolution
             fpat = (gam[None, :] * np.cos(th + np.angle(G2)[None, :])).sum(axis=1)

@@ -1,0 +1,455 @@
+"""Adaptive-repetitive control (Pérez Arancibia, Lin, Tsao & Gibson, CDC 2007).
+
+Three add-on stages on top of the drive's classical controller C (u = -C·PES), each run per
+sample in :func:`hdd_rro_env.kernel.arc_step`:
+
+* U1 = F_o(1 + F_o Ĝ1)⁻¹ (Figs. 1-2): F_o an FIR (order 36) tuned by RLS for minimum PES
+  variance on a recorded PES of the loop under C (their ref. [2]); Ĝ1 = P/(1 + PC) the map
+  from an added plant input to the PES. With Ĝ1 = G1 the loop becomes y = (1 + G1 F_o)(G1 u + w1):
+  G2 = (1 + G1 F_o) G1 and w2 = (1 + G1 F_o) w1.
+* U2 = -K_o(1 - K_o G2)⁻¹ (eqs. 1-5): the repetitive K_o with internal model D = 1 - q z^-N
+  (q a zero-phase low-pass FIR), G2 = G_i G_o split into uncancellable and cancellable parts,
+  R_o = 1/(1 - (1 - γ G_i* G_i) q z^-N), K_o = q γ G_i* z^-N R_o G_o⁻¹; then R_o D + K_o G2 = 1
+  and the PES is R_o D w2, notched at the spindle harmonics.
+* K = K_o + Q·D (eqs. 6-9, Fig. 7): Q an FIR of order N_o adapted online so that the PES
+  R_o D w2 - Q G2 D w2 has minimum variance: LMS (eq. 9) or inverse QR-RLS, desired value
+  δ = R_o D ŵ2 and regressor φ = Ĝ2 D ŵ2.
+
+Design choices the paper leaves open (all in :class:`ARCDesign`, values in :mod:`hdd_rro_env.designs`):
+the models Ĝ1, Ĝ2 are the nominal drive's (each head's plant differs from them); zeros of Ĝ2
+with |z| < 0.999 are cancellable (G_o), the rest (C's integrator zero at z = 1, the ZOH/dead-time
+zero outside the circle) and the plant gain form G_i = z^-d B⁻, so |G_i|² is smooth and one γ
+fits all frequencies; q is a Hamming-windowed sinc (17 taps) scaled to q(1) = 0.999
+(because G_i(1) = 0, eq. 5 at DC needs |q(1)| < 1).
+
+γ and the plant's scaling. γ multiplies G_i* G_i = |G_i|², so it carries the square of the
+plant's units: for ours (PES in nm, input in A) (A/nm)², for Pérez Arancibia et al.'s drive
+whatever their DSP units were — their 4.5e-7 cannot be carried over. What does carry over is
+γ̄ = γ·max |G_i|² over q's passband (|q| ≥ 1/2): γ̄ = 1 is the widest notches without the
+overshoot 1 - γ|G_i|² < 0; the paper's three values 4.5e-7, 1.5e-7, 4.5e-8 keep the ratios
+1 : 1/3 : 1/10, which we use as γ̄ = 1, 1/3, 1/10 (:func:`gamma_for`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal as sg
+
+from .. import lti
+from ..adaptive_filters import rls_fit
+from ..lti import StateSpace
+from .afc import input_to_pes_system
+
+__all__ = ["ARCDesign", "ARC", "G2Factor", "STAGES", "zero_phase_lowpass", "tune_fo", "g2_exact",
+           "factor_g2", "gamma_for", "eq5_condition", "bezout_residual", "filter_ss"]
+
+#: stage → (what the schedulable gain does, its name)
+STAGES = {
+    "cu1": "u1_scale",     # C - U1: scales U1's output (1 = the tuned U1)
+    "cu1u2": "ko_scale",   # C - U1 - U2: scales K_o's output (1 = the repetitive design)
+    "lms": "mu",           # C - U1 & K, Q by LMS: normalized step size
+    "rls": "forget",       # C - U1 & K, Q by inverse QR-RLS: 1 - λ
+}
+GAIN_ROLE = {"cu1": 0, "cu1u2": 1, "lms": 2, "rls": 3}  # kernel.ARC_ROLE_*
+
+
+@dataclass(frozen=True)
+class ARCDesign:
+    """One stage of Pérez Arancibia et al.'s controller as data (instances in
+    :mod:`hdd_rro_env.designs`).
+
+    stage: ``cu1`` | ``cu1u2`` | ``lms`` | ``rls`` (:data:`STAGES`); gain, gain_range: the
+    design value and schedulable range of the stage's gain (``u1_scale``/``ko_scale``: factor on
+    the stage's output; ``mu``: LMS step normalized by N_o+1 and the design record's regressor
+    power, stable below ~2; ``forget``: 1 - λ of the RLS).
+    fo_order: F_o order (36); fo_revs: revolutions of PES recorded under C to tune it;
+    fo_forget: λ of that RLS; cancel_radius: zeros of Ĝ2 inside it are cancellable;
+    q_cutoff_hz, q_halfwidth, q_dc: the zero-phase low-pass q;
+    gamma_bar: γ·max|G_i|² over q's passband; q_order: N_o of the adaptive Q; rls_p0: P(-1) of
+    the online RLS times the regressor power.
+    """
+
+    name: str
+    source: str
+    stage: str
+    gain: float
+    gain_range: tuple[float, float]
+    fo_order: int = 36
+    fo_revs: int = 60
+    fo_forget: float = 1.0
+    cancel_radius: float = 0.999
+    q_cutoff_hz: float = 2000.0
+    q_halfwidth: int = 8
+    q_dc: float = 0.999
+    gamma_bar: float = 1.0
+    q_order: int = 128
+    rls_p0: float = 100.0
+
+    def __post_init__(self) -> None:
+        def bad(field, allowed, v):
+            raise ValueError(f"ARCDesign.{field} must be {allowed}, got {v!r}")
+        if self.stage not in STAGES:
+            bad("stage", f"one of {tuple(STAGES)}", self.stage)
+        lo, hi = self.gain_range
+        if not (0 < lo <= self.gain <= hi and math.isfinite(hi)):
+            bad("gain", f"in gain_range = {self.gain_range} with 0 < lo", self.gain)
+        if self.stage == "rls" and hi >= 1.0:
+            bad("gain_range", "below 1 for the RLS forgetting 1 - λ", self.gain_range)
+        if not 1 <= self.fo_order <= 256:
+            bad("fo_order", "in [1, 256]", self.fo_order)
+        if not 0.9 <= self.fo_forget <= 1.0:
+            bad("fo_forget", "in [0.9, 1]", self.fo_forget)
+        if not 0 < self.cancel_radius < 1:
+            bad("cancel_radius", "in (0, 1)", self.cancel_radius)
+        if not 0 < self.q_dc < 1:
+            bad("q_dc", "in (0, 1) (G2 has a zero at z = 1)", self.q_dc)
+        if not 0 < self.gamma_bar <= 2:
+            bad("gamma_bar", "in (0, 2]", self.gamma_bar)
+        if not 0 <= self.q_halfwidth <= 30:
+            bad("q_halfwidth", "in [0, 30]", self.q_halfwidth)
+        if not 1 <= self.q_order <= 512:
+            bad("q_order", "in [1, 512]", self.q_order)
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return (STAGES[self.stage],)
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        return (self.gain,)
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        return (self.gain_range,)
+
+    @property
+    def has_k(self) -> bool:
+        return self.stage != "cu1"
+
+    @property
+    def n_taps(self) -> int:
+        """Taps of the adaptive Q (N_o + 1; 1, unused, without adaptation)."""
+        return self.q_order + 1 if self.stage in ("lms", "rls") else 1
+
+
+# ---- the pieces -------------------------------------------------------------------------------
+def zero_phase_lowpass(cutoff_hz: float, halfwidth: int, Ts: float, dc: float) -> np.ndarray:
+    """q: a symmetric FIR (2·halfwidth + 1 taps, index halfwidth is z⁰), Hamming-windowed sinc
+    with cutoff ``cutoff_hz``, scaled to DC gain ``dc``."""
+    j = np.arange(-halfwidth, halfwidth + 1)
+    fc = cutoff_hz * Ts
+    h = 2 * fc * np.sinc(2 * fc * j) * np.hamming(2 * halfwidth + 1) if halfwidth else np.ones(1)
+    return dc * h / h.sum()
+
+
+def _sym_response(taps: np.ndarray, th: np.ndarray) -> np.ndarray:
+    """Σ_j taps[j+m] e^{-jθj} of a symmetric FIR (real)."""
+    m = (len(taps) - 1) // 2
+    return np.cos(np.outer(th, np.arange(-m, m + 1))) @ taps
+
+
+def _fir_ss(taps: np.ndarray, dt: float) -> StateSpace:
+    """A causal FIR Σ taps[i] z^-i as a shift register."""
+    n = len(taps) - 1
+    if n == 0:
+        return StateSpace.gain(float(taps[0]), dt)
+    A = np.eye(n, k=-1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    return StateSpace(A, B, taps[1:].reshape(1, n), [[taps[0]]], dt)
+
+
+def filter_ss(sys: StateSpace, x: np.ndarray) -> np.ndarray:
+    """Response of a SISO discrete system from rest to ``x`` (scipy.signal.dlsim)."""
+    _, y, _ = sg.dlsim(sg.StateSpace(sys.A, sys.B, sys.C, sys.D, dt=sys.dt), np.asarray(x, dtype=np.float64))
+    return y[:, 0]
+
+
+def tune_fo(g1: StateSpace, w1: np.ndarray, order: int = 36, forget: float = 1.0) -> np.ndarray:
+    """F_o (order+1 taps): minimum variance of w1 + G1 F_o w1 over the record ``w1`` (PES under
+    C, nm), by inverse QR-RLS with regressor G1 w1 and desired value -w1. P(-1) is large against
+    the regressor power (a non-informative start)."""
+    x = filter_ss(g1, w1)
+    p0 = 1e4 / max(float(np.mean(x * x)), 1e-300)
+    return rls_fit(x, -np.asarray(w1, dtype=np.float64), order + 1, forget, p0)
+
+
+def g2_exact(g1: StateSpace, fo: np.ndarray) -> StateSpace:
+    """G2 = (1 + G1 F_o) G1: the added-input → PES map with C and U1 on (Ĝ1 = G1)."""
+    one = StateSpace.gain(1.0, g1.dt)
+    return g1.series(one.parallel(_fir_ss(fo, g1.dt).series(g1)))
+
+
+@dataclass(frozen=True)
+class G2Factor:
+    """G2 = G_i G_o (eq. 2), G_i = z^-d B⁻(z⁻¹) (plant gain, delay and uncancellable zeros),
+    G_o = B⁺/A (B⁺ monic: the cancellable zeros). ``bminus`` coefficients of B⁻ in z⁻¹ powers;
+    ``go_inv`` = A/B⁺ as a state-space system; zeros/poles of the model for plotting."""
+
+    delay: int
+    bminus: np.ndarray
+    go_inv: StateSpace
+    zeros_cancelled: np.ndarray
+    zeros_kept: np.ndarray
+    poles: np.ndarray
+
+    def gi_response(self, th: np.ndarray) -> np.ndarray:
+        return np.exp(-1j * np.outer(th, self.delay + np.arange(len(self.bminus)))) @ self.bminus
+
+
+def _zeros(sys: StateSpace) -> tuple[np.ndarray, int, float]:
+    """Finite zeros, relative degree d and first non-zero Markov parameter m = C A^{d-1} B of a
+    strictly proper SISO system. z^d G(z) is biproper with the zeros of G plus d at the origin,
+    which are the eigenvalues of A - B m⁻¹ C A^d (accurate to ~1e-12 here, where the QZ
+    eigenvalues of the system pencil are off by 1e-4 near lightly damped modes)."""
+    A, B, C = sys.A, sys.B, sys.C
+    n = sys.order
+    d, CA = 1, C.copy()
+    mk = float((CA @ B)[0, 0])
+    while abs(mk) <= 1e-10 * np.linalg.norm(CA) * np.linalg.norm(B) and d < n:
+        CA = CA @ A
+        d += 1
+        mk = float((CA @ B)[0, 0])
+    z = np.linalg.eigvals(A - B @ (CA @ A) / mk)
+    return z[np.argsort(np.abs(z))][d:], d, mk
+
+
+def _biproper(zeros: np.ndarray, poles: np.ndarray, dt: float) -> StateSpace:
+    """Π(1 - z_i z⁻¹)/Π(1 - p_i z⁻¹) (equal counts) as a cascade of second-order sections."""
+    sos = sg.zpk2sos(zeros, poles, 1.0, pairing="nearest")
+    sys = StateSpace.gain(1.0, dt)
+    for sec in sos:
+        num, den = np.trim_zeros(sec[:3], "b"), np.trim_zeros(sec[3:], "b")
+        k = max(len(num), len(den))
+        num, den = np.pad(num, (0, k - len(num))), np.pad(den, (0, k - len(den)))
+        if k == 1:
+            sys = sys.scaled(num[0] / den[0])
+            continue
+        a, b, c, dd = sg.tf2ss(num, den)
+        sys = sys.series(StateSpace(a, b, c, dd, dt))
+    return sys
+
+
+def _polish_zeros(h: StateSpace, z: np.ndarray, iters: int = 3) -> np.ndarray:
+    """Newton steps on F(z) = 1 + C(zI - A)⁻¹B = 0 (F' = -C(zI - A)⁻²B): the eigenvalues of
+    A - BC of an order-45 realization are good to ~1e-9; three steps take them to rounding."""
+    A, b, c = h.A, h.B[:, 0], h.C[0]
+    eye = np.eye(h.order)
+    z = z.astype(complex)
+    for _ in range(iters):
+        for i, zi in enumerate(z):
+            x = np.linalg.solve(zi * eye - A, b)
+            dF = -c @ np.linalg.solve(zi * eye - A, x)
+            if dF != 0:
+                z[i] = zi - (1.0 + c @ x) / dF
+    return z
+
+
+def factor_g2(g1: StateSpace, fo: np.ndarray, cancel_radius: float = 0.999) -> G2Factor:
+    """Split G2 = G1·F, F = 1 + G1 F_o, into G_i and G_o from the zeros and poles of its two
+    factors, each computed on its own (accurate to ~1e-12; the QZ zeros of the order-45 product
+    are not): G1 = m z^-d Π(1 - z_k z⁻¹)/Π(1 - p_i z⁻¹), F = Π(1 - ζ_j z⁻¹)/Π(1 - p_i z⁻¹) with
+    ζ = eig(A - BC) of G1 F_o (biproper, F(∞) = 1). Zeros inside ``cancel_radius`` are
+    cancelled (G_o⁻¹ = Π(1 - p_i z⁻¹)²/Π(cancelled)); the rest, the delay and m form G_i."""
+    zg, d, mk = _zeros(g1)
+    p = np.linalg.eigvals(g1.A)
+    h = _fir_ss(fo, g1.dt).series(g1).balanced()  # G1 F_o, strictly proper
+    z = np.concatenate([zg, _polish_zeros(h, np.linalg.eigvals(h.A - h.B @ h.C))])
+    keep = np.abs(z) >= cancel_radius
+    zc, zk = z[~keep], z[keep]
+    bminus = mk * np.real(np.poly(zk)) if len(zk) else np.array([mk])
+    num = np.concatenate([p, p])
+    k = max(len(num), len(zc))
+    go_inv = _biproper(np.pad(num, (0, k - len(num))), np.pad(zc, (0, k - len(zc))), g1.dt).balanced()
+    return G2Factor(d, bminus, go_inv, zc, zk, np.concatenate([p, p]))
+
+
+def _passband(q: np.ndarray, th: np.ndarray) -> np.ndarray:
+    return np.abs(_sym_response(q, th)) >= 0.5
+
+
+def gamma_for(fac: G2Factor, q: np.ndarray, gamma_bar: float, n_grid: int = 4096) -> float:
+    """γ (in (input unit / nm)²) with γ·max|G_i|² = ``gamma_bar`` over q's passband."""
+    th = np.linspace(0, np.pi, n_grid)
+    g = np.abs(fac.gi_response(th)) ** 2
+    return gamma_bar / float(g[_passband(q, th)].max())
+
+
+@dataclass(frozen=True)
+class Eq5:
+    """Eq. 5 on a grid θ ∈ [0, π]: |1 - γ G_i* G_i| against 1/|q|; ``margin`` = min of their
+    ratio rhs/lhs (> 1: the sufficient condition holds)."""
+
+    theta: np.ndarray
+    lhs: np.ndarray
+    rhs: np.ndarray
+
+    @property
+    def margin(self) -> float:
+        return float(np.min(self.rhs / np.maximum(self.lhs, 1e-300)))
+
+    @property
+    def holds(self) -> bool:
+        return self.margin > 1.0
+
+
+def eq5_condition(fac: G2Factor, q: np.ndarray, gamma: float, n_grid: int = 4096) -> Eq5:
+    th = np.linspace(0, np.pi, n_grid)
+    lhs = np.abs(1.0 - gamma * np.abs(fac.gi_response(th)) ** 2)
+    with np.errstate(divide="ignore"):
+        rhs = 1.0 / np.abs(_sym_response(q, th))
+    return Eq5(th, lhs, rhs)
+
+
+def _repetitive_taps(fac: G2Factor, q: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """H = (1 - γ G_i* G_i) q (symmetric, half-width m_q + deg B⁻) and c = γ q G_i* with its
+    exponent range [c_lo, c_hi] (c(z) = Σ c_l z^l)."""
+    bm = fac.bminus
+    sgi = np.convolve(bm, bm[::-1])  # B⁻(z) B⁻(z⁻¹), half-width deg B⁻
+    nb = len(bm) - 1
+    mq = (len(q) - 1) // 2
+    H = np.pad(q, (nb, nb)) - gamma * np.convolve(q, sgi)
+    c = gamma * np.convolve(q, bm)
+    return H, c, fac.delay - mq, fac.delay + nb + mq
+
+
+def bezout_residual(arc: ARC, f_hz) -> np.ndarray:
+    """|R_o D + K_o Ĝ2 - 1| at ``f_hz`` (eq. 1) for the pieces the kernel runs."""
+    th = 2 * np.pi * np.asarray(f_hz, dtype=np.float64) * arc.Ts
+    return np.abs(arc.ro_response(th) * arc.d_response(th) + arc.ko_response(th) * arc.g2_response(th) - 1.0)
+
+
+# ---- the compiled form ------------------------------------------------------------------------
+@dataclass
+class ARC:
+    """An :class:`ARCDesign` built for a drive and a record of its PES under C: the models, the
+    tuned F_o, the repetitive pieces and the parameter tuple :func:`~hdd_rro_env.kernel.arc_step`
+    runs (shared by all members of a loop)."""
+
+    design: ARCDesign
+    Ts: float
+    N: int
+    g1: StateSpace
+    fo: np.ndarray
+    g2: StateSpace | None = None
+    factor: G2Factor | None = None
+    q: np.ndarray | None = None
+    gamma: float = 0.0
+    H: np.ndarray | None = None
+    c: np.ndarray | None = None
+    c_lo: int = 0
+    c_hi: int = 0
+    psi_power: float = 1.0
+    eq5: Eq5 | None = None
+    params: tuple = ()
+    ring: int = 0
+
+    @classmethod
+    def for_drive(cls, drive, design: ARCDesign, w1: np.ndarray) -> ARC:
+        """Tune and build ``design`` on ``drive`` (nominal models) from ``w1``, a PES record
+        under C (nm, at least a few revolutions). Raises ValueError when eq. 5 fails or the
+        internal model's delay N is too short for the non-causal filters."""
+        N = drive.spec.sectors
+        g1 = input_to_pes_system(drive).balanced()
+        w1 = np.asarray(w1, dtype=np.float64)
+        fo = tune_fo(g1, w1, design.fo_order, design.fo_forget)
+        g2 = g2_exact(g1, fo).balanced()
+        arc = cls(design, drive.Ts, N, g1, fo, g2)
+        if design.has_k:
+            fac = factor_g2(g1, fo, design.cancel_radius)
+            q = zero_phase_lowpass(design.q_cutoff_hz, design.q_halfwidth, drive.Ts, design.q_dc)
+            gamma = gamma_for(fac, q, design.gamma_bar)
+            H, c, clo, chi = _repetitive_taps(fac, q, gamma)
+            mH = (len(H) - 1) // 2
+            if N - mH < 1 or N - chi < 0:
+                raise ValueError(f"N = {N} samples is too short for q and G_i (needs > {max(mH, chi)})")
+            eq5 = eq5_condition(fac, q, gamma)
+            if not eq5.holds:
+                raise ValueError(f"{design.name}: eq. 5 fails (margin {eq5.margin:.3f}); lower gamma_bar")
+            arc.factor, arc.q, arc.gamma, arc.H, arc.c, arc.c_lo, arc.c_hi = fac, q, gamma, H, c, clo, chi
+            arc.eq5 = eq5
+            arc.psi_power = arc._regressor_power(w1)
+        arc._pack()
+        return arc
+
+    # ---- frequency responses of the pieces (θ = ωTs) ------------------------------------------
+    def d_response(self, th):
+        return 1.0 - _sym_response(self.q, th) * np.exp(-1j * th * self.N)
+
+    def ro_response(self, th):
+        return 1.0 / (1.0 - _sym_response(self.H, th) * np.exp(-1j * th * self.N))
+
+    def ko_response(self, th):
+        c = np.exp(1j * np.outer(th, np.arange(self.c_lo, self.c_hi + 1))) @ self.c
+        f = th / (2 * np.pi * self.Ts)
+        return c * np.exp(-1j * th * self.N) * self.ro_response(th) * lti.freqresp(self.factor.go_inv, f)
+
+    def g2_response(self, th):
+        return lti.freqresp(self.g2, th / (2 * np.pi * self.Ts))
+
+    # ---- internals ------------------------------------------------------------------------------
+    def _regressor_power(self, w1: np.ndarray) -> float:
+        """Mean square of φ = Ĝ2 D w2 over the record, w2 = (1 + G1 F_o) w1 (U1 on, K off)."""
+        w2 = w1 + filter_ss(_fir_ss(self.fo, self.Ts), filter_ss(self.g1, w1))
+        mq = (len(self.q) - 1) // 2
+        dw = w2.copy()
+        for j in range(-mq, mq + 1):
+            lag = self.N + j
+            dw[lag:] -= self.q[j + mq] * w2[: len(w2) - lag]
+        phi = filter_ss(self.g2, dw)
+        n0 = 2 * self.N
+        return max(float(np.mean(phi[n0:] ** 2)), 1e-300)
+
+    def _pack(self) -> None:
+        d = self.design
+        M = d.n_taps
+        f64 = np.float64
+
+        g1 = self.g1
+        if d.has_k:
+            g2, go = self.g2, self.factor.go_inv
+            mq, mH = (len(self.q) - 1) // 2, (len(self.H) - 1) // 2
+            A2, B2, C2 = g2.A, g2.B[:, 0], g2.C[0]
+            Ao, Bo, Co, Do = go.A, go.B[:, 0], go.C[0], go.D[0, 0]
+            q, H, c = self.q, self.H, self.c
+            ring = max(self.N + mH, self.N - self.c_lo, M, len(self.fo)) + 1
+        else:
+            mq = mH = 0
+            A2, B2, C2 = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+            Ao, Bo, Co, Do = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0
+            q = H = c = np.zeros(1)
+            ring = len(self.fo) + 1
+        mu_scale = 1.0 / (M * self.psi_power)
+        adapt = {"lms": 1, "rls": 2}.get(d.stage, 0)
+        cfg = np.array([1, int(d.has_k), adapt, self.N, mq, mH, self.c_lo, self.c_hi, GAIN_ROLE[d.stage]],
+                       dtype=np.int64)
+        self.params = (cfg, np.ascontiguousarray(g1.A), np.ascontiguousarray(g1.B[:, 0]),
+                       np.ascontiguousarray(g1.C[0]), np.ascontiguousarray(self.fo, dtype=f64),
+                       np.ascontiguousarray(A2, dtype=f64), np.ascontiguousarray(B2, dtype=f64),
+                       np.ascontiguousarray(C2, dtype=f64), np.ascontiguousarray(q, dtype=f64),
+                       np.ascontiguousarray(H, dtype=f64), np.ascontiguousarray(c, dtype=f64),
+                       np.ascontiguousarray(Ao, dtype=f64), np.ascontiguousarray(Bo, dtype=f64),
+                       np.ascontiguousarray(Co, dtype=f64),
+                       np.array([Do, mu_scale, math.sqrt(d.rls_p0 / self.psi_power)]))
+        self.ring = ring
+
+    def states(self, B: int) -> tuple[np.ndarray, ...]:
+        """Zero states for B members: x1, x2, x3, xo, rings (B,6,ring), θ (B,M), P^{1/2} (B,M,M)
+        (initialized to √(p0/regressor power)·I), sample counter (B,)."""
+        p = self.params
+        M = self.design.n_taps
+        L = np.zeros((B, M, M))
+        L[:, np.arange(M), np.arange(M)] = p[14][2]
+        return (np.zeros((B, p[1].shape[0])), np.zeros((B, p[5].shape[0])), np.zeros((B, p[5].shape[0])),
+                np.zeros((B, p[11].shape[0])), np.zeros((B, 6, self.ring)), np.zeros((B, M)), L,
+                np.zeros(B, dtype=np.int64))
+
+
+def no_arc_params() -> tuple:
+    """The parameter tuple of a loop without an adaptive-repetitive stage (same types)."""
+    z1, z2 = np.zeros(0), np.zeros((0, 0))
+    return (np.zeros(9, dtype=np.int64), z2, z1, z1, np.zeros(1), z2, z1, z1, np.zeros(1), np.zeros(1),
+            np.zeros(1), z2, z1, z1, np.zeros(3))
