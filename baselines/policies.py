@@ -1,5 +1,6 @@
-"""The papers' gain rules as policies: Thum et al.'s schedules and their comparison methods, and
-the AFC family's fixed gains (Wu & Tomizuka, Pérez Arancibia et al.).
+"""The papers' gain rules as policies: Thum et al.'s schedules and their comparison methods, the
+AFC family's fixed gains (Wu & Tomizuka, Pérez Arancibia et al.) and the adaptive-repetitive
+stages' fixed gains (Pérez Arancibia et al.).
 
 Each policy maps an observation to the action that sets the paper's physical gains, through the
 environment's :class:`~hdd_rro_env.envs.core.GainMap`. The time since arrival (or since the last
@@ -12,7 +13,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "POLICIES", "make_policy"]
+__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "ARCPaper", "POLICIES",
+           "make_policy"]
 
 
 class ReferencePolicy(ABC):
@@ -95,18 +97,33 @@ class AFCPaper(ReferencePolicy):
         return np.tile(self.core.nominal_gains, (len(t_s), 1)), np.zeros((len(t_s), 0))
 
 
+class ARCPaper(AFCPaper):
+    """An adaptive-repetitive stage at its design's gain: U1 and K_o at full strength, the LMS
+    step μ or the RLS forgetting 1 - λ of the adaptive Q fixed (Pérez Arancibia et al. Table I);
+    with an AFC on top, its step size fixed."""
+
+    name = "arc-paper"
+
+    def __init__(self, env) -> None:
+        ReferencePolicy.__init__(self, env)
+        if self.core.arc is None:
+            raise ValueError("arc-paper needs an environment with an adaptive-repetitive compensator "
+                             "(compensator='arc-lms128', ...)")
+
+
 POLICIES = {
     "none": NoCompensation,
     "thum-ltv": ThumLTV,
     "thum-lti1": lambda env: ThumLTI(env, 0.0),
     "thum-lti2": lambda env: ThumLTI(env, 1.0),
     "afc-paper": AFCPaper,
+    "arc-paper": ARCPaper,
 }
 
 
 def make_policy(name: str, env) -> ReferencePolicy:
     """A reference policy by its CLI name (``none``, ``thum-ltv``, ``thum-lti1``, ``thum-lti2``,
-    ``afc-paper``)."""
+    ``afc-paper``, ``arc-paper``)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; policies: {', '.join(POLICIES)}")
     return POLICIES[name](env)

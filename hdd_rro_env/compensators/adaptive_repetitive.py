@@ -86,7 +86,7 @@ class ARCDesign:
     q_dc: float = 0.999
     gamma_bar: float = 1.0
     q_order: int = 128
-    rls_p0: float = 100.0
+    rls_p0: float = 0.1
 
     def __post_init__(self) -> None:
         def bad(field, allowed, v):

@@ -22,10 +22,13 @@ def _check(name: str, ok: bool, allowed: str, value) -> None:
 @dataclass(frozen=True)
 class TrackFollowConfig:
     """HDDTrackFollow-v0: the head has just arrived on a track; the add-on compensator (group
-    filter or AFC) starts from rest; the agent sets its gains once per decision interval."""
+    filter, AFC or adaptive-repetitive) starts from rest; the agent sets its gains once per
+    decision interval."""
 
     drive: str = "thum2009"  # a preset of hdd_rro_env.drives
-    compensator: str = "group-filter"  # 'group-filter' (Thum) or an AFC-family name (designs.ENV_COMPENSATORS)
+    # 'group-filter' (Thum), an AFC-family name (designs.ENV_COMPENSATORS) or an adaptive-repetitive
+    # one (designs.ARC_COMPENSATORS, Pérez Arancibia et al.)
+    compensator: str = "group-filter"
     design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
     episode_ms: float = 20.0  # drive time per episode
     decision_ms: float = 0.5  # gains are held for this long
@@ -35,6 +38,7 @@ class TrackFollowConfig:
     rro_lines: tuple[tuple[float, float], ...] = ((700.0, 0.15), (2000.0, 0.05))  # mid-f RRO (Hz, tracks)
     ecc_amplitude_tracks: float = 0.3  # 1× runout (2×, 3× in the IEEJ ratio 1 : 0.2 : 0.04)
     written_in_rms_tracks: float = 0.015  # broadband written-in RRO, RMS
+    written_in_corner_hz: float | None = None  # None: flat written-in spectrum; else roll-off above (Hz)
     rpes_nrpes_ratio: float = 0.77  # NRRO set so σ(RPES)/σ(NRPES) = this for the RRO without lines
     nrro_level_range: tuple[float, float] = (0.75, 1.25)  # NRRO level drawn at reset (× calibrated)
     n_tracks: int = 100_000  # track index drawn uniformly in [0, n_tracks) at reset
@@ -50,7 +54,7 @@ class TrackFollowConfig:
 
     def __post_init__(self) -> None:
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
-        comps = ["group-filter", *designs.ENV_COMPENSATORS]
+        comps = ["group-filter", *designs.ENV_COMPENSATORS, *designs.ARC_COMPENSATORS]
         _check("compensator", self.compensator in comps, f"one of {comps}", self.compensator)
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)
@@ -67,6 +71,9 @@ class TrackFollowConfig:
         for name in ("ecc_amplitude_tracks", "written_in_rms_tracks"):
             v = getattr(self, name)
             _check(name, 0.0 <= v <= 10.0, "in [0, 10] tracks", v)
+        c = self.written_in_corner_hz
+        _check("written_in_corner_hz", c is None or (math.isfinite(c) and 1.0 <= c <= 1e5),
+               "None or in [1, 1e5] Hz", c)
         _check("rpes_nrpes_ratio", 0.05 <= self.rpes_nrpes_ratio <= 20.0, "in [0.05, 20]", self.rpes_nrpes_ratio)
         lo, hi = self.nrro_level_range
         _check("nrro_level_range", 0.0 <= lo <= hi <= 10.0, "(lo, hi) with 0 <= lo <= hi <= 10",

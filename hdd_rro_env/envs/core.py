@@ -5,10 +5,13 @@ run this class, so a member of a batch reproduces the single environment of the 
 for bit. Decisions → gains (:class:`GainMap`), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
 signals → observation and reward.
 
-The add-on compensator is the group filter (``compensator="group-filter"``, Thum et al.) or one of
+The add-on compensator is the group filter (``compensator="group-filter"``, Thum et al.), one of
 the AFC family (``designs.ENV_COMPENSATORS``: FX-/MFX-LMS with or without Kalman filtering, the
-repetitive estimator, the harmonic AFC); its schedulable gains are the action. With an AFC at
-the reference, "PES" below (observation, reward, off-track check) is the error the controller
+repetitive estimator, the harmonic AFC) or an adaptive-repetitive stage of Pérez Arancibia et al.
+(``designs.ARC_COMPENSATORS``: C - U1, C - U1 - U2, C - U1 & K with an LMS or RLS Q, C - U1 &
+AFC; its F_o is tuned at construction from ``ARC_TUNING_REVS`` revolutions of PES under C on a
+fixed tuning track of the disk); its schedulable gains are the action. With an AFC at the
+reference, "PES" below (observation, reward, off-track check) is the error the controller
 regulates, PES - a: the head follows the corrected (ideal) track, not the written-in one.
 
 Observation (float32, ``obs_names`` lists them in order):
@@ -34,14 +37,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import designs, drives
+from ..compensators.adaptive_repetitive import ARC
 from ..compensators.afc import AFC
 from ..compensators.group_filter import GroupFilter
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
-from ..simulate import RunoutStream, ServoLoop
+from ..simulate import RunoutStream, ServoLoop, simulate
 from .config import TrackFollowConfig, TrackSeekConfig
 
-__all__ = ["GainMap", "LogGainMap", "BatchedCore"]
+__all__ = ["GainMap", "LogGainMap", "BatchedCore", "ARC_TUNING_TRACK", "ARC_TUNING_SEED"]
+
+#: where an adaptive-repetitive compensator's F_o is tuned (PES under C on the nominal drive):
+#: a track and noise seed of the env's disk that no evaluation draws on purpose
+ARC_TUNING_TRACK, ARC_TUNING_SEED = 15_000, 0x46_4F  # "FO"
 
 
 @dataclass(frozen=True)
@@ -123,28 +131,37 @@ class BatchedCore:
         self.B = num_envs
         self.drive = drives.load(c.drive)
         self.design = designs.GROUP_FILTERS[c.design]
+        rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks, written_in_rms_tracks=c.written_in_rms_tracks,
+                           lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
+        self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
+        self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
-        if self.afc_design is None:
-            self.gf, self.afc = GroupFilter.for_drive(self.drive, self.design, c.phase), None
+        arc_pair = designs.ARC_COMPENSATORS.get(c.compensator)
+        self.gf = self.afc = self.arc = None
+        if arc_pair is not None:
+            arc_design, self.afc_design = arc_pair
+            self.arc = ARC.for_drive(self.drive, arc_design, self._tuning_record(arc_design.fo_revs))
+            if self.afc_design is not None:
+                self.afc = AFC.for_drive(self.drive, self.afc_design, g2=self.arc.g2)
+            gd = self.afc_design or arc_design  # the AFC's μ is the action when there is one
+        elif self.afc_design is not None:
+            self.afc = AFC.for_drive(self.drive, self.afc_design)
+            gd = self.afc_design
+        if self.afc is None and self.arc is None:
+            self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
             self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
             self.harmonics_hz = tuple(self.design.freqs_hz)
         else:
-            ad = self.afc_design
-            self.gf, self.afc = None, AFC.for_drive(self.drive, ad)
-            self.gain_map = LogGainMap(ad.gain_names, *zip(*ad.gain_ranges))
-            self.nominal_gains = np.array(ad.nominal_gains)
+            self.gain_map = LogGainMap(gd.gain_names, *zip(*gd.gain_ranges))
+            self.nominal_gains = np.array(gd.nominal_gains)
             self.harmonics_hz = ()
         pitch = self.pitch = self.drive.spec.track_pitch_nm
         Ts = self.drive.Ts
         self.n_interval = max(1, int(round(c.decision_ms * 1e-3 / Ts)))
         self.n_steps = max(1, int(round(c.episode_ms / c.decision_ms)))
         self.n_window = max(self.n_interval, int(round(c.harmonic_window_ms * 1e-3 / Ts)))
-        rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks,
-                           written_in_rms_tracks=c.written_in_rms_tracks, lines=tuple(c.rro_lines))
-        self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
-        self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         self.loop = ServoLoop([self.drive] * self.B, self.gf, offtrack_limit_nm=1e3 * pitch,
-                              streams=[None] * self.B, afc=self.afc)
+                              streams=[None] * self.B, afc=self.afc, arc=self.arc)
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
@@ -173,6 +190,12 @@ class BatchedCore:
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
         self._alloc()
+
+    def _tuning_record(self, revs: int) -> np.ndarray:
+        """PES (nm) under C alone on the nominal drive, ``revs`` revolutions on the tuning track:
+        the recorded disturbance data an adaptive-repetitive U1 is tuned on."""
+        st = RunoutStream(self.drive, self.rro, self.nrro, seed=ARC_TUNING_SEED, track=ARC_TUNING_TRACK)
+        return simulate(self.drive, revs * self.drive.spec.sectors, st).y[0]
 
     # ---- state ---------------------------------------------------------------------------------
     def _alloc(self) -> None:
@@ -330,8 +353,10 @@ class BatchedCore:
                 moving[i] = self._seek_inputs(i, d, w)
         if self.gf is not None:
             blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
-        else:
+        elif self.afc is not None:
             blk = self.loop.run(n, hold=n, d=d, w=w, mu=K[:, :1], r=K[:, 1:2] if K.shape[1] > 1 else None)
+        else:
+            blk = self.loop.run(n, hold=n, d=d, w=w, arc_gain=K[:, :1])
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = self.error_signal(blk)
         unstable = blk.fail_step >= 0
