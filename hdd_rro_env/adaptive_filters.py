@@ -99,14 +99,14 @@ def inverse_qr_rls_update(theta, Ls, buf, p, lam, d, work):
 
 
 @njit(cache=True)
-def rls_fit(regressor, desired, M, lam, p0):
-    """Run inverse QR-RLS over a record: θ minimizing Σ λ^{n-k} (δ(k) - Σ_i θ_i x(k-i))² with
-    P(-1) = p0·I (x, δ the same length; samples before the record are zero). Returns θ (M,)."""
+def rls_fit(regressor, desired, theta, Ls, lam):
+    """Run inverse QR-RLS over a record, continuing from (θ, P^{1/2}) in place: θ minimizing
+    Σ λ^{n-k} (δ(k) - Σ_i θ_i x(k-i))² plus the prior P(-1) = Ls Lsᵀ (x, δ the same length;
+    samples before the record are zero, so records fitted one after another do not mix)."""
     n = regressor.shape[0]
+    M = theta.shape[0]
     L = M + 1
     buf = np.zeros(L)
-    theta = np.zeros(M)
-    Ls = np.eye(M) * math.sqrt(p0)
     work = np.empty(2 * M)
     for k in range(n):
         p = k % L

@@ -22,7 +22,8 @@ from . import analysis, pes
 from .drives import PlantVariation
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
-__all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents"]
+__all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
+           "paper_policy"]
 
 PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
@@ -31,14 +32,25 @@ REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
 BOUND = "bound: mid-f RRO removed"
-#: the AFC family on the drives of its papers: (label, env keywords shared by the group, compensators).
-#: Each group's "none" row is the same episodes with no add-on (the group filter at K = 0).
+#: the AFC family and the adaptive-repetitive stages on the drives of their papers: (label, env
+#: keywords shared by the group, compensators). Each group's "none" row is the same episodes with
+#: no add-on (the group filter at K = 0). The perez2008 group runs the reproduce.perez2008 runout
+#: for 1 s episodes (the adaptive Q needs ~100 revolutions) with a 1-track off-track limit (the
+#: loop starting from rest on its 0.6-track eccentricity overshoots half a track under C alone).
 AFC_GROUPS = (
     ("wu2007", dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
      ("afc-fxlms", "afc-fxlms-kalman", "afc-mfxlms", "afc-mfxlms-kalman", "afc-mfxlms-kalman-rect", "repetitive")),
-    ("perez2008", dict(drive="perez2008", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
-     ("afc-harmonic",)),
+    ("perez2008", dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
+                       written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=1000.0, decision_ms=10.0,
+                       harmonic_window_ms=10.0, offtrack_limit_tracks=1.0),
+     ("afc-harmonic", "arc-cu1", "arc-cu1u2", "arc-lms128", "arc-rls16", "arc-rls36", "arc-cu1-afc")),
 )
+
+
+def paper_policy(compensator: str) -> str:
+    """The reference policy that runs ``compensator`` at its paper's gains."""
+    return "arc-paper" if compensator.startswith("arc-") else "afc-paper"
+
 def _zoo() -> Path:
     """Where the shipped agents live (``agents/zoo``, installed as package data)."""
     import agents
@@ -142,7 +154,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
               afc_groups=AFC_GROUPS):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
     (env label, policy) to its :class:`EvalResult` (for the plots). AFC groups are labelled
-    ``HDDTrackFollow-v0 [drive]`` and their policies ``afc-paper: <compensator>``."""
+    ``HDDTrackFollow-v0 [drive]`` and their policies ``afc-paper: <compensator>`` (or
+    ``arc-paper: <compensator>`` for the adaptive-repetitive stages)."""
     from agents.load import load_agent
     from baselines import make_policy
 
@@ -155,8 +168,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         env_label = f"HDDTrackFollow-v0 [{label}]"
         jobs.append((env_label, "none", False, None, "HDDTrackFollow-v0", kw, "none"))
         for c in comps:
-            jobs.append((env_label, f"afc-paper: {c}", False, None, "HDDTrackFollow-v0", {**kw, "compensator": c},
-                         "afc-paper"))
+            pol = paper_policy(c)
+            jobs.append((env_label, f"{pol}: {c}", False, None, "HDDTrackFollow-v0", {**kw, "compensator": c}, pol))
             jobs += [(env_label, run.name, True, run, "HDDTrackFollow-v0", None, None)
                      for run in shipped_agents("HDDTrackFollow-v0", zoo, c)]
     options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]

@@ -85,7 +85,11 @@ AFC_DESIGNS = {d.name: d for d in (WU2007_FXLMS, WU2007_FXLMS_KALMAN, WU2007_MFX
 # (compensators.adaptive_repetitive explains γ̄): γ̄ = 1; q a 17-tap zero-phase low-pass with a
 # 2 kHz cutoff (1 kHz left the RRO between 1 and 2 kHz that U1 amplifies; Fig. 9's deepest
 # notches are below 960 Hz and shallower ones continue above); F_o tuned on 60 revolutions of
-# PES. LMS μ = 0.02 (normalized by N_o + 1 and the regressor power of the design record; 0.03
+# PES with a robustness weighting (white noise above 3.5 kHz at 0.1·σ(PES) it must not react
+# to): pure minimum variance chases the aliased 5 kHz disk-flutter line next to the aliased
+# butterfly mode and leaves C - U1 unstable once the resonances are 10 % lower (bench plant
+# case), the weighting keeps it stable there for ~3 % more 3σ on the tuning heads.
+# LMS μ = 0.02 (normalized by N_o + 1 and the regressor power of the design record; 0.03
 # scores 1 % better on the tuning heads but 0.05 diverges in the start-up transient, so 0.02
 # keeps a margin), RLS 1 - λ = 1e-4 (a memory of ~1 s; 1e-5..1e-3 score alike), both chosen on
 # tuning heads (reproduce.perez2008.TUNING_SEED) disjoint from the scored ones.

@@ -66,7 +66,8 @@ class ARCDesign:
     the stage's output; ``mu``: LMS step normalized by N_o+1 and the design record's regressor
     power, stable below ~2; ``forget``: 1 - λ of the RLS).
     fo_order: F_o order (36); fo_revs: revolutions of PES recorded under C to tune it;
-    fo_forget: λ of that RLS; cancel_radius: zeros of Ĝ2 inside it are cancellable;
+    fo_forget: λ of that RLS; fo_hf_hz, fo_hf_weight: the robustness weighting of that tuning
+    (:func:`tune_fo`; 0 = pure minimum variance); cancel_radius: zeros of Ĝ2 inside it are cancellable;
     q_cutoff_hz, q_halfwidth, q_dc: the zero-phase low-pass q;
     gamma_bar: γ·max|G_i|² over q's passband; q_order: N_o of the adaptive Q; rls_p0: P(-1) of
     the online RLS times the regressor power.
@@ -80,6 +81,8 @@ class ARCDesign:
     fo_order: int = 36
     fo_revs: int = 60
     fo_forget: float = 1.0
+    fo_hf_hz: float = 3500.0
+    fo_hf_weight: float = 0.1
     cancel_radius: float = 0.999
     q_cutoff_hz: float = 2000.0
     q_halfwidth: int = 8
@@ -102,6 +105,8 @@ class ARCDesign:
             bad("fo_order", "in [1, 256]", self.fo_order)
         if not 0.9 <= self.fo_forget <= 1.0:
             bad("fo_forget", "in [0.9, 1]", self.fo_forget)
+        if not (0 <= self.fo_hf_weight <= 10 and 100.0 <= self.fo_hf_hz < 1e6):
+            bad("fo_hf_weight", "in [0, 10] with fo_hf_hz in [100, 1e6) Hz", (self.fo_hf_weight, self.fo_hf_hz))
         if not 0 < self.cancel_radius < 1:
             bad("cancel_radius", "in (0, 1)", self.cancel_radius)
         if not 0 < self.q_dc < 1:
@@ -168,13 +173,28 @@ def filter_ss(sys: StateSpace, x: np.ndarray) -> np.ndarray:
     return y[:, 0]
 
 
-def tune_fo(g1: StateSpace, w1: np.ndarray, order: int = 36, forget: float = 1.0) -> np.ndarray:
+def tune_fo(g1: StateSpace, w1: np.ndarray, order: int = 36, forget: float = 1.0, hf_hz: float = 3000.0,
+            hf_weight: float = 0.0, seed: int = 0) -> np.ndarray:
     """F_o (order+1 taps): minimum variance of w1 + G1 F_o w1 over the record ``w1`` (PES under
-    C, nm), by inverse QR-RLS with regressor G1 w1 and desired value -w1. P(-1) is large against
-    the regressor power (a non-informative start)."""
+    C, nm), by inverse QR-RLS with regressor G1 w1 and desired value -w1 from a non-informative
+    start (P(-1) large against the regressor power). With ``hf_weight`` > 0 the same RLS then
+    runs over a fictitious record: white noise high-passed above ``hf_hz`` (4th-order
+    Butterworth), of RMS hf_weight·σ(w1), that F_o should leave alone (desired value 0). It
+    penalizes |G1 F_o| where the model is least sure, the plant's resonances, and buys
+    robustness to them for a little variance (a frequency weighting in the spirit of the
+    paper's ref. [2])."""
+    w1 = np.asarray(w1, dtype=np.float64)
     x = filter_ss(g1, w1)
-    p0 = 1e4 / max(float(np.mean(x * x)), 1e-300)
-    return rls_fit(x, -np.asarray(w1, dtype=np.float64), order + 1, forget, p0)
+    M = order + 1
+    theta = np.zeros(M)
+    Ls = math.sqrt(1e4 / max(float(np.mean(x * x)), 1e-300)) * np.eye(M)
+    rls_fit(x, -w1, theta, Ls, forget)
+    if hf_weight > 0:
+        b, a = sg.butter(4, hf_hz, "high", fs=1.0 / g1.dt)
+        nu = sg.lfilter(b, a, np.random.default_rng(seed).standard_normal(len(w1)))
+        nu *= hf_weight * float(np.std(w1)) / float(np.std(nu))
+        rls_fit(filter_ss(g1, nu), np.zeros(len(nu)), theta, Ls, 1.0)
+    return theta
 
 
 def g2_exact(g1: StateSpace, fo: np.ndarray) -> StateSpace:
@@ -355,7 +375,9 @@ class ARC:
         N = drive.spec.sectors
         g1 = input_to_pes_system(drive).balanced()
         w1 = np.asarray(w1, dtype=np.float64)
-        fo = tune_fo(g1, w1, design.fo_order, design.fo_forget)
+        if design.fo_hf_weight > 0 and design.fo_hf_hz >= 0.5 / drive.Ts:
+            raise ValueError(f"ARCDesign.fo_hf_hz must be below Nyquist ({0.5 / drive.Ts:g} Hz), got {design.fo_hf_hz}")
+        fo = tune_fo(g1, w1, design.fo_order, design.fo_forget, design.fo_hf_hz, design.fo_hf_weight)
         g2 = g2_exact(g1, fo).balanced()
         arc = cls(design, drive.Ts, N, g1, fo, g2)
         if design.has_k:
@@ -374,6 +396,26 @@ class ARC:
             arc.psi_power = arc._regressor_power(w1)
         arc._pack()
         return arc
+
+    def u1_system(self) -> StateSpace:
+        """U1 = F_o(1 + F_o Ĝ1)⁻¹ as the LTI system the kernel runs (error in nm → plant input):
+        states Ĝ1's and the FIR's delay line of ŵ1 = e - Ĝ1 u1."""
+        g, f = self.g1, self.fo
+        L = len(f) - 1
+        A1, B1, C1 = g.A, g.B, g.C
+        e1 = np.zeros((L, 1))
+        if L:
+            e1[0, 0] = 1.0
+        A = np.block([[A1 - f[0] * B1 @ C1, B1 @ f[None, 1:]], [-e1 @ C1, np.eye(L, k=-1)]])
+        B = np.vstack([f[0] * B1, e1])
+        C = np.hstack([-f[0] * C1, f[None, 1:]])
+        return StateSpace(A, B, C, [[f[0]]], self.Ts)
+
+    def frozen_open_loop(self, drive) -> StateSpace:
+        """L = (C - U1)·P of ``drive`` (any plant, e.g. a head or a plant case) with U1 built on the
+        nominal model: its closed-loop poles tell whether C - U1 is stable there."""
+        ctrl = drive.controller_d.parallel(self.u1_system().scaled(-1.0))
+        return ctrl.series(drive.plant_at_pes_rate())
 
     # ---- frequency responses of the pieces (θ = ωTs) ------------------------------------------
     def d_response(self, th):

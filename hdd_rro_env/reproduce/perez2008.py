@@ -158,10 +158,19 @@ def rows() -> list[Row]:
                    "% worse than C - U1 & AFC (required within ±15)"))
     arc = ARC.for_drive(scn.nominal, designs.PEREZ2008_CU1U2, scn.record)
     f = np.linspace(0.0, 0.5 / scn.nominal.Ts, 4001)[1:-1]
-    out.append(Row("bezout_residual_max", None, float(bezout_residual(arc, f).max()), "|R_o D + K_o Ĝ2 - 1| (eq. 1)"))
-    out.append(Row("eq5_margin", 1.0, arc.eq5.margin, "min (1/|q|)/|1 - γ G_i* G_i| (eq. 5 holds if > 1)"))
+    out.append(Row("bezout_residual_max", None, float(bezout_residual(arc, f).max()),
+                   "max abs(R_o D + K_o Ĝ2 - 1) (eq. 1)"))
+    out.append(Row("eq5_margin", 1.0, arc.eq5.margin,
+                   "min over θ of (1/abs(q))/abs(1 - γ G_i* G_i), eq. 5 holds if > 1"))
     out.append(Row("gamma", 4.5e-7, arc.gamma, "(A/nm)² here; the paper's units are not ours"))
-    out.append(Row("gamma_bar", None, designs.PEREZ2008_CU1U2.gamma_bar, "γ·max|G_i|² on q's passband"))
+    from ..analysis import spectral_radius
+
+    u1 = ARC.for_drive(scn.nominal, designs.PEREZ2008_CU1, scn.record)
+    worst = max(spectral_radius(u1.frozen_open_loop(drives.load("perez2008", PlantVariation(freq=f, damping=f))))
+                for f in (0.9, 1.1))
+    out.append(Row("cu1_radius_resonances_10pct", None, worst,
+                   "closed-loop spectral radius of C - U1, resonances ±10 % (< 1: stable)"))
+    out.append(Row("gamma_bar", None, designs.PEREZ2008_CU1U2.gamma_bar, "γ·max of abs(G_i)² on q's passband"))
     return out
 
 
