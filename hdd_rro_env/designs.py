@@ -5,9 +5,10 @@ from __future__ import annotations
 from .compensators.adaptive_repetitive import ARCDesign
 from .compensators.afc import AFCDesign
 from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
+from .compensators.rptc import RPTCDesign
 
 __all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ARC_DESIGNS",
-           "ENV_COMPENSATORS", "ARC_COMPENSATORS"]
+           "RPTC_DESIGNS", "ENV_COMPENSATORS", "ARC_COMPENSATORS", "RPTC_COMPENSATORS"]
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
 THUM2009 = GroupFilterDesign(
@@ -114,6 +115,26 @@ ARC_COMPENSATORS = {
     "arc-lms128": (PEREZ2008_K_LMS128, None), "arc-rls16": (PEREZ2008_K_RLS16, None),
     "arc-rls36": (PEREZ2008_K_RLS36, None), "arc-cu1-afc": (PEREZ2008_CU1, PEREZ2008_AFC),
 }
+
+# ---- Fujimoto 2005 and Nishina & Fujimoto (repetitive PTC) -------------------------------------
+# Printed: N = 2, PSG of eq. 13 with the velocity of Fig. 3; FB-RPTC without a Q filter in the
+# simulations and with eqs. 16-17 (γ = 2) in the experiments; FF-RPTC stores one period in the
+# simulations and the sector average in the experiments; re-learning N0 = 5, α = 0.4, Q filter
+# eq. 28 with γ = 2, Nq = 10. Ours: 2 revolutions of settling under C2 before the first learning,
+# and FF-RPTC's experimental average over 10 revolutions (not printed).
+_FUJI, _NISH = "Fujimoto 2005", "Nishina & Fujimoto"
+FUJIMOTO2005_FB = RPTCDesign("fujimoto2005-fb", f"{_FUJI}, eqs. 8-14 (simulation)", "fb", alpha=1.0)
+FUJIMOTO2005_FB_Q = RPTCDesign("fujimoto2005-fb-q", f"{_FUJI}, eqs. 13, 16-17 (experiment)", "fb", alpha=1.0,
+                               q_gamma=2.0, q_order=1)
+FUJIMOTO2005_FF = RPTCDesign("fujimoto2005-ff", f"{_FUJI}, Fig. 4 (simulation)", "ff", n0=1, alpha=1.0)
+FUJIMOTO2005_FF_AVG = RPTCDesign("fujimoto2005-ff-avg", f"{_FUJI}, section 3.2 (experiment)", "ff", n0=10,
+                                 alpha=0.1)
+NISHINA2009_RELEARN = RPTCDesign("nishina2009-relearn", f"{_NISH}, eqs. 14-17, 28", "relearn", n0=5, alpha=0.4,
+                                 q_gamma=2.0, q_order=10)
+RPTC_DESIGNS = {d.name: d for d in (FUJIMOTO2005_FB, FUJIMOTO2005_FB_Q, FUJIMOTO2005_FF, FUJIMOTO2005_FF_AVG,
+                                    NISHINA2009_RELEARN)}
+#: the environments' ``compensator=`` names of the RPTC family (action: learn switch, α)
+RPTC_COMPENSATORS = {"rptc-fb": FUJIMOTO2005_FB, "rptc-ff": FUJIMOTO2005_FF, "rptc-relearn": NISHINA2009_RELEARN}
 
 #: the environments' ``compensator=`` names of the AFC family ("group-filter" is Thum's)
 ENV_COMPENSATORS = {

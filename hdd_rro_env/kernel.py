@@ -12,6 +12,8 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e
     AFC update from e (:func:`afc_update`)
     v += adaptive-repetitive add-on U1 + U2 from e (:func:`arc_step`)
+    RPTC (:func:`rptc_reference`): e -= y_0 before C, the lifted feedforward u_0 added to the
+    plant input at each fast sub-sample, the PSG table learned from y (:func:`rptc_learn`)
     for j in 0..N-1:                    input held / changed N times per PES sample
         u = Cu·xf + Du0·v + Du1·w[kN+j];  xf ← Af·xf + Bv·v + Bw·w[kN+j]
 """
@@ -25,7 +27,7 @@ from numba import njit
 
 from .adaptive_filters import inverse_qr_rls_update, lms_update, ring_dot
 
-__all__ = ["run_loop", "afc_output", "afc_update", "arc_step"]
+__all__ = ["run_loop", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn"]
 
 # AFC configuration flags (af_cfg[b] = [adapt, kalman, inject])
 ADAPT_NONE, ADAPT_FX, ADAPT_MFX = 0, 1, 2
@@ -206,6 +208,60 @@ def arc_step(e, gain, ap, x1, x2, x3, xo, rg, th, Ls, work, tmp, t):
     return u
 
 
+@njit(cache=True, inline="always")
+def _q_filtered(P, j, q, m):
+    """Σ_t q_t P[(j + t) mod S], t = -m..m: the zero-phase Q filter on the periodic table."""
+    S = P.shape[0]
+    acc = 0.0
+    for t in range(-m, m + 1):
+        i = (j + t) % S
+        acc += q[t + m] * P[i]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def rptc_reference(rp, P, xd, s, u0):
+    """RPTC feedforward for the PES sample at sector ``s`` (Fujimoto eqs. 8-11, Fig. 3): the
+    desired state x_d[k+1] = [p_f, (p_f[s+2] - p_f[s])/2T_y] at sector s+1 from the PSG table P
+    (Q-filtered, preview from the stored period), u_0 = B⁻¹(x_d[k+1] - A x_d[k]) into ``u0`` (N
+    values), and y_0 = c x_d[k] returned; x_d advances."""
+    m = rp[0][2]
+    Binv, A, q, Ty = rp[1], rp[2], rp[3], rp[4][0]
+    p0 = _q_filtered(P, s, q, m)
+    p1 = _q_filtered(P, s + 1, q, m)
+    p2 = _q_filtered(P, s + 2, q, m)
+    v1 = (p2 - p0) / (2.0 * Ty)
+    d0 = p1 - (A[0, 0] * xd[0] + A[0, 1] * xd[1])
+    d1 = v1 - (A[1, 0] * xd[0] + A[1, 1] * xd[1])
+    u0[0] = Binv[0, 0] * d0 + Binv[0, 1] * d1
+    u0[1] = Binv[1, 0] * d0 + Binv[1, 1] * d1
+    y0 = xd[0]
+    xd[0] = p1
+    xd[1] = v1
+    return y0
+
+
+@njit(cache=True, inline="always")
+def rptc_learn(immediate, P, Pn, s, g, y, dirty):
+    """PSG learning from the PES ``y`` of the sample at sector ``s`` with gain ``g`` (0: not
+    learning): FB-RPTC (``immediate``) P[s] -= g·y in place (eq. 13); otherwise into the copy Pn,
+    which replaces P at the first sample without learning (FF-RPTC's stored period, the
+    N0-average, eq. 16's re-learning). Returns the learning-in-progress flag."""
+    if g > 0.0:
+        if immediate:
+            P[s] -= g * y
+            return 0
+        if dirty == 0:
+            for i in range(P.shape[0]):
+                Pn[i] = P[i]
+        Pn[s] -= g * y
+        return 1
+    if dirty != 0:
+        for i in range(P.shape[0]):
+            P[i] = Pn[i]
+    return 0
+
+
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
 # holds; results are deterministic for a given build whatever the block sizes
 @njit(cache=True, fastmath={"reassoc", "contract"})
@@ -215,6 +271,7 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
              d, n, w,
              af_cfg, af_w, af_xo, af_xv, af_fo, af_fv, af_s, af_zh, af_zi, af_dh, af_P, MU, RK,
              ap, ar_x1, ar_x2, ar_x3, ar_xo, ar_rg, ar_th, ar_L, ar_t, AG,
+             rp, rp_P, rp_Pn, rp_x, rp_dirty, RL,
              xf, xc, gp, active, limit,
              z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out, fail_step):
     """Advance every active batch member ``n_steps`` PES samples.
@@ -233,6 +290,9 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     adaptive-repetitive stage (:func:`arc_step`): parameters ``ap`` (a tuple shared by all
     members; ap[0] all zero: none), states ar_x1/x2/x3/xo (B,·), rings ar_rg (B,6,Lb), taps ar_th
     (B,M), RLS root ar_L (B,M,M), sample counter ar_t (B,), adaptation gain AG (B,rows) held like K;
+    RPTC (:func:`rptc_reference`, :func:`rptc_learn`; N = 2): parameters ``rp`` (shared; rp[0][0]
+    = 0: none), PSG table rp_P and its learning copy rp_Pn (B,S), x_d rp_x (B,2), learning flag
+    rp_dirty (B,) carried, learning gain per sample RL (B,n_steps);
     state xf (B,nf), xc (B,nc), gp (B,ng,2) (the trapezoid's carried term), active (B,) bool;
     outputs z/y/uf/rro/nrro/a/ar (B,n_steps) (ar: the adaptive-repetitive signal), u (B,n_steps*N),
     fail_step (B,) int (-1: none).
@@ -252,6 +312,9 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
     M_arc = ar_th.shape[1]
     ar_work = np.empty(2 * M_arc)
     ar_tmp = np.empty(max(ar_x1.shape[1], ar_x2.shape[1], ar_xo.shape[1], 1))
+    has_rptc = rp[0][0] != 0
+    rp_fb = rp[0][1] != 0
+    u0 = np.zeros(max(N, 2))
     for b in range(B):
         if not active[b]:
             _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out)
@@ -309,6 +372,8 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
         AGb = AG[b]
         x1b, x2b, x3b, xob, rgb, thb, Lb_ = ar_x1[b], ar_x2[b], ar_x3[b], ar_xo[b], ar_rg[b], ar_th[b], ar_L[b]
         tb = ar_t[b]
+        Pb, Pnb, xdb, RLb = rp_P[b], rp_Pn[b], rp_x[b], RL[b]
+        dirty = rp_dirty[b]
         gi = 0
         cnt = 0
         for k in range(n_steps):
@@ -363,6 +428,8 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 g[i, 0] = x0 + ci * x1
                 g[i, 1] = co[i, 7] * x0 + co[i, 8] * x1 + ci * yk
             e = yk + uf
+            if has_rptc:
+                e -= rptc_reference(rp, Pb, xdb, sk, u0)
             ak = 0.0
             if has_afc:
                 _, ak = afc_output(sk, kal, RKb[gi], aw, axo, axv, adh, aP)
@@ -389,9 +456,13 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 ar = arc_step(e, AGb[gi], ap, x1b, x2b, x3b, xob, rgb, thb, Lb_, ar_work, ar_tmp, tb)
                 tb += 1
                 v += ar
+            if has_rptc:
+                dirty = rptc_learn(rp_fb, Pb, Pnb, sk, RLb[k], yk, dirty)
             # fast part: N input sub-samples
             for j in range(N):
                 wj = wb[k * N + j]
+                if has_rptc:
+                    wj += u0[j]
                 u = du0 * v + du1 * wj
                 for i in range(nf):
                     u += cu[i] * x[i]
@@ -423,6 +494,7 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
         sector[b] = sec
         af_zi[b] = azi
         ar_t[b] = tb
+        rp_dirty[b] = dirty
 
 
 @njit(cache=True)

@@ -17,6 +17,7 @@ import numpy as np
 from . import kernel
 from .compensators.adaptive_repetitive import ARC, no_arc_params
 from .compensators.afc import AFC
+from .compensators.rptc import RPTC, no_rptc_params
 from .compensators.group_filter import GroupFilter
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
@@ -92,7 +93,8 @@ class ServoLoop:
     """B copies of a drive's closed loop with an optional LTV group filter, an optional AFC-family
     compensator (:class:`~hdd_rro_env.compensators.afc.AFC`, the same for every member), an
     optional adaptive-repetitive add-on (:class:`~hdd_rro_env.compensators.adaptive_repetitive.ARC`,
-    Pérez Arancibia et al.) and their runout.
+    Pérez Arancibia et al.), an optional repetitive PTC (:class:`~hdd_rro_env.compensators.rptc.RPTC`,
+    Fujimoto; Nishina & Fujimoto) and their runout.
 
     ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
     structure, e.g. plant variations of one preset); ``streams`` one :class:`RunoutStream` each
@@ -102,7 +104,7 @@ class ServoLoop:
 
     def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
                  offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None,
-                 afc: AFC | None = None, arc: ARC | None = None) -> None:
+                 afc: AFC | None = None, arc: ARC | None = None, rptc: RPTC | None = None) -> None:
         if not drives:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
@@ -165,6 +167,10 @@ class ServoLoop:
             raise ValueError("the adaptive-repetitive add-on was built for another drive (sectors, Ts) "
                              "or the drive is multirate")
         self.ap = arc.params if arc is not None else no_arc_params()
+        self.rptc = rptc
+        if rptc is not None and (rptc.sectors != S or self.N != 2):
+            raise ValueError("the RPTC was built for another drive (sectors) or the drive is not N = 2 multirate")
+        self.rp = rptc.params if rptc is not None else no_rptc_params()
         self.reset()
 
     def set_drive(self, member: int, drive: Drive) -> None:
@@ -206,15 +212,17 @@ class ServoLoop:
             self.ar_state = (self.arc.states(B) if self.arc is not None else
                              (np.zeros((B, 0)),) * 4 + (np.zeros((B, 6, 1)), np.zeros((B, 1)), np.zeros((B, 1, 1)),
                                                         np.zeros(B, dtype=np.int64)))
+            self.rp_state = (self.rptc.states(B) if self.rptc is not None else
+                             (np.zeros((B, 1)), np.zeros((B, 1)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)))
         else:
             m = np.asarray(members)
             for a in (self.xf, self.xc, self.gp, self.xm, self.sector):
                 a[m] = 0
             self.reset_afc(m)
-            if self.arc is not None:
-                fresh = self.arc.states(len(m))
-                for a, f in zip(self.ar_state, fresh):
-                    a[m] = f
+            for comp, state in ((self.arc, self.ar_state), (self.rptc, self.rp_state)):
+                if comp is not None:
+                    for a, f in zip(state, comp.states(len(m))):
+                        a[m] = f
             self.active[m] = True
 
     def reset_afc(self, members=None) -> None:
@@ -274,13 +282,14 @@ class ServoLoop:
                 self._versions[b] = st.version
 
     def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None,
-            mu=None, r=None, arc_gain=None) -> Block:
+            mu=None, r=None, arc_gain=None, learn=None) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``K``, ``Z``: group-filter gains (B, ceil(n/hold), ng), each row held ``hold`` samples
         (hold = n_steps: frozen). ``mu``, ``r``: the AFC's step size and Kalman r, (B, rows) or
         broadcastable (default: the design's); ``arc_gain`` likewise the adaptive-repetitive
-        stage's schedulable gain. ``d`` (B, n) extra output disturbance in nm, ``w``
+        stage's schedulable gain; ``learn`` (B, n) the RPTC's learning gain per PES sample (0: not
+        learning; default none). ``d`` (B, n) extra output disturbance in nm, ``w``
         (B, n·N) extra plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra
         measurement noise in nm; all optional.
         """
@@ -315,6 +324,13 @@ class ServoLoop:
                                  + (" and < 1 (it is 1 - λ)" if ad.stage == "rls" else ""))
         else:
             AG = np.zeros((B, rows))
+        RL = np.zeros((B, n_steps))
+        if learn is not None:
+            if self.rptc is None:
+                raise ValueError("learn= needs a loop with an RPTC")
+            RL = np.ascontiguousarray(np.broadcast_to(learn, (B, n_steps)), dtype=np.float64)
+            if not (np.all(np.isfinite(RL)) and np.all(RL >= 0) and np.all(RL <= 1)):
+                raise ValueError("RPTC learning gain must be finite and in [0, 1]")
         self._sync()
         em = np.zeros((B, n_steps))
         sen = np.zeros((B, n_steps))
@@ -335,7 +351,7 @@ class ServoLoop:
                         self.mC, self.mse, self.xm, em, dd, sen, ww,
                         self.af_cfg, self.af_w, self.af_xo, self.af_xv, self.af_fo, self.af_fv, self.af_s,
                         self.af_zh, self.af_zi, self.af_dh, self.af_P, MU, RK,
-                        self.ap, *self.ar_state, AG,
+                        self.ap, *self.ar_state, AG, self.rp, *self.rp_state, RL,
                         self.xf, self.xc, self.gp, self.active, self.limit,
                         out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.ar, out.fail_step)
         return out
