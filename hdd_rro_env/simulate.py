@@ -17,8 +17,8 @@ import numpy as np
 from . import kernel
 from .compensators.adaptive_repetitive import ARC, no_arc_params
 from .compensators.afc import AFC
-from .compensators.rptc import RPTC, no_rptc_params
 from .compensators.group_filter import GroupFilter
+from .compensators.rptc import RPTC, no_rptc_params
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
