@@ -1,0 +1,147 @@
+"""Repetitive perfect tracking control (Fujimoto; Nishina & Fujimoto): the lifted plant, perfect
+tracking, the PSG learning rules by hand, FB/FF-RPTC robustness and the two reproductions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdd_rro_env import designs, drives, kernel
+from hdd_rro_env.compensators.rptc import RPTC, RPTCDesign, alpha_bounds, learning_schedule, lifted_plant, q_filter_taps
+from hdd_rro_env.runout import TrackRunout
+from hdd_rro_env.simulate import RunoutStream, ServoLoop
+
+
+def test_lifted_plant_matches_a_direct_simulation_of_the_multirate_plant():
+    """Eq. 6 against the drive's own ZOH plant at T_u driven by N = 2 inputs per PES sample."""
+    d = drives.load("fujimoto2005")
+    A, B, c = lifted_plant(d)
+    p = d.plant_d  # independent path: lti.zoh of the continuous plant at Tu
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((40, 2)) * 1e-3
+    x_fast = np.zeros(p.order)
+    x_lift = np.zeros(2)
+    for i in range(40):
+        assert (p.C @ x_fast)[0] == pytest.approx(c @ x_lift, rel=1e-10, abs=1e-9)
+        for j in range(2):
+            x_fast = p.A @ x_fast + p.B[:, 0] * u[i, j]
+        x_lift = A @ x_lift + B @ u[i]
+
+
+def test_stable_inverse_reproduces_any_state_trajectory():
+    """Eqs. 8-10: u[i] = B⁻¹(x_d[i+1] - A x_d[i]) drives the lifted plant through x_d exactly
+    (an FIR in x_d: all its poles at 0, so the inverse is stable)."""
+    A, B, _ = lifted_plant(drives.load("nishina2009"))
+    xd = np.random.default_rng(1).standard_normal((30, 2)) * [10.0, 1e5]
+    x = xd[0].copy()
+    for i in range(29):
+        x = A @ x + B @ np.linalg.solve(B, xd[i + 1] - A @ xd[i])
+        assert np.allclose(x, xd[i + 1], rtol=1e-9, atol=1e-9 * np.abs(xd).max())
+
+
+def test_perfect_tracking_at_the_sample_points_on_the_nominal_plant():
+    """No disturbance, a periodic table in the PSG: the plant output at every PES sample equals
+    the desired position (error below 1e-9 of the reference)."""
+    d = drives.load("fujimoto2005")
+    S = d.spec.sectors
+    rp = RPTC.for_drive(d, designs.FUJIMOTO2005_FF)
+    loop = ServoLoop([d], rptc=rp)
+    k = np.arange(S)
+    P = 50 * np.sin(2 * np.pi * 3 * k / S) + 20 * np.cos(2 * np.pi * 17 * k / S)
+    loop.rp_state[0][0] = P
+    y = loop.run(4 * S).y[0]
+    kk = np.arange(1, 4 * S)
+    assert np.max(np.abs(y[1:] - P[kk % S])) < 1e-9 * np.max(np.abs(P))
+
+
+def test_q_filter_taps_and_alpha_bounds():
+    assert np.allclose(q_filter_taps(2.0, 2), np.array([1, 4, 6, 4, 1]) / 16)
+    assert q_filter_taps(3.0, 10).sum() == pytest.approx(1.0)
+    assert alpha_bounds(5) == pytest.approx((1 / 6, 5 / 6))
+
+
+def test_psg_learning_rules_by_hand():
+    """FF / re-learning write a copy that replaces the table when the learning stops; FB writes
+    in place (eq. 13)."""
+    P, Pn = np.array([1.0, 2.0, 3.0]), np.zeros(3)
+    dirty = kernel.rptc_learn(False, P, Pn, 1, 0.4, 5.0, 0)  # r2 = r1 - α y (eq. 16), sector 1
+    assert dirty == 1 and np.allclose(P, [1, 2, 3]) and np.allclose(Pn, [1, 0, 3])
+    dirty = kernel.rptc_learn(False, P, Pn, 2, 0.4, -1.0, dirty)
+    assert np.allclose(Pn, [1, 0, 3.4]) and np.allclose(P, [1, 2, 3])
+    dirty = kernel.rptc_learn(False, P, Pn, 0, 0.0, 9.0, dirty)  # learning stops: commit
+    assert dirty == 0 and np.allclose(P, [1, 0, 3.4])
+    kernel.rptc_learn(True, P, Pn, 0, 1.0, 0.5, 0)  # FB-RPTC: P[s] -= y at once
+    assert P[0] == pytest.approx(0.5)
+
+
+def test_paper_learning_schedules():
+    S = 4
+    ff = learning_schedule(designs.FUJIMOTO2005_FF, 5, S)
+    assert np.allclose(ff, np.repeat([0, 0, 1, 0, 0], S))
+    rl = designs.NISHINA2009_RELEARN
+    first = learning_schedule(rl, 9, S)
+    assert np.allclose(first, np.repeat([0, 0, 0.2, 0.2, 0.2, 0.2, 0.2, 0, 0], S))
+    later = learning_schedule(rl, 5, S, first_track=False)
+    assert np.allclose(later, np.repeat([0, 0, 0.4, 0, 0], S))
+    fb = learning_schedule(designs.FUJIMOTO2005_FB, 4, S)
+    assert np.allclose(fb, np.repeat([0, 0, 1, 1], S))
+
+
+def test_rptc_run_is_block_exact_across_a_learning_window():
+    d = drives.load("nishina2009")
+    S = d.spec.sectors
+    rro = TrackRunout(d, seed=2)
+    rp = RPTC.for_drive(d, designs.NISHINA2009_RELEARN)
+    learn = learning_schedule(designs.NISHINA2009_RELEARN, 10, S)
+
+    def run(cuts):
+        st = RunoutStream(d, rro, seed=5, track=3)
+        loop = ServoLoop([d], streams=[st], rptc=rp)
+        out, s0 = [], 0
+        for c in cuts + [10 * S]:
+            out.append(loop.run(c - s0, learn=learn[None, s0:c]).y[0])
+            s0 = c
+        return np.concatenate(out)
+
+    assert np.array_equal(run([]), run([3 * S + 17, 7 * S + 1]))
+
+
+def test_rptc_needs_two_inputs_per_pes_sample():
+    with pytest.raises(ValueError, match="N = n = 2"):
+        RPTC.for_drive(drives.load("thum2009"), designs.FUJIMOTO2005_FF)
+
+
+def test_design_rejects_bad_fields_by_name():
+    with pytest.raises(ValueError, match="RPTCDesign.mode"):
+        RPTCDesign("x", "x", "bogus")
+    with pytest.raises(ValueError, match="RPTCDesign.alpha"):
+        RPTCDesign("x", "x", "relearn", alpha=1.5)
+    with pytest.raises(ValueError, match="RPTCDesign.q_gamma"):
+        RPTCDesign("x", "x", "fb", q_gamma=1.0)
+
+
+def test_learn_gain_out_of_range_is_refused():
+    d = drives.load("fujimoto2005")
+    loop = ServoLoop([d], rptc=RPTC.for_drive(d, designs.FUJIMOTO2005_FB))
+    with pytest.raises(ValueError, match="learning gain"):
+        loop.run(10, learn=np.full((1, 10), np.nan))
+
+
+# ---- the papers' results ----------------------------------------------------------------------
+def test_fujimoto2005_ff_improves_fb_worsens_and_only_fb_goes_unstable():
+    from hdd_rro_env.reproduce import fujimoto2005 as F
+
+    r = {row.quantity: row.ours for row in F.rows()}
+    assert r["dsigma_ff_rptc_pct"] < 0 < r["dsigma_fb_rptc_pct"]
+    assert r["fb_rptc_stable_kp1.4"] == 0.0 and r["ff_rptc_stable_kp1.4"] == 1.0
+    # nominal: both perfect; kp = 1.1 kpn, L: FB converges (internal model), FF keeps a residual
+    assert r["fb_rptc_rro_residual_nominal_pct"] < 1e-6 and r["ff_rptc_rro_residual_nominal_pct"] < 0.1
+    assert r["fb_rptc_rro_residual_kp1.1_pct"] < 1.0 < 10.0 < r["ff_rptc_rro_residual_kp1.1_pct"]
+
+
+def test_nishina2009_relearning_is_at_least_ten_percent_better():
+    from hdd_rro_env.reproduce import nishina2009 as N
+
+    r = {row.quantity: row.ours for row in N.rows()}
+    assert r["relearn_gain_pct"] >= 10.0
+    assert r["sigma3_rptc_first_track"] < r["sigma3_c2_first_track"]
