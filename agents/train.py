@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from hdd_rro_env.bench import AFC_GROUPS
+from hdd_rro_env.bench import PAPER_GROUPS
 from hdd_rro_env.evaluation import TRAIN_SEED0
 
 from .config import ALGOS, hyperparams
@@ -20,9 +20,11 @@ from .config import ALGOS, hyperparams
 __all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS"]
 
 VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
-#: compensator name -> env keywords: Thum's group filter on the default drive, the AFC family on
-#: the drives and episodes of the benchmark's AFC groups (the same the reference rows use)
-COMPENSATORS = {"group-filter": {}, **{c: {**kw, "compensator": c} for _, kw, comps in AFC_GROUPS for c in comps}}
+#: compensator name -> (env id, env keywords): Thum's group filter on the default drive, the other
+#: families on the drives and episodes of the benchmark's paper groups (the same the reference
+#: rows use)
+COMPENSATORS = {"group-filter": (None, {}),
+                **{c: (g.env_id, {**g.kwargs, "compensator": c}) for g in PAPER_GROUPS for c, _ in g.entries}}
 
 
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
@@ -42,12 +44,15 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if compensator not in COMPENSATORS:
         raise ValueError(f"compensator must be one of {list(COMPENSATORS)}, got {compensator!r}")
+    comp_env, comp_kw = COMPENSATORS[compensator]
+    if comp_env is not None and comp_env != env_id:
+        raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
     hp = hyperparams(env_id, algo)
     steps = int(timesteps or hp["timesteps"])
     if steps < 1:
         raise ValueError(f"timesteps must be >= 1, got {steps}")
-    kw = {**COMPENSATORS[compensator], **hp.get("env_kwargs", {}), **(env_kwargs or {})}
+    kw = {**comp_kw, **hp.get("env_kwargs", {}), **(env_kwargs or {})}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))

@@ -13,8 +13,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "ARCPaper", "POLICIES",
-           "make_policy"]
+__all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "ARCPaper", "RPTCPaper",
+           "POLICIES", "make_policy"]
 
 
 class ReferencePolicy(ABC):
@@ -111,6 +111,44 @@ class ARCPaper(AFCPaper):
                              "(compensator='arc-lms128', ...)")
 
 
+class RPTCPaper(ReferencePolicy):
+    """The RPTC papers' switching rules (:func:`~hdd_rro_env.compensators.rptc.paper_learning_gain`):
+    FB-RPTC learns every revolution after settling; FF-RPTC stores the period once after settling;
+    with re-learning, the first track's N0-average and then one revolution at α after each seek
+    (Nishina & Fujimoto eq. 16). ``relearn=False``: the same without re-learning (the paper's
+    comparison: the first track's signal is kept for every later track). The revolution since
+    arrival comes from ``t_since``, the first track from ``seek_dist`` = 0."""
+
+    def __init__(self, env, relearn: bool = True) -> None:
+        super().__init__(env)
+        if self.core.rptc is None:
+            raise ValueError("rptc-paper needs an environment with an RPTC compensator (compensator='rptc-ff', ...)")
+        self.relearn = relearn
+        self.name = "rptc-paper" if relearn else "rptc-no-relearn"
+        self.seek_index = self.core.obs_names.index("seek_dist") if "seek_dist" in self.core.obs_names else None
+        self.rev_s = 1.0 / self.core.drive.spec.spindle_hz
+
+    def gains(self, t_s, first=None):
+        from hdd_rro_env.compensators.rptc import paper_learning_gain
+
+        d = self.core.rptc_design
+        first = np.ones(len(t_s), dtype=bool) if first is None else first
+        g = np.array([paper_learning_gain(d, int(np.floor(t / self.rev_s + 1e-6)), bool(f))
+                      if (f or self.relearn) else 0.0 for t, f in zip(t_s, first)])
+        G = np.stack([(g > 0).astype(np.float64), np.where(g > 0, g, d.alpha)], -1)
+        return G, np.zeros((len(t_s), 0))
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        obs = np.asarray(obs, dtype=np.float64)
+        single = obs.ndim == 1
+        o = obs[None] if single else obs
+        t = o[:, self.t_index] * self.period_s
+        first = (o[:, self.seek_index] == 0) if self.seek_index is not None else None
+        G, Z = self.gains(t, first)
+        a = self.gain_map.action(G, Z).astype(np.float32)
+        return (a[0] if single else a), state
+
+
 POLICIES = {
     "none": NoCompensation,
     "thum-ltv": ThumLTV,
@@ -118,12 +156,14 @@ POLICIES = {
     "thum-lti2": lambda env: ThumLTI(env, 1.0),
     "afc-paper": AFCPaper,
     "arc-paper": ARCPaper,
+    "rptc-paper": RPTCPaper,
+    "rptc-no-relearn": lambda env: RPTCPaper(env, relearn=False),
 }
 
 
 def make_policy(name: str, env) -> ReferencePolicy:
     """A reference policy by its CLI name (``none``, ``thum-ltv``, ``thum-lti1``, ``thum-lti2``,
-    ``afc-paper``, ``arc-paper``)."""
+    ``afc-paper``, ``arc-paper``, ``rptc-paper``, ``rptc-no-relearn``)."""
     if name not in POLICIES:
         raise ValueError(f"unknown policy {name!r}; policies: {', '.join(POLICIES)}")
     return POLICIES[name](env)

@@ -23,7 +23,7 @@ from .drives import PlantVariation
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
-           "paper_policy"]
+           "PaperGroup", "PAPER_GROUPS"]
 
 PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
@@ -32,24 +32,52 @@ REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
 BOUND = "bound: mid-f RRO removed"
-#: the AFC family and the adaptive-repetitive stages on the drives of their papers: (label, env
-#: keywords shared by the group, compensators). Each group's "none" row is the same episodes with
-#: no add-on (the group filter at K = 0). The perez2008 group runs the reproduce.perez2008 runout
-#: for 1 s episodes (the adaptive Q needs ~100 revolutions) with a 1-track off-track limit (the
-#: loop starting from rest on its 0.6-track eccentricity overshoots half a track under C alone).
-AFC_GROUPS = (
-    ("wu2007", dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
-     ("afc-fxlms", "afc-fxlms-kalman", "afc-mfxlms", "afc-mfxlms-kalman", "afc-mfxlms-kalman-rect", "repetitive")),
-    ("perez2008", dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
-                       written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=1000.0, decision_ms=10.0,
-                       harmonic_window_ms=10.0, offtrack_limit_tracks=1.0),
-     ("afc-harmonic", "arc-cu1", "arc-cu1u2", "arc-lms128", "arc-rls16", "arc-rls36", "arc-cu1-afc")),
+@dataclass(frozen=True)
+class PaperGroup:
+    """The compensators of one paper on its drive: a label, the environment and keywords shared
+    by the group, and (compensator, reference policy) entries. The group's "none" row is the same
+    episodes with no add-on (the group filter at K = 0)."""
+
+    label: str
+    env_id: str
+    kwargs: dict
+    entries: tuple[tuple[str, str], ...]
+
+    @property
+    def env_label(self) -> str:
+        return f"{self.env_id} [{self.label}]"
+
+
+_FUJI_REV_MS, _NISH_REV_MS = 1000.0 / 70.0, 1000.0 / 60.0
+#: the AFC family, the adaptive-repetitive stages and the RPTC family on their papers' drives.
+#: perez2008 runs the reproduce.perez2008 runout for 1 s episodes (the adaptive Q needs ~100
+#: revolutions) with a 1-track off-track limit (from rest on its 0.6-track eccentricity C alone
+#: overshoots half a track); fujimoto2005 the reproduce.fujimoto2005 experiment (RRO + NRRO,
+#: 100 revolutions, one decision per revolution); nishina2009 the seek sequence 40 000 → 40 100
+#: of Table III (instant seeks, 8 revolutions per track) with and without re-learning.
+PAPER_GROUPS = (
+    PaperGroup("wu2007", "HDDTrackFollow-v0",
+               dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
+               tuple((c, "afc-paper") for c in ("afc-fxlms", "afc-fxlms-kalman", "afc-mfxlms", "afc-mfxlms-kalman",
+                                                "afc-mfxlms-kalman-rect", "repetitive"))),
+    PaperGroup("perez2008", "HDDTrackFollow-v0",
+               dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
+                    written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=1000.0, decision_ms=10.0,
+                    harmonic_window_ms=10.0, offtrack_limit_tracks=1.0),
+               (("afc-harmonic", "afc-paper"),) + tuple((c, "arc-paper") for c in (
+                   "arc-cu1", "arc-cu1u2", "arc-lms128", "arc-rls16", "arc-rls36", "arc-cu1-afc"))),
+    PaperGroup("fujimoto2005", "HDDTrackFollow-v0",
+               dict(drive="fujimoto2005", rro_lines=(), ecc_amplitude_tracks=0.2, written_in_rms_tracks=0.012,
+                    rpes_nrpes_ratio=0.55, episode_ms=100 * _FUJI_REV_MS, decision_ms=_FUJI_REV_MS,
+                    harmonic_window_ms=_FUJI_REV_MS),
+               (("rptc-ff", "rptc-paper"), ("rptc-fb", "rptc-paper"))),
+    PaperGroup("nishina2009", "HDDTrackSeek-v0",
+               dict(drive="nishina2009", rro_lines=(), ecc_amplitude_tracks=0.65, written_in_rms_tracks=0.13,
+                    written_in_corner_hz=300.0, rpes_nrpes_ratio=3.0, track_sequence=tuple(range(40_000, 40_101, 10)),
+                    seek_mode="instant", revs_per_track=8, decision_ms=_NISH_REV_MS, harmonic_window_ms=_NISH_REV_MS),
+               (("rptc-relearn", "rptc-paper"), ("rptc-relearn", "rptc-no-relearn"))),
 )
 
-
-def paper_policy(compensator: str) -> str:
-    """The reference policy that runs ``compensator`` at its paper's gains."""
-    return "arc-paper" if compensator.startswith("arc-") else "afc-paper"
 
 def _zoo() -> Path:
     """Where the shipped agents live (``agents/zoo``, installed as package data)."""
@@ -151,11 +179,10 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
 
 
 def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
-              afc_groups=AFC_GROUPS):
+              groups=PAPER_GROUPS):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
-    (env label, policy) to its :class:`EvalResult` (for the plots). AFC groups are labelled
-    ``HDDTrackFollow-v0 [drive]`` and their policies ``afc-paper: <compensator>`` (or
-    ``arc-paper: <compensator>`` for the adaptive-repetitive stages)."""
+    (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
+    ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``."""
     from agents.load import load_agent
     from baselines import make_policy
 
@@ -164,14 +191,13 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p)
                  for p in REFERENCES + (BOUND,)]
         jobs += [(env_id, run.name, True, run, env_id, None, None) for run in shipped_agents(env_id, zoo)]
-    for label, kw, comps in afc_groups:
-        env_label = f"HDDTrackFollow-v0 [{label}]"
-        jobs.append((env_label, "none", False, None, "HDDTrackFollow-v0", kw, "none"))
-        for c in comps:
-            pol = paper_policy(c)
-            jobs.append((env_label, f"{pol}: {c}", False, None, "HDDTrackFollow-v0", {**kw, "compensator": c}, pol))
-            jobs += [(env_label, run.name, True, run, "HDDTrackFollow-v0", None, None)
-                     for run in shipped_agents("HDDTrackFollow-v0", zoo, c)]
+    for g in groups:
+        jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none"))
+        for c, pol in g.entries:
+            jobs.append((g.env_label, f"{pol}: {c}", False, None, g.env_id, {**g.kwargs, "compensator": c}, pol))
+        for c in dict.fromkeys(c for c, _ in g.entries):
+            jobs += [(g.env_label, run.name, True, run, g.env_id, None, None)
+                     for run in shipped_agents(g.env_id, zoo, c)]
     options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
     seeds0 = EVAL_SEED0
     bar = _progress(jobs, progress)

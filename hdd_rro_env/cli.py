@@ -134,7 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_perf)
     e = sub.add_parser("evaluate", help="score a reference policy or a trained agent on held-out episodes")
     who = e.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", help="reference policy: none, thum-ltv, thum-lti1, thum-lti2")
+    who.add_argument("--policy", help="reference policy: none, thum-ltv, thum-lti1, thum-lti2, afc-paper, arc-paper, "
+                     "rptc-paper, rptc-no-relearn")
     who.add_argument("--model", help="a trained agent (.zip saved by hdd-rro train)")
     e.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
     e.add_argument("--episodes", type=int, default=50)
@@ -144,11 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train an SB3 agent that schedules the compensator gains")
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    from .bench import AFC_GROUPS
+    from .bench import PAPER_GROUPS
 
     t.add_argument("--compensator", default="group-filter",
-                   choices=("group-filter", *(c for _, _, comps in AFC_GROUPS for c in comps)),
-                   help="the add-on whose gains the agent schedules (AFC ones on their papers' drives)")
+                   choices=("group-filter", *dict.fromkeys(c for g in PAPER_GROUPS for c, _ in g.entries)),
+                   help="the add-on whose gains the agent schedules (the papers' on their drives and episodes)")
     t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent")

@@ -133,8 +133,9 @@ NISHINA2009_RELEARN = RPTCDesign("nishina2009-relearn", f"{_NISH}, eqs. 14-17, 2
                                  q_gamma=2.0, q_order=10)
 RPTC_DESIGNS = {d.name: d for d in (FUJIMOTO2005_FB, FUJIMOTO2005_FB_Q, FUJIMOTO2005_FF, FUJIMOTO2005_FF_AVG,
                                     NISHINA2009_RELEARN)}
-#: the environments' ``compensator=`` names of the RPTC family (action: learn switch, α)
-RPTC_COMPENSATORS = {"rptc-fb": FUJIMOTO2005_FB, "rptc-ff": FUJIMOTO2005_FF, "rptc-relearn": NISHINA2009_RELEARN}
+#: the environments' ``compensator=`` names of the RPTC family (action: learn switch, α); with NRRO in the
+#: loop, the experiments' versions (FB-RPTC with its Q filter, FF-RPTC storing an average)
+RPTC_COMPENSATORS = {"rptc-fb": FUJIMOTO2005_FB_Q, "rptc-ff": FUJIMOTO2005_FF_AVG, "rptc-relearn": NISHINA2009_RELEARN}
 
 #: the environments' ``compensator=`` names of the AFC family ("group-filter" is Thum's)
 ENV_COMPENSATORS = {

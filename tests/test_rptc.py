@@ -145,3 +145,76 @@ def test_nishina2009_relearning_is_at_least_ten_percent_better():
     r = {row.quantity: row.ours for row in N.rows()}
     assert r["relearn_gain_pct"] >= 10.0
     assert r["sigma3_rptc_first_track"] < r["sigma3_c2_first_track"]
+
+
+# ---- environments -----------------------------------------------------------------------------
+def _group(label):
+    from hdd_rro_env.bench import PAPER_GROUPS
+
+    return next(g for g in PAPER_GROUPS if g.label == label)
+
+
+def test_learn_map_round_trip_and_clipping():
+    from hdd_rro_env.envs.core import LearnMap
+
+    m = LearnMap(0.0, 1.0)
+    G, Z = m.gains(np.array([[0.3, -1.0], [-0.2, 1.0], [5.0, 0.0]]))
+    assert np.allclose(G, [[1, 0], [0, 1], [1, 0.5]]) and Z.shape == (3, 0)
+    assert np.allclose(m.gains(m.action(G))[0], G)
+
+
+def test_a_learn_decision_learns_exactly_one_revolution():
+    import gymnasium as gym
+
+    g = _group("fujimoto2005")
+    env = gym.make(g.env_id, compensator="rptc-ff", **{**g.kwargs, "episode_ms": 10 * 1000 / 70})
+    core = env.unwrapped.core
+    env.reset(seed=1)
+    S = core.drive.spec.sectors
+    learn = core.gain_map.action(np.array([[1.0, 0.5]]))[0].astype(np.float32)
+    stay = core.gain_map.action(np.array([[0.0, 0.5]]))[0].astype(np.float32)
+    env.step(learn)
+    assert core.learn_left[0] == 0 and np.any(core.loop.rp_state[3] == 1)  # a whole revolution, not yet committed
+    env.step(stay)
+    assert np.all(core.loop.rp_state[3] == 0) and np.any(core.loop.rp_state[0] != 0)  # committed, learning over
+    assert core.n_interval == S
+
+
+@pytest.mark.parametrize("label,comp", [("fujimoto2005", "rptc-fb"), ("nishina2009", "rptc-relearn")])
+def test_rptc_envs_pass_both_check_envs(label, comp):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    g = _group(label)
+    env = gym.make(g.env_id, compensator=comp, **g.kwargs)
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped)
+    assert env.unwrapped.core.gain_names == ("learn", "alpha")
+
+
+def test_rptc_env_same_seed_same_trajectory():
+    import gymnasium as gym
+
+    g = _group("nishina2009")
+
+    def episode():
+        env = gym.make(g.env_id, compensator="rptc-relearn", **g.kwargs)
+        obs, _ = env.reset(seed=4)
+        out = [obs]
+        for i in range(12):
+            obs, *_ = env.step(np.array([1.0 if i % 3 == 0 else -1.0, 0.0], dtype=np.float32))
+            out.append(obs)
+        return np.array(out)
+    assert np.array_equal(episode(), episode())
+
+
+def test_relearning_policy_beats_keeping_the_first_tracks_signal():
+    from baselines import make_policy
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    g = _group("nishina2009")
+    kw = {**g.kwargs, "compensator": "rptc-relearn"}
+    yes = evaluate_policy(lambda e: make_policy("rptc-paper", e), g.env_id, 2, **kw)
+    no = evaluate_policy(lambda e: make_policy("rptc-no-relearn", e), g.env_id, 2, **kw)
+    assert np.mean(yes.returns) > np.mean(no.returns)

@@ -26,8 +26,8 @@ class TrackFollowConfig:
     decision interval."""
 
     drive: str = "thum2009"  # a preset of hdd_rro_env.drives
-    # 'group-filter' (Thum), an AFC-family name (designs.ENV_COMPENSATORS) or an adaptive-repetitive
-    # one (designs.ARC_COMPENSATORS, Pérez Arancibia et al.)
+    # 'group-filter' (Thum), an AFC-family name (designs.ENV_COMPENSATORS), an adaptive-repetitive
+    # one (designs.ARC_COMPENSATORS, Pérez Arancibia et al.) or an RPTC one (designs.RPTC_COMPENSATORS)
     compensator: str = "group-filter"
     design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
     episode_ms: float = 20.0  # drive time per episode
@@ -54,7 +54,7 @@ class TrackFollowConfig:
 
     def __post_init__(self) -> None:
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
-        comps = ["group-filter", *designs.ENV_COMPENSATORS, *designs.ARC_COMPENSATORS]
+        comps = ["group-filter", *designs.ENV_COMPENSATORS, *designs.ARC_COMPENSATORS, *designs.RPTC_COMPENSATORS]
         _check("compensator", self.compensator in comps, f"one of {comps}", self.compensator)
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)

@@ -9,8 +9,10 @@ The add-on compensator is the group filter (``compensator="group-filter"``, Thum
 the AFC family (``designs.ENV_COMPENSATORS``: FX-/MFX-LMS with or without Kalman filtering, the
 repetitive estimator, the harmonic AFC) or an adaptive-repetitive stage of Pérez Arancibia et al.
 (``designs.ARC_COMPENSATORS``: C - U1, C - U1 - U2, C - U1 & K with an LMS or RLS Q, C - U1 &
-AFC; its F_o is tuned at construction from ``ARC_TUNING_REVS`` revolutions of PES under C on a
-fixed tuning track of the disk); its schedulable gains are the action. With an AFC at the
+AFC; its F_o is tuned at construction from the design's ``fo_revs`` revolutions of PES under C
+on a fixed tuning track of the disk) or a repetitive PTC (``designs.RPTC_COMPENSATORS``: FB-,
+FF-RPTC, RPTC with re-learning; action: the learn switch and α, :class:`LearnMap`); its
+schedulable gains are the action. With an AFC at the
 reference, "PES" below (observation, reward, off-track check) is the error the controller
 regulates, PES - a: the head follows the corrected (ideal) track, not the written-in one.
 
@@ -40,12 +42,13 @@ from .. import designs, drives
 from ..compensators.adaptive_repetitive import ARC
 from ..compensators.afc import AFC
 from ..compensators.group_filter import GroupFilter
+from ..compensators.rptc import RPTC
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop, simulate
 from .config import TrackFollowConfig, TrackSeekConfig
 
-__all__ = ["GainMap", "LogGainMap", "BatchedCore", "ARC_TUNING_TRACK", "ARC_TUNING_SEED"]
+__all__ = ["GainMap", "LogGainMap", "LearnMap", "BatchedCore", "ARC_TUNING_TRACK", "ARC_TUNING_SEED"]
 
 #: where an adaptive-repetitive compensator's F_o is tuned (PES under C on the nominal drive):
 #: a track and noise seed of the env's disk that no evaluation draws on purpose
@@ -116,6 +119,37 @@ class LogGainMap:
         return 2.0 * np.log(G / lo) / np.log(hi / lo) - 1.0
 
 
+@dataclass(frozen=True)
+class LearnMap:
+    """RPTC decisions: action [a_learn, a_alpha] ∈ [-1, 1]² ↔ (learn, α): learn = 1 when
+    a_learn > 0 (learn the next revolution, or go on learning), α = lo + (hi - lo)·(a_alpha + 1)/2
+    the weight of what is learned (Nishina & Fujimoto eq. 16; 1/N0 averages, 1 stores). The same
+    interface as :class:`GainMap`, with the second group (ζ) empty."""
+
+    lo: float
+    hi: float
+    names: tuple[str, ...] = ("learn", "alpha")
+
+    @property
+    def n(self) -> int:
+        return 2
+
+    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        G = np.stack([(a[..., 0] > 0).astype(np.float64), self.lo + (self.hi - self.lo) * (a[..., 1] + 1) / 2], -1)
+        return G, np.zeros(G.shape[:-1] + (0,))
+
+    def clip(self, G, Z=None) -> tuple[np.ndarray, np.ndarray]:
+        G = np.asarray(G, dtype=np.float64)
+        G = np.stack([(G[..., 0] > 0.5).astype(np.float64), np.clip(G[..., 1], self.lo, self.hi)], -1)
+        return G, np.zeros(G.shape[:-1] + (0,))
+
+    def action(self, G, Z=None) -> np.ndarray:
+        G, _ = self.clip(G)
+        span = self.hi - self.lo
+        return np.stack([2 * G[..., 0] - 1, 2 * (G[..., 1] - self.lo) / span - 1 if span else 0 * G[..., 1]], -1)
+
+
 def _episode_rng(seed: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x45_50])))  # "EP"
 
@@ -137,8 +171,11 @@ class BatchedCore:
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
         arc_pair = designs.ARC_COMPENSATORS.get(c.compensator)
-        self.gf = self.afc = self.arc = None
-        if arc_pair is not None:
+        self.rptc_design = designs.RPTC_COMPENSATORS.get(c.compensator)
+        self.gf = self.afc = self.arc = self.rptc = None
+        if self.rptc_design is not None:
+            self.rptc = RPTC.for_drive(self.drive, self.rptc_design)
+        elif arc_pair is not None:
             arc_design, self.afc_design = arc_pair
             self.arc = ARC.for_drive(self.drive, arc_design, self._tuning_record(arc_design.fo_revs))
             if self.afc_design is not None:
@@ -147,7 +184,11 @@ class BatchedCore:
         elif self.afc_design is not None:
             self.afc = AFC.for_drive(self.drive, self.afc_design)
             gd = self.afc_design
-        if self.afc is None and self.arc is None:
+        if self.rptc is not None:
+            self.gain_map = LearnMap(*self.rptc_design.alpha_range)
+            self.nominal_gains = np.array([0.0, self.rptc_design.alpha])
+            self.harmonics_hz = ()
+        elif self.afc is None and self.arc is None:
             self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
             self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
             self.harmonics_hz = tuple(self.design.freqs_hz)
@@ -161,7 +202,7 @@ class BatchedCore:
         self.n_steps = max(1, int(round(c.episode_ms / c.decision_ms)))
         self.n_window = max(self.n_interval, int(round(c.harmonic_window_ms * 1e-3 / Ts)))
         self.loop = ServoLoop([self.drive] * self.B, self.gf, offtrack_limit_nm=1e3 * pitch,
-                              streams=[None] * self.B, afc=self.afc, arc=self.arc)
+                              streams=[None] * self.B, afc=self.afc, arc=self.arc, rptc=self.rptc)
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
@@ -218,6 +259,8 @@ class BatchedCore:
         # the physical gains in force (last interval): group filter K, ζ; AFC gains and no ζ
         self.K_applied, self.Z_applied = self._initial_gains(B)
         self.nrro_level = np.ones(B)
+        self.learn_left = np.zeros(B, dtype=np.int64)  # RPTC: samples left in the learning window
+        self.learn_gain = np.zeros(B)
 
     def _initial_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         if self.gf is not None:
@@ -294,6 +337,8 @@ class BatchedCore:
         self.offset_nm[i] = 0.0
         self.bias[i] = 0.0
         self.profile[i] = None
+        self.learn_left[i] = 0
+        self.learn_gain[i] = 0.0
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
 
     # ---- seeks ---------------------------------------------------------------------------------
@@ -353,6 +398,8 @@ class BatchedCore:
                 moving[i] = self._seek_inputs(i, d, w)
         if self.gf is not None:
             blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
+        elif self.rptc is not None:
+            blk = self.loop.run(n, hold=n, d=d, w=w, learn=self._learn_gains(K, sel))
         elif self.afc is not None:
             blk = self.loop.run(n, hold=n, d=d, w=w, mu=K[:, :1], r=K[:, 1:2] if K.shape[1] > 1 else None)
         else:
@@ -383,6 +430,25 @@ class BatchedCore:
         self.last_block = blk
         self.last_unstable, self.last_offtrack = unstable, offtrack
         return obs, reward, terminated, truncated, blk
+
+    def _learn_gains(self, G: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """Per-sample RPTC learning gains of this interval: a learning window is one revolution
+        at the α in force when it starts; a member asking to learn starts one when none is
+        running (also right after one ends, so consecutive revolutions chain: the N0-average)."""
+        n, S = self.n_interval, self._S
+        out = np.zeros((self.B, n))
+        for i in sel:
+            pos, want = 0, G[i, 0] > 0.5
+            while pos < n:
+                if self.learn_left[i] == 0:
+                    if not want:
+                        break
+                    self.learn_left[i], self.learn_gain[i] = S, G[i, 1]
+                m = min(int(self.learn_left[i]), n - pos)
+                out[i, pos:pos + m] = self.learn_gain[i]
+                pos += m
+                self.learn_left[i] -= m
+        return out
 
     def gains_for(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Physical (K, ζ) of every member for ``action`` (B, act_dim) this interval. Absolute
