@@ -130,7 +130,7 @@ FUJIMOTO2005_FF = RPTCDesign("fujimoto2005-ff", f"{_FUJI}, Fig. 4 (simulation)",
 FUJIMOTO2005_FF_AVG = RPTCDesign("fujimoto2005-ff-avg", f"{_FUJI}, section 3.2 (experiment)", "ff", n0=10,
                                  alpha=0.1)
 NISHINA2009_RELEARN = RPTCDesign("nishina2009-relearn", f"{_NISH}, eqs. 14-17, 28", "relearn", n0=5, alpha=0.4,
-                                 q_gamma=2.0, q_order=10)
+                                 alpha_range=(1 / 6, 5 / 6), q_gamma=2.0, q_order=10)
 RPTC_DESIGNS = {d.name: d for d in (FUJIMOTO2005_FB, FUJIMOTO2005_FB_Q, FUJIMOTO2005_FF, FUJIMOTO2005_FF_AVG,
                                     NISHINA2009_RELEARN)}
 #: the environments' ``compensator=`` names of the RPTC family (action: learn switch, α); with NRRO in the

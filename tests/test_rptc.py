@@ -118,6 +118,8 @@ def test_design_rejects_bad_fields_by_name():
         RPTCDesign("x", "x", "relearn", alpha=1.5)
     with pytest.raises(ValueError, match="RPTCDesign.q_gamma"):
         RPTCDesign("x", "x", "fb", q_gamma=1.0)
+    with pytest.raises(ValueError, match="eq. 17"):  # re-learning α outside 1/(N0+1) .. N0/(N0+1)
+        RPTCDesign("x", "x", "relearn", n0=5, alpha=0.4, alpha_range=(0.0, 1.0))
 
 
 def test_learn_gain_out_of_range_is_refused():

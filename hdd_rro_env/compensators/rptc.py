@@ -50,7 +50,8 @@ class RPTCDesign:
     ``relearn`` (Nishina & Fujimoto: ``n0``-revolution average on the first track, one
     revolution of re-learning with weight ``alpha`` after each seek). q_gamma, q_order: the Q
     filter ((z + γ + z⁻¹)/(γ + 2))^Nq on the PSG output (Nq = 0: none). alpha_range: the
-    schedulable range of the learning weight.
+    schedulable range of the learning weight (for re-learning within eq. 17's bounds, which also
+    hold the N0-average's 1/N0).
     """
 
     name: str
@@ -79,6 +80,11 @@ class RPTCDesign:
             bad("alpha", f"in alpha_range = {self.alpha_range} within [0, 1]", self.alpha)
         if not 0 <= self.settle_revs <= 1000:
             bad("settle_revs", "in [0, 1000]", self.settle_revs)
+        if self.mode == "relearn":
+            lo, hi = alpha_bounds(self.n0)
+            if not (lo - 1e-12 <= self.alpha_range[0] and self.alpha_range[1] <= hi + 1e-12):
+                bad("alpha_range", f"within eq. 17's [1/(N0+1), N0/(N0+1)] = [{lo:.4g}, {hi:.4g}] for re-learning",
+                    self.alpha_range)
 
 
 def alpha_bounds(n0: int) -> tuple[float, float]:

@@ -3,12 +3,14 @@
 Fig. 11, on the nishina2009 drive (Ty = 79.4 µs, N = 2, 210 sectors, PID C2 at 850 Hz with the
 8 kHz notch at Tu, plant with its two resonances; the PTC inverts the double integrator only).
 
-Procedure (Table III): on track 40 000 the loop settles, the PSG averages N0 = 5 revolutions
-(compensation off, r = 0), then compensates. After each 10-track seek (instant: the runout
-switches, as the paper's simulations emulate a track change) the head stays ``REVS_PER_TRACK``
-revolutions; with re-learning the residual PES of the revolution after settling is learned
-with α = 0.4 (eq. 16). On the final track no learning: the signal learned at 40 090 is used,
-and 3σ is taken over ``MEASURE_REVS`` revolutions. Mean over ``SEEDS`` noise realizations.
+Procedure (Table III), the papers' rule of :func:`~hdd_rro_env.compensators.rptc.paper_learning_gain`:
+on track 40 000 the loop settles (the design's ``settle_revs``), the PSG averages N0 = 5
+revolutions (compensation off, r = 0), then compensates for ``MEASURE_REVS``. After each 10-track
+seek (instant: the runout switches, as the paper's simulations emulate a track change) the head
+stays ``REVS_PER_TRACK`` revolutions; with re-learning the residual PES of the revolution after
+settling is learned with α = 0.4 (eq. 16). On the final track no learning: the signal learned
+at 40 090 is used, and 3σ is taken over ``MEASURE_REVS`` revolutions after one of settling.
+Mean over ``SEEDS`` noise realizations.
 
 Scenario choices (the paper's runout and Table II are not published; the drive's are in
 ``drives.py``): runout ``RRO``, a DTR medium's large low-order RRO (patterned servo, eccentricity
@@ -25,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import designs, drives
-from ..compensators.rptc import RPTC, RPTCDesign
+from ..compensators.rptc import RPTC, RPTCDesign, learning_schedule
 from ..loop import Drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
@@ -35,7 +37,6 @@ PAPER = {"sigma3_rptc_first_track": 0.249, "sigma3_no_relearn_track": 0.253, "si
 RRO = RROSpec(ecc_amplitude_tracks=0.65, written_in_rms_tracks=0.13, written_in_corner_hz=300.0)
 NRRO = NRROSpec(rpes_nrpes_ratio=3.0)
 TRACKS = tuple(range(40_000, 40_101, 10))
-SETTLE_REVS = 3
 REVS_PER_TRACK = 4
 MEASURE_REVS = 10
 SEEDS = 4
@@ -58,18 +59,14 @@ def sequence(relearn: bool, seed: int, design: RPTCDesign = designs.NISHINA2009_
     rro = TrackRunout(nom, RRO, seed=DISK_SEED)
     st = RunoutStream(nom, rro, NRROModel(nom, NRRO, rro), seed=seed, track=TRACKS[0])
     loop = ServoLoop([nom], streams=[st], rptc=RPTC.for_drive(nom, design), offtrack_limit_nm=100 * pitch)
-    n0 = design.n0
-    L = np.zeros((SETTLE_REVS + n0 + MEASURE_REVS) * S)
-    L[SETTLE_REVS * S:(SETTLE_REVS + n0) * S] = 1.0 / n0
-    y0 = loop.run(len(L), learn=L[None]).y[0]
+    first_revs = design.settle_revs + design.n0 + MEASURE_REVS
+    y0 = loop.run(first_revs * S, learn=learning_schedule(design, first_revs, S)[None]).y[0]
     first = 3.0 * y0[-MEASURE_REVS * S:].std() / pitch
-    c2 = 3.0 * y0[S:SETTLE_REVS * S].std() / pitch
+    c2 = 3.0 * y0[S:design.settle_revs * S].std() / pitch
+    later = learning_schedule(design, REVS_PER_TRACK, S, first_track=False) * float(relearn)
     for t in TRACKS[1:-1]:
         st.set_track(t)
-        L = np.zeros(REVS_PER_TRACK * S)
-        if relearn:
-            L[S:2 * S] = design.alpha
-        loop.run(len(L), learn=L[None])
+        loop.run(REVS_PER_TRACK * S, learn=later[None])
     st.set_track(TRACKS[-1])
     y = loop.run((1 + MEASURE_REVS) * S).y[0, S:]
     return {"c2": c2, "first": first, "final": 3.0 * y.std() / pitch}
@@ -94,7 +91,7 @@ def rows() -> list[Row]:
 def _change_run(drive: Drive, relearn: bool, change: bool, seed: int = 0) -> tuple[np.ndarray, int]:
     """Figs. 8-11: RRO of harmonics 1-15 only, learned (N0 = 5, no Q filter as in the paper's
     simulations) and compensated for 2 revolutions before t = 0; at t = 0 the amplitudes of
-    harmonics 2-15 change (``change``); with re-learning the second revolution after t = 0 is
+    harmonics 2-15 change (``change``); with re-learning the revolution after settling is
     learned with α. Returns the PES from the start of the learning (nm) and the sample of t = 0."""
     nom = drives.load("nishina2009")
     S = nom.spec.sectors
@@ -110,18 +107,15 @@ def _change_run(drive: Drive, relearn: bool, change: bool, seed: int = 0) -> tup
     st.set_track(0, table(amp))
     des = replace(designs.NISHINA2009_RELEARN, q_order=0)
     loop = ServoLoop([drive], streams=[st], rptc=RPTC.for_drive(nom, des), offtrack_limit_nm=1e5)
-    L = np.zeros((SETTLE_REVS + des.n0 + 2) * S)
-    L[SETTLE_REVS * S:(SETTLE_REVS + des.n0) * S] = 1.0 / des.n0
-    parts = [loop.run(len(L), learn=L[None]).y[0]]
+    pre = des.settle_revs + des.n0 + 2
+    parts = [loop.run(pre * S, learn=learning_schedule(des, pre, S)[None]).y[0]]
     if change:
         a2 = amp.copy()
         a2[1:] *= 1.0 + g.uniform(-0.5, 0.5, 14)
         st.set_track(1, table(a2))
-    L = np.zeros(8 * S)
-    if relearn:
-        L[S:2 * S] = des.alpha
-    parts.append(loop.run(len(L), learn=L[None]).y[0])
-    return np.concatenate(parts)[SETTLE_REVS * S:], (des.n0 + 2) * S
+    later = learning_schedule(des, 8, S, first_track=False) * float(relearn)
+    parts.append(loop.run(8 * S, learn=later[None]).y[0])
+    return np.concatenate(parts)[des.settle_revs * S:], (des.n0 + 2) * S
 
 
 def figures(out_dir: Path) -> list[Path]:
