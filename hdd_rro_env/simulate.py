@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernel
-from .compensators.adaptive_repetitive import ARC, no_arc_params
+from .compensators.adaptive_repetitive import ARC, no_arc_params, no_arc_states
 from .compensators.afc import AFC
 from .compensators.group_filter import GroupFilter
-from .compensators.rptc import RPTC, no_rptc_params
+from .compensators.rptc import RPTC, no_rptc_params, no_rptc_states
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
@@ -208,12 +208,8 @@ class ServoLoop:
             self.af_P = np.ones((self.B, S))
             self.af_zh = np.zeros(self.af_s.shape)
             self.af_zi = np.zeros(self.B, dtype=np.int64)
-            B = self.B
-            self.ar_state = (self.arc.states(B) if self.arc is not None else
-                             (np.zeros((B, 0)),) * 4 + (np.zeros((B, 6, 1)), np.zeros((B, 1)), np.zeros((B, 1, 1)),
-                                                        np.zeros(B, dtype=np.int64)))
-            self.rp_state = (self.rptc.states(B) if self.rptc is not None else
-                             (np.zeros((B, 1)), np.zeros((B, 1)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)))
+            self.ar_state = self.arc.states(self.B) if self.arc is not None else no_arc_states(self.B)
+            self.rp_state = self.rptc.states(self.B) if self.rptc is not None else no_rptc_states(self.B)
         else:
             m = np.asarray(members)
             for a in (self.xf, self.xc, self.gp, self.xm, self.sector):

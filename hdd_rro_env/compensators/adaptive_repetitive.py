@@ -495,3 +495,9 @@ def no_arc_params() -> tuple:
     z1, z2 = np.zeros(0), np.zeros((0, 0))
     return (np.zeros(9, dtype=np.int64), z2, z1, z1, np.zeros(1), z2, z1, z1, np.zeros(1), np.zeros(1),
             np.zeros(1), z2, z1, z1, np.zeros(3))
+
+
+def no_arc_states(B: int) -> tuple[np.ndarray, ...]:
+    """States of a loop without an adaptive-repetitive stage (same types as :meth:`ARC.states`)."""
+    z = np.zeros((B, 0))
+    return z, z, z, z, np.zeros((B, 6, 1)), np.zeros((B, 1)), np.zeros((B, 1, 1)), np.zeros(B, dtype=np.int64)

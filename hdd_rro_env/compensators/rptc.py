@@ -157,14 +157,6 @@ class RPTC:
         S = self.sectors
         return np.zeros((B, S)), np.zeros((B, S)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)
 
-    def nominal_response(self, p_table: np.ndarray) -> np.ndarray:
-        """x_d over one period for the table ``p_table`` (desired position per sector, nm) after
-        the Q filter: rows [p_f, v_f] per sector (for checks and plots)."""
-        S = len(p_table)
-        m = (len(self.q) - 1) // 2
-        pf = sum(self.q[j + m] * np.roll(p_table, -j) for j in range(-m, m + 1))
-        return np.vstack([pf, (np.roll(pf, -1) - np.roll(pf, 1)) / (2 * self.Ty)]).T[:S]
-
 
 def no_rptc_params() -> tuple:
     """The parameter tuple of a loop without RPTC (same types)."""
@@ -190,3 +182,8 @@ def paper_learning_gain(design: RPTCDesign, rev: int, first_track: bool = True) 
 def learning_schedule(design: RPTCDesign, revs: int, sectors: int, first_track: bool = True) -> np.ndarray:
     """Per-sample learning gains for ``revs`` revolutions from arrival under the papers' rule."""
     return np.repeat([paper_learning_gain(design, r, first_track) for r in range(revs)], sectors)
+
+
+def no_rptc_states(B: int) -> tuple[np.ndarray, ...]:
+    """States of a loop without RPTC (same types as :meth:`RPTC.states`)."""
+    return np.zeros((B, 1)), np.zeros((B, 1)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)

@@ -12,9 +12,9 @@ repetitive estimator, the harmonic AFC) or an adaptive-repetitive stage of Pére
 AFC; its F_o is tuned at construction from the design's ``fo_revs`` revolutions of PES under C
 on a fixed tuning track of the disk) or a repetitive PTC (``designs.RPTC_COMPENSATORS``: FB-,
 FF-RPTC, RPTC with re-learning; action: the learn switch and α, :class:`LearnMap`); its
-schedulable gains are the action. With an AFC at the
-reference, "PES" below (observation, reward, off-track check) is the error the controller
-regulates, PES - a: the head follows the corrected (ideal) track, not the written-in one.
+schedulable gains are the action. With an AFC at the reference, "PES" below (observation,
+reward, off-track check) is the error the controller regulates, PES - a: the head follows the
+corrected (ideal) track, not the written-in one.
 
 Observation (float32, ``obs_names`` lists them in order):
   pes_rms        RMS PES of the last interval / pes_obs_scale (tracks), clipped to [0, 50]
@@ -169,32 +169,14 @@ class BatchedCore:
                            lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
         self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
-        self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
-        arc_pair = designs.ARC_COMPENSATORS.get(c.compensator)
-        self.rptc_design = designs.RPTC_COMPENSATORS.get(c.compensator)
-        self.gf = self.afc = self.arc = self.rptc = None
-        if self.rptc_design is not None:
-            self.rptc = RPTC.for_drive(self.drive, self.rptc_design)
-        elif arc_pair is not None:
-            arc_design, self.afc_design = arc_pair
-            self.arc = ARC.for_drive(self.drive, arc_design, self._tuning_record(arc_design.fo_revs))
-            if self.afc_design is not None:
-                self.afc = AFC.for_drive(self.drive, self.afc_design, g2=self.arc.g2)
-            gd = self.afc_design or arc_design  # the AFC's μ is the action when there is one
-        elif self.afc_design is not None:
-            self.afc = AFC.for_drive(self.drive, self.afc_design)
-            gd = self.afc_design
-        if self.rptc is not None:
-            self.gain_map = LearnMap(*self.rptc_design.alpha_range)
-            self.nominal_gains = np.array([0.0, self.rptc_design.alpha])
-            self.harmonics_hz = ()
-        elif self.afc is None and self.arc is None:
-            self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
+        gd = self._build_compensator(c)
+        if self.gf is not None:
             self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
             self.harmonics_hz = tuple(self.design.freqs_hz)
         else:
-            self.gain_map = LogGainMap(gd.gain_names, *zip(*gd.gain_ranges))
-            self.nominal_gains = np.array(gd.nominal_gains)
+            self.gain_map = LearnMap(*gd.alpha_range) if self.rptc is not None else \
+                LogGainMap(gd.gain_names, *zip(*gd.gain_ranges))
+            self.nominal_gains = np.array([0.0, gd.alpha] if self.rptc is not None else gd.nominal_gains)
             self.harmonics_hz = ()
         pitch = self.pitch = self.drive.spec.track_pitch_nm
         Ts = self.drive.Ts
@@ -231,6 +213,28 @@ class BatchedCore:
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
         self._alloc()
+
+    def _build_compensator(self, c: TrackFollowConfig):
+        """Set ``gf``/``afc``/``arc``/``rptc`` for ``c.compensator``; return the design whose gains
+        are the action (None for the group filter)."""
+        self.gf = self.afc = self.arc = self.rptc = None
+        self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
+        self.rptc_design = designs.RPTC_COMPENSATORS.get(c.compensator)
+        if self.rptc_design is not None:
+            self.rptc = RPTC.for_drive(self.drive, self.rptc_design)
+            return self.rptc_design
+        if c.compensator in designs.ARC_COMPENSATORS:
+            arc_design, self.afc_design = designs.ARC_COMPENSATORS[c.compensator]
+            self.arc = ARC.for_drive(self.drive, arc_design, self._tuning_record(arc_design.fo_revs))
+            if self.afc_design is None:
+                return arc_design
+            self.afc = AFC.for_drive(self.drive, self.afc_design, g2=self.arc.g2)  # its μ is the action
+            return self.afc_design
+        if self.afc_design is not None:
+            self.afc = AFC.for_drive(self.drive, self.afc_design)
+            return self.afc_design
+        self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
+        return None
 
     def _tuning_record(self, revs: int) -> np.ndarray:
         """PES (nm) under C alone on the nominal drive, ``revs`` revolutions on the tuning track:
