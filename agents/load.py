@@ -52,6 +52,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
     def factory(env):
         return LearnedPolicy(model, obs_rms, clip or 10.0, name=name)
 
+    factory.compensator = meta.get("compensator", "group-filter")
     # the action semantics the agent was trained with; evaluation must use them too
     factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range")}
     return factory

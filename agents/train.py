@@ -17,14 +17,19 @@ from hdd_rro_env.evaluation import TRAIN_SEED0
 
 from .config import ALGOS, hyperparams
 
-__all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS"]
+__all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS", "TRAIN_DISK_SEED"]
 
 VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
+#: agents for the papers' groups train on another disk surface than the one the benchmark scores
+#: (disk_seed 0): those groups replay fixed tracks (e.g. Nishina & Fujimoto's 40 000 → 40 100), so
+#: without it their RRO would not be held out
+TRAIN_DISK_SEED = 1
 #: compensator name -> (env id, env keywords): Thum's group filter on the default drive, the other
 #: families on the drives and episodes of the benchmark's paper groups (the same the reference
-#: rows use)
+#: rows use, but on the training disk)
 COMPENSATORS = {"group-filter": (None, {}),
-                **{c: (g.env_id, {**g.kwargs, "compensator": c}) for g in PAPER_GROUPS for c, _ in g.entries}}
+                **{c: (g.env_id, {**g.kwargs, "compensator": c, "disk_seed": TRAIN_DISK_SEED})
+                   for g in PAPER_GROUPS for c, _ in g.entries}}
 
 
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,

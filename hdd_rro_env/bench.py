@@ -196,7 +196,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         for c, pol in g.entries:
             jobs.append((g.env_label, f"{pol}: {c}", False, None, g.env_id, {**g.kwargs, "compensator": c}, pol))
         for c in dict.fromkeys(c for c, _ in g.entries):
-            jobs += [(g.env_label, run.name, True, run, g.env_id, None, None)
+            jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None)
                      for run in shipped_agents(g.env_id, zoo, c)]
     options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
     seeds0 = EVAL_SEED0
@@ -207,7 +207,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         # the same seeds for each plant case: the case is the only difference between the groups
         r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
                             options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))],
-                            **(getattr(factory, "env_kwargs", {}) if learned else kw))
+                            **({**(kw or {}), **factory.env_kwargs} if learned else kw))
         results[(label, name)] = r
         rows.append(_row(label, name, learned, r, r.core))
     return summarize(rows, results), results

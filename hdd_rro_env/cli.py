@@ -64,6 +64,7 @@ def _perf(args) -> int:
 
 
 def _evaluate(args) -> int:
+    from .bench import PAPER_GROUPS
     from .evaluation import EVAL_SEED0, evaluate_policy
 
     if args.model:
@@ -71,13 +72,23 @@ def _evaluate(args) -> int:
 
         factory = load_agent(args.model, args.env)
         name = args.model
+        comp = args.compensator or factory.compensator
     else:
         from baselines import make_policy
 
         factory = lambda env: make_policy(args.policy, env)  # noqa: E731
         name = args.policy
+        comp = args.compensator or "group-filter"
+    kw = {}
+    if comp != "group-filter":  # the paper group's episodes (the benchmark's disk)
+        g = next((g for g in PAPER_GROUPS if comp in dict(g.entries)), None)
+        if g is None:
+            raise SystemExit(f"unknown compensator {comp!r}")
+        if g.env_id != args.env:
+            raise SystemExit(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
+        kw = {**g.kwargs, "compensator": comp}
     r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0,
-                        **getattr(factory, "env_kwargs", {}))
+                        **{**kw, **getattr(factory, "env_kwargs", {})})
     out = r.summary()
     if args.format == "json":
         print(json.dumps(out, indent=2))
@@ -138,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "rptc-paper, rptc-no-relearn")
     who.add_argument("--model", help="a trained agent (.zip saved by hdd-rro train)")
     e.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
+    e.add_argument("--compensator", default=None,
+                   help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter)")
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")

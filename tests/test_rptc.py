@@ -220,3 +220,14 @@ def test_relearning_policy_beats_keeping_the_first_tracks_signal():
     yes = evaluate_policy(lambda e: make_policy("rptc-paper", e), g.env_id, 2, **kw)
     no = evaluate_policy(lambda e: make_policy("rptc-no-relearn", e), g.env_id, 2, **kw)
     assert np.mean(yes.returns) > np.mean(no.returns)
+
+
+def test_cli_evaluates_a_reference_policy_on_its_papers_episodes(capsys):
+    from hdd_rro_env.cli import main
+
+    assert main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackSeek-v0", "--compensator", "rptc-relearn",
+                 "--episodes", "1", "--format", "json"]) == 0
+    assert '"episodes": 1' in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="HDDTrackSeek-v0"):
+        main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackFollow-v0", "--compensator", "rptc-relearn",
+              "--episodes", "1"])
