@@ -128,3 +128,10 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
     assert all(bound[e]["mean_return"] > none[e]["mean_return"] for e in bound)
     assert all(r["episodes"] == 3 for r in rows if not r["policy"].endswith("seeds)"))
     assert (tmp_path / "bench_trackfollow_gains.png").exists()
+    # every paper group's reference rows, and the shipped agents of the paper groups
+    for env, p in (("HDDTrackFollow-v0 [perez2008]", "arc-paper: arc-lms128"),
+                   ("HDDTrackFollow-v0 [fujimoto2005]", "rptc-paper: rptc-ff"),
+                   ("HDDTrackSeek-v0 [nishina2009]", "rptc-no-relearn: rptc-relearn"),
+                   ("HDDTrackSeek-v0 [nishina2009]", "nishina-ppo-seed0"),
+                   ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0")):
+        assert (env, p) in seen
