@@ -110,6 +110,7 @@ def afc_update(s, mode, mu, e, a, w, fo, fv, sh, zh, zi):
 
 @njit(cache=True, inline="always")
 def _ss_out(C, x):
+    """C·x (a small dense SISO model's output without feedthrough)."""
     acc = 0.0
     for i in range(x.shape[0]):
         acc += C[i] * x[i]
@@ -436,16 +437,8 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 if not at_input:
                     e -= ak
             # slow controller
-            v = -dc * e
-            for i in range(nc):
-                v -= cc[i] * q[i]
-            for i in range(nc):
-                acc = bc[i] * e
-                for j in range(nc):
-                    acc += Acb[i, j] * q[j]
-                tmpc[i] = acc
-            for i in range(nc):
-                q[i] = tmpc[i]
+            v = -dc * e - _ss_out(cc, q)
+            _ss_advance(Acb, bc, q, e, tmpc)
             if has_afc:
                 if at_input:
                     v += ak

@@ -103,6 +103,8 @@ class ARCDesign:
             bad("gain_range", "below 1 for the RLS forgetting 1 - λ", self.gain_range)
         if not 1 <= self.fo_order <= 256:
             bad("fo_order", "in [1, 256]", self.fo_order)
+        if not 2 <= self.fo_revs <= 10_000:
+            bad("fo_revs", "in [2, 10000] revolutions", self.fo_revs)
         if not 0.9 <= self.fo_forget <= 1.0:
             bad("fo_forget", "in [0.9, 1]", self.fo_forget)
         if not (0 <= self.fo_hf_weight <= 10 and 100.0 <= self.fo_hf_hz < 1e6):
