@@ -13,6 +13,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from hdd_rro_env.compensators.rptc import paper_learning_gain
+
 __all__ = ["ReferencePolicy", "NoCompensation", "ThumLTV", "ThumLTI", "AFCPaper", "ARCPaper", "RPTCPaper",
            "POLICIES", "make_policy"]
 
@@ -129,8 +131,6 @@ class RPTCPaper(ReferencePolicy):
         self.rev_s = 1.0 / self.core.drive.spec.spindle_hz
 
     def gains(self, t_s, first=None):
-        from hdd_rro_env.compensators.rptc import paper_learning_gain
-
         d = self.core.rptc_design
         first = np.ones(len(t_s), dtype=bool) if first is None else first
         g = np.array([paper_learning_gain(d, int(np.floor(t / self.rev_s + 1e-6)), bool(f))

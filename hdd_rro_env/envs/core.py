@@ -24,8 +24,10 @@ Observation (float32, ``obs_names`` lists them in order):
                  harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
                  disk's angular position (servo sector 0 = phase 0)
   a_K{i}, a_zeta{i}  the last action in [-1, 1] (absolute mode: the gains in force; residual
-                 mode: their log-scale factors on the design's schedule); with an AFC a_mu and
-                 (Kalman filter in the loop) a_kalman_r instead, and no harmonic features
+                 mode: their log-scale factors on the design's schedule); with another compensator
+                 a_<gain> per schedulable gain instead (AFC a_mu, a_kalman_r; adaptive-repetitive
+                 a_mu, a_forget, a_u1_scale or a_ko_scale; RPTC a_learn, a_alpha), and no
+                 harmonic features
   t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
   (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
 Everything is measurable on a drive: the true RRO never enters.

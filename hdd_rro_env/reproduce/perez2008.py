@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import designs, drives, lti
-from ..compensators.adaptive_repetitive import ARC, ARCDesign, bezout_residual, eq5_condition, gamma_for
+from ..analysis import spectral_radius
+from ..compensators.adaptive_repetitive import ARC, ARCDesign, bezout_residual, eq5_condition
 from ..compensators.afc import AFC
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
@@ -163,8 +164,6 @@ def rows() -> list[Row]:
     out.append(Row("eq5_margin", 1.0, arc.eq5.margin,
                    "min over θ of (1/abs(q))/abs(1 - γ G_i* G_i), eq. 5 holds if > 1"))
     out.append(Row("gamma", 4.5e-7, arc.gamma, "(A/nm)² here; the paper's units are not ours"))
-    from ..analysis import spectral_radius
-
     u1 = ARC.for_drive(scn.nominal, designs.PEREZ2008_CU1, scn.record)
     worst = max(spectral_radius(u1.frozen_open_loop(drives.load("perez2008", PlantVariation(freq=f, damping=f))))
                 for f in (0.9, 1.1))
@@ -200,7 +199,7 @@ def figures(out_dir: Path) -> list[Path]:
     eq5, notch = {}, {}
     for gb in GAMMA_BARS:
         arc = ARC.for_drive(scn.nominal, replace(designs.PEREZ2008_CU1U2, gamma_bar=gb), scn.record)
-        lbl = f"γ̄ = {gb:.3g} (γ = {gamma_for(arc.factor, arc.q, gb):.2e})"
+        lbl = f"γ̄ = {gb:.3g} (γ = {arc.gamma:.2e})"
         eq5[lbl] = eq5_condition(arc.factor, arc.q, arc.gamma, n_grid=len(th))
         notch[lbl] = arc.ro_response(th) * arc.d_response(th)
     paths = [plots.eq5_plot(f, eq5, notch, out_dir / "perez2008_fig4_eq5.png",
