@@ -51,26 +51,31 @@ GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK
 # 5th-order Ŝ⁻¹, gain K_r) but no step sizes. Ours, tuned on the wu2007 scenario's tuning tracks
 # (reproduce.wu2007.TUNING_SEED, disjoint from the scored ones) for Δσ(RPES) after 8 revolutions:
 # FX-LMS μ = 0.3 (it diverges from μ ≈ 0.5: the loop's delay cuts its bound, section II-B; 0.4
-# scores 2 points better on the tuning tracks but leaves no margin for a production unit);
-# MFX-LMS μ = 0.6 (eq. 28 holds with margin on the nominal loop, min Re[Ŝ/S] ≈ 0.79); the
-# rectangular regressor (|X|² up to 4× the impulse train's) μ = 0.15; Kalman R = r·I with r = 0.3
-# against P(0) = 1, so K(l) = 1/(l + 0.3); K_r = 0.15. Fig. 4 leaves open whether the Kalman
-# estimate or the LMS output is injected while estimating: for MFX-LMS it makes no difference
-# (ε does not depend on what is injected), FX-LMS is run as in Fig. 3 with the Kalman filter
-# estimating from its output (injecting the estimate puts up to a revolution of lag into the
-# FX-LMS loop, which scored clearly worse on the tuning tracks). The harmonic AFC (n_max is not
-# printed) takes the 16 harmonics up to 1.92 kHz, the band of the adaptive-repetitive q, and
-# removes 5 % of each harmonic's error per revolution (on the perez2008 tuning heads 10 %
-# scored alike and 24 harmonics went unstable on a head whose resonances differ from the model).
+# scores 1 point better on the tuning tracks but leaves no margin for a production unit), its
+# Kalman r = 0.3; MFX-LMS μ = 0.6 (eq. 28 holds with margin on the nominal loop, min Re[Ŝ/S] ≈
+# 0.79) with r = 1.0; K_r = 0.15. The Kalman filter has P(0) = 1, so K(l) = 1/(l + r), its
+# measurement l being the table after revolution l. The frequency-selective scheme is tuned for
+# its own index, Δσ(RTPE) (section IV): the rectangular wave (|X|² up to 4× the impulse train's)
+# μ = 0.1, r = 1.0; for a fair check of Figs. 17-18 the impulse train tuned the same way has
+# μ = 0.3 (``WU2007_MFXLMS_KALMAN_RTPE``). Fig. 4 leaves open whether the Kalman estimate or the
+# LMS output is injected while estimating: for MFX-LMS it makes no difference (ε does not depend
+# on what is injected), FX-LMS is run as in Fig. 3 with the Kalman filter estimating from its
+# output (injecting the estimate puts up to a revolution of lag into the FX-LMS loop, which
+# scored clearly worse on the tuning tracks). The harmonic AFC (n_max is not printed) takes the
+# 16 harmonics up to 1.92 kHz, the band of the adaptive-repetitive q, and removes 5 % of each
+# harmonic's error per revolution (on the perez2008 tuning heads 10 % scored alike and 24
+# harmonics went unstable on a head whose resonances differ from the model).
 _WU = "Wu & Tomizuka 2007"
 WU2007_FXLMS = AFCDesign("wu2007-fxlms", f"{_WU}, eqs. 2-9", "fxlms", mu=0.3, mu_range=(0.005, 1.0))
 WU2007_FXLMS_KALMAN = AFCDesign("wu2007-fxlms-kalman", f"{_WU}, eqs. 2-13", "fxlms", mu=0.3,
                                 mu_range=(0.005, 1.0), kalman=True, kalman_r=0.3, kalman_injected=False)
 WU2007_MFXLMS = AFCDesign("wu2007-mfxlms", f"{_WU}, eqs. 23-28", "mfxlms", mu=0.6, mu_range=(0.005, 1.5))
 WU2007_MFXLMS_KALMAN = AFCDesign("wu2007-mfxlms-kalman", f"{_WU}, eqs. 12-13, 23-28", "mfxlms", mu=0.6,
-                                 mu_range=(0.005, 1.5), kalman=True, kalman_r=0.3)
-WU2007_MFXLMS_KALMAN_RECT = AFCDesign("wu2007-mfxlms-kalman-rect", f"{_WU}, eqs. 35-37", "mfxlms", mu=0.15,
-                                      mu_range=(0.005, 0.4), kalman=True, kalman_r=0.3,
+                                 mu_range=(0.005, 1.5), kalman=True, kalman_r=1.0)
+WU2007_MFXLMS_KALMAN_RTPE = AFCDesign("wu2007-mfxlms-kalman-rtpe", f"{_WU}, eqs. 12-13, 23-28, 38", "mfxlms",
+                                      mu=0.3, mu_range=(0.005, 1.5), kalman=True, kalman_r=1.0)
+WU2007_MFXLMS_KALMAN_RECT = AFCDesign("wu2007-mfxlms-kalman-rect", f"{_WU}, eqs. 35-38", "mfxlms", mu=0.1,
+                                      mu_range=(0.005, 0.4), kalman=True, kalman_r=1.0,
                                       regressor="rectangular", rect_n1=1)
 WU2007_REPETITIVE = AFCDesign("wu2007-repetitive", f"{_WU}, Figs. 8-9", "repetitive", mu=0.15,
                               mu_range=(0.01, 0.6))
@@ -78,7 +83,8 @@ PEREZ2008_AFC = AFCDesign("perez2008-afc", "Pérez Arancibia et al. 2007, eqs. 1
                           mu_range=(0.005, 1.0), harmonics=tuple(range(1, 17)))
 
 AFC_DESIGNS = {d.name: d for d in (WU2007_FXLMS, WU2007_FXLMS_KALMAN, WU2007_MFXLMS, WU2007_MFXLMS_KALMAN,
-                                   WU2007_MFXLMS_KALMAN_RECT, WU2007_REPETITIVE, PEREZ2008_AFC)}
+                                   WU2007_MFXLMS_KALMAN_RTPE, WU2007_MFXLMS_KALMAN_RECT, WU2007_REPETITIVE,
+                                   PEREZ2008_AFC)}
 
 # ---- Pérez Arancibia, Lin, Tsao & Gibson 2007 (adaptive-repetitive) ----------------------------
 # Printed: F_o of order 36 tuned by RLS, N = 78, N_o = 128 (LMS) and 16, 36 (inverse QR-RLS),

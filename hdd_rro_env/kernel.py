@@ -61,18 +61,23 @@ def afc_output(s, kal, r, w, xo, xv, dh, P):
 
     z = xᵀ(k)·w (Wu & Tomizuka eq. 2) with the periodic regressor given by its nonzeros: x(k-m)
     = xv[i] for m = (s - xo[i]) mod S. With ``kal``, the injected a is the Kalman estimate of
-    this sector (eq. 13, R = r·I, one update per visit, i.e. per revolution):
-    a = d̂(l-1);  K = P/(P + r);  d̂(l) = (1 - K)·d̂(l-1) + K·z;  P ← (1 - K)·P.
+    this sector (eq. 13, R = r·I, one measurement per revolution). The measurement of revolution
+    l is the table after revolution l, read when the sector comes round again (the LMS updates
+    w[s] at and after the visit): on the first visit after a reset (P < 0, the table still the
+    initial one, no information) the filter only starts, P = P(0) = -P; on every later visit
+    K = P/(P + r);  d̂(l) = (1 - K)·d̂(l-1) + K·z;  P ← (1 - K)·P;  a = d̂(l).
     ``kal`` = 2 runs the same filter as an estimator only and injects a = z; 0: no filter, a = z."""
     z = _table_dot(s, w, xo, xv)
     if kal == 0:
         return z, z
-    d0 = dh[s]
     p = P[s]
+    if p < 0.0:  # first visit since the reset: no measurement yet
+        P[s] = -p
+        return z, (dh[s] if kal == 1 else z)
     g = p / (p + r)
-    dh[s] = d0 + g * (z - d0)
+    dh[s] += g * (z - dh[s])
     P[s] = p - g * p
-    return z, (d0 if kal == 1 else z)
+    return z, (dh[s] if kal == 1 else z)
 
 
 @njit(cache=True, inline="always")

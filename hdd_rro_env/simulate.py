@@ -203,9 +203,12 @@ class ServoLoop:
             self.sector = np.zeros(self.B, dtype=np.int64)
             self.active = np.ones(self.B, dtype=np.bool_)
             S = self.S if self.afc is not None else 0
-            self.af_w = np.zeros((self.B, S))  # AFC table (nm), Kalman estimate and variance
+            # AFC table (nm), Kalman estimate and variance (negative: not visited since the reset,
+            # see kernel.afc_output), the Kalman r last used
+            self.af_w = np.zeros((self.B, S))
             self.af_dh = np.zeros((self.B, S))
-            self.af_P = np.ones((self.B, S))
+            self.af_P = -np.ones((self.B, S))
+            self.af_r = np.full(self.B, self.afc.design.kalman_r if self.afc is not None else 1.0)
             self.af_zh = np.zeros(self.af_s.shape)
             self.af_zi = np.zeros(self.B, dtype=np.int64)
             self.ar_state = self.arc.states(self.B) if self.arc is not None else no_arc_states(self.B)
@@ -227,7 +230,7 @@ class ServoLoop:
         m = slice(None) if members is None else np.asarray(members)
         for a in (self.af_w, self.af_dh, self.af_zh, self.af_zi):
             a[m] = 0
-        self.af_P[m] = 1.0
+        self.af_P[m] = -1.0
 
     def set_table(self, member: int, table: np.ndarray) -> None:
         """Load a feedforward table (nm per sector, e.g. a manufacturing-stage RRO estimate) into
@@ -239,16 +242,21 @@ class ServoLoop:
             raise ValueError(f"table must be {self.S} finite values (nm per sector), got shape {t.shape}")
         self.af_w[member] = t
         self.af_dh[member] = t
+        self.af_P[member] = -1.0  # the loaded table is d̂(0), with the prior variance P(0)
 
     def afc_table(self, member: int) -> np.ndarray:
         """``member``'s current output per sector (nm at the reference, input unit at the plant
-        input): the Kalman estimate when the AFC has a Kalman filter, else z = xᵀw."""
+        input): z = xᵀw, or with a Kalman filter its estimate with the table as it stands taken as
+        the newest measurement (read at a revolution boundary, the estimate after the revolutions
+        run so far: each sector's last measurement is the table one revolution back)."""
         if self.afc is None:
             raise ValueError("this loop has no AFC")
-        if self.afc.kalman:
-            return self.af_dh[member].copy()
         w = self.af_w[member]
-        return sum(v * np.roll(w, o) for o, v in zip(self.afc.x_offsets, self.afc.x_values))
+        z = sum(v * np.roll(w, o) for o, v in zip(self.afc.x_offsets, self.afc.x_values))
+        if not self.afc.kalman:
+            return z
+        P, dh = np.abs(self.af_P[member]), self.af_dh[member]
+        return dh + P / (P + self.af_r[member]) * (z - dh)
 
     def set_stream(self, member: int, stream: RunoutStream | None) -> None:
         """Give ``member`` a new runout stream (e.g. at an environment reset)."""
@@ -350,6 +358,8 @@ class ServoLoop:
                         self.ap, *self.ar_state, AG, self.rp, *self.rp_state, RL,
                         self.xf, self.xc, self.gp, self.active, self.limit,
                         out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.ar, out.fail_step)
+        if self.afc is not None and rows:
+            self.af_r = RK[:, -1].copy()
         return out
 
 

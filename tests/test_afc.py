@@ -41,18 +41,20 @@ def test_kalman_filter_over_revolutions_matches_eq13():
     r = 0.3
     K = A.kalman_gains(r, 3)
     np.testing.assert_allclose(K, [1 / (r + 1), 1 / (r + 2), 1 / (r + 3)], rtol=1e-14)
-    # one sector visited three times with AFC outputs z = 2, 4, 6: the injected value is the
-    # previous estimate, the estimate is the Kalman recursion
-    w, dh, P = np.zeros(1), np.zeros(1), np.ones(1)
+    # one sector visited four times; the first visit after a reset (P < 0) only starts the filter,
+    # the later ones measure the table as the LMS left it (z = 2, 4, 6 after revolutions 1-3) and
+    # inject the new estimate
+    w, dh, P = np.zeros(1), np.zeros(1), -np.ones(1)
     xo, xv = np.array([0]), np.array([1.0])
-    injected, est = [], 0.0
+    _, a = kernel.afc_output(0, 1, r, w, xo, xv, dh, P)
+    assert a == 0.0 and dh[0] == 0.0 and P[0] == 1.0
+    est = 0.0
     for k, z in enumerate((2.0, 4.0, 6.0)):
         w[0] = z
         _, a = kernel.afc_output(0, 1, r, w, xo, xv, dh, P)
-        injected.append(a)
         est = (1 - K[k]) * est + K[k] * z
-        assert dh[0] == pytest.approx(est, rel=1e-14)
-    assert injected[0] == 0.0 and injected[1] == pytest.approx(2.0 * K[0])
+        assert dh[0] == pytest.approx(est, rel=1e-14) and a == dh[0]
+    assert P[0] == pytest.approx(r / (r + 3), rel=1e-14)
     # estimator-only mode injects z itself
     w[0], dh[0], P[0] = 5.0, 0.0, 1.0
     z, a = kernel.afc_output(0, 2, r, w, xo, xv, dh, P)
@@ -172,6 +174,41 @@ def test_afc_loop_is_block_exact_and_deterministic():
     assert np.array_equal(y1, y2) and np.array_equal(t1, t2)
 
 
+def test_kalman_estimate_after_l_revolutions_filters_the_tables_of_revolutions_1_to_l():
+    """Eq. 13 over revolutions in the closed loop: the estimate read after revolution l is the
+    Kalman recursion over the LMS tables at the ends of revolutions 1..l (none of them the
+    untrained initial table). Sectors whose LMS updates wrap into the next revolution (the last
+    s_taps - 1) are left out of the exact comparison."""
+    drive = drives.load("wu2007")
+    S = drive.spec.sectors
+    design = designs.WU2007_MFXLMS_KALMAN
+    loop = ServoLoop([drive], streams=[RunoutStream(drive, seed=3)], afc=A.AFC.for_drive(drive, design))
+    K = A.kalman_gains(design.kalman_r, 4)
+    est = np.zeros(S)
+    for k in range(4):
+        loop.run(S)
+        est = est + K[k] * (loop.af_w[0] - est)  # impulse train: z = w
+        inner = slice(0, S - design.s_taps + 1)
+        np.testing.assert_allclose(loop.afc_table(0)[inner], est[inner], rtol=1e-12, atol=1e-12)
+
+
+def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
+    """The manufacturing-stage use (Wu & Tomizuka section III): the table, frozen (μ = 0), is fed
+    forward; with the true RRO the error the controller sees (RPES, eq. 31) and the true position
+    error (RTPE, eq. 34) vanish, while the measured PES shows the written-in track itself."""
+    drive = drives.load("wu2007")
+    S = drive.spec.sectors
+    stream = RunoutStream(drive, seed=5, nrro_level=0.0)
+    loop = ServoLoop([drive], streams=[stream], afc=A.AFC.for_drive(drive, designs.WU2007_MFXLMS_KALMAN))
+    rpes = np.std(loop.run(4 * S, mu=0.0).y[0, -S:])
+    loop.reset()
+    loop.set_table(0, stream.table)
+    b = loop.run(4 * S, mu=0.0)
+    assert np.array_equal(loop.afc_table(0), stream.table)
+    last = slice(-S, None)
+    assert np.std((b.y - b.a)[0, last]) < 1e-6 * rpes and np.std((b.z - b.rro)[0, last]) < 1e-6 * rpes
+
+
 def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
     from hdd_rro_env.reproduce import wu2007 as W
 
@@ -183,6 +220,28 @@ def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
     assert np.mean(s[-1]) < -35.0 and np.mean(s[-1]) < np.mean(s[1])  # improves with revolutions
     inv = W.scores(scn, W.estimate(scn, None))[-1]
     assert np.mean(inv) < -30.0
+
+
+def test_rectangular_regressor_leaves_the_rro_above_5khz_out_of_the_estimate():
+    """Wu & Tomizuka Fig. 19: with the rectangular wave the harmonics beyond 5 kHz hardly show up
+    in d̂; the impulse train estimates them."""
+    from hdd_rro_env.reproduce import wu2007 as W
+
+    scn = W.scenario(W.TUNING_SEED, n_tracks=3)
+    hf = {}
+    for name, design in W.RTPE_REGRESSORS.items():
+        est = W.estimate(scn, design)[-1]
+        hf[name] = [W.band_power_ratio(scn, i, est[i], 5000.0) for i in range(3)]
+    assert min(hf["impulse"]) > 0.4 and max(hf["rectangular"]) < 0.25
+    # a table that is the RRO itself holds all of it
+    assert W.band_power_ratio(scn, 0, scn.table(0), 5000.0) == pytest.approx(1.0)
+
+
+def test_paired_difference_is_the_mean_and_standard_error_of_track_differences():
+    from hdd_rro_env.reproduce import wu2007 as W
+
+    m, se = W.paired_difference([-50.0, -52.0, -57.0], [-49.0, -50.0, -52.0])
+    assert m == pytest.approx(-8.0 / 3) and se == pytest.approx(np.std([-1, -2, -5], ddof=1) / np.sqrt(3))
 
 
 AFC_ENV = dict(drive="wu2007", rro_lines=(), episode_ms=50.0, decision_ms=1.0, harmonic_window_ms=2.0)

@@ -15,6 +15,11 @@ Scenario choices (the paper's data are recorded and not published), all here:
   * the loop has settled on the track for ``WARMUP_REVS`` revolutions before the estimation starts
     at sector 0. Step sizes, r and K_r are in :mod:`hdd_rro_env.designs`, tuned on a disjoint set of
     tracks and units (``TUNING_SEED``), not on the ones scored here.
+
+The paper's orderings are tested track by track: the ``paired_*`` rows are the mean difference of
+two methods' Δσ over the 100 tracks of ``PAIRED_SEEDS`` (each track scored by both, so the spread
+between tracks cancels) and its standard error; the paper's value is the difference of its Table I
+entries.
 """
 
 from __future__ import annotations
@@ -50,6 +55,17 @@ METHODS = {  # row name -> design (None: inverse sensitivity, open loop)
     "fxlms_kalman": designs.WU2007_FXLMS_KALMAN,
     "mfxlms_kalman": designs.WU2007_MFXLMS_KALMAN,
 }
+#: Figs. 17-18: MFX-LMS + Kalman with each regressor scored by Δσ(RTPE): the impulse train as in
+#: section III, the same tuned for Δσ(RTPE) like the rectangular wave, the rectangular wave
+RTPE_REGRESSORS = {"impulse": designs.WU2007_MFXLMS_KALMAN, "impulse_rtpe_tuned": designs.WU2007_MFXLMS_KALMAN_RTPE,
+                   "rectangular": designs.WU2007_MFXLMS_KALMAN_RECT}
+#: scenario seeds (the scored one first, all disjoint from TUNING_SEED) over which the orderings are
+#: tested track by track: 100 paired tracks resolve differences of about one point
+PAIRED_SEEDS = (SCENARIO_SEED, 1, 2, 3, 4)
+PAIRED = (("mfxlms_kalman", "inverse_sensitivity"), ("mfxlms_kalman", "repetitive"),
+          ("mfxlms_kalman", "fxlms_kalman"), ("rtpe_rectangular", "rtpe_impulse"),
+          ("rtpe_rectangular", "rtpe_impulse_rtpe_tuned"))
+FIG19_CUT_HZ = 5000.0
 
 
 @dataclass
@@ -145,21 +161,62 @@ def scores(scn: Scenario, est: np.ndarray, kind: str = "S") -> np.ndarray:
                       for i in range(est.shape[1])] for e in est])
 
 
+def final_scores(scn: Scenario) -> dict[str, np.ndarray]:
+    """Δσ after the last revolution per track: Δσ(RPES) of each of :data:`METHODS`, and Δσ(RTPE)
+    of MFX-LMS + Kalman with the impulse train (``rtpe_impulse``) and the rectangular wave
+    (``rtpe_rectangular``)."""
+    out = {name: scores(scn, estimate(scn, design))[-1] for name, design in METHODS.items()}
+    for name, design in RTPE_REGRESSORS.items():
+        out[f"rtpe_{name}"] = scores(scn, estimate(scn, design), "T")[-1]
+    return out
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mean of a - b over paired tracks and its standard error (points)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size))
+
+
+def band_power_ratio(scn: Scenario, i: int, x: np.ndarray, f_lo_hz: float) -> float:
+    """Power of ``x`` over that of track i's true RRO at the harmonics above ``f_lo_hz`` (Fig. 19:
+    how much of the RRO there the estimate ``x`` holds)."""
+    S = scn.nominal.spec.sectors
+    k = A.harmonic_freqs_hz(scn.nominal) > f_lo_hz
+    X, D = (np.abs(np.fft.fft(v)[1: S // 2 + 1][k]) ** 2 for v in (x, scn.table(i)))
+    return float(X.sum() / D.sum())
+
+
 def rows() -> list[Row]:
     scn = scenario()
     out: list[Row] = []
     ratios = measured_ratios(scn)
-    for name, design in METHODS.items():
-        s = scores(scn, estimate(scn, design))[-1]
+    per_seed = {seed: final_scores(scn if seed == SCENARIO_SEED else scenario(seed)) for seed in PAIRED_SEEDS}
+    main = per_seed[SCENARIO_SEED]
+    for name in METHODS:
+        s = main[name]
         out.append(Row(f"drpes_{name}_pct", PAPER[f"drpes_{name}_pct"], float(np.mean(s)), "%"))
         out.append(Row(f"drpes_{name}_std_pct", None, float(np.std(s)), "% (spread over tracks)"))
     for stat in ("min", "mean", "max"):
         out.append(Row(f"rpes_nrpes_ratio_{stat}", PAPER[f"rpes_nrpes_ratio_{stat}"],
                        float(getattr(np, stat)(ratios)), "-"))
-    for name, design in (("impulse", designs.WU2007_MFXLMS_KALMAN),
-                         ("rectangular", designs.WU2007_MFXLMS_KALMAN_RECT)):
-        s = scores(scn, estimate(scn, design), "T")[-1]
-        out.append(Row(f"drtpe_{name}_pct", None, float(np.mean(s)), "% (MFX-LMS + Kalman)"))
+    for name in RTPE_REGRESSORS:
+        out.append(Row(f"drtpe_{name}_pct", None, float(np.mean(main[f"rtpe_{name}"])),
+                       f"% (MFX-LMS + Kalman, μ = {RTPE_REGRESSORS[name].mu:g})"))
+    # the orderings, paired track by track over all the scenario seeds
+    n = sum(len(v["mfxlms_kalman"]) for v in per_seed.values())
+    pooled = {k: np.concatenate([v[k] for v in per_seed.values()]) for k in main}
+    for a, b in PAIRED:
+        m, se = paired_difference(pooled[a], pooled[b])
+        paper = PAPER.get(f"drpes_{a}_pct", np.nan) - PAPER.get(f"drpes_{b}_pct", np.nan)
+        q = f"paired_{a}_minus_{b}_pct"
+        out.append(Row(q, None if np.isnan(paper) else round(paper, 2), m,
+                       f"points, mean over {n} tracks ({len(PAIRED_SEEDS)} scenario seeds); < 0: {a} better"))
+        out.append(Row(f"{q}_se", None, se, "points (standard error of the mean)"))
+    est = {name: estimate(scn, design)[-1] for name, design in RTPE_REGRESSORS.items()}
+    for name, e in est.items():
+        hf = np.mean([band_power_ratio(scn, i, e[i], FIG19_CUT_HZ) for i in range(len(scn.tracks))])
+        out.append(Row(f"dhat_above_5khz_power_ratio_{name}", None, hf,
+                       f"power of d̂ / of d at harmonics > {FIG19_CUT_HZ:g} Hz (Fig. 19)"))
     s_hat = A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps)
     cond = A.mfx_condition(scn.nominal, s_hat)
     out.append(Row("mfx_condition_min_re", 0.5, cond.min_re_harmonics, "Re[Ŝ/S] on Ω, > 0.5 (eq. 28)"))
@@ -188,9 +245,11 @@ def figures(out_dir: Path) -> list[Path]:
     curves = {name: scores(scn, estimate(scn, d)) for name, d in METHODS.items()}
     paths = [plots.convergence_plot(curves, out_dir / "wu2007_figs7_10_13_14_rpes.png",
                                     "Wu & Tomizuka Figs. 7, 10, 13, 14: Δσ(RPES) vs revolutions", "Δσ(RPES) %")]
-    est_i = estimate(scn, designs.WU2007_MFXLMS_KALMAN)
-    est_r = estimate(scn, designs.WU2007_MFXLMS_KALMAN_RECT)
-    rt = {"impulse train": scores(scn, est_i, "T"), "rectangular wave": scores(scn, est_r, "T")}
+    est_i = estimate(scn, RTPE_REGRESSORS["impulse"])
+    est_r = estimate(scn, RTPE_REGRESSORS["rectangular"])
+    rt = {"impulse train": scores(scn, est_i, "T"),
+          "impulse train, μ for RTPE": scores(scn, estimate(scn, RTPE_REGRESSORS["impulse_rtpe_tuned"]), "T"),
+          "rectangular wave": scores(scn, est_r, "T")}
     paths.append(plots.convergence_plot(rt, out_dir / "wu2007_figs17_18_rtpe.png",
                                         "Wu & Tomizuka Figs. 17-18: Δσ(RTPE), MFX-LMS + Kalman", "Δσ(RTPE) %"))
     S = scn.nominal.spec.sectors
