@@ -237,6 +237,14 @@ def test_rectangular_regressor_leaves_the_rro_above_5khz_out_of_the_estimate():
     assert W.band_power_ratio(scn, 0, scn.table(0), 5000.0) == pytest.approx(1.0)
 
 
+def test_revolutions_to_a_level_interpolates_between_revolution_ends():
+    from hdd_rro_env.reproduce import wu2007 as W
+
+    assert W.revolutions_to(np.array([-20.0, -40.0, -60.0]), -50.0) == pytest.approx(2.5)
+    assert W.revolutions_to(np.array([-55.0, -60.0]), -50.0) == 1.0
+    assert np.isnan(W.revolutions_to(np.array([-10.0, -20.0]), -50.0))
+
+
 def test_paired_difference_is_the_mean_and_standard_error_of_track_differences():
     from hdd_rro_env.reproduce import wu2007 as W
 

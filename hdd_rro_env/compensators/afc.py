@@ -9,7 +9,8 @@ an LMS-type update of the table from the error the controller sees.
 * MFX-LMS (eqs. 23-27): the error ε = e + ŝ∗a - x'ᵀw removes the loop's delay from the update;
   stable while Re[Ŝ/S] > 1/2 (eq. 28), checked by :func:`mfx_condition`.
 * Kalman filtering over revolutions (eqs. 12-13), R = r·I, P(0) = 1: the table estimate injected
-  is d̂(l) = (1 - K_l) d̂(l-1) + K_l z(l), K_l = P/(P + r), time-varying.
+  is d̂(l) = (1 - K_l) d̂(l-1) + K_l z(l), K_l = P/(P + r), time-varying, z(l) the LMS table after
+  revolution l (the untrained initial table is not a measurement).
 * Frequency-selective estimation (eqs. 35-37): a rectangular-wave regressor of N1 + 1 ones.
 * Repetitive-control estimation (Wu & Tomizuka Fig. 8): PSG + stable inverse of S with gain K_r,
   d̂ ← d̂ + K_r Ŝ⁻¹ e per revolution, Ŝ⁻¹ the inverse of a 5th-order model of S applied to the

@@ -161,14 +161,25 @@ def scores(scn: Scenario, est: np.ndarray, kind: str = "S") -> np.ndarray:
                       for i in range(est.shape[1])] for e in est])
 
 
-def final_scores(scn: Scenario) -> dict[str, np.ndarray]:
-    """Δσ after the last revolution per track: Δσ(RPES) of each of :data:`METHODS`, and Δσ(RTPE)
-    of MFX-LMS + Kalman with the impulse train (``rtpe_impulse``) and the rectangular wave
-    (``rtpe_rectangular``)."""
-    out = {name: scores(scn, estimate(scn, design))[-1] for name, design in METHODS.items()}
+def all_scores(scn: Scenario) -> dict[str, np.ndarray]:
+    """Δσ per revolution and track, (revs, tracks): Δσ(RPES) of each of :data:`METHODS`, and
+    Δσ(RTPE) of MFX-LMS + Kalman with each of :data:`RTPE_REGRESSORS` (``rtpe_<name>``)."""
+    out = {name: scores(scn, estimate(scn, design)) for name, design in METHODS.items()}
     for name, design in RTPE_REGRESSORS.items():
-        out[f"rtpe_{name}"] = scores(scn, estimate(scn, design), "T")[-1]
+        out[f"rtpe_{name}"] = scores(scn, estimate(scn, design), "T")
     return out
+
+
+def revolutions_to(curve: np.ndarray, level_pct: float) -> float:
+    """Revolutions (linear between the ends of revolutions 1, 2, ...) until the mean curve
+    ``curve`` (revs,) first reaches ``level_pct``; NaN if it does not."""
+    hit = np.nonzero(curve <= level_pct)[0]
+    if hit.size == 0:
+        return float("nan")
+    j = int(hit[0])
+    if j == 0:
+        return 1.0
+    return j + (curve[j - 1] - level_pct) / (curve[j - 1] - curve[j])
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
@@ -190,7 +201,8 @@ def rows() -> list[Row]:
     scn = scenario()
     out: list[Row] = []
     ratios = measured_ratios(scn)
-    per_seed = {seed: final_scores(scn if seed == SCENARIO_SEED else scenario(seed)) for seed in PAIRED_SEEDS}
+    curves = {seed: all_scores(scn if seed == SCENARIO_SEED else scenario(seed)) for seed in PAIRED_SEEDS}
+    per_seed = {seed: {k: v[-1] for k, v in c.items()} for seed, c in curves.items()}
     main = per_seed[SCENARIO_SEED]
     for name in METHODS:
         s = main[name]
@@ -199,6 +211,14 @@ def rows() -> list[Row]:
     for stat in ("min", "mean", "max"):
         out.append(Row(f"rpes_nrpes_ratio_{stat}", PAPER[f"rpes_nrpes_ratio_{stat}"],
                        float(getattr(np, stat)(ratios)), "-"))
+    # "to reduce RPES by half, MFX-LMS with Kalman filtering can shorten the estimation period by
+    # 2 or 3 revolutions" (against the inverse-sensitivity method, which reaches -50 % at 8)
+    half = {name: revolutions_to(curves[SCENARIO_SEED][name].mean(axis=1), -50.0) for name in METHODS}
+    for name, revs in half.items():
+        out.append(Row(f"revs_to_half_rpes_{name}", 8.0 if name == "inverse_sensitivity" else None, revs,
+                       "revolutions until the mean Δσ(RPES) reaches -50 %"))
+    out.append(Row("revs_saved_to_half_rpes_mfxlms_kalman", None,
+                   half["inverse_sensitivity"] - half["mfxlms_kalman"], "revolutions, against inverse (paper: 2-3)"))
     for name in RTPE_REGRESSORS:
         out.append(Row(f"drtpe_{name}_pct", None, float(np.mean(main[f"rtpe_{name}"])),
                        f"% (MFX-LMS + Kalman, μ = {RTPE_REGRESSORS[name].mu:g})"))
