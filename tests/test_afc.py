@@ -195,7 +195,8 @@ def test_kalman_estimate_after_l_revolutions_filters_the_tables_of_revolutions_1
 def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
     """The manufacturing-stage use (Wu & Tomizuka section III): the table, frozen (μ = 0), is fed
     forward; with the true RRO the error the controller sees (RPES, eq. 31) and the true position
-    error (RTPE, eq. 34) vanish, while the measured PES shows the written-in track itself."""
+    error (RTPE, eq. 34) vanish: the head follows the ideal track, and the measured PES is the
+    written-in runout itself."""
     drive = drives.load("wu2007")
     S = drive.spec.sectors
     stream = RunoutStream(drive, seed=5, nrro_level=0.0)
