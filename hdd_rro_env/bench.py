@@ -89,8 +89,10 @@ def _zoo() -> Path:
 @dataclass
 class BenchRow:
     """One (env, compensator, policy) line of the table. Returns are per episode; ``benefit`` is
-    B = J(none) - J(policy) with J = -mean return; ``diff_vs_ltv_ci95`` the 95 % CI of the paired
-    per-episode difference J(policy) - J(thum-ltv) (negative: better than Thum)."""
+    B = J(none) - J(policy) with J = -mean return; ``diff_vs_ref`` ± ``diff_vs_ref_ci95`` the
+    paired per-episode difference J(policy) - J(reference) with its 95 % CI (negative: better than
+    the reference). ``reference`` is thum-ltv on the Thum environments and, in a paper group, the
+    group's first paper rule for the same compensator (e.g. ``afc-paper: afc-mfxlms``)."""
 
     env: str
     compensator: str
@@ -107,8 +109,14 @@ class BenchRow:
     settle_ms: float
     benefit: float = float("nan")
     benefit_ratio_vs_ltv: float = float("nan")
-    diff_vs_ltv: float = float("nan")
-    diff_vs_ltv_ci95: float = float("nan")
+    reference: str = ""
+    diff_vs_ref: float = float("nan")
+    diff_vs_ref_ci95: float = float("nan")
+
+    def set_reference(self, name: str, J: np.ndarray, J_ref: np.ndarray) -> None:
+        """Record the paired difference of the per-episode costs ``J`` to those of ``name``."""
+        d = J - J_ref
+        self.reference, self.diff_vs_ref, self.diff_vs_ref_ci95 = name, float(np.mean(d)), _ci95(d)
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -214,22 +222,29 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
 
 
 def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
-    """Fill benefit, its ratio to Thum's and the paired difference to Thum per environment; add
-    a mean-over-seeds row for every learned algorithm with several seeds."""
+    """Fill benefit, its ratio to Thum's and the paired difference to the reference (thum-ltv, or
+    in a paper group the paper's rule for the row's compensator) per environment; add a
+    mean-over-seeds row for every learned algorithm with several seeds."""
     out = []
     for env_id in dict.fromkeys(r.env for r in rows):
         env_rows = [r for r in rows if r.env == env_id]
         J = {r.policy: -results[(env_id, r.policy)].returns for r in env_rows}
-        if "none" in J and "thum-ltv" not in J:  # an AFC group: benefit over no compensation
+        if "none" in J and "thum-ltv" not in J:  # a paper group: benefit over no compensation
+            rules: dict[str, str] = {}
             for r in env_rows:
                 r.benefit = float(np.mean(J["none"] - J[r.policy]))
+                if not r.learned and r.policy != "none":
+                    rules.setdefault(r.compensator, r.policy)
+            for r in env_rows:
+                if r.compensator in rules and r.policy != "none":
+                    ref = rules[r.compensator]
+                    r.set_reference(ref, J[r.policy], J[ref])
         if "none" in J and "thum-ltv" in J:
             b_ltv = float(np.mean(J["none"] - J["thum-ltv"]))
             for r in env_rows:
                 r.benefit = float(np.mean(J["none"] - J[r.policy]))
                 r.benefit_ratio_vs_ltv = r.benefit / b_ltv if b_ltv else float("nan")
-                dd = J[r.policy] - J["thum-ltv"]
-                r.diff_vs_ltv, r.diff_vs_ltv_ci95 = float(np.mean(dd)), _ci95(dd)
+                r.set_reference("thum-ltv", J[r.policy], J["thum-ltv"])
             groups: dict[str, list[BenchRow]] = {}
             for r in env_rows:
                 if r.learned and "-seed" in r.policy:
@@ -238,7 +253,6 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                 if len(rs) < 2:
                     continue
                 Jm = np.mean([J[r.policy] for r in rs], axis=0)
-                dd = Jm - J["thum-ltv"]
                 mean = BenchRow(env_id, "group-filter", f"{algo} (mean of {len(rs)} seeds)", True, rs[0].episodes,
                                 float(np.mean([r.mean_return for r in rs])), _ci95(-Jm),
                                 *(float(np.mean([getattr(r, k) for r in rs])) for k in
@@ -246,7 +260,7 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                                    "settle_ms")))
                 mean.benefit = float(np.mean(J["none"] - Jm))
                 mean.benefit_ratio_vs_ltv = mean.benefit / b_ltv if b_ltv else float("nan")
-                mean.diff_vs_ltv, mean.diff_vs_ltv_ci95 = float(np.mean(dd)), _ci95(dd)
+                mean.set_reference("thum-ltv", Jm, J["thum-ltv"])
                 env_rows.append(mean)
         out += env_rows
     return out
@@ -254,14 +268,14 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
 
 def format_markdown(rows: list[BenchRow]) -> str:
     head = ("| env | compensator | policy | return (95 % CI) | 3σ PES [% pitch] | σ(RPES) [nm] | σ(NRPES) [nm] "
-            "| GM [dB] | PM [deg] | settle [ms] | B = J(none) − J | B/B(thum-ltv) | J − J(thum-ltv) (95 % CI) |")
+            "| GM [dB] | PM [deg] | settle [ms] | B = J(none) − J | B/B(thum-ltv) | J − J(ref) (95 % CI) |")
     lines = [head, "|" + "---|" * 13]
     for r in rows:
         f = lambda x, d=2: "—" if x is None or not math.isfinite(x) else f"{x:.{d}f}"  # noqa: E731
         lines.append(f"| {r.env} | {r.compensator} | {r.policy} | {f(r.mean_return)} ± {f(r.return_ci95)} | "
                      f"{f(r.sigma3_pct_pitch, 1)} | {f(r.sigma_rpes_nm)} | {f(r.sigma_nrpes_nm)} | {f(r.gm_db, 1)} | "
                      f"{f(r.pm_deg, 1)} | {f(r.settle_ms, 1)} | {f(r.benefit)} | {f(r.benefit_ratio_vs_ltv, 3)} | "
-                     f"{f(r.diff_vs_ltv)} ± {f(r.diff_vs_ltv_ci95)} |")
+                     f"{f(r.diff_vs_ref)} ± {f(r.diff_vs_ref_ci95)} |")
     return "\n".join(lines)
 
 

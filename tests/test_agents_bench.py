@@ -91,14 +91,29 @@ def test_summarize_computes_benefits_paired_differences_and_seed_means():
     assert out["thum-ltv"].benefit == pytest.approx(11.5 - 4.5)
     assert out["thum-ltv"].benefit_ratio_vs_ltv == pytest.approx(1.0)
     assert out["ppo-seed0"].benefit == pytest.approx(11.5 - 3.75)
-    assert out["ppo-seed0"].diff_vs_ltv == pytest.approx(3.75 - 4.5)
+    assert out["ppo-seed0"].diff_vs_ref == pytest.approx(3.75 - 4.5) and out["ppo-seed0"].reference == "thum-ltv"
     mean = out["ppo (mean of 2 seeds)"]
     assert mean.benefit == pytest.approx(11.5 - 3.875) and mean.learned
     # paired CI: t(0.975, 3) · std(diff)/2
     d = np.array([3.5, 4, 3.5, 4.5]) - np.array([4, 5, 4, 5])
     from scipy import stats
 
-    assert mean.diff_vs_ltv_ci95 == pytest.approx(stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2)
+    assert mean.diff_vs_ref_ci95 == pytest.approx(stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2)
+
+
+def test_summarize_compares_agents_of_a_paper_group_with_the_papers_rule_for_their_compensator():
+    results = {("G", "none"): _result([-10, -12, -11, -13]),
+               ("G", "afc-paper: afc-mfxlms"): _result([-6, -7, -6, -7]),
+               ("G", "afc-paper: repetitive"): _result([-8, -8, -9, -9]),
+               ("G", "wu-seed0"): _result([-5, -7, -5, -6])}
+    rows = [BenchRow("G", c, p, p == "wu-seed0", 4, 0.0, 0.1, 10.0, 1.0, 2.0, 8.0, 40.0, 3.0)
+            for c, p in (("group-filter", "none"), ("afc-mfxlms", "afc-paper: afc-mfxlms"),
+                         ("repetitive", "afc-paper: repetitive"), ("afc-mfxlms", "wu-seed0"))]
+    out = {r.policy: r for r in summarize(rows, results)}
+    assert out["wu-seed0"].reference == "afc-paper: afc-mfxlms"
+    assert out["wu-seed0"].diff_vs_ref == pytest.approx(5.75 - 6.5)
+    assert out["afc-paper: repetitive"].diff_vs_ref == 0.0 and out["wu-seed0"].benefit == pytest.approx(11.5 - 5.75)
+    assert out["none"].reference == "" and np.isnan(out["none"].diff_vs_ref)
 
 
 def test_markdown_csv_json_outputs_agree(tmp_path):
