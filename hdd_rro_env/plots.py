@@ -177,6 +177,31 @@ def psd_histogram_plot(traces: dict[str, np.ndarray], fs_hz: float, spindle_hz: 
     return _save(fig, path)
 
 
+def _addon_schedules(env_id: str, agents, results: dict, path: Path) -> Path:
+    """Mean over episodes of each schedulable gain of a paper group's agents (dashed) and of the
+    paper rule each is compared with (solid), one panel per gain name."""
+    plt = _plt()
+    policies = list(dict.fromkeys(p for a in agents for p in (a.reference, a.policy) if p))
+    names = list(dict.fromkeys(n for p in policies for n in results[(env_id, p)].core.gain_names))
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.6), sharex=True, squeeze=False)
+    for k, p in enumerate(policies):
+        r = results[(env_id, p)]
+        core = r.core
+        t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
+        g = r.gains.mean(axis=0)
+        for j, n in enumerate(core.gain_names):
+            axes[names.index(n), 0].step(t, g[:, j], where="post", label=p, color=f"C{k % 10}",
+                                         ls="--" if any(a.policy == p for a in agents) else "-")
+    for n, (a,) in zip(names, axes):
+        vals = np.concatenate([ln.get_ydata() for ln in a.get_lines()])
+        a.set(ylabel=f"{n} (mean over episodes)", yscale="log" if np.all(vals > 0) else "linear")
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=7)
+    axes[0, 0].set_title(f"{env_id}: schedules of the add-on's gains")
+    axes[-1, 0].set_xlabel("time [ms]")
+    return _save(fig, path)
+
+
 def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """The benchmark's figures: return with 95 % CIs, PES envelopes, gain schedules of the agents
     against Thum's, and |S| at each policy's final gains (one file per figure and environment)."""
@@ -211,7 +236,12 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.legend(fontsize=7)
         paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
         if any(r.core.gf is None for (e, _), r in results.items() if e == env_id):
-            continue  # AFC groups: their gains are fixed and an adaptive table has no frozen |S|
+            # paper groups: the agents' schedules of the add-on's gains against their papers'
+            # rules; an adaptive table has no frozen |S|
+            if any(x.learned for x in env_rows):
+                paths.append(_addon_schedules(env_id, [x for x in env_rows if x.learned], results,
+                                              out_dir / f"bench_{tag}_gains.png"))
+            continue
         # 3. gain schedules
         fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for (e, name), r in results.items():

@@ -143,6 +143,7 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
     assert all(bound[e]["mean_return"] > none[e]["mean_return"] for e in bound)
     assert all(r["episodes"] == 3 for r in rows if not r["policy"].endswith("seeds)"))
     assert (tmp_path / "bench_trackfollow_gains.png").exists()
+    assert (tmp_path / "bench_trackfollow_wu2007_gains.png").exists()  # a paper group's agent schedules
     # every paper group's reference rows, and the shipped agents of the paper groups
     for env, p in (("HDDTrackFollow-v0 [perez2008]", "arc-paper: arc-lms128"),
                    ("HDDTrackFollow-v0 [fujimoto2005]", "rptc-paper: rptc-ff"),

@@ -161,12 +161,18 @@ def scores(scn: Scenario, est: np.ndarray, kind: str = "S") -> np.ndarray:
                       for i in range(est.shape[1])] for e in est])
 
 
-def all_scores(scn: Scenario) -> dict[str, np.ndarray]:
+def rtpe_estimates(scn: Scenario) -> dict[str, np.ndarray]:
+    """:func:`estimate` of MFX-LMS + Kalman with each of :data:`RTPE_REGRESSORS`."""
+    return {name: estimate(scn, design) for name, design in RTPE_REGRESSORS.items()}
+
+
+def all_scores(scn: Scenario, rtpe: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Δσ per revolution and track, (revs, tracks): Δσ(RPES) of each of :data:`METHODS`, and
-    Δσ(RTPE) of MFX-LMS + Kalman with each of :data:`RTPE_REGRESSORS` (``rtpe_<name>``)."""
+    Δσ(RTPE) of MFX-LMS + Kalman with each of :data:`RTPE_REGRESSORS` (``rtpe_<name>``; from
+    ``rtpe``, :func:`rtpe_estimates` of ``scn``, where given)."""
     out = {name: scores(scn, estimate(scn, design)) for name, design in METHODS.items()}
-    for name, design in RTPE_REGRESSORS.items():
-        out[f"rtpe_{name}"] = scores(scn, estimate(scn, design), "T")
+    for name, est in (rtpe or rtpe_estimates(scn)).items():
+        out[f"rtpe_{name}"] = scores(scn, est, "T")
     return out
 
 
@@ -201,7 +207,9 @@ def rows() -> list[Row]:
     scn = scenario()
     out: list[Row] = []
     ratios = measured_ratios(scn)
-    curves = {seed: all_scores(scn if seed == SCENARIO_SEED else scenario(seed)) for seed in PAIRED_SEEDS}
+    rtpe = rtpe_estimates(scn)
+    curves = {seed: all_scores(scn, rtpe) if seed == SCENARIO_SEED else all_scores(scenario(seed))
+              for seed in PAIRED_SEEDS}
     per_seed = {seed: {k: v[-1] for k, v in c.items()} for seed, c in curves.items()}
     main = per_seed[SCENARIO_SEED]
     for name in METHODS:
@@ -232,9 +240,8 @@ def rows() -> list[Row]:
         out.append(Row(q, None if np.isnan(paper) else round(paper, 2), m,
                        f"points, mean over {n} tracks ({len(PAIRED_SEEDS)} scenario seeds); < 0: {a} better"))
         out.append(Row(f"{q}_se", None, se, "points (standard error of the mean)"))
-    est = {name: estimate(scn, design)[-1] for name, design in RTPE_REGRESSORS.items()}
-    for name, e in est.items():
-        hf = np.mean([band_power_ratio(scn, i, e[i], FIG19_CUT_HZ) for i in range(len(scn.tracks))])
+    for name, e in rtpe.items():
+        hf = np.mean([band_power_ratio(scn, i, e[-1, i], FIG19_CUT_HZ) for i in range(len(scn.tracks))])
         out.append(Row(f"dhat_above_5khz_power_ratio_{name}", None, hf,
                        f"power of d̂ / of d at harmonics > {FIG19_CUT_HZ:g} Hz (Fig. 19)"))
     s_hat = A.fit_sensitivity_fir(scn.nominal, designs.WU2007_MFXLMS_KALMAN.s_taps)
@@ -265,11 +272,11 @@ def figures(out_dir: Path) -> list[Path]:
     curves = {name: scores(scn, estimate(scn, d)) for name, d in METHODS.items()}
     paths = [plots.convergence_plot(curves, out_dir / "wu2007_figs7_10_13_14_rpes.png",
                                     "Wu & Tomizuka Figs. 7, 10, 13, 14: Δσ(RPES) vs revolutions", "Δσ(RPES) %")]
-    est_i = estimate(scn, RTPE_REGRESSORS["impulse"])
-    est_r = estimate(scn, RTPE_REGRESSORS["rectangular"])
-    rt = {"impulse train": scores(scn, est_i, "T"),
-          "impulse train, μ for RTPE": scores(scn, estimate(scn, RTPE_REGRESSORS["impulse_rtpe_tuned"]), "T"),
-          "rectangular wave": scores(scn, est_r, "T")}
+    rtpe = rtpe_estimates(scn)
+    est_i, est_r = rtpe["impulse"], rtpe["rectangular"]
+    rt = {label: scores(scn, rtpe[name], "T") for label, name in
+          (("impulse train", "impulse"), ("impulse train, μ for RTPE", "impulse_rtpe_tuned"),
+           ("rectangular wave", "rectangular"))}
     paths.append(plots.convergence_plot(rt, out_dir / "wu2007_figs17_18_rtpe.png",
                                         "Wu & Tomizuka Figs. 17-18: Δσ(RTPE), MFX-LMS + Kalman", "Δσ(RTPE) %"))
     S = scn.nominal.spec.sectors
