@@ -12,24 +12,29 @@ import sys
 import time
 from pathlib import Path
 
-from hdd_rro_env.bench import PAPER_GROUPS
+from hdd_rro_env.bench import group_for
+from hdd_rro_env.compensators import registry
 from hdd_rro_env.evaluation import TRAIN_SEED0
 
 from .config import ALGOS, hyperparams
 
-__all__ = ["train", "VALIDATION_SEED0", "COMPENSATORS", "TRAIN_DISK_SEED"]
+__all__ = ["train", "VALIDATION_SEED0", "training_env", "TRAIN_DISK_SEED"]
 
 VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
 #: agents for the papers' groups train on another disk surface than the one the benchmark scores
 #: (disk_seed 0): those groups replay fixed tracks (e.g. Nishina & Fujimoto's 40 000 → 40 100), so
 #: without it their RRO would not be held out
 TRAIN_DISK_SEED = 1
-#: compensator name -> (env id, env keywords): Thum's group filter on the default drive, the other
-#: families on the drives and episodes of the benchmark's paper groups (the same the reference
-#: rows use, but on the training disk)
-COMPENSATORS = {"group-filter": (None, {}),
-                **{c: (g.env_id, {**g.kwargs, "compensator": c, "disk_seed": TRAIN_DISK_SEED})
-                   for g in PAPER_GROUPS for c, _ in g.entries}}
+
+
+def training_env(compensator: str) -> tuple[str | None, dict]:
+    """(env id or None, env keywords) an agent for ``compensator`` trains on: a compensator with a
+    paper group on that group's drive and episodes (the same the reference rows use, but on the
+    training disk); one without (Thum's group filter, a user's) on the env's defaults."""
+    g = group_for(compensator)
+    if g is None:
+        return None, ({} if compensator == "group-filter" else {"compensator": compensator})
+    return g.env_id, {**g.kwargs, "compensator": compensator, "disk_seed": TRAIN_DISK_SEED}
 
 
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
@@ -47,9 +52,8 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
 
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    if compensator not in COMPENSATORS:
-        raise ValueError(f"compensator must be one of {list(COMPENSATORS)}, got {compensator!r}")
-    comp_env, comp_kw = COMPENSATORS[compensator]
+    registry.get(compensator)  # ValueError naming the registered ones
+    comp_env, comp_kw = training_env(compensator)
     if comp_env is not None and comp_env != env_id:
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine

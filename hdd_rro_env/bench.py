@@ -19,33 +19,43 @@ import numpy as np
 from scipy import stats
 
 from . import analysis, pes
+from .compensators import registry
 from .drives import PlantVariation
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
-           "PaperGroup", "PAPER_GROUPS"]
+           "PaperGroup", "PAPER_GROUPS", "group_for", "references"]
 
 PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
 ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
-REFERENCES = ("none", "thum-ltv", "thum-lti1", "thum-lti2")
+
+
+def references() -> tuple[str, ...]:
+    """The rows of the Thum environments: no compensation and every rule of the group filter."""
+    return ("none", *registry.get("group-filter").rules)
+
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
 BOUND = "bound: mid-f RRO removed"
 @dataclass(frozen=True)
 class PaperGroup:
     """The compensators of one paper on its drive: a label, the environment and keywords shared
-    by the group, and (compensator, reference policy) entries. The group's "none" row is the same
-    episodes with no add-on (the group filter at K = 0)."""
+    by the group. Its (compensator, reference policy) entries come from the registry: every
+    compensator whose spec lists this label in ``bench``, in registration order. The group's
+    "none" row is the same episodes with no add-on (the group filter at K = 0)."""
 
     label: str
     env_id: str
     kwargs: dict
-    entries: tuple[tuple[str, str], ...]
 
     @property
     def env_label(self) -> str:
         return f"{self.env_id} [{self.label}]"
+
+    @property
+    def entries(self) -> tuple[tuple[str, str], ...]:
+        return tuple((s.name, rule) for s in registry.specs() for rule in s.bench.get(self.label, ()))
 
 
 _FUJI_REV_MS, _NISH_REV_MS = 1000.0 / 70.0, 1000.0 / 60.0
@@ -57,26 +67,27 @@ _FUJI_REV_MS, _NISH_REV_MS = 1000.0 / 70.0, 1000.0 / 60.0
 #: of Table III (instant seeks, 8 revolutions per track) with and without re-learning.
 PAPER_GROUPS = (
     PaperGroup("wu2007", "HDDTrackFollow-v0",
-               dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0),
-               tuple((c, "afc-paper") for c in ("afc-fxlms", "afc-fxlms-kalman", "afc-mfxlms", "afc-mfxlms-kalman",
-                                                "afc-mfxlms-kalman-rect", "repetitive"))),
+               dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0)),
     PaperGroup("perez2008", "HDDTrackFollow-v0",
                dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
                     written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=1000.0, decision_ms=10.0,
-                    harmonic_window_ms=10.0, offtrack_limit_tracks=1.0),
-               (("afc-harmonic", "afc-paper"),) + tuple((c, "arc-paper") for c in (
-                   "arc-cu1", "arc-cu1u2", "arc-lms128", "arc-rls16", "arc-rls36", "arc-cu1-afc"))),
+                    harmonic_window_ms=10.0, offtrack_limit_tracks=1.0)),
     PaperGroup("fujimoto2005", "HDDTrackFollow-v0",
                dict(drive="fujimoto2005", rro_lines=(), ecc_amplitude_tracks=0.2, written_in_rms_tracks=0.012,
                     rpes_nrpes_ratio=0.55, episode_ms=100 * _FUJI_REV_MS, decision_ms=_FUJI_REV_MS,
-                    harmonic_window_ms=_FUJI_REV_MS),
-               (("rptc-ff", "rptc-paper"), ("rptc-fb", "rptc-paper"))),
+                    harmonic_window_ms=_FUJI_REV_MS)),
     PaperGroup("nishina2009", "HDDTrackSeek-v0",
                dict(drive="nishina2009", rro_lines=(), ecc_amplitude_tracks=0.65, written_in_rms_tracks=0.13,
                     written_in_corner_hz=300.0, rpes_nrpes_ratio=3.0, track_sequence=tuple(range(40_000, 40_101, 10)),
-                    seek_mode="instant", revs_per_track=8, decision_ms=_NISH_REV_MS, harmonic_window_ms=_NISH_REV_MS),
-               (("rptc-relearn", "rptc-paper"), ("rptc-relearn", "rptc-no-relearn"))),
+                    seek_mode="instant", revs_per_track=8, decision_ms=_NISH_REV_MS, harmonic_window_ms=_NISH_REV_MS)),
 )
+
+
+def group_for(compensator: str, groups=None) -> PaperGroup | None:
+    """The paper group a compensator trains and is evaluated on by default (its spec's first bench
+    group), or None (the env's defaults)."""
+    home = registry.get(compensator).home_group
+    return next((g for g in (groups or PAPER_GROUPS) if g.label == home), None)
 
 
 def _zoo() -> Path:
@@ -172,12 +183,13 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
             else max(1, core.n_steps * core.n_interval // d.spec.sectors))  # whole revolutions per episode
     s_rp, s_nr = _split_stats(r, d.spec.sectors, revs)
     final = np.median(r.gains[np.arange(r.episodes), np.maximum(r.lengths // core.n_interval - 1, 0)], axis=0)
-    if core.gf is not None:
-        n = core.gf.n
-        m = analysis.margins(d.open_loop_ss(core.gf.discrete(final[:n], final[n:])))
-        gm, pm, period = m.gm_db, m.pm_deg, 1.0 / min(core.design.freqs_hz)
+    addon = core.compensator.frozen_addon(final)
+    if addon is not None:
+        m = analysis.margins(d.open_loop_ss(addon))
+        gm, pm = m.gm_db, m.pm_deg
     else:  # an adaptive table has no frozen LTI add-on to take margins of
-        gm, pm, period = float("nan"), float("nan"), 1.0 / d.spec.spindle_hz
+        gm, pm = float("nan"), float("nan")
+    period = core.compensator.settle_period_s
     # settling after arrival (the first track of a seek episode): see _settling_ms
     first = int(round(core.reset_period_s / d.Ts)) if core.seek else r.pes_nm.shape[1]
     full = r.lengths >= first  # episodes that ran through the first track (no zero-filled tail)
@@ -197,7 +209,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
     for env_id in envs:
         jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p)
-                 for p in REFERENCES + (BOUND,)]
+                 for p in references() + (BOUND,)]
         jobs += [(env_id, run.name, True, run, env_id, None, None) for run in shipped_agents(env_id, zoo)]
     for g in groups:
         jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none"))

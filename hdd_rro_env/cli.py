@@ -64,7 +64,8 @@ def _perf(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .bench import PAPER_GROUPS
+    from .bench import group_for
+    from .compensators import registry
     from .evaluation import EVAL_SEED0, evaluate_policy
 
     if args.model:
@@ -79,11 +80,11 @@ def _evaluate(args) -> int:
         factory = lambda env: make_policy(args.policy, env)  # noqa: E731
         name = args.policy
         comp = args.compensator or "group-filter"
-    kw = {}
-    if comp != "group-filter":  # the paper group's episodes (the benchmark's disk)
-        g = next((g for g in PAPER_GROUPS if comp in dict(g.entries)), None)
-        if g is None:
-            raise SystemExit(f"unknown compensator {comp!r}")
+    if comp not in registry.names():
+        raise SystemExit(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
+    kw = {"compensator": comp}
+    g = group_for(comp)
+    if g is not None:  # the paper group's episodes (the benchmark's disk)
         if g.env_id != args.env:
             raise SystemExit(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
         kw = {**g.kwargs, "compensator": comp}
@@ -125,6 +126,7 @@ def _bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .compensators import registry
     from .reproduce import PAPERS
 
     p = argparse.ArgumentParser(
@@ -145,12 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_perf)
     e = sub.add_parser("evaluate", help="score a reference policy or a trained agent on held-out episodes")
     who = e.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", help="reference policy: none, thum-ltv, thum-lti1, thum-lti2, afc-paper, arc-paper, "
-                     "rptc-paper, rptc-no-relearn")
+    who.add_argument("--policy", choices=registry.rule_names(), metavar="POLICY",
+                     help="reference policy (a paper rule of the compensator): " + ", ".join(registry.rule_names()))
     who.add_argument("--model", help="a trained agent (.zip saved by hdd-rro train)")
     e.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    e.add_argument("--compensator", default=None,
-                   help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter)")
+    e.add_argument("--compensator", default=None, choices=registry.names(), metavar="COMPENSATOR",
+                   help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter): "
+                   + ", ".join(registry.names()))
     e.add_argument("--episodes", type=int, default=50)
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
@@ -158,11 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train an SB3 agent that schedules the compensator gains")
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    from .bench import PAPER_GROUPS
-
-    t.add_argument("--compensator", default="group-filter",
-                   choices=("group-filter", *dict.fromkeys(c for g in PAPER_GROUPS for c, _ in g.entries)),
-                   help="the add-on whose gains the agent schedules (the papers' on their drives and episodes)")
+    t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
+                   help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
+                   + ", ".join(registry.names()))
     t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent")

@@ -1,4 +1,5 @@
-"""Compensator parameters exactly as the papers print them (data only)."""
+"""Compensator parameters exactly as the papers print them (data only). The environments' names for
+them (``compensator=``) are registered by the family modules of :mod:`hdd_rro_env.compensators`."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
 from .compensators.rptc import RPTCDesign
 
 __all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ARC_DESIGNS",
-           "RPTC_DESIGNS", "ENV_COMPENSATORS", "ARC_COMPENSATORS", "RPTC_COMPENSATORS"]
+           "RPTC_DESIGNS"]
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
 THUM2009 = GroupFilterDesign(
@@ -114,14 +115,6 @@ PEREZ2008_K_RLS36 = ARCDesign("perez2008-k-rls36", f"{_PEREZ}, eqs. 6-8, inverse
 ARC_DESIGNS = {d.name: d for d in (PEREZ2008_CU1, PEREZ2008_CU1U2, PEREZ2008_K_LMS128, PEREZ2008_K_RLS16,
                                    PEREZ2008_K_RLS36)}
 
-#: the environments' ``compensator=`` names of the adaptive-repetitive family: (add-on stage,
-#: AFC on top of it or None). With an AFC its μ is the action, else the stage's gain.
-ARC_COMPENSATORS = {
-    "arc-cu1": (PEREZ2008_CU1, None), "arc-cu1u2": (PEREZ2008_CU1U2, None),
-    "arc-lms128": (PEREZ2008_K_LMS128, None), "arc-rls16": (PEREZ2008_K_RLS16, None),
-    "arc-rls36": (PEREZ2008_K_RLS36, None), "arc-cu1-afc": (PEREZ2008_CU1, PEREZ2008_AFC),
-}
-
 # ---- Fujimoto 2005 and Nishina & Fujimoto (repetitive PTC) -------------------------------------
 # Printed: N = 2, PSG of eq. 13 with the velocity of Fig. 3; FB-RPTC without a Q filter in the
 # simulations and with eqs. 16-17 (γ = 2) in the experiments; FF-RPTC stores one period in the
@@ -139,14 +132,3 @@ NISHINA2009_RELEARN = RPTCDesign("nishina2009-relearn", f"{_NISH}, eqs. 14-17, 2
                                  alpha_range=(1 / 6, 5 / 6), q_gamma=2.0, q_order=10)
 RPTC_DESIGNS = {d.name: d for d in (FUJIMOTO2005_FB, FUJIMOTO2005_FB_Q, FUJIMOTO2005_FF, FUJIMOTO2005_FF_AVG,
                                     NISHINA2009_RELEARN)}
-#: the environments' ``compensator=`` names of the RPTC family (action: learn switch, α); with NRRO in the
-#: loop, the experiments' versions (FB-RPTC with its Q filter, FF-RPTC storing an average)
-RPTC_COMPENSATORS = {"rptc-fb": FUJIMOTO2005_FB_Q, "rptc-ff": FUJIMOTO2005_FF_AVG, "rptc-relearn": NISHINA2009_RELEARN}
-
-#: the environments' ``compensator=`` names of the AFC family ("group-filter" is Thum's)
-ENV_COMPENSATORS = {
-    "afc-fxlms": WU2007_FXLMS, "afc-fxlms-kalman": WU2007_FXLMS_KALMAN,
-    "afc-mfxlms": WU2007_MFXLMS, "afc-mfxlms-kalman": WU2007_MFXLMS_KALMAN,
-    "afc-mfxlms-kalman-rect": WU2007_MFXLMS_KALMAN_RECT, "repetitive": WU2007_REPETITIVE,
-    "afc-harmonic": PEREZ2008_AFC,
-}

@@ -22,7 +22,8 @@ TRAIN_SEED0 = 2**40  # training resets start here; later episodes draw seeds in 
 class EvalResult:
     """Per-episode returns and PES; ``sigma3_pct_pitch`` is 3σ of all PES samples pooled over
     the episodes, % of track pitch. ``pes_nm`` (episodes, samples) is zero after a termination;
-    ``gains`` (episodes, steps, 2n) the physical [K..., ζ...] applied at each step."""
+    ``gains`` (episodes, steps, n) the physical gains applied at each step (the compensator's
+    ``gain_names`` order)."""
 
     returns: np.ndarray
     pes_nm: np.ndarray
@@ -87,7 +88,7 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         act, _ = policy.predict(obs, deterministic=True)
         run = np.nonzero(alive)[0]
         obs_new, r, te, tr, blk = core.step(np.asarray(act, dtype=np.float64), run)
-        gains[run, k] = np.concatenate([core.K_applied, core.Z_applied], axis=1)[run]
+        gains[run, k] = core.gains_applied[run]
         pes[run, k * n:(k + 1) * n] = core.error_signal(blk)[run]
         returns[run] += r[run]
         lengths[run] += n

@@ -1,15 +1,25 @@
 """The compiled per-sample servo loop (numba). Pure array code: no Python objects, no allocation
 in the sample loop. :mod:`hdd_rro_env.simulate` wraps it.
 
+The loop and every compensator slot travel as named bundles (``collections.namedtuple``, read by
+field name in compiled code): :class:`Plant` (the drive's fast system and controller),
+:class:`LoopState` (carried states), :class:`Inputs` (runout tables, mode filters and the block's
+random and extra inputs), :class:`Records` (per-sample outputs) and one :class:`Stage` per
+compensator slot — ``params`` (fixed by the built design), ``state`` (carried per member) and
+``gains`` (the schedulable gains of this block). A slot without a compensator gets its family's
+empty stage (same types, zero sizes, so one compiled signature serves every combination).
+
 Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     r = table[sector];  sector ← (sector + 1) mod S          RRO of the current track (nm)
     m = Σ C_m·x_m + σ_e·e[k];  x_m ← Φ_m x_m + G_m σ_e e[k]  NRRO modes, innovations form
     z = Cy·xf + r + m + d[k]            true position error (nm; d: any extra output disturbance)
     y = z + n[k]                        measured PES
     uF = Σ_i F_i(y)                     LTV group filter, trapezoidal (prewarped bilinear)
+    uL = Σ_i g_i (C_i x_L + D_i y)      linear add-on (a user's filter), x_L ← A x_L + B y
+    e = y + uF (+ uL at the error)
     a = AFC output (table/LMS/Kalman, :func:`afc_output`)
-    e = y + uF - a   (a injected at the reference)   or  e = y + uF, v += a (at the plant input)
-    v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e
+    e = e - a   (a injected at the reference)   or  v += a (at the plant input)
+    v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e  (+ uL at the plant input)
     AFC update from e (:func:`afc_update`)
     v += adaptive-repetitive add-on U1 + U2 from e (:func:`arc_step`)
     RPTC (:func:`rptc_reference`): e -= y_0 before C, the lifted feedforward u_0 added to the
@@ -21,24 +31,75 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
 from .adaptive_filters import inverse_qr_rls_update, lms_update, ring_dot
 
-__all__ = ["run_loop", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn"]
+__all__ = ["run_loop", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn",
+           "Plant", "LoopState", "Inputs", "Records", "Stage", "GroupFilterParams", "GroupFilterState",
+           "AFCParams", "AFCState", "ARCParams", "ARCState", "RPTCParams", "RPTCState", "LinearParams",
+           "LinearState", "SLOTS"]
 
-# AFC configuration flags (af_cfg[b] = [adapt, kalman, inject])
+# ---- flags (the only definitions; the family modules import them) ------------------------------
+#: AFC adaptation: none, FX-LMS, MFX-LMS
 ADAPT_NONE, ADAPT_FX, ADAPT_MFX = 0, 1, 2
+#: where an add-on's output enters: at the reference (the controller's error) or the plant input
 INJECT_REFERENCE, INJECT_INPUT = 0, 1
-# adaptive-repetitive configuration (ap[0] = ARC_* indices) and its adaptation modes
-ARC_U1, ARC_K, ARC_ADAPT, ARC_N, ARC_MQ, ARC_MH, ARC_CLO, ARC_CHI, ARC_ROLE = range(9)
+#: AFC Kalman filter: none, its estimate injected, estimator only (the LMS output injected)
+KALMAN_NONE, KALMAN_INJECTED, KALMAN_ESTIMATOR = 0, 1, 2
+#: adaptive-repetitive adaptation of Q
 ARC_FROZEN, ARC_LMS, ARC_RLS = 0, 1, 2
-# what the schedulable gain does: scale U1's output, scale K_o's output, LMS μ, RLS 1 - λ
+#: what the adaptive-repetitive schedulable gain does: scale U1's output, scale K_o's output,
+#: LMS μ, RLS 1 - λ
 ARC_ROLE_U1, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_FORGET = 0, 1, 2, 3
 # ring buffers of the adaptive-repetitive stage: ŵ1, ŵ2, Dŵ2, R_o ŵ2, δ = R_o D ŵ2, φ = Ĝ2 D ŵ2
 RW1, RW2, RDW, RRHO, RDEL, RPHI = range(6)
+
+#: the kernel's compensator slots, in the order run_loop takes them
+SLOTS = ("group_filter", "linear", "afc", "arc", "rptc")
+
+# ---- bundles --------------------------------------------------------------------------------
+#: the drive of every member (B batch, nf fast states, nc controller states): Af (B,nf,nf) with row
+#: i nonzero only in columns Af_lo[b,i]:Af_hi[b,i] (modal or Schur form), Bv/Bw/Cy/Cu (B,nf),
+#: Du0/Du1 (B,), Ac (B,nc,nc), Bc/Cc (B,nc), Dc (B,); N input sub-samples per PES sample
+Plant = namedtuple("Plant", "N Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Ac Bc Cc Dc")
+#: carried loop state: xf (B,nf), xc (B,nc), sector (B,) angular position, xm (B,M,2) NRRO mode
+#: states, active (B,) bool (False: stopped)
+LoopState = namedtuple("LoopState", "xf xc sector xm active")
+#: runout and extra inputs of one block: table (B,S) RRO per sector, modes mPhi (B,M,2,2),
+#: mG/mC (B,M,2), mse (B,), em (B,n) unit innovations, d/n (B,n) extra output disturbance and
+#: sensor noise (nm), w (B,n·N) plant-input signal
+Inputs = namedtuple("Inputs", "table mPhi mG mC mse em d n w")
+#: per-sample outputs (B,n) — u (B,n·N) — and fail_step (B,) int (-1: none)
+Records = namedtuple("Records", "z y u uf ul rro nrro a ar fail_step")
+#: one compensator slot: its params, per-member state and this block's gains
+Stage = namedtuple("Stage", "params state gains")
+
+#: LTV group filter (Thum et al.): ω_i, sin φ_i, cos φ_i, trapezoid constants c_i (ng,);
+#: state gp (B,ng,2), the trapezoid's carried term; gains (B,rows,2ng) = [K_1..K_ng, ζ_1..ζ_ng]
+GroupFilterParams = namedtuple("GroupFilterParams", "w sin cos c")
+GroupFilterState = namedtuple("GroupFilterState", "gp")
+#: linear add-on: x ← A x + B y, outputs C x + D y (p,), weighted by the gains (B,rows,p), injected
+#: at ``inject``; state x (B,n)
+LinearParams = namedtuple("LinearParams", "inject A B C D")
+LinearState = namedtuple("LinearState", "x")
+#: AFC family: adapt (ADAPT_*), kalman (KALMAN_*), inject (INJECT_*); regressor and filtered-regressor
+#: nonzeros xo/xv, fo/fv; Ŝ taps s_hat (L,). State: table w, Kalman estimate dh and variance P
+#: (B,S), injected-signal history zh (B,L) and its index zi (B,); gains (B,rows,2) = [μ, r]
+AFCParams = namedtuple("AFCParams", "adapt kalman inject xo xv fo fv s_hat")
+AFCState = namedtuple("AFCState", "w dh P zh zi")
+#: adaptive-repetitive stage (:func:`arc_step`)
+ARCParams = namedtuple("ARCParams", "u1 k adapt period mq mH c_lo c_hi role A1 B1 C1 fo A2 B2 C2 q H c "
+                                    "Ao Bo Co Do mu_scale")
+ARCState = namedtuple("ARCState", "x1 x2 x3 xo rg th L t")
+#: repetitive PTC (:func:`rptc_reference`): on, fb (learn in place), Q order m, B⁻¹, A (2,2), Q taps,
+#: T_y; state: PSG table P and its learning copy Pn (B,S), x_d (B,2), learning flag (B,);
+#: gains (B,n) the learning gain per PES sample
+RPTCParams = namedtuple("RPTCParams", "on fb m Binv A q Ty")
+RPTCState = namedtuple("RPTCState", "P Pn xd dirty")
 
 
 @njit(cache=True, inline="always")
@@ -68,16 +129,16 @@ def afc_output(s, kal, r, w, xo, xv, dh, P):
     K = P/(P + r);  d̂(l) = (1 - K)·d̂(l-1) + K·z;  P ← (1 - K)·P;  a = d̂(l).
     ``kal`` = 2 runs the same filter as an estimator only and injects a = z; 0: no filter, a = z."""
     z = _table_dot(s, w, xo, xv)
-    if kal == 0:
+    if kal == KALMAN_NONE:
         return z, z
     p = P[s]
     if p < 0.0:  # first visit since the reset: no measurement yet
         P[s] = -p
-        return z, (dh[s] if kal == 1 else z)
+        return z, (dh[s] if kal == KALMAN_INJECTED else z)
     g = p / (p + r)
     dh[s] += g * (z - dh[s])
     P[s] = p - g * p
-    return z, (dh[s] if kal == 1 else z)
+    return z, (dh[s] if kal == KALMAN_INJECTED else z)
 
 
 @njit(cache=True, inline="always")
@@ -145,7 +206,7 @@ def _lagged(ring, p, lag):
 
 
 @njit(cache=True)
-def arc_step(e, gain, ap, x1, x2, x3, xo, rg, th, Ls, work, tmp, t):
+def arc_step(e, gain, p, x1, x2, x3, xo, rg, th, Ls, work, tmp, t):
     """The adaptive-repetitive add-on of Pérez Arancibia et al. (Figs. 1, 3, 7) for the error
     ``e`` (nm) of sample ``t``; returns the plant-input signal u1 + u2 (input unit).
 
@@ -159,56 +220,55 @@ def arc_step(e, gain, ap, x1, x2, x3, xo, rg, th, Ls, work, tmp, t):
       u_Ko = G_o⁻¹ [Σ_l c_l ρ(k-N+l)]                       K_o ŵ2
       φ(k) = Ĝ2 Dŵ2(k)                                     the regressor of eq. 9
       u2 = -(u_Ko + Σ_i θ_i Dŵ2(k-i))
-    and θ adapted by LMS (eq. 9) or inverse QR-RLS. The schedulable ``gain`` (ap[0][ARC_ROLE])
-    scales u1 or u_Ko, or is the LMS step (times the design's normalization ap[14][1]) or the
-    RLS 1 - λ."""
-    cfg = ap[0]
-    A1, B1, C1, fo = ap[1], ap[2], ap[3], ap[4]
-    A2, B2, C2 = ap[5], ap[6], ap[7]
-    qt, ht, ct = ap[8], ap[9], ap[10]
-    Ao, Bo, Co, fc = ap[11], ap[12], ap[13], ap[14]
+    and θ adapted by LMS (eq. 9) or inverse QR-RLS. The schedulable ``gain`` (``p.role``)
+    scales u1 or u_Ko, or is the LMS step (times the design's normalization ``p.mu_scale``) or
+    the RLS 1 - λ. ``p``: :class:`ARCParams`."""
+    A1, B1, C1, fo = p.A1, p.B1, p.C1, p.fo
+    A2, B2, C2 = p.A2, p.B2, p.C2
+    qt, ht, ct = p.q, p.H, p.c
+    Ao, Bo, Co = p.Ao, p.Bo, p.Co
     Lb = rg.shape[1]
-    p = t % Lb
+    pos = t % Lb
     u = 0.0
-    if cfg[ARC_U1]:
+    if p.u1:
         w1 = e - _ss_out(C1, x1)
-        rg[RW1, p] = w1
-        u1 = ring_dot(fo, rg[RW1], p)
-        if cfg[ARC_ROLE] == ARC_ROLE_U1:
+        rg[RW1, pos] = w1
+        u1 = ring_dot(fo, rg[RW1], pos)
+        if p.role == ARC_ROLE_U1:
             u1 *= gain
         _ss_advance(A1, B1, x1, u1, tmp)
         u += u1
-    if cfg[ARC_K]:
-        N, mq, mH, clo, chi = cfg[ARC_N], cfg[ARC_MQ], cfg[ARC_MH], cfg[ARC_CLO], cfg[ARC_CHI]
+    if p.k:
+        N, mq, mH, clo, chi = p.period, p.mq, p.mH, p.c_lo, p.c_hi
         w2 = e - _ss_out(C2, x2)
-        rg[RW2, p] = w2
+        rg[RW2, pos] = w2
         dw = w2
         for j in range(-mq, mq + 1):
-            dw -= qt[j + mq] * _lagged(rg[RW2], p, N + j)
-        rg[RDW, p] = dw
+            dw -= qt[j + mq] * _lagged(rg[RW2], pos, N + j)
+        rg[RDW, pos] = dw
         rho = w2
         dl = dw
         for j in range(-mH, mH + 1):
             h = ht[j + mH]
-            rho += h * _lagged(rg[RRHO], p, N + j)
-            dl += h * _lagged(rg[RDEL], p, N + j)
-        rg[RRHO, p] = rho
-        rg[RDEL, p] = dl
+            rho += h * _lagged(rg[RRHO], pos, N + j)
+            dl += h * _lagged(rg[RDEL], pos, N + j)
+        rg[RRHO, pos] = rho
+        rg[RDEL, pos] = dl
         kap = 0.0
         for j in range(clo, chi + 1):
-            kap += ct[j - clo] * _lagged(rg[RRHO], p, N - j)
-        uko = _ss_out(Co, xo) + fc[0] * kap
+            kap += ct[j - clo] * _lagged(rg[RRHO], pos, N - j)
+        uko = _ss_out(Co, xo) + p.Do * kap
         _ss_advance(Ao, Bo, xo, kap, tmp)
-        if cfg[ARC_ROLE] == ARC_ROLE_KO:
+        if p.role == ARC_ROLE_KO:
             uko *= gain
-        rg[RPHI, p] = _ss_out(C2, x3)
+        rg[RPHI, pos] = _ss_out(C2, x3)
         _ss_advance(A2, B2, x3, dw, tmp)
-        u2 = -(uko + ring_dot(th, rg[RDW], p))
-        mode = cfg[ARC_ADAPT]
+        u2 = -(uko + ring_dot(th, rg[RDW], pos))
+        mode = p.adapt
         if mode == ARC_LMS:
-            lms_update(th, rg[RPHI], p, gain * fc[1], dl)
+            lms_update(th, rg[RPHI], pos, gain * p.mu_scale, dl)
         elif mode == ARC_RLS:
-            inverse_qr_rls_update(th, Ls, rg[RPHI], p, 1.0 - gain, dl, work)
+            inverse_qr_rls_update(th, Ls, rg[RPHI], pos, 1.0 - gain, dl, work)
         _ss_advance(A2, B2, x2, u2, tmp)
         u += u2
     return u
@@ -230,9 +290,9 @@ def rptc_reference(rp, P, xd, s, u0):
     """RPTC feedforward for the PES sample at sector ``s`` (Fujimoto eqs. 8-11, Fig. 3): the
     desired state x_d[k+1] = [p_f, (p_f[s+2] - p_f[s])/2T_y] at sector s+1 from the PSG table P
     (Q-filtered, preview from the stored period), u_0 = B⁻¹(x_d[k+1] - A x_d[k]) into ``u0`` (N
-    values), and y_0 = c x_d[k] returned; x_d advances."""
-    m = rp[0][2]
-    Binv, A, q, Ty = rp[1], rp[2], rp[3], rp[4][0]
+    values), and y_0 = c x_d[k] returned; x_d advances. ``rp``: :class:`RPTCParams`."""
+    m = rp.m
+    Binv, A, q, Ty = rp.Binv, rp.A, rp.q, rp.Ty
     p0 = _q_filtered(P, s, q, m)
     p1 = _q_filtered(P, s + 1, q, m)
     p2 = _q_filtered(P, s + 2, q, m)
@@ -271,115 +331,101 @@ def rptc_learn(immediate, P, Pn, s, g, y, dirty):
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
 # holds; results are deterministic for a given build whatever the block sizes
 @njit(cache=True, fastmath={"reassoc", "contract"})
-def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc, Dc,
-             gf_w, gf_sin, gf_cos, gf_c, K, Z, hold,
-             table, sector, mPhi, mG, mC, mse, xm, em,
-             d, n, w,
-             af_cfg, af_w, af_xo, af_xv, af_fo, af_fv, af_s, af_zh, af_zi, af_dh, af_P, MU, RK,
-             ap, ar_x1, ar_x2, ar_x3, ar_xo, ar_rg, ar_th, ar_L, ar_t, AG,
-             rp, rp_P, rp_Pn, rp_x, rp_dirty, RL,
-             xf, xc, gp, active, limit,
-             z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out, fail_step):
+def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
     """Advance every active batch member ``n_steps`` PES samples.
 
-    Shapes (B batch, nf fast states, nc controller states, ng sub-filters):
-    Af (B,nf,nf) with row i nonzero only in columns Af_lo[b,i]:Af_hi[b,i] (modal or Schur form),
-    Bv/Bw/Cy/Cu (B,nf), Du0/Du1 (B,), Ac (B,nc,nc), Bc/Cc (B,nc), Dc (B,);
-    gf_* (B,ng); K, Z (B,ceil(n_steps/hold),ng): gains, each row held for ``hold`` samples;
-    table (B,S) RRO per sector, sector (B,) carried; modes mPhi (B,M,2,2), mG/mC (B,M,2), mse (B,),
-    xm (B,M,2) carried, em (B,n_steps) unit normals; d, n (B,n_steps); w (B,n_steps*N);
-    AFC: af_cfg (B,3) int [adapt, kalman, inject], table af_w (B,S) and Kalman estimate/variance
-    af_dh, af_P (B,S) carried, regressor nonzeros af_xo/af_xv (B,nx), filtered-regressor
-    nonzeros af_fo/af_fv (B,nfr), Ŝ taps af_s (B,L) with the injected-signal history af_zh (B,L)
-    and its index af_zi (B,) carried, step size MU and Kalman r RK (B,rows) held like K; nx = 0:
-    no AFC;
-    adaptive-repetitive stage (:func:`arc_step`): parameters ``ap`` (a tuple shared by all
-    members; ap[0] all zero: none), states ar_x1/x2/x3/xo (B,·), rings ar_rg (B,6,Lb), taps ar_th
-    (B,M), RLS root ar_L (B,M,M), sample counter ar_t (B,), adaptation gain AG (B,rows) held like K;
-    RPTC (:func:`rptc_reference`, :func:`rptc_learn`; N = 2): parameters ``rp`` (shared; rp[0][0]
-    = 0: none), PSG table rp_P and its learning copy rp_Pn (B,S), x_d rp_x (B,2), learning flag
-    rp_dirty (B,) carried, learning gain per sample RL (B,n_steps);
-    state xf (B,nf), xc (B,nc), gp (B,ng,2) (the trapezoid's carried term), active (B,) bool;
-    outputs z/y/uf/rro/nrro/a/ar (B,n_steps) (ar: the adaptive-repetitive signal), u (B,n_steps*N),
-    fail_step (B,) int (-1: none).
-    A member whose |z| exceeds ``limit`` or turns non-finite stops (active = False) and records
-    the sample in fail_step; its outputs from then on are zero (the caller may pass np.empty).
+    ``plant`` :class:`Plant`, ``loop`` :class:`LoopState` (carried, updated in place),
+    ``inputs`` :class:`Inputs`, ``out`` :class:`Records` (filled; the caller may pass np.empty).
+    The compensator slots are :class:`Stage` bundles (params, state, gains): ``group_filter``,
+    ``linear``, ``afc`` and ``arc`` gains are rows, each held for ``hold`` samples (B,
+    ceil(n_steps/hold), ·); ``rptc`` gains are per sample (B, n_steps).
+    A member whose |z| exceeds ``limit`` or turns non-finite stops (``loop.active`` = False) and
+    records the sample in ``out.fail_step``; its outputs from then on are zero.
     """
+    N = plant.N
+    xf, xc, sector, xm, active = loop.xf, loop.xc, loop.sector, loop.xm, loop.active
     B = xf.shape[0]
     nf = xf.shape[1]
     nc = xc.shape[1]
-    ng = gp.shape[1]
-    S = table.shape[1]
+    gfp = group_filter.params
+    ng = gfp.w.shape[0]
+    S = inputs.table.shape[1]
     M = xm.shape[1]
     tmpf = np.empty(nf)
     tmpc = np.empty(nc)
     co = np.empty((ng, 9))
-    has_arc = ap[0][ARC_U1] != 0 or ap[0][ARC_K] != 0
-    M_arc = ar_th.shape[1]
+    lp = linear.params
+    n_lin = lp.C.shape[0]
+    has_lin = n_lin > 0
+    lin_at_input = lp.inject == INJECT_INPUT
+    tmpl = np.empty(max(lp.A.shape[0], 1))
+    ap = afc.params
+    has_afc = ap.xo.shape[0] > 0
+    adapt = ap.adapt
+    kal = ap.kalman
+    at_input = ap.inject == INJECT_INPUT
+    rp = arc.params
+    has_arc = rp.u1 != 0 or rp.k != 0
+    ars = arc.state
+    M_arc = ars.th.shape[1]
     ar_work = np.empty(2 * M_arc)
-    ar_tmp = np.empty(max(ar_x1.shape[1], ar_x2.shape[1], ar_xo.shape[1], 1))
-    has_rptc = rp[0][0] != 0
-    rp_fb = rp[0][1] != 0
+    ar_tmp = np.empty(max(ars.x1.shape[1], ars.x2.shape[1], ars.xo.shape[1], 1))
+    tp = rptc.params
+    has_rptc = tp.on != 0
+    rp_fb = tp.fb != 0
     u0 = np.zeros(max(N, 2))
     for b in range(B):
         if not active[b]:
-            _zero_from(0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out)
+            _zero_from(0, b, N, out)
             continue
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
-        A = Af[b]
-        lo = Af_lo[b]
-        hi = Af_hi[b]
-        bv = Bv[b]
-        bw = Bw[b]
-        cy = Cy[b]
-        cu = Cu[b]
-        du0 = Du0[b]
-        du1 = Du1[b]
-        Acb = Ac[b]
-        bc = Bc[b]
-        cc = Cc[b]
-        dc = Dc[b]
+        A = plant.Af[b]
+        lo = plant.Af_lo[b]
+        hi = plant.Af_hi[b]
+        bv = plant.Bv[b]
+        bw = plant.Bw[b]
+        cy = plant.Cy[b]
+        cu = plant.Cu[b]
+        du0 = plant.Du0[b]
+        du1 = plant.Du1[b]
+        Acb = plant.Ac[b]
+        bc = plant.Bc[b]
+        cc = plant.Cc[b]
+        dc = plant.Dc[b]
         x = xf[b]
         q = xc[b]
-        g = gp[b]
-        gw = gf_w[b]
-        gs = gf_sin[b]
-        gco = gf_cos[b]
-        gc = gf_c[b]
-        Kb = K[b]
-        Zb = Z[b]
-        db = d[b]
-        nb = n[b]
-        wb = w[b]
-        tab = table[b]
+        g = group_filter.state.gp[b]
+        gw = gfp.w
+        gs = gfp.sin
+        gco = gfp.cos
+        gc = gfp.c
+        Gb = group_filter.gains[b]
+        db = inputs.d[b]
+        nb = inputs.n[b]
+        wb = inputs.w[b]
+        tab = inputs.table[b]
         sec = sector[b]
-        Pm = mPhi[b]
-        Gm = mG[b]
-        Cm = mC[b]
-        se = mse[b]
+        Pm = inputs.mPhi[b]
+        Gm = inputs.mG[b]
+        Cm = inputs.mC[b]
+        se = inputs.mse[b]
         xmb = xm[b]
-        eb = em[b]
-        has_afc = af_xo.shape[1] > 0
-        adapt = af_cfg[b, 0]
-        kal = af_cfg[b, 1]
-        at_input = af_cfg[b, 2] == INJECT_INPUT
-        aw = af_w[b]
-        axo = af_xo[b]
-        axv = af_xv[b]
-        afo = af_fo[b]
-        afv = af_fv[b]
-        ash = af_s[b]
-        azh = af_zh[b]
-        azi = af_zi[b]
-        adh = af_dh[b]
-        aP = af_P[b]
-        MUb = MU[b]
-        RKb = RK[b]
-        AGb = AG[b]
-        x1b, x2b, x3b, xob, rgb, thb, Lb_ = ar_x1[b], ar_x2[b], ar_x3[b], ar_xo[b], ar_rg[b], ar_th[b], ar_L[b]
-        tb = ar_t[b]
-        Pb, Pnb, xdb, RLb = rp_P[b], rp_Pn[b], rp_x[b], RL[b]
-        dirty = rp_dirty[b]
+        eb = inputs.em[b]
+        xl = linear.state.x[b]
+        Lg = linear.gains[b]
+        afs = afc.state
+        aw = afs.w[b]
+        azh = afs.zh[b]
+        azi = afs.zi[b]
+        adh = afs.dh[b]
+        aP = afs.P[b]
+        AFb = afc.gains[b]
+        AGb = arc.gains[b]
+        x1b, x2b, x3b, xob, rgb, thb, Lb_ = ars.x1[b], ars.x2[b], ars.x3[b], ars.xo[b], ars.rg[b], ars.th[b], ars.L[b]
+        tb = ars.t[b]
+        rps = rptc.state
+        Pb, Pnb, xdb, RLb = rps.P[b], rps.Pn[b], rps.xd[b], rptc.gains[b]
+        dirty = rps.dirty[b]
         gi = 0
         cnt = 0
         for k in range(n_steps):
@@ -407,8 +453,8 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 for i in range(ng):
                     wi = gw[i]
                     ci = gc[i]
-                    zeta = Zb[gi, i]
-                    Kk = Kb[gi, i]
+                    zeta = Gb[gi, ng + i]
+                    Kk = Gb[gi, i]
                     si = gs[i]
                     m11 = 1.0 + 2.0 * ci * wi * zeta
                     inv = 1.0 / (m11 + ci * ci * wi * wi)
@@ -434,24 +480,36 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 g[i, 0] = x0 + ci * x1
                 g[i, 1] = co[i, 7] * x0 + co[i, 8] * x1 + ci * yk
             e = yk + uf
+            ul = 0.0
+            if has_lin:
+                for i in range(n_lin):
+                    oi = lp.D[i] * yk
+                    for j in range(xl.shape[0]):
+                        oi += lp.C[i, j] * xl[j]
+                    ul += Lg[gi, i] * oi
+                _ss_advance(lp.A, lp.B, xl, yk, tmpl)
+                if not lin_at_input:
+                    e += ul
             if has_rptc:
-                e -= rptc_reference(rp, Pb, xdb, sk, u0)
+                e -= rptc_reference(tp, Pb, xdb, sk, u0)
             ak = 0.0
             if has_afc:
-                _, ak = afc_output(sk, kal, RKb[gi], aw, axo, axv, adh, aP)
+                _, ak = afc_output(sk, kal, AFb[gi, 1], aw, ap.xo, ap.xv, adh, aP)
                 if not at_input:
                     e -= ak
             # slow controller
             v = -dc * e - _ss_out(cc, q)
             _ss_advance(Acb, bc, q, e, tmpc)
+            if has_lin and lin_at_input:
+                v += ul
             if has_afc:
                 if at_input:
                     v += ak
                 if adapt != ADAPT_NONE:
-                    azi = afc_update(sk, adapt, MUb[gi], e, ak, aw, afo, afv, ash, azh, azi)
+                    azi = afc_update(sk, adapt, AFb[gi, 0], e, ak, aw, ap.fo, ap.fv, ap.s_hat, azh, azi)
             ar = 0.0
             if has_arc:
-                ar = arc_step(e, AGb[gi], ap, x1b, x2b, x3b, xob, rgb, thb, Lb_, ar_work, ar_tmp, tb)
+                ar = arc_step(e, AGb[gi], rp, x1b, x2b, x3b, xob, rgb, thb, Lb_, ar_work, ar_tmp, tb)
                 tb += 1
                 v += ar
             if has_rptc:
@@ -464,7 +522,7 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                 u = du0 * v + du1 * wj
                 for i in range(nf):
                     u += cu[i] * x[i]
-                u_out[b, k * N + j] = u
+                out.u[b, k * N + j] = u
                 for i in range(nf):
                     acc = bv[i] * v + bw[i] * wj
                     for m in range(lo[i], hi[i]):
@@ -472,38 +530,74 @@ def run_loop(n_steps, N, Af, Af_lo, Af_hi, Bv, Bw, Cy, Cu, Du0, Du1, Ac, Bc, Cc,
                     tmpf[i] = acc
                 for i in range(nf):
                     x[i] = tmpf[i]
-            z_out[b, k] = zk
-            y_out[b, k] = yk
-            uf_out[b, k] = uf
-            rro_out[b, k] = rk
-            nrro_out[b, k] = mk
-            a_out[b, k] = ak
-            ar_out[b, k] = ar
+            out.z[b, k] = zk
+            out.y[b, k] = yk
+            out.uf[b, k] = uf
+            out.ul[b, k] = ul
+            out.rro[b, k] = rk
+            out.nrro[b, k] = mk
+            out.a[b, k] = ak
+            out.ar[b, k] = ar
             cnt += 1
             if cnt == hold:
                 cnt = 0
                 gi += 1
-            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ak)
-                    and math.isfinite(ar)):
+            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ul)
+                    and math.isfinite(ak) and math.isfinite(ar)):
                 active[b] = False
-                fail_step[b] = k
-                _zero_from(k + 1, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out)
+                out.fail_step[b] = k
+                _zero_from(k + 1, b, N, out)
                 break
         sector[b] = sec
-        af_zi[b] = azi
-        ar_t[b] = tb
-        rp_dirty[b] = dirty
+        afs.zi[b] = azi
+        ars.t[b] = tb
+        rps.dirty[b] = dirty
 
 
 @njit(cache=True)
-def _zero_from(k0, b, N, z_out, y_out, u_out, uf_out, rro_out, nrro_out, a_out, ar_out):
-    for k in range(k0, z_out.shape[1]):
-        a_out[b, k] = 0.0
-        ar_out[b, k] = 0.0
-        z_out[b, k] = 0.0
-        y_out[b, k] = 0.0
-        uf_out[b, k] = 0.0
-        rro_out[b, k] = 0.0
-        nrro_out[b, k] = 0.0
+def _zero_from(k0, b, N, out):
+    for k in range(k0, out.z.shape[1]):
+        out.a[b, k] = 0.0
+        out.ar[b, k] = 0.0
+        out.z[b, k] = 0.0
+        out.y[b, k] = 0.0
+        out.uf[b, k] = 0.0
+        out.ul[b, k] = 0.0
+        out.rro[b, k] = 0.0
+        out.nrro[b, k] = 0.0
         for j in range(N):
-            u_out[b, k * N + j] = 0.0
+            out.u[b, k * N + j] = 0.0
+
+
+# ---- empty stages (a slot without a compensator) ------------------------------------------------
+def _z(*shape, dtype=np.float64):
+    return np.zeros(shape, dtype=dtype)
+
+
+def empty_group_filter(B: int, rows: int) -> Stage:
+    z = _z(0)
+    return Stage(GroupFilterParams(z, z, z, z), GroupFilterState(_z(B, 0, 2)), _z(B, rows, 0))
+
+
+def empty_linear(B: int, rows: int) -> Stage:
+    return Stage(LinearParams(INJECT_REFERENCE, _z(0, 0), _z(0), _z(0, 0), _z(0)), LinearState(_z(B, 0)),
+                 _z(B, rows, 0))
+
+
+def empty_afc(B: int, rows: int) -> Stage:
+    zi = _z(0, dtype=np.int64)
+    return Stage(AFCParams(ADAPT_NONE, KALMAN_NONE, INJECT_REFERENCE, zi, _z(0), zi, _z(0), _z(1)),
+                 AFCState(_z(B, 0), _z(B, 0), _z(B, 0), _z(B, 1), _z(B, dtype=np.int64)), _z(B, rows, 2))
+
+
+def empty_arc(B: int, rows: int) -> Stage:
+    z1, z2 = _z(0), _z(0, 0)
+    p = ARCParams(0, 0, ARC_FROZEN, 0, 0, 0, 0, 0, 0, z2, z1, z1, _z(1), z2, z1, z1, _z(1), _z(1), _z(1),
+                  z2, z1, z1, 0.0, 0.0)
+    z = _z(B, 0)
+    return Stage(p, ARCState(z, z, z, z, _z(B, 6, 1), _z(B, 1), _z(B, 1, 1), _z(B, dtype=np.int64)), _z(B, rows))
+
+
+def empty_rptc(B: int, n_steps: int) -> Stage:
+    return Stage(RPTCParams(0, 0, 0, _z(2, 2), _z(2, 2), np.ones(1), 1.0),
+                 RPTCState(_z(B, 1), _z(B, 1), _z(B, 2), _z(B, dtype=np.int64)), _z(B, n_steps))

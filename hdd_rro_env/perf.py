@@ -82,21 +82,22 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
     def full():
         loop.reset()
         K, Z = THUM2009.gains_at(t)
-        return loop.run(n, K[None], Z[None])
+        return loop.run(n, group_filter={"K": K[None], "zeta": Z[None]})
 
     full()  # compile / warm caches
     t_full = _best(full, repeat)
 
     # the same LTI loop three ways, identical inputs: runout and noise as recorded by a run
     K0, Z0 = THUM2009.gains_at(0.0)
-    rec = ServoLoop([drive], gf, streams=[RunoutStream(drive, seed=2)]).run(n, K0[None, None], Z0[None, None], hold=n)
+    frozen = {"K": K0[None, None], "zeta": Z0[None, None]}
+    rec = ServoLoop([drive], gf, streams=[RunoutStream(drive, seed=2)]).run(n, hold=n, group_filter=frozen)
     _, sen, frc = RunoutStream(drive, seed=2).draw(n)  # the same draws the recorded run used
     dn = rec.rro + rec.nrro_out
     bare = ServoLoop([drive], gf)
 
     def ours():
         bare.reset()
-        return bare.run(n, K0[None, None], Z0[None, None], hold=n, d=dn, w=frc[None], sensor=sen[None])
+        return bare.run(n, hold=n, d=dn, w=frc[None], sensor=sen[None], group_filter=frozen)
 
     ours()
     t_ours = _best(ours, repeat)

@@ -235,7 +235,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
-        if any(r.core.gf is None for (e, _), r in results.items() if e == env_id):
+        if any(r.core.cfg.compensator != "group-filter" for (e, _), r in results.items() if e == env_id):
             # paper groups: the agents' schedules of the add-on's gains against their papers'
             # rules; an adaptive table has no frozen |S|
             if any(x.learned for x in env_rows):
@@ -248,7 +248,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             if e != env_id or not (name == "thum-ltv" or any(x.learned and x.policy == name for x in env_rows)):
                 continue
             core = r.core
-            n = core.gf.n
+            n = core.act_dim // 2
             t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
             g = r.gains.mean(axis=0)
             for i in range(n):
@@ -265,14 +265,16 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         # 4. |S| at final gains
         fig, ax = plt.subplots(figsize=(8, 4))
         for (e, name), r in results.items():
-            if e != env_id or r.core.gf is None:
+            addon = None
+            if e == env_id:
+                core = r.core
+                last = np.maximum(r.lengths // core.n_interval - 1, 0)
+                final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
+                addon = core.compensator.frozen_addon(final)
+            if addon is None:
                 continue
-            core = r.core
-            n = core.gf.n
-            last = np.maximum(r.lengths // core.n_interval - 1, 0)
-            final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
-            f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.design.freqs_hz)
-            S = core.drive.sensitivity(f, core.gf.discrete(final[:n], final[n:]))
+            f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.harmonics_hz)
+            S = core.drive.sensitivity(f, addon)
             ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
         ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB]", title=f"{env_id}: |S| at the final gains")
         ax.grid(True, which="both", alpha=0.3)

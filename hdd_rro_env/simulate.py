@@ -15,10 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernel
-from .compensators.adaptive_repetitive import ARC, no_arc_params, no_arc_states
-from .compensators.afc import AFC
-from .compensators.group_filter import GroupFilter
-from .compensators.rptc import RPTC, no_rptc_params, no_rptc_states
+from .compensators.base import reset_members
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
@@ -32,6 +29,7 @@ class Block:
     parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise
     (y = z + sensor); ``a`` the AFC signal injected (nm at the reference, or input unit at the
     plant input); ``ar`` the adaptive-repetitive add-on's plant-input signal (input unit);
+    ``ul`` the linear add-on's output (nm at the reference, or input unit at the plant input);
     ``fail_step`` (B,) is the sample of this block where a member left the off-track limit or
     went non-finite (-1: none)."""
 
@@ -45,6 +43,7 @@ class Block:
     fail_step: np.ndarray
     a: np.ndarray | None = None
     ar: np.ndarray | None = None
+    ul: np.ndarray | None = None
 
 
 class RunoutStream:
@@ -90,21 +89,23 @@ class RunoutStream:
 
 
 class ServoLoop:
-    """B copies of a drive's closed loop with an optional LTV group filter, an optional AFC-family
-    compensator (:class:`~hdd_rro_env.compensators.afc.AFC`, the same for every member), an
-    optional adaptive-repetitive add-on (:class:`~hdd_rro_env.compensators.adaptive_repetitive.ARC`,
-    Pérez Arancibia et al.), an optional repetitive PTC (:class:`~hdd_rro_env.compensators.rptc.RPTC`,
-    Fujimoto; Nishina & Fujimoto) and their runout.
+    """B copies of a drive's closed loop with its add-on compensator stages and their runout.
 
     ``drives`` gives one :class:`~hdd_rro_env.loop.Drive` per member (all of the same preset
-    structure, e.g. plant variations of one preset); ``streams`` one :class:`RunoutStream` each
-    (None: no runout). ``offtrack_limit_nm``: a member whose |z| exceeds it stops (reported in
-    ``Block.fail_step``); ``inf`` never stops except on a non-finite value.
+    structure, e.g. plant variations of one preset); ``stages`` are built kernel stages
+    (:class:`~hdd_rro_env.compensators.base.KernelStage`: a
+    :class:`~hdd_rro_env.compensators.group_filter.GroupFilter`, an
+    :class:`~hdd_rro_env.compensators.afc.AFC`, an
+    :class:`~hdd_rro_env.compensators.adaptive_repetitive.ARC`, an
+    :class:`~hdd_rro_env.compensators.rptc.RPTC` or a
+    :class:`~hdd_rro_env.compensators.linear.LinearAddOn`), at most one per kernel slot and the
+    same for every member; ``streams`` one :class:`RunoutStream` each (None: no runout).
+    ``offtrack_limit_nm``: a member whose |z| exceeds it stops (reported in ``Block.fail_step``);
+    ``inf`` never stops except on a non-finite value.
     """
 
-    def __init__(self, drives: list[Drive], group_filter: GroupFilter | None = None,
-                 offtrack_limit_nm: float = np.inf, streams: list[RunoutStream | None] | None = None,
-                 afc: AFC | None = None, arc: ARC | None = None, rptc: RPTC | None = None) -> None:
+    def __init__(self, drives: list[Drive], *stages, offtrack_limit_nm: float = np.inf,
+                 streams: list[RunoutStream | None] | None = None) -> None:
         if not drives:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
@@ -121,19 +122,21 @@ class ServoLoop:
         self.Bc, self.Cc = np.zeros((B, nc)), np.zeros((B, nc))
         for i, d in enumerate(drives):
             self.set_drive(i, d)
-        self.gf = group_filter
-        ng = group_filter.n if group_filter is not None else 0
-        self.ng = ng
-
-        def per_member(a):
-            return np.tile(np.asarray(a, dtype=np.float64), (B, 1)) if ng else np.zeros((B, 0))
-
-        self.gf_w = per_member(group_filter.w if ng else [])
-        self.gf_sin = per_member(np.sin(group_filter.phis) if ng else [])
-        self.gf_cos = per_member(np.cos(group_filter.phis) if ng else [])
-        self.gf_c = per_member(group_filter.c if ng else [])
         self.limit = float(offtrack_limit_nm)
         self.B = B
+        self.stages: dict[str, object] = {}
+        for st in stages:
+            if st is None:
+                continue
+            slot = getattr(st, "slot", None)
+            if slot not in kernel.SLOTS:
+                raise TypeError(f"{type(st).__name__} is not a kernel stage (its slot must be one of {kernel.SLOTS})")
+            if slot in self.stages:
+                raise ValueError(f"two stages for the kernel slot {slot!r}")
+            st.check_loop(self)
+            self.stages[slot] = st
+        self._params = {slot: st.params for slot, st in self.stages.items()}
+        self.last_gains: dict[str, np.ndarray] = {}
         self.streams: list[RunoutStream | None] = list(streams) if streams is not None else [None] * B
         if len(self.streams) != B:
             raise ValueError(f"give one stream per member: {B} members, {len(self.streams)} streams")
@@ -144,34 +147,13 @@ class ServoLoop:
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
         self._versions = [-1] * B
-        self.afc = afc
-        S = self.S
-        if afc is not None and afc.sectors != S:
-            raise ValueError(f"the AFC was built for {afc.sectors} sectors, the drive has {S}")
-
-        def rows(a, dtype=np.float64):
-            return np.tile(np.asarray(a, dtype=dtype), (B, 1))
-
-        if afc is not None:
-            self.af_cfg = rows([afc.adapt, afc.kalman_mode, afc.inject], np.int64)
-            self.af_xo, self.af_xv = rows(afc.x_offsets, np.int64), rows(afc.x_values)
-            self.af_fo, self.af_fv = rows(afc.f_offsets, np.int64), rows(afc.f_values)
-            self.af_s = rows(afc.s_hat)
-        else:
-            self.af_cfg = np.zeros((B, 3), dtype=np.int64)
-            self.af_xo = self.af_fo = np.zeros((B, 0), dtype=np.int64)
-            self.af_xv = self.af_fv = np.zeros((B, 0))
-            self.af_s = np.zeros((B, 1))
-        self.arc = arc
-        if arc is not None and (arc.N != S or abs(arc.Ts - self.Ts) > 1e-15 * self.Ts or self.N != 1):
-            raise ValueError("the adaptive-repetitive add-on was built for another drive (sectors, Ts) "
-                             "or the drive is multirate")
-        self.ap = arc.params if arc is not None else no_arc_params()
-        self.rptc = rptc
-        if rptc is not None and (rptc.sectors != S or self.N != 2):
-            raise ValueError("the RPTC was built for another drive (sectors) or the drive is not N = 2 multirate")
-        self.rp = rptc.params if rptc is not None else no_rptc_params()
         self.reset()
+
+    def stage(self, slot: str):
+        """The stage in ``slot`` (ValueError when the loop has none there)."""
+        if slot not in self.stages:
+            raise ValueError(f"this loop has no {slot} stage (it has: {list(self.stages) or 'none'})")
+        return self.stages[slot]
 
     def set_drive(self, member: int, drive: Drive) -> None:
         """Give ``member`` another drive of the same structure (e.g. a plant variation)."""
@@ -193,70 +175,30 @@ class ServoLoop:
         self.Ac[i], self.Bc[i], self.Cc[i], self.Dc[i] = c.A, c.B[:, 0], c.C[0], c.D[0, 0]
 
     def reset(self, members=None) -> None:
-        """Zero the loop, filter and mode states (all members, or the given indices), re-activate
-        them and restart their angular position at sector 0."""
+        """Zero the loop, compensator and mode states (all members, or the given indices),
+        re-activate them and restart their angular position at sector 0."""
         if members is None:
             self.xf = np.zeros(self.Af.shape[:2])
             self.xc = np.zeros(self.Ac.shape[:2])
-            self.gp = np.zeros((self.B, self.ng, 2))
             self.xm = np.zeros(self.mC.shape)
             self.sector = np.zeros(self.B, dtype=np.int64)
             self.active = np.ones(self.B, dtype=np.bool_)
-            S = self.S if self.afc is not None else 0
-            # AFC table (nm), Kalman estimate and variance (negative: not visited since the reset,
-            # see kernel.afc_output), the Kalman r last used
-            self.af_w = np.zeros((self.B, S))
-            self.af_dh = np.zeros((self.B, S))
-            self.af_P = -np.ones((self.B, S))
-            self.af_r = np.full(self.B, self.afc.design.kalman_r if self.afc is not None else 1.0)
-            self.af_zh = np.zeros(self.af_s.shape)
-            self.af_zi = np.zeros(self.B, dtype=np.int64)
-            self.ar_state = self.arc.states(self.B) if self.arc is not None else no_arc_states(self.B)
-            self.rp_state = self.rptc.states(self.B) if self.rptc is not None else no_rptc_states(self.B)
+            self.state = {slot: st.new_state(self.B) for slot, st in self.stages.items()}
+            self.last_gains = {}
         else:
             m = np.asarray(members)
-            for a in (self.xf, self.xc, self.gp, self.xm, self.sector):
+            for a in (self.xf, self.xc, self.xm, self.sector):
                 a[m] = 0
-            self.reset_afc(m)
-            for comp, state in ((self.arc, self.ar_state), (self.rptc, self.rp_state)):
-                if comp is not None:
-                    for a, f in zip(state, comp.states(len(m))):
-                        a[m] = f
+            for slot in self.stages:
+                self.reset_stage(slot, m)
             self.active[m] = True
 
-    def reset_afc(self, members=None) -> None:
-        """Restart the AFC (table, Kalman filter, history) of all or the given members, leaving the
-        loop running: e.g. an estimation that starts after the loop has settled on a track."""
-        m = slice(None) if members is None else np.asarray(members)
-        for a in (self.af_w, self.af_dh, self.af_zh, self.af_zi):
-            a[m] = 0
-        self.af_P[m] = -1.0
-
-    def set_table(self, member: int, table: np.ndarray) -> None:
-        """Load a feedforward table (nm per sector, e.g. a manufacturing-stage RRO estimate) into
-        ``member``'s AFC: the start of its adaptation, and with the Kalman filter its estimate."""
-        if self.afc is None:
-            raise ValueError("this loop has no AFC")
-        t = np.asarray(table, dtype=np.float64)
-        if t.shape != (self.S,) or not np.all(np.isfinite(t)):
-            raise ValueError(f"table must be {self.S} finite values (nm per sector), got shape {t.shape}")
-        self.af_w[member] = t
-        self.af_dh[member] = t
-        self.af_P[member] = -1.0  # the loaded table is d̂(0), with the prior variance P(0)
-
-    def afc_table(self, member: int) -> np.ndarray:
-        """``member``'s current output per sector (nm at the reference, input unit at the plant
-        input): z = xᵀw, or with a Kalman filter its estimate with the table as it stands taken as
-        the newest measurement (read at a revolution boundary, the estimate after the revolutions
-        run so far: each sector's last measurement is the table one revolution back)."""
-        if self.afc is None:
-            raise ValueError("this loop has no AFC")
-        w = self.af_w[member]
-        z = sum(v * np.roll(w, o) for o, v in zip(self.afc.x_offsets, self.afc.x_values))
-        if not self.afc.kalman:
-            return z
-        P, dh = np.abs(self.af_P[member]), self.af_dh[member]
-        return dh + P / (P + self.af_r[member]) * (z - dh)
+    def reset_stage(self, slot: str, members=None) -> None:
+        """Restart the stage in ``slot`` (its table, filters, history) for all or the given
+        members, leaving the loop running: e.g. an estimation that starts after the loop has
+        settled on a track."""
+        m = np.arange(self.B) if members is None else np.asarray(members)
+        reset_members(self.state[slot], self.stage(slot).new_state(len(m)), m)
 
     def set_stream(self, member: int, stream: RunoutStream | None) -> None:
         """Give ``member`` a new runout stream (e.g. at an environment reset)."""
@@ -285,56 +227,43 @@ class ServoLoop:
                 self.mPhi[b, m:], self.mG[b, m:], self.mC[b, m:] = 0.0, 0.0, 0.0
                 self._versions[b] = st.version
 
-    def run(self, n_steps: int, K=None, Z=None, hold: int = 1, d=None, w=None, sensor=None,
-            mu=None, r=None, arc_gain=None, learn=None) -> Block:
+    def _stage_bundles(self, gains: dict, B: int, rows: int, n_steps: int) -> list:
+        unknown = set(gains) - set(kernel.SLOTS)
+        if unknown:
+            raise TypeError(f"unknown gain keyword(s) {sorted(unknown)}; the kernel slots are {kernel.SLOTS}")
+        missing = {s for s, g in gains.items() if g is not None} - set(self.stages)
+        if missing:
+            raise ValueError(f"gains given for {sorted(missing)}, but this loop has no such stage "
+                             f"(it has: {list(self.stages) or 'none'})")
+        out = []
+        for slot in kernel.SLOTS:
+            st = self.stages.get(slot)
+            if st is None:
+                out.append(_EMPTY[slot](B, n_steps if slot == "rptc" else rows))
+                continue
+            g = st.kernel_gains(gains.get(slot), B, rows, n_steps)
+            self.last_gains[slot] = g
+            out.append(kernel.Stage(self._params[slot], self.state[slot], g))
+        return out
+
+    def run(self, n_steps: int, *, hold: int = 1, d=None, w=None, sensor=None, **gains) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
-        ``K``, ``Z``: group-filter gains (B, ceil(n/hold), ng), each row held ``hold`` samples
-        (hold = n_steps: frozen). ``mu``, ``r``: the AFC's step size and Kalman r, (B, rows) or
-        broadcastable (default: the design's); ``arc_gain`` likewise the adaptive-repetitive
-        stage's schedulable gain; ``learn`` (B, n) the RPTC's learning gain per PES sample (0: not
-        learning; default none). ``d`` (B, n) extra output disturbance in nm, ``w``
-        (B, n·N) extra plant-input signal (feedforward) in the input unit, ``sensor`` (B, n) extra
-        measurement noise in nm; all optional.
+        ``gains``: per kernel slot, the stage's gains by name (each broadcastable to (B, rows)
+        with rows = ceil(n_steps/hold), every row held ``hold`` samples; hold = n_steps: frozen),
+        e.g. ``group_filter={"K": K, "zeta": Z}`` ((B, rows, n) each), ``afc={"mu": mu,
+        "kalman_r": r}``, ``arc={"mu": mu}`` (the design's gain name), ``linear={name: g, ...}``,
+        or ``rptc={"learn": g}`` (B, n_steps): the learning gain per PES sample. Gains not given
+        are the design's (the group filter's must be given). ``d`` (B, n) extra output
+        disturbance in nm, ``w`` (B, n·N) extra plant-input signal (feedforward) in the input
+        unit, ``sensor`` (B, n) extra measurement noise in nm; all optional.
         """
         B, N = self.B, self.N
         hold = int(hold)
         if hold < 1:
             raise ValueError(f"hold must be >= 1 sample, got {hold}")
         rows = -(-n_steps // hold)
-        if self.ng:
-            if K is None or Z is None:
-                raise ValueError("this loop has a group filter: give K and Z of shape (B, rows, ng)")
-            K = np.ascontiguousarray(np.broadcast_to(K, (B, rows, self.ng)), dtype=np.float64)
-            Z = np.ascontiguousarray(np.broadcast_to(Z, (B, rows, self.ng)), dtype=np.float64)
-        else:
-            K = Z = np.zeros((B, rows, 0))
-        if self.afc is not None:
-            des = self.afc.design
-            MU = np.ascontiguousarray(np.broadcast_to(des.mu if mu is None else mu, (B, rows)), dtype=np.float64)
-            RK = np.ascontiguousarray(np.broadcast_to(des.kalman_r if r is None else r, (B, rows)),
-                                      dtype=np.float64)
-            if not (np.all(np.isfinite(MU)) and np.all(MU >= 0) and np.all(RK > 0)):
-                raise ValueError("AFC step size mu must be finite and >= 0 and Kalman r > 0")
-        else:
-            MU = RK = np.zeros((B, rows))
-        if self.arc is not None:
-            ad = self.arc.design
-            AG = np.ascontiguousarray(np.broadcast_to(ad.gain if arc_gain is None else arc_gain, (B, rows)),
-                                      dtype=np.float64)
-            lo = 0.0 if ad.stage != "rls" else 1e-12
-            if not (np.all(np.isfinite(AG)) and np.all(AG >= lo) and (ad.stage != "rls" or np.all(AG < 1))):
-                raise ValueError(f"adaptive-repetitive gain {ad.gain_names[0]} must be finite and >= 0"
-                                 + (" and < 1 (it is 1 - λ)" if ad.stage == "rls" else ""))
-        else:
-            AG = np.zeros((B, rows))
-        RL = np.zeros((B, n_steps))
-        if learn is not None:
-            if self.rptc is None:
-                raise ValueError("learn= needs a loop with an RPTC")
-            RL = np.ascontiguousarray(np.broadcast_to(learn, (B, n_steps)), dtype=np.float64)
-            if not (np.all(np.isfinite(RL)) and np.all(RL >= 0) and np.all(RL <= 1)):
-                raise ValueError("RPTC learning gain must be finite and in [0, 1]")
+        bundles = self._stage_bundles(gains, B, rows, n_steps)
         self._sync()
         em = np.zeros((B, n_steps))
         sen = np.zeros((B, n_steps))
@@ -348,45 +277,47 @@ class ServoLoop:
             sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
         out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
                     *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
-                    np.empty((B, n_steps)), np.empty((B, n_steps)))
-        kernel.run_loop(n_steps, N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
-                        self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc, self.gf_w, self.gf_sin,
-                        self.gf_cos, self.gf_c, K, Z, hold, self.table, self.sector, self.mPhi, self.mG,
-                        self.mC, self.mse, self.xm, em, dd, sen, ww,
-                        self.af_cfg, self.af_w, self.af_xo, self.af_xv, self.af_fo, self.af_fv, self.af_s,
-                        self.af_zh, self.af_zi, self.af_dh, self.af_P, MU, RK,
-                        self.ap, *self.ar_state, AG, self.rp, *self.rp_state, RL,
-                        self.xf, self.xc, self.gp, self.active, self.limit,
-                        out.z, out.y, out.u, out.uf, out.rro, out.nrro_out, out.a, out.ar, out.fail_step)
-        if self.afc is not None and rows:
-            self.af_r = RK[:, -1].copy()
+                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.empty((B, n_steps)))
+        plant = kernel.Plant(N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
+                             self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc)
+        loop = kernel.LoopState(self.xf, self.xc, self.sector, self.xm, self.active)
+        inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww)
+        rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,
+                             out.fail_step)
+        kernel.run_loop(n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
         return out
 
 
-def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None,
-             group_filter: GroupFilter | None = None, K=None, Z=None, block: int | None = None,
-             offtrack_limit_nm: float = np.inf, d=None, w=None, afc: AFC | None = None,
-             arc: ARC | None = None) -> Block:
+_EMPTY = {"group_filter": kernel.empty_group_filter, "linear": kernel.empty_linear, "afc": kernel.empty_afc,
+          "arc": kernel.empty_arc, "rptc": kernel.empty_rptc}
+
+
+def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None, *stages, block: int | None = None,
+             offtrack_limit_nm: float = np.inf, d=None, w=None, **gains) -> Block:
     """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks of
-    ``block``) and return its records with a leading batch axis of 1. ``K``/``Z``: group-filter
-    gains, (n_steps, ng) or broadcastable; ``d``/``w``: optional extra output disturbance (nm,
-    n_steps) and plant-input signal (n_steps·N); ``afc``: an AFC-family compensator at its
-    design gains; ``arc``: an adaptive-repetitive add-on at its design gain."""
-    loop = ServoLoop([drive], group_filter, offtrack_limit_nm, [stream], afc=afc, arc=arc)
-    ng, N = loop.ng, drive.N
-    if ng:
-        K = np.broadcast_to(np.asarray(K, dtype=np.float64), (n_steps, ng))
-        Z = np.broadcast_to(np.asarray(Z, dtype=np.float64), (n_steps, ng))
+    ``block``) and return its records with a leading batch axis of 1. ``stages``: kernel stages
+    (see :class:`ServoLoop`); ``gains``: per slot, gains by name as :meth:`ServoLoop.run` takes
+    them, each with a leading time axis of n_steps (or broadcastable), e.g.
+    ``group_filter={"K": K, "zeta": Z}`` with K, Z (n_steps, n); ``d``/``w``: optional extra
+    output disturbance (nm, n_steps) and plant-input signal (n_steps·N)."""
+    loop = ServoLoop([drive], *stages, offtrack_limit_nm=offtrack_limit_nm, streams=[stream])
+    N = drive.N
     block = block or n_steps
+
+    def window(v, s0, m):
+        a = np.asarray(v, dtype=np.float64)
+        return a[None, s0:s0 + m] if a.ndim and a.shape[0] == n_steps else a
+
     parts = []
     for s0 in range(0, n_steps, block):
         m = min(block, n_steps - s0)
-        b = loop.run(m, K[None, s0:s0 + m] if ng else None, Z[None, s0:s0 + m] if ng else None,
-                     d=None if d is None else np.asarray(d)[None, s0:s0 + m],
-                     w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N])
+        g = {slot: (None if gv is None else {k: window(v, s0, m) for k, v in gv.items()})
+             for slot, gv in gains.items()}
+        b = loop.run(m, d=None if d is None else np.asarray(d)[None, s0:s0 + m],
+                     w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N], **g)
         b.fail_step = np.where(b.fail_step >= 0, b.fail_step + s0, -1)
         parts.append(b)
-    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a", "ar")
+    fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a", "ar", "ul")
     cat = {f: np.concatenate([getattr(p, f) for p in parts], axis=1) for f in fields}
     fails = [int(p.fail_step[0]) for p in parts if p.fail_step[0] >= 0]
     return Block(**cat, fail_step=np.array([fails[0] if fails else -1]))

@@ -1,6 +1,17 @@
-"""Add-on RRO compensators. Each exposes schedulable gains with physical ranges; who sets them
-(a paper's rule or an agent) lives in ``baselines/`` and ``agents/``."""
+"""Add-on RRO compensators. Each family module holds its mechanism (a kernel stage), its
+environment compensator (action map, paper rules) and ends with its ``register(...)`` calls;
+who sets the gains (a paper's rule or an agent) lives in ``baselines/`` and ``agents/``.
 
-from .group_filter import GroupFilter, GroupFilterDesign, SubFilterSchedule
+The registry (:mod:`.registry`) is the one place that knows every compensator by name; a user adds
+one with :func:`register` (a :func:`linear_spec` needs no kernel code)."""
 
-__all__ = ["GroupFilter", "SubFilterSchedule", "GroupFilterDesign"]
+from . import adaptive_repetitive, afc, group_filter, linear, rptc  # noqa: F401  (each registers its own)
+from .base import ActionMap, BuildContext, Compensator, CompensatorSpec, KernelStage, LinearGainMap, LogGainMap
+from .group_filter import GainMap, GroupFilter, GroupFilterDesign, SubFilterSchedule
+from .linear import LinearAddOn, linear_spec
+from .registry import get, names, register, rule_names, specs, unregister
+from .rptc import LearnMap
+
+__all__ = ["GroupFilter", "SubFilterSchedule", "GroupFilterDesign", "ActionMap", "GainMap", "LogGainMap",
+           "LinearGainMap", "LearnMap", "KernelStage", "Compensator", "CompensatorSpec", "BuildContext",
+           "LinearAddOn", "linear_spec", "register", "unregister", "get", "names", "specs", "rule_names"]

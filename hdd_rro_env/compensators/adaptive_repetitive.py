@@ -38,12 +38,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as sg
 
-from .. import lti
+from .. import kernel, lti
 from ..adaptive_filters import rls_fit
+from ..kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
 from ..lti import StateSpace
-from .afc import input_to_pes_system
+from .afc import AFCCompensator, input_to_pes_system
+from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
+from .registry import register
 
-__all__ = ["ARCDesign", "ARC", "G2Factor", "STAGES", "zero_phase_lowpass", "tune_fo", "g2_exact",
+__all__ = ["ARCDesign", "ARC", "ARCCompensator", "ARCOptions", "G2Factor", "STAGES", "zero_phase_lowpass", "tune_fo", "g2_exact",
            "factor_g2", "gamma_for", "eq5_condition", "bezout_residual", "filter_ss"]
 
 #: stage → (what the schedulable gain does, its name)
@@ -53,7 +56,7 @@ STAGES = {
     "lms": "mu",           # C - U1 & K, Q by LMS: normalized step size
     "rls": "forget",       # C - U1 & K, Q by inverse QR-RLS: 1 - λ
 }
-GAIN_ROLE = {"cu1": 0, "cu1u2": 1, "lms": 2, "rls": 3}  # kernel.ARC_ROLE_*
+GAIN_ROLE = {"cu1": ARC_ROLE_U1, "cu1u2": ARC_ROLE_KO, "lms": ARC_ROLE_MU, "rls": ARC_ROLE_FORGET}
 
 
 @dataclass(frozen=True)
@@ -348,12 +351,14 @@ def bezout_residual(arc: ARC, f_hz) -> np.ndarray:
 @dataclass
 class ARC:
     """An :class:`ARCDesign` built for a drive and a record of its PES under C: the models, the
-    tuned F_o, the repetitive pieces and the parameter tuple :func:`~hdd_rro_env.kernel.arc_step`
-    runs (shared by all members of a loop)."""
+    tuned F_o, the repetitive pieces and the parameter bundle :func:`~hdd_rro_env.kernel.arc_step`
+    runs (shared by all members of a loop). The kernel stage of the ``arc`` slot; its one gain is
+    named after the stage (:data:`STAGES`). ``period``: samples per revolution, the delay of the
+    internal model D = 1 - q z^-period (the paper's N)."""
 
     design: ARCDesign
     Ts: float
-    N: int
+    period: int
     g1: StateSpace
     fo: np.ndarray
     g2: StateSpace | None = None
@@ -366,15 +371,22 @@ class ARC:
     c_hi: int = 0
     psi_power: float = 1.0
     eq5: Eq5 | None = None
-    params: tuple = ()
+    params: kernel.ARCParams | None = None
     ring: int = 0
+    rls_root: float = 0.0
+
+    slot = "arc"
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return self.design.gain_names
 
     @classmethod
     def for_drive(cls, drive, design: ARCDesign, w1: np.ndarray) -> ARC:
         """Tune and build ``design`` on ``drive`` (nominal models) from ``w1``, a PES record
         under C (nm, at least a few revolutions). Raises ValueError when eq. 5 fails or the
         internal model's delay N is too short for the non-causal filters."""
-        N = drive.spec.sectors
+        N = drive.spec.sectors  # the internal model's delay: one revolution
         g1 = input_to_pes_system(drive).balanced()
         w1 = np.asarray(w1, dtype=np.float64)
         if design.fo_hf_weight > 0 and design.fo_hf_hz >= 0.5 / drive.Ts:
@@ -421,15 +433,15 @@ class ARC:
 
     # ---- frequency responses of the pieces (θ = ωTs) ------------------------------------------
     def d_response(self, th):
-        return 1.0 - _sym_response(self.q, th) * np.exp(-1j * th * self.N)
+        return 1.0 - _sym_response(self.q, th) * np.exp(-1j * th * self.period)
 
     def ro_response(self, th):
-        return 1.0 / (1.0 - _sym_response(self.H, th) * np.exp(-1j * th * self.N))
+        return 1.0 / (1.0 - _sym_response(self.H, th) * np.exp(-1j * th * self.period))
 
     def ko_response(self, th):
         c = np.exp(1j * np.outer(th, np.arange(self.c_lo, self.c_hi + 1))) @ self.c
         f = th / (2 * np.pi * self.Ts)
-        return c * np.exp(-1j * th * self.N) * self.ro_response(th) * lti.freqresp(self.factor.go_inv, f)
+        return c * np.exp(-1j * th * self.period) * self.ro_response(th) * lti.freqresp(self.factor.go_inv, f)
 
     def g2_response(self, th):
         return lti.freqresp(self.g2, th / (2 * np.pi * self.Ts))
@@ -441,10 +453,10 @@ class ARC:
         mq = (len(self.q) - 1) // 2
         dw = w2.copy()
         for j in range(-mq, mq + 1):
-            lag = self.N + j
+            lag = self.period + j
             dw[lag:] -= self.q[j + mq] * w2[: len(w2) - lag]
         phi = filter_ss(self.g2, dw)
-        n0 = 2 * self.N
+        n0 = 2 * self.period
         return max(float(np.mean(phi[n0:] ** 2)), 1e-300)
 
     def _pack(self) -> None:
@@ -458,48 +470,127 @@ class ARC:
             mq, mH = (len(self.q) - 1) // 2, (len(self.H) - 1) // 2
             A2, B2, C2 = g2.A, g2.B[:, 0], g2.C[0]
             Ao, Bo, Co, Do = go.A, go.B[:, 0], go.C[0], go.D[0, 0]
-            q, H, c = self.q, self.H, self.c
-            ring = max(self.N + mH, self.N - self.c_lo, M, len(self.fo)) + 1
+            q, H, c_ = self.q, self.H, self.c
+            ring = max(self.period + mH, self.period - self.c_lo, M, len(self.fo)) + 1
         else:
             mq = mH = 0
             A2, B2, C2 = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
             Ao, Bo, Co, Do = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0
-            q = H = c = np.zeros(1)
+            q = H = c_ = np.zeros(1)
             ring = len(self.fo) + 1
         mu_scale = 1.0 / (M * self.psi_power)
-        adapt = {"lms": 1, "rls": 2}.get(d.stage, 0)
-        cfg = np.array([1, int(d.has_k), adapt, self.N, mq, mH, self.c_lo, self.c_hi, GAIN_ROLE[d.stage]],
-                       dtype=np.int64)
-        self.params = (cfg, np.ascontiguousarray(g1.A), np.ascontiguousarray(g1.B[:, 0]),
-                       np.ascontiguousarray(g1.C[0]), np.ascontiguousarray(self.fo, dtype=f64),
-                       np.ascontiguousarray(A2, dtype=f64), np.ascontiguousarray(B2, dtype=f64),
-                       np.ascontiguousarray(C2, dtype=f64), np.ascontiguousarray(q, dtype=f64),
-                       np.ascontiguousarray(H, dtype=f64), np.ascontiguousarray(c, dtype=f64),
-                       np.ascontiguousarray(Ao, dtype=f64), np.ascontiguousarray(Bo, dtype=f64),
-                       np.ascontiguousarray(Co, dtype=f64),
-                       np.array([Do, mu_scale, math.sqrt(d.rls_p0 / self.psi_power)]))
+        adapt = {"lms": ARC_LMS, "rls": ARC_RLS}.get(d.stage, ARC_FROZEN)
+        c = lambda a: np.ascontiguousarray(a, dtype=f64)  # noqa: E731
+        self.params = kernel.ARCParams(
+            1, int(d.has_k), adapt, self.period, mq, mH, self.c_lo, self.c_hi, GAIN_ROLE[d.stage],
+            c(g1.A), c(g1.B[:, 0]), c(g1.C[0]), c(self.fo), c(A2), c(B2), c(C2), c(q), c(H), c(c_),
+            c(Ao), c(Bo), c(Co), float(Do), float(mu_scale))
+        self.rls_root = math.sqrt(d.rls_p0 / self.psi_power)
         self.ring = ring
 
-    def states(self, B: int) -> tuple[np.ndarray, ...]:
+    # ---- kernel stage ----------------------------------------------------------------------
+    def new_state(self, B: int) -> kernel.ARCState:
         """Zero states for B members: x1, x2, x3, xo, rings (B,6,ring), θ (B,M), P^{1/2} (B,M,M)
         (initialized to √(p0/regressor power)·I), sample counter (B,)."""
         p = self.params
         M = self.design.n_taps
         L = np.zeros((B, M, M))
-        L[:, np.arange(M), np.arange(M)] = p[14][2]
-        return (np.zeros((B, p[1].shape[0])), np.zeros((B, p[5].shape[0])), np.zeros((B, p[5].shape[0])),
-                np.zeros((B, p[11].shape[0])), np.zeros((B, 6, self.ring)), np.zeros((B, M)), L,
-                np.zeros(B, dtype=np.int64))
+        L[:, np.arange(M), np.arange(M)] = self.rls_root
+        return kernel.ARCState(np.zeros((B, p.A1.shape[0])), np.zeros((B, p.A2.shape[0])), np.zeros((B, p.A2.shape[0])),
+                               np.zeros((B, p.Ao.shape[0])), np.zeros((B, 6, self.ring)), np.zeros((B, M)), L,
+                               np.zeros(B, dtype=np.int64))
+
+    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> np.ndarray:
+        """The stage's gain as (B, rows) from ``given`` = {name: ...} (default: the design's);
+        finite and >= 0, and for the RLS 1 - λ in (0, 1)."""
+        (name,) = self.gain_names
+        g = dict(given or {})
+        if set(g) - {name}:
+            raise ValueError(f"unknown adaptive-repetitive gain(s) {sorted(set(g) - {name})}; allowed: ({name!r},)")
+        rls = self.design.stage == "rls"
+        return broadcast_gain(name, g.get(name, self.design.gain), (B, rows), lo=1e-12 if rls else 0.0,
+                              hi=1.0 if rls else np.inf, closed_hi=not rls)
+
+    def check_loop(self, loop) -> None:
+        if self.period != loop.S or abs(self.Ts - loop.Ts) > 1e-15 * loop.Ts or loop.N != 1:
+            raise ValueError("the adaptive-repetitive add-on was built for another drive (sectors, Ts) "
+                             "or the drive is multirate")
 
 
-def no_arc_params() -> tuple:
-    """The parameter tuple of a loop without an adaptive-repetitive stage (same types)."""
-    z1, z2 = np.zeros(0), np.zeros((0, 0))
-    return (np.zeros(9, dtype=np.int64), z2, z1, z1, np.zeros(1), z2, z1, z1, np.zeros(1), np.zeros(1),
-            np.zeros(1), z2, z1, z1, np.zeros(3))
+# ---- the compensator in the environments ------------------------------------------------------
+@dataclass(frozen=True)
+class ARCOptions:
+    """Where an environment tunes F_o (PES under C on the nominal drive, ``fo_revs`` revolutions):
+    a track and noise seed of the env's disk that no evaluation draws on purpose."""
+
+    tuning_track: int = 15_000
+    tuning_seed: int = 0x46_4F  # "FO"
+
+    def __post_init__(self) -> None:
+        for name in ("tuning_track", "tuning_seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"compensator_options.{name} must be an integer >= 0, got {v!r}")
 
 
-def no_arc_states(B: int) -> tuple[np.ndarray, ...]:
-    """States of a loop without an adaptive-repetitive stage (same types as :meth:`ARC.states`)."""
-    z = np.zeros((B, 0))
-    return z, z, z, z, np.zeros((B, 6, 1)), np.zeros((B, 1)), np.zeros((B, 1, 1)), np.zeros(B, dtype=np.int64)
+def tuning_record(ctx: BuildContext, revs: int) -> np.ndarray:
+    """PES (nm) under C alone on the env's nominal drive, ``revs`` revolutions on the tuning track:
+    the recorded disturbance data an adaptive-repetitive U1 is tuned on."""
+    from ..simulate import RunoutStream, simulate
+
+    o = ctx.options or ARCOptions()
+    st = RunoutStream(ctx.drive, ctx.rro, ctx.nrro, seed=o.tuning_seed, track=o.tuning_track)
+    return simulate(ctx.drive, revs * ctx.drive.spec.sectors, st).y[0]
+
+
+class ARCCompensator(Compensator):
+    """An adaptive-repetitive stage in an environment (F_o tuned at construction, see
+    :class:`ARCOptions`); the action sets the stage's gain logarithmically within its range.
+    Paper rule ``arc-paper``: U1 and K_o at full strength, the LMS step μ or the RLS forgetting
+    1 - λ of the adaptive Q fixed (Pérez Arancibia et al. Table I)."""
+
+    def __init__(self, spec: CompensatorSpec, ctx: BuildContext, design: ARCDesign) -> None:
+        super().__init__(spec, ctx)
+        self.arc = ARC.for_drive(ctx.drive, design, tuning_record(ctx, design.fo_revs))
+        self.design = design
+        self.stages = (self.arc,)
+        self.action_map = LogGainMap(design.gain_names, *zip(*design.gain_ranges))
+        self.nominal_gains = np.array(design.nominal_gains)
+        self.rules = {"arc-paper": lambda t, first, dt: np.tile(self.nominal_gains, (len(t), 1))}
+
+    def kernel_gains(self, gains, members, n_interval):
+        return {"arc": {self.design.gain_names[0]: gains[:, :1]}}
+
+
+def _arc_afc(spec: CompensatorSpec, ctx: BuildContext) -> AFCCompensator:
+    """C - U1 with the harmonic AFC on top (its phases from G2 = G1(1 + G1 F_o)): the AFC's μ is
+    the action, U1 at its design."""
+    from .. import designs
+
+    arc = ARC.for_drive(ctx.drive, designs.PEREZ2008_CU1, tuning_record(ctx, designs.PEREZ2008_CU1.fo_revs))
+    comp = AFCCompensator(spec, ctx, designs.PEREZ2008_AFC, g2=arc.g2, stages=(arc,))
+    comp.rules = {"arc-paper": comp.rules["afc-paper"]}
+    return comp
+
+
+def _arc_spec(name: str, design: str, summary: str) -> CompensatorSpec:
+    def build(spec, ctx):
+        from .. import designs
+
+        return ARCCompensator(spec, ctx, designs.ARC_DESIGNS[design])
+
+    return CompensatorSpec(name, "adaptive-repetitive", summary, f"design {design} (hdd_rro_env.designs)", build,
+                           rules=("arc-paper",), options=ARCOptions, bench={"perez2008": ("arc-paper",)})
+
+
+for _name, _design, _summary in (
+    ("arc-cu1", "perez2008-cu1", "Pérez Arancibia et al.'s C - U1 (U1 = F_o(1 + F_o G1)^-1): u1_scale"),
+    ("arc-cu1u2", "perez2008-cu1u2", "C - U1 - U2 with the repetitive K_o (eqs. 1-5): ko_scale"),
+    ("arc-lms128", "perez2008-k-lms128", "C - U1 & K = K_o + Q D, Q by LMS, N_o = 128 (eqs. 6-9): mu"),
+    ("arc-rls16", "perez2008-k-rls16", "C - U1 & K, Q by inverse QR-RLS, N_o = 16: forget = 1 - λ"),
+    ("arc-rls36", "perez2008-k-rls36", "C - U1 & K, Q by inverse QR-RLS, N_o = 36: forget = 1 - λ"),
+):
+    register(_arc_spec(_name, _design, _summary))
+register(CompensatorSpec("arc-cu1-afc", "adaptive-repetitive", "C - U1 with the harmonic AFC on top: the AFC's mu",
+                         "Pérez Arancibia et al. 2007, eqs. 10-15 on Figs. 1-2", _arc_afc, rules=("arc-paper",),
+                         options=ARCOptions, bench={"perez2008": ("arc-paper",)}))

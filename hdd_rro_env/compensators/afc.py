@@ -35,10 +35,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .. import lti
+from .. import kernel, lti
+from ..kernel import ADAPT_FX, ADAPT_MFX, INJECT_INPUT, INJECT_REFERENCE, KALMAN_ESTIMATOR, KALMAN_INJECTED, KALMAN_NONE
 from ..lti import StateSpace
+from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
+from .registry import register
 
-__all__ = ["AFCDesign", "AFC", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
+__all__ = ["AFCDesign", "AFC", "AFCCompensator", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
            "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition", "reduced_order",
            "kalman_gains",
            "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
@@ -286,10 +289,12 @@ def _nonzeros(p: np.ndarray, tol: float = 1e-14) -> tuple[np.ndarray, np.ndarray
 
 @dataclass
 class AFC:
-    """An :class:`AFCDesign` built for one drive: what the kernel needs.
+    """An :class:`AFCDesign` built for one drive: the kernel stage of the ``afc`` slot (gains
+    ``mu`` and ``kalman_r``).
 
-    ``adapt`` 1 FX / 2 MFX update, ``kalman``, ``inject`` 0 at the reference (e = PES - a) or 1
-    at the plant input; regressor and filtered-regressor nonzeros (offsets, values); Ŝ taps.
+    ``adapt`` (kernel.ADAPT_FX / ADAPT_MFX), ``kalman``, ``inject`` (kernel.INJECT_REFERENCE: e =
+    PES - a, or INJECT_INPUT at the plant input); regressor and filtered-regressor nonzeros
+    (offsets, values); Ŝ taps.
     """
 
     design: AFCDesign
@@ -304,10 +309,13 @@ class AFC:
     s_hat: np.ndarray
     condition: MFXCondition | None = None
 
+    slot = "afc"
+    gain_names = ("mu", "kalman_r")
+
     @property
     def kalman_mode(self) -> int:
-        """Kernel flag: 0 no Kalman filter, 1 its estimate injected, 2 estimator only."""
-        return 0 if not self.kalman else (1 if self.design.kalman_injected else 2)
+        """Kernel flag: KALMAN_NONE, KALMAN_INJECTED (its estimate injected) or KALMAN_ESTIMATOR."""
+        return KALMAN_NONE if not self.kalman else (KALMAN_INJECTED if self.design.kalman_injected else KALMAN_ESTIMATOR)
 
     @classmethod
     def for_drive(cls, drive, design: AFCDesign, strict: bool = True, g2: StateSpace | None = None) -> AFC:
@@ -331,12 +339,12 @@ class AFC:
                     if strict:
                         raise ValueError(msg)
                     warnings.warn(msg, stacklevel=2)
-            adapt, inject = (1 if m == "fxlms" else 2), 0
+            adapt, inject = (ADAPT_FX if m == "fxlms" else ADAPT_MFX), INJECT_REFERENCE
         elif m == "repetitive":
             x = regressor_pattern(S)
             h = np.real(np.fft.ifft(_harmonic_spectrum(repetitive_gains(drive, design.inverse_order), S)))
             fpat = h[(-np.arange(S)) % S]  # Δw[m] = K_r·h(m - s)·e(s)
-            adapt, inject = 1, 0
+            adapt, inject = ADAPT_FX, INJECT_REFERENCE
         else:  # harmonic AFC at the plant input, a = -d̂
             x = -regressor_pattern(S)
             k = np.asarray(design.harmonics)
@@ -346,7 +354,121 @@ class AFC:
             th = 2 * np.pi * np.outer(np.arange(S) + 1, k) / S
             gam = 2.0 / (S * np.abs(G2))  # every harmonic loses the fraction μ of its error per revolution
             fpat = (gam[None, :] * np.cos(th + np.angle(G2)[None, :])).sum(axis=1)
-            adapt, inject = 1, 1
+            adapt, inject = ADAPT_FX, INJECT_INPUT
         xo, xv = _nonzeros(x)
         fo, fv = _nonzeros(fpat)
         return cls(design, S, adapt, bool(design.kalman), inject, xo, xv, fo, fv, s_hat, cond)
+
+    # ---- kernel stage ----------------------------------------------------------------------
+    @property
+    def params(self) -> kernel.AFCParams:
+        c = np.ascontiguousarray
+        return kernel.AFCParams(self.adapt, self.kalman_mode, self.inject, c(self.x_offsets, dtype=np.int64),
+                                c(self.x_values, dtype=np.float64), c(self.f_offsets, dtype=np.int64),
+                                c(self.f_values, dtype=np.float64), c(self.s_hat, dtype=np.float64))
+
+    def new_state(self, B: int) -> kernel.AFCState:
+        """Table w (nm), Kalman estimate dh and variance P (negative: not visited since the reset,
+        see kernel.afc_output), injected-signal history and its index."""
+        S = self.sectors
+        return kernel.AFCState(np.zeros((B, S)), np.zeros((B, S)), -np.ones((B, S)), np.zeros((B, len(self.s_hat))),
+                               np.zeros(B, dtype=np.int64))
+
+    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> np.ndarray:
+        """[μ, r] as (B, rows, 2) from ``given`` = {"mu": ..., "kalman_r": ...} (each broadcastable
+        to (B, rows); missing: the design's); μ finite and >= 0, r > 0."""
+        g = dict(given or {})
+        unknown = set(g) - set(self.gain_names)
+        if unknown:
+            raise ValueError(f"unknown AFC gain(s) {sorted(unknown)}; allowed: {self.gain_names}")
+        mu = broadcast_gain("mu", g.get("mu", self.design.mu), (B, rows), lo=0.0)
+        r = broadcast_gain("kalman_r", g.get("kalman_r", self.design.kalman_r), (B, rows), lo=np.finfo(float).tiny)
+        return np.ascontiguousarray(np.stack([mu, r], axis=-1))
+
+    def check_loop(self, loop) -> None:
+        if self.sectors != loop.S:
+            raise ValueError(f"the AFC was built for {self.sectors} sectors, the drive has {loop.S}")
+
+    # ---- reading and loading the table -----------------------------------------------------------
+    def table(self, loop, member: int) -> np.ndarray:
+        """``member``'s current output per sector in ``loop`` (nm at the reference, input unit at
+        the plant input): z = xᵀw, or with a Kalman filter its estimate with the table as it stands
+        taken as the newest measurement (read at a revolution boundary, the estimate after the
+        revolutions run so far: each sector's last measurement is the table one revolution back)."""
+        st = loop.state["afc"]
+        w = st.w[member]
+        z = sum(v * np.roll(w, o) for o, v in zip(self.x_offsets, self.x_values))
+        if not self.kalman:
+            return z
+        g = loop.last_gains.get("afc")
+        r = g[member, -1, 1] if g is not None and g.shape[1] else self.design.kalman_r
+        P, dh = np.abs(st.P[member]), st.dh[member]
+        return dh + P / (P + r) * (z - dh)
+
+    def load_table(self, loop, member: int, table: np.ndarray) -> None:
+        """Load a feedforward table (nm per sector, e.g. a manufacturing-stage RRO estimate) into
+        ``member``'s AFC in ``loop``: the start of its adaptation, and with the Kalman filter its
+        estimate d̂(0) with the prior variance P(0)."""
+        t = np.asarray(table, dtype=np.float64)
+        if t.shape != (self.sectors,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"table must be {self.sectors} finite values (nm per sector), got shape {t.shape}")
+        st = loop.state["afc"]
+        st.w[member] = t
+        st.dh[member] = t
+        st.P[member] = -1.0
+
+
+# ---- the compensator in the environments ------------------------------------------------------
+class AFCCompensator(Compensator):
+    """An AFC-family design in an environment: the action sets its step size μ (K_r for the
+    repetitive estimator, the per-revolution fraction for the harmonic AFC) and, where the
+    Kalman estimate drives the loop, its r, both logarithmically within the design's ranges.
+    Paper rule ``afc-paper``: the design's gains fixed (the Kalman gain K(l) = P/(P + r) still
+    decreases over the revolutions, Wu & Tomizuka eq. 13). ``g2``: the map from the added input
+    to the PES when another add-on is on (Pérez Arancibia et al.'s C - U1), ``stages`` those
+    add-ons' kernel stages."""
+
+    def __init__(self, spec: CompensatorSpec, ctx: BuildContext, design: AFCDesign, g2=None, stages=()) -> None:
+        super().__init__(spec, ctx)
+        self.afc = AFC.for_drive(ctx.drive, design, g2=g2)
+        self.design = design
+        self.stages = (*stages, self.afc)
+        self.action_map = LogGainMap(design.gain_names, *zip(*design.gain_ranges))
+        self.nominal_gains = np.array(design.nominal_gains)
+        self.rules = {"afc-paper": lambda t, first, dt: np.tile(self.nominal_gains, (len(t), 1))}
+
+    def kernel_gains(self, gains, members, n_interval):
+        g = {"mu": gains[:, :1]}
+        if gains.shape[1] > 1:
+            g["kalman_r"] = gains[:, 1:2]
+        return {"afc": g}
+
+    def error_signal(self, blk) -> np.ndarray:
+        return blk.y - blk.a if self.afc.inject == INJECT_REFERENCE else blk.y
+
+
+def _afc_spec(name: str, design: str, summary: str, group: str) -> CompensatorSpec:
+    def build(spec, ctx):
+        from .. import designs
+
+        return AFCCompensator(spec, ctx, designs.AFC_DESIGNS[design])
+
+    return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,
+                           rules=("afc-paper",), bench={group: ("afc-paper",)})
+
+
+for _name, _design, _summary, _group in (
+    ("afc-fxlms", "wu2007-fxlms", "Wu & Tomizuka's AFC with FX-LMS (eqs. 2-9): μ", "wu2007"),
+    ("afc-fxlms-kalman", "wu2007-fxlms-kalman", "FX-LMS with Kalman filtering over revolutions, estimator only "
+     "(eqs. 2-13): μ", "wu2007"),
+    ("afc-mfxlms", "wu2007-mfxlms", "Wu & Tomizuka's MFX-LMS (eqs. 23-28): μ", "wu2007"),
+    ("afc-mfxlms-kalman", "wu2007-mfxlms-kalman", "MFX-LMS with its Kalman estimate injected (eqs. 12-13, "
+     "23-28): μ, r", "wu2007"),
+    ("afc-mfxlms-kalman-rect", "wu2007-mfxlms-kalman-rect", "MFX-LMS + Kalman with the rectangular regressor "
+     "(eqs. 35-38): μ, r", "wu2007"),
+    ("repetitive", "wu2007-repetitive", "repetitive-control RRO estimator with Ŝ⁻¹ (Wu & Tomizuka Figs. 8-9): K_r",
+     "wu2007"),
+    ("afc-harmonic", "perez2008-afc", "standard harmonic AFC at the plant input (Pérez Arancibia et al. "
+     "eqs. 10-15): μ", "perez2008"),
+):
+    register(_afc_spec(_name, _design, _summary, _group))

@@ -19,12 +19,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernel
 from ..lti import StateSpace
+from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
+from .registry import register
 
 __all__ = [
     "SubFilterSchedule",
     "GroupFilterDesign",
     "GroupFilter",
+    "GainMap",
+    "GroupFilterCompensator",
     "damping_for_gain",
     "settling_bandwidth",
     "filter_magnitude_for_attenuation",
@@ -150,12 +155,16 @@ def initial_gain_for_bandwidth(delta_w: float, freq_hz: float, T0_mag: float,
 
 # ---- the filter as a mechanism ---------------------------------------------------------------
 class GroupFilter:
-    """Sub-filters at fixed ω_i and φ_i whose K_i, ζ_i are set from outside.
+    """Sub-filters at fixed ω_i and φ_i whose K_i, ζ_i are set from outside: the kernel stage of
+    the ``group_filter`` slot (gains ``K`` and ``zeta``, each (B, rows, n)).
 
     ``freqs_hz`` and ``phis_rad`` fix the structure; :meth:`continuous` and :meth:`discrete`
     give the frozen-gain filter, :attr:`c` the per-sub-filter trapezoid constants used by the
     compiled time-varying kernel.
     """
+
+    slot = "group_filter"
+    gain_names = ("K", "zeta")
 
     def __init__(self, freqs_hz, phis_rad, Ts: float) -> None:
         self.freqs_hz = np.asarray(freqs_hz, dtype=np.float64)
@@ -186,6 +195,30 @@ class GroupFilter:
     @property
     def n(self) -> int:
         return len(self.w)
+
+    # ---- kernel stage ----------------------------------------------------------------------
+    @property
+    def params(self) -> kernel.GroupFilterParams:
+        c = np.ascontiguousarray
+        return kernel.GroupFilterParams(c(self.w), c(np.sin(self.phis)), c(np.cos(self.phis)), c(self.c))
+
+    def new_state(self, B: int) -> kernel.GroupFilterState:
+        return kernel.GroupFilterState(np.zeros((B, self.n, 2)))
+
+    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> np.ndarray:
+        """[K, ζ] as (B, rows, 2n) from ``given`` = {"K": ..., "zeta": ...}, each broadcastable to
+        (B, rows, n); K finite and >= 0, ζ in [0, 1]."""
+        if not given or set(given) != {"K", "zeta"}:
+            raise ValueError("this loop has a group filter: give group_filter={'K': ..., 'zeta': ...}, "
+                             "each broadcastable to (B, rows, n)")
+        shape = (B, rows, self.n)
+        K = broadcast_gain("K", given["K"], shape, lo=0.0)
+        Z = broadcast_gain("zeta", given["zeta"], shape, lo=0.0, hi=1.0)
+        return np.ascontiguousarray(np.concatenate([K, Z], axis=-1))
+
+    def check_loop(self, loop) -> None:
+        if abs(self.Ts - loop.Ts) > 1e-12 * loop.Ts:
+            raise ValueError(f"the group filter was built for Ts = {self.Ts} s, the drive has {loop.Ts} s")
 
     def _matrices(self, i: int, K: float, zeta: float):
         w, phi = self.w[i], self.phis[i]
@@ -222,3 +255,106 @@ class GroupFilter:
             s = StateSpace(Ad, Bd, Cd, Dd, self.Ts)
             sys = s if sys is None else sys.parallel(s)
         return sys
+
+
+# ---- the compensator in the environments ------------------------------------------------------
+@dataclass(frozen=True)
+class GainMap:
+    """Action a ∈ [-1, 1]²ⁿ ↔ gains [K_1..K_n, ζ_1..ζ_n]: K_i = K_max,i·(a + 1)/2 (linear,
+    a = -1 is K = 0, no compensation), ζ_i = ζ_lo·(ζ_hi/ζ_lo)^((a + 1)/2) (logarithmic)."""
+
+    k_max: tuple[float, ...]
+    zeta_lo: float
+    zeta_hi: float
+
+    @property
+    def n(self) -> int:
+        return 2 * len(self.k_max)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        m = len(self.k_max)
+        return tuple(f"K{i + 1}" for i in range(m)) + tuple(f"zeta{i + 1}" for i in range(m))
+
+    def gains(self, action: np.ndarray) -> np.ndarray:
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        m = len(self.k_max)
+        u = (a + 1.0) / 2.0
+        K = u[..., :m] * np.asarray(self.k_max)
+        Z = self.zeta_lo * (self.zeta_hi / self.zeta_lo) ** u[..., m:]
+        return np.concatenate([K, Z], axis=-1)
+
+    def clip(self, gains: np.ndarray) -> np.ndarray:
+        g = np.asarray(gains, dtype=np.float64)
+        m = len(self.k_max)
+        return np.concatenate([np.clip(g[..., :m], 0.0, np.asarray(self.k_max)),
+                               np.clip(g[..., m:], self.zeta_lo, self.zeta_hi)], axis=-1)
+
+    def action(self, gains: np.ndarray) -> np.ndarray:
+        g = np.asarray(gains, dtype=np.float64)
+        m = len(self.k_max)
+        K = g[..., :m]
+        Z = np.clip(g[..., m:], self.zeta_lo, self.zeta_hi)
+        aK = 2.0 * np.clip(K / np.asarray(self.k_max), 0.0, 1.0) - 1.0
+        aZ = 2.0 * np.log(Z / self.zeta_lo) / math.log(self.zeta_hi / self.zeta_lo) - 1.0
+        return np.concatenate([aK, aZ], axis=-1)
+
+
+class GroupFilterCompensator(Compensator):
+    """Thum et al.'s group filter in an environment: the config's ``design`` on the drive with φ_i
+    from its ``phase``; the action sets [K, ζ] through :class:`GainMap` (``k_max_scale``,
+    ``zeta_range``) or, in ``residual`` mode, scales the design's schedule (eqs. 33-34) by
+    ``residual_range``^a. Paper rules: ``thum-ltv`` (eqs. 33-34 at the middle of each interval,
+    restarted at each arrival or seek), ``thum-lti1`` (frozen at t = 0, eq. 55) and ``thum-lti2``
+    (t = ∞, eq. 56)."""
+
+    def __init__(self, spec: CompensatorSpec, ctx: BuildContext) -> None:
+        from .. import designs
+
+        super().__init__(spec, ctx)
+        c = ctx.config
+        self.design = designs.GROUP_FILTERS[c.design]
+        self.filter = GroupFilter.for_drive(ctx.drive, self.design, c.phase)
+        self.stages = (self.filter,)
+        self.action_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
+        self.harmonics_hz = tuple(self.design.freqs_hz)
+        n = self.filter.n
+        self.off_gains = np.concatenate([np.zeros(n), np.full(n, self.action_map.zeta_lo)])
+        self.nominal_gains = np.concatenate(self.design.gains_at(0.0))
+        self.initial_gains = self.off_gains
+        self.residual = c.action_mode == "residual"
+        self.residual_range = c.residual_range
+        self.rules = {"thum-ltv": lambda t, first, dt: self._schedule(t + 0.5 * dt),
+                      "thum-lti1": lambda t, first, dt: self._schedule(np.zeros(len(t))),
+                      "thum-lti2": lambda t, first, dt: self._schedule(np.ones(len(t)))}
+
+    def _schedule(self, t: np.ndarray) -> np.ndarray:
+        return np.concatenate(self.design.gains_at(t), axis=-1)
+
+    def decide(self, action: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+        """Absolute mode: the :class:`GainMap`. Residual mode: the design's schedule at
+        ``t_mid_s`` times residual_range^a, in the box."""
+        if not self.residual:
+            return self.action_map.gains(action)
+        Kr, Zr = self.design.gains_at(t_mid_s)
+        n = self.filter.n
+        scale = self.residual_range ** np.clip(action, -1.0, 1.0)
+        return self.action_map.clip(np.concatenate([Kr * scale[:, :n], Zr * scale[:, n:]], axis=-1))
+
+    def kernel_gains(self, gains, members, n_interval):
+        n = self.filter.n
+        return {"group_filter": {"K": gains[:, None, :n], "zeta": gains[:, None, n:]}}
+
+    def frozen_addon(self, gains):
+        n = self.filter.n
+        return self.filter.discrete(gains[:n], gains[n:])
+
+    @property
+    def settle_period_s(self) -> float:
+        return 1.0 / min(self.design.freqs_hz)
+
+
+register(CompensatorSpec(
+    "group-filter", "group-filter", "Thum et al.'s LTV group filter: K and ζ of each sub-filter",
+    "Thum et al. 2009, eqs. 9-14, 28-34", GroupFilterCompensator, rules=("thum-ltv", "thum-lti1", "thum-lti2"),
+    action_modes=("absolute", "residual")))

@@ -16,7 +16,7 @@ one revolution (the desired position per sector); x_d = [p_d, (p_d[i+1] - p_d[i-
 optionally through the zero-phase Q filter ((z + γ + z⁻¹)/(γ + 2))^Nq (eqs. 16-17, Nishina eq.
 28), whose Nq-sample preview comes from the stored period.
 
-Learning (per sample, :func:`hdd_rro_env.kernel.rptc_step`): P[s] ← P[s] - g·y at the sample of
+Learning (per sample, :func:`hdd_rro_env.kernel.rptc_learn`): P[s] ← P[s] - g·y at the sample of
 sector s. FB-RPTC (switch always on, g = 1) writes P in place: r[i] = r[i-N_d] - y[i+1-N_d],
 the internal model of eq. 13. FF-RPTC and re-learning write a copy that replaces P when the
 learning stops: one revolution at g = 1 stores the period (FF-RPTC, Fig. 4), N0 revolutions at
@@ -35,7 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["RPTCDesign", "RPTC", "MODES", "lifted_plant", "q_filter_taps", "alpha_bounds", "paper_learning_gain",
+from .. import kernel
+from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
+from .registry import register
+
+__all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps", "alpha_bounds", "paper_learning_gain",
            "learning_schedule"]
 
 MODES = ("fb", "ff", "relearn")
@@ -126,8 +130,9 @@ def q_filter_taps(gamma: float, order: int) -> np.ndarray:
 
 @dataclass
 class RPTC:
-    """An :class:`RPTCDesign` built for a drive: the lifted nominal plant and the parameter tuple
-    the kernel runs (shared by all members)."""
+    """An :class:`RPTCDesign` built for a drive: the lifted nominal plant and the parameter bundle
+    the kernel runs (shared by all members). The kernel stage of the ``rptc`` slot; its gain
+    ``learn`` is the learning gain per PES sample (0: not learning)."""
 
     design: RPTCDesign
     sectors: int
@@ -136,7 +141,9 @@ class RPTC:
     B: np.ndarray
     c: np.ndarray
     q: np.ndarray
-    params: tuple = ()
+
+    slot = "rptc"
+    gain_names = ("learn",)
 
     @classmethod
     def for_drive(cls, drive, design: RPTCDesign) -> RPTC:
@@ -145,22 +152,32 @@ class RPTC:
         S = drive.spec.sectors
         if design.q_order + 2 >= S:
             raise ValueError(f"the Q filter's preview (Nq = {design.q_order}) needs fewer than S - 2 = {S - 2} samples")
-        out = cls(design, S, drive.Ts, A, B, c, q)
-        cfg = np.array([1, int(design.mode == "fb"), design.q_order], dtype=np.int64)
-        out.params = (cfg, np.ascontiguousarray(np.linalg.inv(B)), np.ascontiguousarray(A),
-                      np.ascontiguousarray(q), np.array([drive.Ts]))
-        return out
+        return cls(design, S, drive.Ts, A, B, c, q)
 
-    def states(self, B: int) -> tuple[np.ndarray, ...]:
+    # ---- kernel stage ----------------------------------------------------------------------
+    @property
+    def params(self) -> kernel.RPTCParams:
+        c = np.ascontiguousarray
+        return kernel.RPTCParams(1, int(self.design.mode == "fb"), self.design.q_order, c(np.linalg.inv(self.B)),
+                                 c(self.A), c(self.q), float(self.Ty))
+
+    def new_state(self, B: int) -> kernel.RPTCState:
         """Zero states for B members: PSG table P (B,S), its learning copy (B,S), x_d[i] (B,2),
         learning-in-progress flag (B,)."""
         S = self.sectors
-        return np.zeros((B, S)), np.zeros((B, S)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)
+        return kernel.RPTCState(np.zeros((B, S)), np.zeros((B, S)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64))
 
+    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> np.ndarray:
+        """The learning gain per PES sample (B, n_steps) from ``given`` = {"learn": ...}
+        (default: not learning), finite and in [0, 1]."""
+        g = dict(given or {})
+        if set(g) - {"learn"}:
+            raise ValueError(f"unknown RPTC gain(s) {sorted(set(g) - {'learn'})}; allowed: ('learn',)")
+        return broadcast_gain("learn", g.get("learn", 0.0), (B, n_steps), lo=0.0, hi=1.0)
 
-def no_rptc_params() -> tuple:
-    """The parameter tuple of a loop without RPTC (same types)."""
-    return (np.zeros(3, dtype=np.int64), np.zeros((2, 2)), np.zeros((2, 2)), np.ones(1), np.ones(1))
+    def check_loop(self, loop) -> None:
+        if self.sectors != loop.S or loop.N != 2:
+            raise ValueError("the RPTC was built for another drive (sectors) or the drive is not N = 2 multirate")
 
 
 def paper_learning_gain(design: RPTCDesign, rev: int, first_track: bool = True) -> float:
@@ -184,6 +201,100 @@ def learning_schedule(design: RPTCDesign, revs: int, sectors: int, first_track: 
     return np.repeat([paper_learning_gain(design, r, first_track) for r in range(revs)], sectors)
 
 
-def no_rptc_states(B: int) -> tuple[np.ndarray, ...]:
-    """States of a loop without RPTC (same types as :meth:`RPTC.states`)."""
-    return np.zeros((B, 1)), np.zeros((B, 1)), np.zeros((B, 2)), np.zeros(B, dtype=np.int64)
+# ---- the compensator in the environments ------------------------------------------------------
+@dataclass(frozen=True)
+class LearnMap:
+    """RPTC decisions: action [a_learn, a_alpha] ∈ [-1, 1]² ↔ (learn, α): learn = 1 when
+    a_learn > 0 (learn the next revolution, or go on learning), α = lo + (hi - lo)·(a_alpha + 1)/2
+    the weight of what is learned (Nishina & Fujimoto eq. 16; 1/N0 averages, 1 stores)."""
+
+    lo: float
+    hi: float
+    names: tuple[str, ...] = ("learn", "alpha")
+
+    @property
+    def n(self) -> int:
+        return 2
+
+    def gains(self, action: np.ndarray) -> np.ndarray:
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        return np.stack([(a[..., 0] > 0).astype(np.float64), self.lo + (self.hi - self.lo) * (a[..., 1] + 1) / 2], -1)
+
+    def clip(self, gains: np.ndarray) -> np.ndarray:
+        G = np.asarray(gains, dtype=np.float64)
+        return np.stack([(G[..., 0] > 0.5).astype(np.float64), np.clip(G[..., 1], self.lo, self.hi)], -1)
+
+    def action(self, gains: np.ndarray) -> np.ndarray:
+        G = self.clip(gains)
+        span = self.hi - self.lo
+        return np.stack([2 * G[..., 0] - 1, 2 * (G[..., 1] - self.lo) / span - 1 if span else 0 * G[..., 1]], -1)
+
+
+class RPTCCompensator(Compensator):
+    """A repetitive PTC in an environment; action: the learn switch and α (:class:`LearnMap`).
+    A learning window is one revolution at the α in force when it starts; a member asking to
+    learn starts one when none is running (also right after one ends, so consecutive revolutions
+    chain: the N0-average). Paper rules (:func:`paper_learning_gain`): ``rptc-paper`` — FB-RPTC
+    learns every revolution after settling, FF-RPTC stores the period once after settling, with
+    re-learning the first track's N0-average and then one revolution at α after each seek
+    (Nishina & Fujimoto eq. 16); ``rptc-no-relearn`` — the same without re-learning (the
+    paper's comparison: the first track's signal is kept for every later track)."""
+
+    def __init__(self, spec: CompensatorSpec, ctx: BuildContext, design: RPTCDesign) -> None:
+        super().__init__(spec, ctx)
+        self.design = design
+        self.rptc = RPTC.for_drive(ctx.drive, design)
+        self.stages = (self.rptc,)
+        self.action_map = LearnMap(*design.alpha_range)
+        self.nominal_gains = np.array([0.0, design.alpha])
+        self.off_gains = self.nominal_gains
+        self.rev_s = 1.0 / ctx.drive.spec.spindle_hz
+        self.learn_left = np.zeros(ctx.num_envs, dtype=np.int64)  # samples left in the learning window
+        self.learn_gain = np.zeros(ctx.num_envs)
+        self.rules = {"rptc-paper": lambda t, first, dt: self._paper(t, first, True),
+                      "rptc-no-relearn": lambda t, first, dt: self._paper(t, first, False)}
+
+    def _paper(self, t_s: np.ndarray, first: np.ndarray, relearn: bool) -> np.ndarray:
+        d = self.design
+        g = np.array([paper_learning_gain(d, int(np.floor(t / self.rev_s + 1e-6)), bool(f))
+                      if (f or relearn) else 0.0 for t, f in zip(t_s, first)])
+        return np.stack([(g > 0).astype(np.float64), np.where(g > 0, g, d.alpha)], -1)
+
+    def reset(self, members) -> None:
+        self.learn_left[members] = 0
+        self.learn_gain[members] = 0.0
+
+    def kernel_gains(self, gains, members, n_interval):
+        n, S = n_interval, self.rptc.sectors
+        out = np.zeros((len(gains), n))
+        for i in members:
+            pos, want = 0, gains[i, 0] > 0.5
+            while pos < n:
+                if self.learn_left[i] == 0:
+                    if not want:
+                        break
+                    self.learn_left[i], self.learn_gain[i] = S, gains[i, 1]
+                m = min(int(self.learn_left[i]), n - pos)
+                out[i, pos:pos + m] = self.learn_gain[i]
+                pos += m
+                self.learn_left[i] -= m
+        return {"rptc": {"learn": out}}
+
+
+def _rptc_spec(name: str, design: str, summary: str, bench: dict) -> CompensatorSpec:
+    def build(spec, ctx):
+        from .. import designs
+
+        return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
+
+    return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,
+                           rules=("rptc-paper", "rptc-no-relearn"), bench=bench)
+
+
+# with NRRO in the loop, the experiments' versions: FB-RPTC with its Q filter, FF-RPTC storing an average
+register(_rptc_spec("rptc-ff", "fujimoto2005-ff-avg", "Fujimoto's FF-RPTC (stored period average): learn, alpha",
+                    {"fujimoto2005": ("rptc-paper",)}))
+register(_rptc_spec("rptc-fb", "fujimoto2005-fb-q", "Fujimoto's FB-RPTC with its Q filter (eqs. 13, 16-17): "
+                    "learn, alpha", {"fujimoto2005": ("rptc-paper",)}))
+register(_rptc_spec("rptc-relearn", "nishina2009-relearn", "Nishina & Fujimoto's RPTC with re-learning "
+                    "(eqs. 14-17, 28): learn, alpha", {"nishina2009": ("rptc-paper", "rptc-no-relearn")}))

@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 from .config import TrackFollowConfig, TrackSeekConfig
-from .core import BatchedCore, GainMap
+from .core import BatchedCore
 
 ENV_CONFIGS = {"HDDTrackFollow-v0": TrackFollowConfig, "HDDTrackSeek-v0": TrackSeekConfig}
 
-__all__ = ["TrackFollowConfig", "TrackSeekConfig", "BatchedCore", "GainMap", "ENV_CONFIGS", "register_envs"]
+__all__ = ["TrackFollowConfig", "TrackSeekConfig", "BatchedCore", "ENV_CONFIGS", "register_envs"]
 
 
 def register_envs() -> None:

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, fields
 
 from .. import designs, drives
+from ..compensators import registry
 
 __all__ = ["TrackFollowConfig", "TrackSeekConfig"]
 
@@ -21,14 +22,15 @@ def _check(name: str, ok: bool, allowed: str, value) -> None:
 
 @dataclass(frozen=True)
 class TrackFollowConfig:
-    """HDDTrackFollow-v0: the head has just arrived on a track; the add-on compensator (group
-    filter, AFC or adaptive-repetitive) starts from rest; the agent sets its gains once per
-    decision interval."""
+    """HDDTrackFollow-v0: the head has just arrived on a track; the add-on compensator (any
+    registered one: :func:`hdd_rro_env.compensators.names`) starts from rest; the agent sets its
+    gains once per decision interval."""
 
     drive: str = "thum2009"  # a preset of hdd_rro_env.drives
-    # 'group-filter' (Thum), an AFC-family name (designs.ENV_COMPENSATORS), an adaptive-repetitive
-    # one (designs.ARC_COMPENSATORS, Pérez Arancibia et al.) or an RPTC one (designs.RPTC_COMPENSATORS)
+    # a registered compensator (hdd_rro_env.compensators.names()): 'group-filter' (Thum), the AFC
+    # family, the adaptive-repetitive stages, the RPTCs or a user's own
     compensator: str = "group-filter"
+    compensator_options: dict | None = None  # the compensator's own settings (its spec's options dataclass)
     design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
     episode_ms: float = 20.0  # drive time per episode
     decision_ms: float = 0.5  # gains are held for this long
@@ -54,8 +56,11 @@ class TrackFollowConfig:
 
     def __post_init__(self) -> None:
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
-        comps = ["group-filter", *designs.ENV_COMPENSATORS, *designs.ARC_COMPENSATORS, *designs.RPTC_COMPENSATORS]
-        _check("compensator", self.compensator in comps, f"one of {comps}", self.compensator)
+        comps = registry.names()
+        _check("compensator", isinstance(self.compensator, str) and self.compensator in comps, f"one of {comps}",
+               self.compensator)
+        spec = registry.get(self.compensator)
+        object.__setattr__(self, "compensator_options", spec.parse_options(self.compensator_options))
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)
         _check("episode_ms", 1.0 <= self.episode_ms <= 10_000.0, "in [1, 10000] ms", self.episode_ms)
@@ -92,6 +97,10 @@ class TrackFollowConfig:
         _check("action_mode", self.action_mode in ("absolute", "residual"), "'absolute' or 'residual'",
                self.action_mode)
         _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
+        if self.action_mode not in spec.action_modes:
+            raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
+                             f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "
+                             "which only compensators with a time-varying paper schedule have)")
         for name in ("episode_ms", "decision_ms"):
             _check(name, math.isfinite(getattr(self, name)), "finite", getattr(self, name))
 

@@ -2,19 +2,16 @@
 
 Single environments (B = 1), the Gymnasium vector environment and the SB3 VecEnv adapter all
 run this class, so a member of a batch reproduces the single environment of the same seed bit
-for bit. Decisions → gains (:class:`GainMap`), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
+for bit. Decisions → gains (the compensator's action map), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
 signals → observation and reward.
 
-The add-on compensator is the group filter (``compensator="group-filter"``, Thum et al.), one of
-the AFC family (``designs.ENV_COMPENSATORS``: FX-/MFX-LMS with or without Kalman filtering, the
-repetitive estimator, the harmonic AFC) or an adaptive-repetitive stage of Pérez Arancibia et al.
-(``designs.ARC_COMPENSATORS``: C - U1, C - U1 - U2, C - U1 & K with an LMS or RLS Q, C - U1 &
-AFC; its F_o is tuned at construction from the design's ``fo_revs`` revolutions of PES under C
-on a fixed tuning track of the disk) or a repetitive PTC (``designs.RPTC_COMPENSATORS``: FB-,
-FF-RPTC, RPTC with re-learning; action: the learn switch and α, :class:`LearnMap`); its
-schedulable gains are the action. With an AFC at the reference, "PES" below (observation,
-reward, off-track check) is the error the controller regulates, PES - a: the head follows the
-corrected (ideal) track, not the written-in one.
+The add-on compensator is any registered one (``compensator=``, :mod:`hdd_rro_env.compensators`):
+Thum et al.'s group filter, the AFC family, Pérez Arancibia et al.'s adaptive-repetitive stages,
+the repetitive PTCs or a user's linear add-on. The core builds it from its spec and never names a
+family: the compensator's action map turns the action into its schedulable gains, its
+``kernel_gains`` routes them to its kernel stages, and its ``error_signal`` says which PES the
+servo regulates — with an AFC at the reference that is PES - a (observation, reward, off-track
+check): the head follows the corrected (ideal) track, not the written-in one.
 
 Observation (float32, ``obs_names`` lists them in order):
   pes_rms        RMS PES of the last interval / pes_obs_scale (tracks), clipped to [0, 50]
@@ -23,11 +20,11 @@ Observation (float32, ``obs_names`` lists them in order):
   h{f}_amp, h{f}_cos, h{f}_sin  per compensated harmonic f: amplitude of the PES at f over the
                  harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
                  disk's angular position (servo sector 0 = phase 0)
-  a_K{i}, a_zeta{i}  the last action in [-1, 1] (absolute mode: the gains in force; residual
-                 mode: their log-scale factors on the design's schedule); with another compensator
-                 a_<gain> per schedulable gain instead (AFC a_mu, a_kalman_r; adaptive-repetitive
-                 a_mu, a_forget, a_u1_scale or a_ko_scale; RPTC a_learn, a_alpha), and no
-                 harmonic features
+  a_<gain>       the last action in [-1, 1], one per schedulable gain in the compensator's order
+                 (group filter a_K{i}, a_zeta{i} — absolute mode: the gains in force; residual
+                 mode: their log-scale factors on the design's schedule; AFC a_mu, a_kalman_r;
+                 adaptive-repetitive a_mu, a_forget, a_u1_scale or a_ko_scale; RPTC a_learn,
+                 a_alpha); harmonic features only for compensators that name harmonics
   t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
   (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
 Everything is measurable on a drive: the true RRO never enters.
@@ -36,120 +33,18 @@ Everything is measurable on a drive: the true RRO never enters.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
-from .. import designs, drives
-from ..compensators.adaptive_repetitive import ARC
-from ..compensators.afc import AFC
-from ..compensators.group_filter import GroupFilter
-from ..compensators.rptc import RPTC
+from .. import drives
+from ..compensators import registry
+from ..compensators.base import BuildContext
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
-from ..simulate import RunoutStream, ServoLoop, simulate
+from ..simulate import RunoutStream, ServoLoop
 from .config import TrackFollowConfig, TrackSeekConfig
 
-__all__ = ["GainMap", "LogGainMap", "LearnMap", "BatchedCore", "ARC_TUNING_TRACK", "ARC_TUNING_SEED"]
-
-#: where an adaptive-repetitive compensator's F_o is tuned (PES under C on the nominal drive):
-#: a track and noise seed of the env's disk that no evaluation draws on purpose
-ARC_TUNING_TRACK, ARC_TUNING_SEED = 15_000, 0x46_4F  # "FO"
-
-
-@dataclass(frozen=True)
-class GainMap:
-    """Action a ∈ [-1, 1] ↔ physical gains: K_i = K_max,i·(a + 1)/2 (linear, a = -1 is K = 0,
-    no compensation), ζ_i = ζ_lo·(ζ_hi/ζ_lo)^((a + 1)/2) (logarithmic). Action layout:
-    [K_1..K_n, ζ_1..ζ_n]."""
-
-    k_max: tuple[float, ...]
-    zeta_lo: float
-    zeta_hi: float
-
-    @property
-    def n(self) -> int:
-        return len(self.k_max)
-
-    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        n = self.n
-        u = (a + 1.0) / 2.0
-        K = u[..., :n] * np.asarray(self.k_max)
-        Z = self.zeta_lo * (self.zeta_hi / self.zeta_lo) ** u[..., n:]
-        return K, Z
-
-    def clip(self, K, zeta) -> tuple[np.ndarray, np.ndarray]:
-        """Physical gains clipped to the box."""
-        return (np.clip(K, 0.0, np.asarray(self.k_max)), np.clip(zeta, self.zeta_lo, self.zeta_hi))
-
-    def action(self, K, zeta) -> np.ndarray:
-        """Inverse map (gains outside the box are clipped to it)."""
-        K = np.asarray(K, dtype=np.float64)
-        Z = np.clip(np.asarray(zeta, dtype=np.float64), self.zeta_lo, self.zeta_hi)
-        aK = 2.0 * np.clip(K / np.asarray(self.k_max), 0.0, 1.0) - 1.0
-        aZ = 2.0 * np.log(Z / self.zeta_lo) / math.log(self.zeta_hi / self.zeta_lo) - 1.0
-        return np.concatenate([aK, aZ], axis=-1)
-
-
-@dataclass(frozen=True)
-class LogGainMap:
-    """Action a ∈ [-1, 1] ↔ gains g_i = lo_i·(hi_i/lo_i)^((a_i + 1)/2) (logarithmic: step sizes
-    and noise ratios matter by factors). The same interface as :class:`GainMap`, with the second
-    group (ζ) empty."""
-
-    names: tuple[str, ...]
-    lo: tuple[float, ...]
-    hi: tuple[float, ...]
-
-    @property
-    def n(self) -> int:
-        return len(self.names)
-
-    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        return lo * (hi / lo) ** u, np.zeros(u.shape[:-1] + (0,))
-
-    def clip(self, G, Z=None) -> tuple[np.ndarray, np.ndarray]:
-        G = np.clip(G, np.asarray(self.lo), np.asarray(self.hi))
-        return G, np.zeros(G.shape[:-1] + (0,))
-
-    def action(self, G, Z=None) -> np.ndarray:
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        G = np.clip(np.asarray(G, dtype=np.float64), lo, hi)
-        return 2.0 * np.log(G / lo) / np.log(hi / lo) - 1.0
-
-
-@dataclass(frozen=True)
-class LearnMap:
-    """RPTC decisions: action [a_learn, a_alpha] ∈ [-1, 1]² ↔ (learn, α): learn = 1 when
-    a_learn > 0 (learn the next revolution, or go on learning), α = lo + (hi - lo)·(a_alpha + 1)/2
-    the weight of what is learned (Nishina & Fujimoto eq. 16; 1/N0 averages, 1 stores). The same
-    interface as :class:`GainMap`, with the second group (ζ) empty."""
-
-    lo: float
-    hi: float
-    names: tuple[str, ...] = ("learn", "alpha")
-
-    @property
-    def n(self) -> int:
-        return 2
-
-    def gains(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        G = np.stack([(a[..., 0] > 0).astype(np.float64), self.lo + (self.hi - self.lo) * (a[..., 1] + 1) / 2], -1)
-        return G, np.zeros(G.shape[:-1] + (0,))
-
-    def clip(self, G, Z=None) -> tuple[np.ndarray, np.ndarray]:
-        G = np.asarray(G, dtype=np.float64)
-        G = np.stack([(G[..., 0] > 0.5).astype(np.float64), np.clip(G[..., 1], self.lo, self.hi)], -1)
-        return G, np.zeros(G.shape[:-1] + (0,))
-
-    def action(self, G, Z=None) -> np.ndarray:
-        G, _ = self.clip(G)
-        span = self.hi - self.lo
-        return np.stack([2 * G[..., 0] - 1, 2 * (G[..., 1] - self.lo) / span - 1 if span else 0 * G[..., 1]], -1)
+__all__ = ["BatchedCore"]
 
 
 def _episode_rng(seed: int) -> np.random.Generator:
@@ -166,38 +61,32 @@ class BatchedCore:
         self.seek = isinstance(c, TrackSeekConfig)
         self.B = num_envs
         self.drive = drives.load(c.drive)
-        self.design = designs.GROUP_FILTERS[c.design]
         rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks, written_in_rms_tracks=c.written_in_rms_tracks,
                            lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
         self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
-        gd = self._build_compensator(c)
-        if self.gf is not None:
-            self.gain_map = GainMap(tuple(c.k_max_scale * s.K0 for s in self.design.subfilters), *c.zeta_range)
-            self.harmonics_hz = tuple(self.design.freqs_hz)
-        else:
-            self.gain_map = LearnMap(*gd.alpha_range) if self.rptc is not None else \
-                LogGainMap(gd.gain_names, *zip(*gd.gain_ranges))
-            self.nominal_gains = np.array([0.0, gd.alpha] if self.rptc is not None else gd.nominal_gains)
-            self.harmonics_hz = ()
+        spec = registry.get(c.compensator)
+        ctx = BuildContext(self.drive, c, self.rro, self.nrro, spec.parse_options(c.compensator_options), num_envs)
+        try:
+            self.compensator = spec.build(spec, ctx)
+        except ValueError as exc:
+            raise ValueError(f"compensator={c.compensator!r} cannot be built on drive={c.drive!r}: {exc}") from None
+        self.gain_map = self.compensator.action_map
+        self.harmonics_hz = tuple(self.compensator.harmonics_hz)
         pitch = self.pitch = self.drive.spec.track_pitch_nm
         Ts = self.drive.Ts
         self.n_interval = max(1, int(round(c.decision_ms * 1e-3 / Ts)))
         self.n_steps = max(1, int(round(c.episode_ms / c.decision_ms)))
         self.n_window = max(self.n_interval, int(round(c.harmonic_window_ms * 1e-3 / Ts)))
-        self.loop = ServoLoop([self.drive] * self.B, self.gf, offtrack_limit_nm=1e3 * pitch,
-                              streams=[None] * self.B, afc=self.afc, arc=self.arc, rptc=self.rptc)
+        self.loop = ServoLoop([self.drive] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
+                              streams=[None] * self.B)
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
         for f in self.harmonics_hz:
             names += [f"h{f:g}_amp", f"h{f:g}_cos", f"h{f:g}_sin"]
-        if self.gf is not None:
-            names += [f"a_K{i + 1}" for i in range(self.gf.n)] + [f"a_zeta{i + 1}" for i in range(self.gf.n)]
-            self.act_dim = 2 * self.gf.n
-        else:
-            names += [f"a_{g}" for g in self.gain_map.names]
-            self.act_dim = self.gain_map.n
+        names += [f"a_{g}" for g in self.gain_map.names]
+        self.act_dim = self.gain_map.n
         names += ["t_since"] + (["seek_dist"] if self.seek else [])
         self.obs_names = tuple(names)
         self.obs_dim = len(names)
@@ -215,34 +104,6 @@ class BatchedCore:
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
         self._alloc()
-
-    def _build_compensator(self, c: TrackFollowConfig):
-        """Set ``gf``/``afc``/``arc``/``rptc`` for ``c.compensator``; return the design whose gains
-        are the action (None for the group filter)."""
-        self.gf = self.afc = self.arc = self.rptc = None
-        self.afc_design = designs.ENV_COMPENSATORS.get(c.compensator)
-        self.rptc_design = designs.RPTC_COMPENSATORS.get(c.compensator)
-        if self.rptc_design is not None:
-            self.rptc = RPTC.for_drive(self.drive, self.rptc_design)
-            return self.rptc_design
-        if c.compensator in designs.ARC_COMPENSATORS:
-            arc_design, self.afc_design = designs.ARC_COMPENSATORS[c.compensator]
-            self.arc = ARC.for_drive(self.drive, arc_design, self._tuning_record(arc_design.fo_revs))
-            if self.afc_design is None:
-                return arc_design
-            self.afc = AFC.for_drive(self.drive, self.afc_design, g2=self.arc.g2)  # its μ is the action
-            return self.afc_design
-        if self.afc_design is not None:
-            self.afc = AFC.for_drive(self.drive, self.afc_design)
-            return self.afc_design
-        self.gf = GroupFilter.for_drive(self.drive, self.design, c.phase)
-        return None
-
-    def _tuning_record(self, revs: int) -> np.ndarray:
-        """PES (nm) under C alone on the nominal drive, ``revs`` revolutions on the tuning track:
-        the recorded disturbance data an adaptive-repetitive U1 is tuned on."""
-        st = RunoutStream(self.drive, self.rro, self.nrro, seed=ARC_TUNING_SEED, track=ARC_TUNING_TRACK)
-        return simulate(self.drive, revs * self.drive.spec.sectors, st).y[0]
 
     # ---- state ---------------------------------------------------------------------------------
     def _alloc(self) -> None:
@@ -262,23 +123,18 @@ class BatchedCore:
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
         self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
         self.variation: list[PlantVariation] = [PlantVariation()] * B
-        # the physical gains in force (last interval): group filter K, ζ; AFC gains and no ζ
-        self.K_applied, self.Z_applied = self._initial_gains(B)
+        # the physical gains in force (last interval), in the compensator's gain order
+        self.gains_applied = np.tile(self._initial_gains(), (B, 1))
         self.nrro_level = np.ones(B)
-        self.learn_left = np.zeros(B, dtype=np.int64)  # RPTC: samples left in the learning window
-        self.learn_gain = np.zeros(B)
 
-    def _initial_gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.gf is not None:
-            return np.zeros((n, self.gf.n)), np.full((n, self.gf.n), self.gain_map.zeta_lo)
-        return np.tile(self.nominal_gains, (n, 1)), np.zeros((n, 0))
+    def _initial_gains(self) -> np.ndarray:
+        comp = self.compensator
+        return comp.initial_gains if comp.initial_gains is not None else comp.nominal_gains
 
     def error_signal(self, blk) -> np.ndarray:
-        """The PES the servo regulates (B, n): measured PES, minus the AFC signal where it is
-        injected at the reference."""
-        if self.afc is not None and self.afc.inject == 0:
-            return blk.y - blk.a
-        return blk.y
+        """The PES the servo regulates (B, n) (the compensator's: e.g. PES - a for an AFC injected
+        at the reference)."""
+        return self.compensator.error_signal(blk)
 
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
@@ -335,16 +191,14 @@ class BatchedCore:
         self.since[i] = 0
         self.window[i] = 0.0
         self.action[i] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
-        K0, Z0 = self._initial_gains(1)
-        self.K_applied[i], self.Z_applied[i] = K0[0], Z0[0]
+        self.gains_applied[i] = self._initial_gains()
         self.sum_y[i] = self.sum_y2[i] = 0.0
         self.count[i] = 0
         self.last_seek[i] = 0.0
         self.offset_nm[i] = 0.0
         self.bias[i] = 0.0
         self.profile[i] = None
-        self.learn_left[i] = 0
-        self.learn_gain[i] = 0.0
+        self.compensator.reset(np.array([i]))
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
 
     # ---- seeks ---------------------------------------------------------------------------------
@@ -390,8 +244,8 @@ class BatchedCore:
         a = np.clip(a, -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
         self.action[sel] = a[sel]
-        K, Z = self.gains_for(self.action)
-        self.K_applied[sel], self.Z_applied[sel] = K[sel], Z[sel]
+        G = self.gains_for(self.action)
+        self.gains_applied[sel] = G[sel]
         n, N = self.n_interval, self.drive.N
         d = np.zeros((self.B, n))
         w = np.zeros((self.B, n * N))
@@ -402,14 +256,7 @@ class BatchedCore:
         if self.seek:
             for i in sel:
                 moving[i] = self._seek_inputs(i, d, w)
-        if self.gf is not None:
-            blk = self.loop.run(n, K[:, None, :], Z[:, None, :], hold=n, d=d, w=w)
-        elif self.rptc is not None:
-            blk = self.loop.run(n, hold=n, d=d, w=w, learn=self._learn_gains(K, sel))
-        elif self.afc is not None:
-            blk = self.loop.run(n, hold=n, d=d, w=w, mu=K[:, :1], r=K[:, 1:2] if K.shape[1] > 1 else None)
-        else:
-            blk = self.loop.run(n, hold=n, d=d, w=w, arc_gain=K[:, :1])
+        blk = self.loop.run(n, hold=n, d=d, w=w, **self.compensator.kernel_gains(G, sel, n))
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = self.error_signal(blk)
         unstable = blk.fail_step >= 0
@@ -437,37 +284,13 @@ class BatchedCore:
         self.last_unstable, self.last_offtrack = unstable, offtrack
         return obs, reward, terminated, truncated, blk
 
-    def _learn_gains(self, G: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """Per-sample RPTC learning gains of this interval: a learning window is one revolution
-        at the α in force when it starts; a member asking to learn starts one when none is
-        running (also right after one ends, so consecutive revolutions chain: the N0-average)."""
-        n, S = self.n_interval, self._S
-        out = np.zeros((self.B, n))
-        for i in sel:
-            pos, want = 0, G[i, 0] > 0.5
-            while pos < n:
-                if self.learn_left[i] == 0:
-                    if not want:
-                        break
-                    self.learn_left[i], self.learn_gain[i] = S, G[i, 1]
-                m = min(int(self.learn_left[i]), n - pos)
-                out[i, pos:pos + m] = self.learn_gain[i]
-                pos += m
-                self.learn_left[i] -= m
-        return out
-
-    def gains_for(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Physical (K, ζ) of every member for ``action`` (B, act_dim) this interval. Absolute
-        mode: the GainMap. Residual mode: the design's schedule (Thum eqs. 33-34) at the middle of
-        the interval, restarted at arrival and at each seek, times residual_range^a, in the box."""
-        if self.cfg.action_mode == "absolute":
-            return self.gain_map.gains(action)
+    def gains_for(self, action: np.ndarray) -> np.ndarray:
+        """Physical gains (B, n) of every member for ``action`` (B, act_dim) this interval, from
+        the compensator (residual mode: relative to its paper's schedule at the middle of the
+        interval, restarted at arrival and at each seek)."""
         dt = self.n_interval * self.drive.Ts
-        t = self.since * self.drive.Ts + 0.5 * dt
-        Kr, Zr = self.design.gains_at(t)
-        n = self.gf.n
-        scale = self.cfg.residual_range ** np.clip(action, -1.0, 1.0)
-        return self.gain_map.clip(Kr * scale[:, :n], Zr * scale[:, n:])
+        t_mid = self.since * self.drive.Ts + 0.5 * dt
+        return self.compensator.decide(action, t_mid)
 
     def _start_due_seeks(self, sel: np.ndarray) -> None:
         """Start the seeks planned for the next interval: the runout becomes the new track's and
@@ -542,8 +365,6 @@ class BatchedCore:
     @property
     def gain_names(self) -> tuple[str, ...]:
         """Names of the physical gains in action order."""
-        if self.gf is not None:
-            return tuple(f"K{i + 1}" for i in range(self.gf.n)) + tuple(f"zeta{i + 1}" for i in range(self.gf.n))
         return self.gain_map.names
 
     def sigma3_pct(self, i: int) -> float:
@@ -555,14 +376,13 @@ class BatchedCore:
         return 300.0 * math.sqrt(var) / self.pitch
 
     def info(self, i: int, blk) -> dict:
-        K, Z = self.K_applied[i].copy(), self.Z_applied[i].copy()
+        G = self.gains_applied[i].copy()
         return {
             "pes_nm": self.error_signal(blk)[i].copy(),
             "rro_nm": blk.rro[i].copy(),
             "nrro_nm": (blk.nrro_out[i] + blk.sensor[i]).copy(),
             "sigma3_pct_pitch": self.sigma3_pct(i),
-            "K": K, "zeta": Z,
-            "gains": dict(zip(self.gain_names, K if self.gf is None else np.concatenate([K, Z]))),
+            "gains": dict(zip(self.gain_names, G)),
             "unstable": bool(self.last_unstable[i]),
             "offtrack": bool(self.last_offtrack[i]),
             "track": int(self.tracks[i]),

@@ -39,14 +39,14 @@ def render_frame(history: dict, core, human: bool = False) -> np.ndarray:
         f = np.fft.rfftfreq(len(pes), Ts)
         a2.semilogy(f, np.abs(np.fft.rfft(pes - pes.mean())) * 2 / len(pes) + 1e-12, lw=0.7)
     a2.set(xlabel="frequency [Hz]", ylabel="|PES| [track]")
-    if history["K"]:
+    if history["gains"]:
         tk = np.asarray(history["t"]) * 1e3
-        K, Z = np.asarray(history["K"]), np.asarray(history["zeta"])
-        for i in range(K.shape[1]):
-            a3.step(tk, K[:, i], where="post", label=f"K{i + 1}")
-            a3.step(tk, Z[:, i] * 10, "--", where="post", label=f"10·ζ{i + 1}")
+        G = np.asarray(history["gains"])
+        for i, name in enumerate(core.gain_names):
+            a3.step(tk, G[:, i], where="post", label=name)
+        a3.set_yscale("symlog", linthresh=1e-3)
         a3.legend(fontsize=7, ncol=4)
-    a3.set(xlabel="time [ms]", ylabel="gains")
+    a3.set(xlabel="time [ms]", ylabel="gains in force")
     fig.tight_layout()
     fig.canvas.draw()
     frame = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()

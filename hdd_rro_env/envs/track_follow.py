@@ -14,7 +14,7 @@ __all__ = ["HDDTrackFollowEnv", "HDDTrackSeekEnv"]
 
 
 class HDDTrackFollowEnv(gym.Env):
-    """Track following with RRO + NRRO; the action schedules the add-on group filter's gains.
+    """Track following with RRO + NRRO; the action schedules the add-on compensator's gains.
 
     Keywords: the fields of :class:`~hdd_rro_env.envs.config.TrackFollowConfig` (README table).
     ``reset(seed=..., options={"track": t, "nrro_level": x, "variation": {...}})`` fixes any of
@@ -34,7 +34,7 @@ class HDDTrackFollowEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.core.act_dim,), dtype=np.float32)
         self.gain_map = self.core.gain_map
         self.obs_names = self.core.obs_names
-        self._history: dict[str, list] = {"pes": [], "K": [], "zeta": [], "t": []}
+        self._history: dict[str, list] = {"pes": [], "gains": [], "t": []}
         self._episode_seed = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -43,7 +43,7 @@ class HDDTrackFollowEnv(gym.Env):
         ep_seed = int(self.np_random.integers(2**32, 2**62)) if seed is None else int(seed)
         self._episode_seed = ep_seed
         obs = self.core.reset_member(0, ep_seed, options)
-        self._history = {"pes": [], "K": [], "zeta": [], "t": []}
+        self._history = {"pes": [], "gains": [], "t": []}
         info = {"track": int(self.core.tracks[0]), "nrro_level": float(self.core.nrro_level[0]),
                 "variation": self.core.variation[0], "seed": ep_seed}
         return obs, info
@@ -52,8 +52,7 @@ class HDDTrackFollowEnv(gym.Env):
         obs, r, term, trunc, blk = self.core.step(np.asarray(action)[None])
         info = self.core.info(0, blk)
         self._history["pes"].append(info["pes_nm"])
-        self._history["K"].append(info["K"])
-        self._history["zeta"].append(info["zeta"])
+        self._history["gains"].append(self.core.gains_applied[0].copy())
         self._history["t"].append(info["t_s"])
         if self.render_mode == "human":
             self.render()

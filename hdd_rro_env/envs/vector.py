@@ -49,7 +49,6 @@ class BatchedEpisodes:
         """Gymnasium vector infos: one array per key over all members, with its ``_key`` mask
         (True for the members stepped this call)."""
         c = self.core
-        K, Z = c.K_applied.copy(), c.Z_applied.copy()
         mean = c.sum_y / np.maximum(c.count, 1)
         var = np.maximum(c.sum_y2 / np.maximum(c.count, 1) - mean**2, 0.0)
         out = {
@@ -58,7 +57,7 @@ class BatchedEpisodes:
             "track": c.tracks.copy(),
             "unstable": c.last_unstable.copy(),
             "offtrack": c.last_offtrack.copy(),
-            "K": K, "zeta": Z,
+            "gains": c.gains_applied.copy(),
             "t_s": c.step_count * c.n_interval * c.drive.Ts,
         }
         mask = np.zeros(self.B, dtype=bool)
@@ -118,7 +117,7 @@ class _HDDVectorEnv(VectorEnv):
         from .render import render_frame
 
         blk = getattr(self.core, "last_block", None)
-        hist = {"pes": [] if blk is None else [self.core.error_signal(blk)[0]], "K": [], "zeta": [], "t": []}
+        hist = {"pes": [] if blk is None else [self.core.error_signal(blk)[0]], "gains": [], "t": []}
         return render_frame(hist, self.core)
 
 

@@ -57,10 +57,9 @@ def run(design: RPTCDesign | None, variant: str | None, revs: int, nrro_ratio: f
                for i, t in enumerate(tracks)]
     S = nom.spec.sectors
     rptc = RPTC.for_drive(nom, design) if design is not None else None
-    loop = ServoLoop([plant] * len(tracks), streams=streams, rptc=rptc,
-                     offtrack_limit_nm=100 * nom.spec.track_pitch_nm)
-    learn = learning_schedule(design, revs, S)[None] if design is not None else None
-    blk = loop.run(revs * S, learn=learn)
+    loop = ServoLoop([plant] * len(tracks), rptc, streams=streams, offtrack_limit_nm=100 * nom.spec.track_pitch_nm)
+    learn = {"learn": learning_schedule(design, revs, S)[None]} if design is not None else None
+    blk = loop.run(revs * S, rptc=learn)
     return blk.y, blk.fail_step
 
 

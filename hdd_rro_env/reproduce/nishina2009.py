@@ -58,15 +58,15 @@ def sequence(relearn: bool, seed: int, design: RPTCDesign = designs.NISHINA2009_
     S, pitch = nom.spec.sectors, nom.spec.track_pitch_nm
     rro = TrackRunout(nom, RRO, seed=DISK_SEED)
     st = RunoutStream(nom, rro, NRROModel(nom, NRRO, rro), seed=seed, track=TRACKS[0])
-    loop = ServoLoop([nom], streams=[st], rptc=RPTC.for_drive(nom, design), offtrack_limit_nm=100 * pitch)
+    loop = ServoLoop([nom], RPTC.for_drive(nom, design), streams=[st], offtrack_limit_nm=100 * pitch)
     first_revs = design.settle_revs + design.n0 + MEASURE_REVS
-    y0 = loop.run(first_revs * S, learn=learning_schedule(design, first_revs, S)[None]).y[0]
+    y0 = loop.run(first_revs * S, rptc={"learn": learning_schedule(design, first_revs, S)[None]}).y[0]
     first = 3.0 * y0[-MEASURE_REVS * S:].std() / pitch
     c2 = 3.0 * y0[S:design.settle_revs * S].std() / pitch
     later = learning_schedule(design, REVS_PER_TRACK, S, first_track=False) * float(relearn)
     for t in TRACKS[1:-1]:
         st.set_track(t)
-        loop.run(REVS_PER_TRACK * S, learn=later[None])
+        loop.run(REVS_PER_TRACK * S, rptc={"learn": later[None]})
     st.set_track(TRACKS[-1])
     y = loop.run((1 + MEASURE_REVS) * S).y[0, S:]
     return {"c2": c2, "first": first, "final": 3.0 * y.std() / pitch}
@@ -106,15 +106,15 @@ def _change_run(drive: Drive, relearn: bool, change: bool, seed: int = 0) -> tup
     st = RunoutStream(drive, TrackRunout(nom, RRO, seed=DISK_SEED), None, seed=seed, nrro_level=0.0)
     st.set_track(0, table(amp))
     des = replace(designs.NISHINA2009_RELEARN, q_order=0)
-    loop = ServoLoop([drive], streams=[st], rptc=RPTC.for_drive(nom, des), offtrack_limit_nm=1e5)
+    loop = ServoLoop([drive], RPTC.for_drive(nom, des), streams=[st], offtrack_limit_nm=1e5)
     pre = des.settle_revs + des.n0 + 2
-    parts = [loop.run(pre * S, learn=learning_schedule(des, pre, S)[None]).y[0]]
+    parts = [loop.run(pre * S, rptc={"learn": learning_schedule(des, pre, S)[None]}).y[0]]
     if change:
         a2 = amp.copy()
         a2[1:] *= 1.0 + g.uniform(-0.5, 0.5, 14)
         st.set_track(1, table(a2))
     later = learning_schedule(des, 8, S, first_track=False) * float(relearn)
-    parts.append(loop.run(8 * S, learn=later[None]).y[0])
+    parts.append(loop.run(8 * S, rptc={"learn": later[None]}).y[0])
     return np.concatenate(parts)[des.settle_revs * S:], (des.n0 + 2) * S
 
 

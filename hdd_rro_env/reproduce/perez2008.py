@@ -118,9 +118,10 @@ def run(scn: Scenario, design: ARCDesign | None, with_afc: bool = False, revs: i
     """PES (members × samples, nm) of every head and track under one row's controller, and each
     member's failure sample (-1: none). Same noise for every row."""
     arc, afc = build(scn, design, with_afc)
-    loop = ServoLoop(list(scn.heads[h] for h, _ in scn.members()), streams=scn.streams(), afc=afc, arc=arc,
+    loop = ServoLoop(list(scn.heads[h] for h, _ in scn.members()), arc, afc, streams=scn.streams(),
                      offtrack_limit_nm=100 * scn.nominal.spec.track_pitch_nm)
-    blk = loop.run(revs * scn.nominal.spec.sectors, arc_gain=gain)
+    g = None if gain is None else {arc.gain_names[0]: gain}
+    blk = loop.run(revs * scn.nominal.spec.sectors, arc=g)
     return blk.y, blk.fail_step
 
 

@@ -91,7 +91,7 @@ def disturbance_response(drive, tones, schedule: str, phases) -> tuple[np.ndarra
     d = sum(a * np.sin(2 * np.pi * f * t + p) for (f, a), p in zip(tones, phases))
     frozen = SCHEDULES[schedule]
     K, Z = THUM2009.gains_at(t if frozen is None else np.full(n, frozen))
-    return t, ServoLoop([drive], gf).run(n, K[None], Z[None], d=d[None]).z[0]
+    return t, ServoLoop([drive], gf).run(n, d=d[None], group_filter={"K": K[None], "zeta": Z[None]}).z[0]
 
 
 def time_domain_rows(drive) -> list[Row]:
@@ -148,7 +148,7 @@ def pes_spectrum_figure(drive, out_dir: Path, seconds: float = 0.2) -> Path:
     curves = {}
     for label, K in (("no add-on", np.zeros(2)), ("F_t steady", THUM2009.gains_at(T_STEADY)[0])):
         Z = THUM2009.gains_at(T_STEADY)[1]
-        b = simulate(drive, n, RunoutStream(drive, seed=3, rro_spec=spec), gf, K, Z)
+        b = simulate(drive, n, RunoutStream(drive, seed=3, rro_spec=spec), gf, group_filter={"K": K, "zeta": Z})
         y = b.y[0, n // 2:]  # the second half: past the filter's transient
         curves[label] = amplitude_spectrum(y, 1 / drive.Ts)
     return plots.spectrum_plot(curves, Path(out_dir) / "thum2009_pes_spectrum.png",

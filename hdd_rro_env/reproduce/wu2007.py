@@ -99,7 +99,7 @@ class Scenario:
     def loop(self, afc: A.AFC | None, seed_offset: int = 0) -> ServoLoop:
         streams = [RunoutStream(self.nominal, self.rro, self.nrro, seed=self.seed * 1000 + seed_offset + i,
                                 track=t, rro_scale=s) for i, (t, s) in enumerate(zip(self.tracks, self.scales))]
-        return ServoLoop(self.units, streams=streams, afc=afc)
+        return ServoLoop(self.units, afc, streams=streams)
 
 
 def scenario(seed: int = SCENARIO_SEED, n_tracks: int = N_TRACKS, nrro_modes=None) -> Scenario:
@@ -137,21 +137,21 @@ def estimate(scn: Scenario, design: A.AFCDesign | None, revs: int = REVS, mu: fl
     S = scn.nominal.spec.sectors
     afc = A.AFC.for_drive(scn.nominal, design) if design is not None else None
     loop = scn.loop(afc)
-    loop.run(WARMUP_REVS * S, mu=0.0)
+    loop.run(WARMUP_REVS * S, afc={"mu": 0.0} if afc is not None else None)
     n = len(scn.tracks)
     out = np.zeros((revs, n, S))
     if afc is not None:
-        loop.reset_afc()
+        loop.reset_stage("afc")
     else:
         H = A.inverse_sensitivity_gains(scn.nominal)
         pes = np.zeros((revs, n, S))
     for r in range(revs):
-        b = loop.run(S, mu=mu)
+        b = loop.run(S, afc={"mu": mu} if afc is not None and mu is not None else None)
         if afc is None:
             pes[r] = b.y
             out[r] = [A.inverse_sensitivity_estimate(pes[: r + 1, i], H) for i in range(n)]
         else:  # a member that left the loop's limits has no estimate
-            out[r] = [loop.afc_table(i) if loop.active[i] else np.full(S, np.nan) for i in range(n)]
+            out[r] = [afc.table(loop, i) if loop.active[i] else np.full(S, np.nan) for i in range(n)]
     return out
 
 

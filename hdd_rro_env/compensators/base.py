@@ -1,0 +1,305 @@
+"""What every compensator provides: the declared interfaces between a family and the rest.
+
+Three layers meet here (``docs/architecture.md``):
+
+* a :class:`KernelStage` is a built mechanism that runs in one slot of the compiled loop
+  (:data:`hdd_rro_env.kernel.SLOTS`): it packs its parameters and per-member state as the
+  kernel's named bundles and turns gains given by name into the kernel's gain array;
+* an :class:`ActionMap` turns an agent's action in [-1, 1]ⁿ into the physical gains and back;
+* a :class:`Compensator` is what an environment holds: its stages, its action map, its nominal
+  gains, its error signal and its paper rules (the reference policies).
+
+A :class:`CompensatorSpec` (data) names a compensator and says how to build it; the registry
+(:mod:`hdd_rro_env.compensators.registry`) maps names to specs.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "KernelStage", "Compensator", "CompensatorSpec", "BuildContext", "Rule",
+           "broadcast_gain", "reset_members"]
+
+
+@runtime_checkable
+class ActionMap(Protocol):
+    """Action a ∈ [-1, 1]ⁿ ↔ physical gains g ∈ ℝⁿ (both along the last axis)."""
+
+    names: tuple[str, ...]
+
+    @property
+    def n(self) -> int: ...
+
+    def gains(self, action: np.ndarray) -> np.ndarray:
+        """Physical gains for ``action`` (clipped to [-1, 1] first)."""
+
+    def action(self, gains: np.ndarray) -> np.ndarray:
+        """The action that sets ``gains`` (gains outside the box are clipped to it)."""
+
+    def clip(self, gains: np.ndarray) -> np.ndarray:
+        """``gains`` clipped to the box the map reaches."""
+
+
+@dataclass(frozen=True)
+class LogGainMap:
+    """g_i = lo_i·(hi_i/lo_i)^((a_i + 1)/2): logarithmic, for step sizes, noise ratios and
+    scale factors, which matter by factors."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not (len(self.names) == len(self.lo) == len(self.hi)):
+            raise ValueError("LogGainMap needs one (lo, hi) per gain name")
+        for nme, lo, hi in zip(self.names, self.lo, self.hi):
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"LogGainMap range of {nme!r} must satisfy 0 < lo <= hi < inf, got ({lo}, {hi})")
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def gains(self, action: np.ndarray) -> np.ndarray:
+        u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        return lo * (hi / lo) ** u
+
+    def clip(self, gains: np.ndarray) -> np.ndarray:
+        return np.clip(gains, np.asarray(self.lo), np.asarray(self.hi))
+
+    def action(self, gains: np.ndarray) -> np.ndarray:
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        G = np.clip(np.asarray(gains, dtype=np.float64), lo, hi)
+        span = np.log(hi / lo)
+        return np.where(span > 0, 2.0 * np.log(G / lo) / np.where(span > 0, span, 1.0) - 1.0, 0.0)
+
+
+@dataclass(frozen=True)
+class LinearGainMap:
+    """g_i = lo_i + (hi_i - lo_i)·(a_i + 1)/2: linear, for gains whose range includes 0 (off)."""
+
+    names: tuple[str, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not (len(self.names) == len(self.lo) == len(self.hi)):
+            raise ValueError("LinearGainMap needs one (lo, hi) per gain name")
+        for nme, lo, hi in zip(self.names, self.lo, self.hi):
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(f"LinearGainMap range of {nme!r} must be finite with lo <= hi, got ({lo}, {hi})")
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def gains(self, action: np.ndarray) -> np.ndarray:
+        u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        return lo + (hi - lo) * u
+
+    def clip(self, gains: np.ndarray) -> np.ndarray:
+        return np.clip(gains, np.asarray(self.lo), np.asarray(self.hi))
+
+    def action(self, gains: np.ndarray) -> np.ndarray:
+        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+        G = np.clip(np.asarray(gains, dtype=np.float64), lo, hi)
+        span = hi - lo
+        return np.where(span > 0, 2.0 * (G - lo) / np.where(span > 0, span, 1.0) - 1.0, 0.0)
+
+
+@runtime_checkable
+class KernelStage(Protocol):
+    """A built mechanism in one slot of the compiled loop (``slot`` ∈ kernel.SLOTS).
+
+    ``gain_names`` are the names :meth:`kernel_gains` accepts; ``params`` is the slot's
+    parameter bundle (shared by every member); :meth:`new_state` the zero state of B members.
+    :meth:`check_loop` raises ValueError when the stage was built for another drive structure.
+    """
+
+    slot: str
+    gain_names: tuple[str, ...]
+
+    @property
+    def params(self) -> tuple: ...
+
+    def new_state(self, B: int) -> tuple: ...
+
+    def kernel_gains(self, given: Mapping[str, Any] | None, B: int, rows: int, n_steps: int) -> np.ndarray: ...
+
+    def check_loop(self, loop) -> None: ...
+
+
+def broadcast_gain(name: str, value, shape: tuple[int, ...], lo: float = -np.inf, hi: float = np.inf,
+                   closed_hi: bool = True) -> np.ndarray:
+    """``value`` broadcast to ``shape`` as a contiguous float64 array, checked finite and within
+    [lo, hi] (or [lo, hi) with ``closed_hi=False``); ValueError naming ``name`` otherwise."""
+    try:
+        a = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), shape))
+    except ValueError:
+        raise ValueError(f"gain {name!r} of shape {np.shape(value)} does not broadcast to {shape}") from None
+    ok = np.isfinite(a) & (a >= lo) & ((a <= hi) if closed_hi else (a < hi))
+    if not ok.all():
+        bad = a[~ok].flat[0]
+        rng = f"[{lo:g}, {hi:g}{']' if closed_hi else ')'}"
+        raise ValueError(f"gain {name!r} must be finite and in {rng}, got {bad!r}")
+    return a
+
+
+def reset_members(state: tuple, fresh: tuple, members) -> None:
+    """Overwrite ``members`` of every array of the state bundle ``state`` with ``fresh`` (a
+    new state of len(members) members)."""
+    for a, f in zip(state, fresh):
+        a[members] = f
+
+
+#: a paper rule: (time since arrival or the last seek at the start of each member's interval (s),
+#: first-track flags, interval length (s)) → physical gains (B, n)
+Rule = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+
+
+class Compensator(ABC):
+    """An add-on compensator built for one environment (``B`` members).
+
+    Families subclass it and set, in their constructor: ``stages`` (the kernel stages),
+    ``action_map``, ``nominal_gains`` (physical, in ``action_map.names`` order), ``off_gains``
+    (the gains that switch it off, or None where none do), ``initial_gains`` (in force before
+    the first action; None: the nominal ones), ``rules`` (paper rule name →
+    :data:`Rule`), and optionally ``harmonics_hz`` (frequencies whose PES phasors the observation
+    carries). They override :meth:`kernel_gains` to route the physical gains to their stages and,
+    where they keep decision-level state (e.g. a learning window), :meth:`reset`.
+    """
+
+    stages: tuple = ()
+    action_map: ActionMap
+    nominal_gains: np.ndarray
+    off_gains: np.ndarray | None = None
+    initial_gains: np.ndarray | None = None  # in force before the first action (None: nominal_gains)
+    harmonics_hz: tuple[float, ...] = ()
+    rules: Mapping[str, Rule] = {}
+
+    def __init__(self, spec: CompensatorSpec, ctx: BuildContext) -> None:
+        self.spec = spec
+        self.ctx = ctx
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return self.action_map.names
+
+    def decide(self, action: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+        """Physical gains (B, n) for ``action`` (B, n); ``t_mid_s`` is each member's time since
+        arrival (or the last seek) at the middle of the interval, for schedules that act
+        relative to a paper's rule."""
+        return self.action_map.gains(action)
+
+    @abstractmethod
+    def kernel_gains(self, gains: np.ndarray, members: np.ndarray, n_interval: int) -> dict[str, dict]:
+        """The ``ServoLoop.run`` keywords (slot → gains by name) that hold ``gains`` (B, n) for one
+        decision interval of ``n_interval`` samples, ``members`` being stepped."""
+
+    def reset(self, members: np.ndarray) -> None:
+        """Restart the decision-level state of ``members`` (new episodes)."""
+
+    def error_signal(self, blk) -> np.ndarray:
+        """The PES the servo regulates (B, n): the measured PES, unless the compensator moves the
+        reference (an AFC at the reference: PES - a)."""
+        return blk.y
+
+    def frozen_addon(self, gains: np.ndarray):
+        """The add-on as an LTI system at frozen ``gains`` (for loop margins), or None where it has
+        none (adaptive tables)."""
+        return None
+
+    @property
+    def settle_period_s(self) -> float:
+        """The period over which the bench averages the PES power when it measures settling."""
+        return 1.0 / self.ctx.drive.spec.spindle_hz
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What a compensator is built from: the env's nominal ``drive`` (a :class:`~hdd_rro_env.loop.Drive`),
+    its ``config``, the disk's ``rro`` (:class:`~hdd_rro_env.runout.TrackRunout`) and ``nrro``
+    (:class:`~hdd_rro_env.runout.NRROModel`), the validated ``options`` (the spec's options
+    dataclass, or None) and the number of members ``num_envs``."""
+
+    drive: Any
+    config: Any
+    rro: Any
+    nrro: Any
+    options: Any = None
+    num_envs: int = 1
+
+
+@dataclass(frozen=True)
+class CompensatorSpec:
+    """A registered compensator (data).
+
+    name: the ``compensator=`` keyword value. family: the mechanism (e.g. ``afc``). summary:
+    one line for help texts. source: the paper and equations it implements.
+    build: ``(spec, BuildContext) -> Compensator``. rules: the names of its paper rules
+    (reference policies), the paper's own first. action_modes: the env ``action_mode`` values it
+    supports (``residual`` needs a reference schedule to scale). options: a dataclass of its own
+    settings (``compensator_options=`` in the env config), or None. bench: paper group label →
+    the rules the benchmark runs it with in that group (the first group is where it trains).
+    """
+
+    name: str
+    family: str
+    summary: str
+    source: str
+    build: Callable[[CompensatorSpec, BuildContext], Compensator]
+    rules: tuple[str, ...]
+    action_modes: tuple[str, ...] = ("absolute",)
+    options: type | None = None
+    bench: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.name or any(c.isspace() for c in self.name):
+            raise ValueError(f"CompensatorSpec.name must be a non-empty word, got {self.name!r}")
+        if not self.rules:
+            raise ValueError(f"CompensatorSpec {self.name!r} needs at least one paper rule")
+        for m in self.action_modes:
+            if m not in ("absolute", "residual"):
+                raise ValueError(f"CompensatorSpec.action_modes: {m!r} is not 'absolute' or 'residual'")
+        for g, rs in self.bench.items():
+            unknown = set(rs) - set(self.rules)
+            if unknown:
+                raise ValueError(f"CompensatorSpec {self.name!r}: bench group {g!r} names unknown rules {sorted(unknown)}")
+
+    @property
+    def reference(self) -> str:
+        """The paper's own rule."""
+        return self.rules[0]
+
+    @property
+    def home_group(self) -> str | None:
+        """The paper group it trains and is evaluated on by default (None: the env defaults)."""
+        return next(iter(self.bench), None)
+
+    def parse_options(self, options: Mapping[str, Any] | None):
+        """The validated options dataclass from ``compensator_options`` (None: the defaults)."""
+        if self.options is None:
+            if options:
+                raise ValueError(f"compensator_options: {self.name!r} takes none, got {sorted(options)}")
+            return None
+        if isinstance(options, self.options):
+            return options
+        opts = dict(options or {})
+        names = set(self.options.__dataclass_fields__)
+        unknown = set(opts) - names
+        if unknown:
+            raise ValueError(f"compensator_options: unknown key(s) {sorted(unknown)} for {self.name!r}; "
+                             f"allowed: {sorted(names)}")
+        return self.options(**opts)
