@@ -40,8 +40,10 @@ class ReferencePolicy:
         elif name in comp.rules:
             self.rule = comp.rules[name]
         else:
-            raise ValueError(f"policy {name!r} is not a rule of compensator={comp.name!r} "
-                             f"(its rules: {['none'] if comp.off_gains is not None else []}{list(comp.rules)})")
+            own = (["none"] if comp.off_gains is not None else []) + list(comp.rules)
+            where = [s.name for s in registry.specs() if name in s.rules]
+            raise ValueError(f"policy {name!r} is not a rule of compensator={comp.name!r} (its policies: "
+                             f"{', '.join(own)}); {name!r} is a rule of: {', '.join(where) or 'no compensator'}")
         self.t_index = core.obs_names.index("t_since")
         self.seek_index = core.obs_names.index("seek_dist") if "seek_dist" in core.obs_names else None
         self.period_s = core.reset_period_s

@@ -148,14 +148,14 @@ def test_u1_system_is_the_stage_the_kernel_runs(perez):
     d, rec = perez
     arc = ARC.for_drive(d, designs.PEREZ2008_CU1, rec)
     e = np.random.default_rng(9).standard_normal(500)
-    loop = ServoLoop([d], arc=arc)
+    loop = ServoLoop([d], arc)
     blk = loop.run(500, d=e[None])
     assert np.allclose(blk.ar[0], filter_ss(arc.u1_system(), blk.y[0]), rtol=1e-9, atol=1e-12 * np.abs(blk.ar).max())
 
 
 # ---- the compiled stage against LTI oracles ---------------------------------------------------
 def _pes_for(d, arc, dist):
-    loop = ServoLoop([d], arc=arc)
+    loop = ServoLoop([d], arc)
     return loop.run(len(dist), d=dist[None]).y[0]
 
 
@@ -181,7 +181,7 @@ def test_u1_u2_stage_equals_the_lti_loop(perez, arc_u2):
     y = _pes_for(d, arc, dist)
     s = filter_ss(sensitivity_system(d), dist)
     w2 = s + sg.lfilter(arc.fo, [1.0], filter_ss(arc.g1, s))
-    N, mq, mH = arc.N, (len(arc.q) - 1) // 2, (len(arc.H) - 1) // 2
+    N, mq, mH = arc.period, (len(arc.q) - 1) // 2, (len(arc.H) - 1) // 2
     Dp = np.zeros(N + mq + 1)
     Dp[0] = 1.0
     Dp[N - mq:] -= arc.q
@@ -199,7 +199,7 @@ def test_arc_loop_is_block_exact_and_deterministic(perez):
 
     def run(blocks):
         st = RunoutStream(d, rro, NRROModel(d, rro=rro), seed=4, track=10)
-        loop = ServoLoop([d], streams=[st], arc=arc)
+        loop = ServoLoop([d], arc, streams=[st])
         return np.concatenate([loop.run(n).y[0] for n in blocks])
 
     a, b = run([1560]), run([700, 860])
@@ -217,7 +217,7 @@ def test_adaptive_q_lowers_the_pes_below_c_u1_u2(perez):
     out = {}
     for design in (designs.PEREZ2008_CU1, designs.PEREZ2008_CU1U2, designs.PEREZ2008_K_LMS128):
         st = RunoutStream(d, rro, nrro, seed=12, track=2000)
-        y = simulate(d, 250 * 78, st, arc=ARC.for_drive(d, design, rec)).y[0]
+        y = simulate(d, 250 * 78, st, ARC.for_drive(d, design, rec)).y[0]
         out[design.stage] = y[-100 * 78:].std()
     assert out["lms"] < out["cu1u2"] < out["cu1"]
 

@@ -124,13 +124,13 @@ def _noise_free_loop(design, mu, drive_name="wu2007", revs=25, harmonic=None):
     if harmonic is not None:
         k = np.arange(S)
         st.set_track(0, 20.0 * np.cos(2 * np.pi * harmonic * k / S + 0.4))
-    loop = ServoLoop([drive], streams=[st], afc=A.AFC.for_drive(drive, design))
-    loop.run(3 * S, mu=0.0)
-    loop.reset_afc()
+    loop = ServoLoop([drive], A.AFC.for_drive(drive, design), streams=[st])
+    loop.run(3 * S, afc={"mu": 0.0})
+    loop.reset_stage("afc")
     rms = []
     for _ in range(revs):
-        b = loop.run(S, mu=mu)
-        e = b.y - (b.a if loop.afc.inject == 0 else 0.0)  # the error the controller sees
+        b = loop.run(S, afc={"mu": mu})
+        e = b.y - (b.a if loop.stage("afc").inject == 0 else 0.0)  # the error the controller sees
         rms.append(np.sqrt(np.mean(e**2)))
     return np.array(rms), loop
 
@@ -166,8 +166,9 @@ def test_afc_loop_is_block_exact_and_deterministic():
     design = designs.WU2007_MFXLMS_KALMAN
 
     def run(blocks):
-        loop = ServoLoop([drive], streams=[RunoutStream(drive, seed=9)], afc=A.AFC.for_drive(drive, design))
-        return np.concatenate([loop.run(n).y for n in blocks], axis=1), loop.afc_table(0)
+        afc = A.AFC.for_drive(drive, design)
+        loop = ServoLoop([drive], afc, streams=[RunoutStream(drive, seed=9)])
+        return np.concatenate([loop.run(n).y for n in blocks], axis=1), afc.table(loop, 0)
 
     y1, t1 = run([2 * S])
     y2, t2 = run([S - 7, 7, S])
@@ -182,14 +183,15 @@ def test_kalman_estimate_after_l_revolutions_filters_the_tables_of_revolutions_1
     drive = drives.load("wu2007")
     S = drive.spec.sectors
     design = designs.WU2007_MFXLMS_KALMAN
-    loop = ServoLoop([drive], streams=[RunoutStream(drive, seed=3)], afc=A.AFC.for_drive(drive, design))
+    afc = A.AFC.for_drive(drive, design)
+    loop = ServoLoop([drive], afc, streams=[RunoutStream(drive, seed=3)])
     K = A.kalman_gains(design.kalman_r, 4)
     est = np.zeros(S)
     for k in range(4):
         loop.run(S)
-        est = est + K[k] * (loop.af_w[0] - est)  # impulse train: z = w
+        est = est + K[k] * (loop.state["afc"].w[0] - est)  # impulse train: z = w
         inner = slice(0, S - design.s_taps + 1)
-        np.testing.assert_allclose(loop.afc_table(0)[inner], est[inner], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(afc.table(loop, 0)[inner], est[inner], rtol=1e-12, atol=1e-12)
 
 
 def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
@@ -200,12 +202,13 @@ def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
     drive = drives.load("wu2007")
     S = drive.spec.sectors
     stream = RunoutStream(drive, seed=5, nrro_level=0.0)
-    loop = ServoLoop([drive], streams=[stream], afc=A.AFC.for_drive(drive, designs.WU2007_MFXLMS_KALMAN))
-    rpes = np.std(loop.run(4 * S, mu=0.0).y[0, -S:])
+    afc = A.AFC.for_drive(drive, designs.WU2007_MFXLMS_KALMAN)
+    loop = ServoLoop([drive], afc, streams=[stream])
+    rpes = np.std(loop.run(4 * S, afc={"mu": 0.0}).y[0, -S:])
     loop.reset()
-    loop.set_table(0, stream.table)
-    b = loop.run(4 * S, mu=0.0)
-    assert np.array_equal(loop.afc_table(0), stream.table)
+    afc.load_table(loop, 0, stream.table)
+    b = loop.run(4 * S, afc={"mu": 0.0})
+    assert np.array_equal(afc.table(loop, 0), stream.table)
     last = slice(-S, None)
     assert np.std((b.y - b.a)[0, last]) < 1e-6 * rpes and np.std((b.z - b.rro)[0, last]) < 1e-6 * rpes
 
@@ -301,7 +304,7 @@ def test_paper_gains_policy_beats_no_compensation_with_mfxlms_kalman():
     afc = evaluate_policy(lambda e: make_policy("afc-paper", e), "HDDTrackFollow-v0", 6,
                           **kw, compensator="afc-mfxlms-kalman")
     assert afc.mean_return > none.mean_return
-    with pytest.raises(ValueError, match="AFC compensator"):
+    with pytest.raises(ValueError, match="not a rule of compensator=.group-filter.*afc-mfxlms-kalman"):
         evaluate_policy(lambda e: make_policy("afc-paper", e), "HDDTrackFollow-v0", 1, **kw)
 
 

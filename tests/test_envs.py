@@ -77,7 +77,7 @@ def test_episode_truncates_at_its_drive_time_and_info_has_the_signals():
     assert tr and not te
     assert info["pes_nm"].shape == (20,) and info["rro_nm"].shape == (20,)
     assert np.std(info["rro_nm"]) > 0 and np.std(info["nrro_nm"]) > 0
-    assert info["sigma3_pct_pitch"] > 0 and len(info["K"]) == 2
+    assert info["sigma3_pct_pitch"] > 0 and list(info["gains"]) == ["K1", "K2", "zeta1", "zeta2"]
     assert r == pytest.approx(-100 * np.mean((info["pes_nm"] / 100.0) ** 2))
 
 
@@ -114,17 +114,16 @@ def test_every_constant_action_is_stable_on_the_nominal_plant():
     core = BatchedCore(TrackFollowConfig(), 1)
     grid = np.linspace(-1, 1, 5)
     for a in np.array(np.meshgrid(grid, grid, grid, grid)).reshape(4, -1).T:
-        K, Z = core.gain_map.gains(a)
-        assert analysis.is_stable(core.drive.open_loop_ss(core.gf.discrete(K, Z))), a
+        assert analysis.is_stable(core.drive.open_loop_ss(core.compensator.frozen_addon(core.gain_map.gains(a)))), a
 
 
 def test_gain_map_round_trips_and_documents_ranges():
     core = BatchedCore(TrackFollowConfig(), 1)
     gm = core.gain_map
     assert gm.k_max == pytest.approx((0.75, 0.45)) and (gm.zeta_lo, gm.zeta_hi) == (0.002, 0.1)
-    K, Z = np.array([0.3, 0.1]), np.array([0.01, 0.05])
-    assert np.allclose(gm.gains(gm.action(K, Z)), (K, Z))
-    assert np.all(gm.gains(-np.ones(4))[0] == 0.0)
+    G = np.array([0.3, 0.1, 0.01, 0.05])
+    assert np.allclose(gm.gains(gm.action(G)), G)
+    assert np.all(gm.gains(-np.ones(4))[:2] == 0.0)
 
 
 @pytest.mark.parametrize("field,value,msg", [
@@ -291,10 +290,10 @@ def test_residual_mode_zero_action_is_thums_schedule_restarted_at_seeks():
 def test_residual_actions_scale_the_schedule_within_the_box():
     core = BatchedCore(TrackFollowConfig(action_mode="residual", residual_range=4.0), 1)
     core.reset_member(0, 0)
-    K0, Z0 = core.gains_for(np.zeros((1, 4)))
-    K1, Z1 = core.gains_for(np.array([[-1.0, -1.0, 0.5, 0.5]]))
-    assert np.allclose(K1, K0 / 4) and np.allclose(Z1, Z0 * 2)
-    Kmax, _ = core.gains_for(np.ones((1, 4)))
+    G0 = core.gains_for(np.zeros((1, 4)))
+    G1 = core.gains_for(np.array([[-1.0, -1.0, 0.5, 0.5]]))
+    assert np.allclose(G1[:, :2], G0[:, :2] / 4) and np.allclose(G1[:, 2:], G0[:, 2:] * 2)
+    Kmax = core.gains_for(np.ones((1, 4)))[:, :2]
     assert np.all(Kmax <= np.asarray(core.gain_map.k_max) + 1e-12)
     with pytest.raises(ValueError, match="action_mode must be"):
         TrackFollowConfig(action_mode="delta")

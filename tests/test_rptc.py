@@ -45,10 +45,10 @@ def test_perfect_tracking_at_the_sample_points_on_the_nominal_plant():
     d = drives.load("fujimoto2005")
     S = d.spec.sectors
     rp = RPTC.for_drive(d, designs.FUJIMOTO2005_FF)
-    loop = ServoLoop([d], rptc=rp)
+    loop = ServoLoop([d], rp)
     k = np.arange(S)
     P = 50 * np.sin(2 * np.pi * 3 * k / S) + 20 * np.cos(2 * np.pi * 17 * k / S)
-    loop.rp_state[0][0] = P
+    loop.state["rptc"].P[0] = P
     y = loop.run(4 * S).y[0]
     kk = np.arange(1, 4 * S)
     assert np.max(np.abs(y[1:] - P[kk % S])) < 1e-9 * np.max(np.abs(P))
@@ -96,10 +96,10 @@ def test_rptc_run_is_block_exact_across_a_learning_window():
 
     def run(cuts):
         st = RunoutStream(d, rro, seed=5, track=3)
-        loop = ServoLoop([d], streams=[st], rptc=rp)
+        loop = ServoLoop([d], rp, streams=[st])
         out, s0 = [], 0
         for c in cuts + [10 * S]:
-            out.append(loop.run(c - s0, learn=learn[None, s0:c]).y[0])
+            out.append(loop.run(c - s0, rptc={"learn": learn[None, s0:c]}).y[0])
             s0 = c
         return np.concatenate(out)
 
@@ -124,9 +124,9 @@ def test_design_rejects_bad_fields_by_name():
 
 def test_learn_gain_out_of_range_is_refused():
     d = drives.load("fujimoto2005")
-    loop = ServoLoop([d], rptc=RPTC.for_drive(d, designs.FUJIMOTO2005_FB))
+    loop = ServoLoop([d], RPTC.for_drive(d, designs.FUJIMOTO2005_FB))
     with pytest.raises(ValueError, match="learning gain"):
-        loop.run(10, learn=np.full((1, 10), np.nan))
+        loop.run(10, rptc={"learn": np.full((1, 10), np.nan)})
 
 
 # ---- the papers' results ----------------------------------------------------------------------
@@ -157,12 +157,12 @@ def _group(label):
 
 
 def test_learn_map_round_trip_and_clipping():
-    from hdd_rro_env.envs.core import LearnMap
+    from hdd_rro_env.compensators import LearnMap
 
     m = LearnMap(0.0, 1.0)
-    G, Z = m.gains(np.array([[0.3, -1.0], [-0.2, 1.0], [5.0, 0.0]]))
-    assert np.allclose(G, [[1, 0], [0, 1], [1, 0.5]]) and Z.shape == (3, 0)
-    assert np.allclose(m.gains(m.action(G))[0], G)
+    G = m.gains(np.array([[0.3, -1.0], [-0.2, 1.0], [5.0, 0.0]]))
+    assert np.allclose(G, [[1, 0], [0, 1], [1, 0.5]]) and G.shape == (3, 2)
+    assert np.allclose(m.gains(m.action(G)), G)
 
 
 def test_a_learn_decision_learns_exactly_one_revolution():
@@ -176,9 +176,10 @@ def test_a_learn_decision_learns_exactly_one_revolution():
     learn = core.gain_map.action(np.array([[1.0, 0.5]]))[0].astype(np.float32)
     stay = core.gain_map.action(np.array([[0.0, 0.5]]))[0].astype(np.float32)
     env.step(learn)
-    assert core.learn_left[0] == 0 and np.any(core.loop.rp_state[3] == 1)  # a whole revolution, not yet committed
+    state = core.loop.state["rptc"]
+    assert core.compensator.learn_left[0] == 0 and np.any(state.dirty == 1)  # a whole revolution, not yet committed
     env.step(stay)
-    assert np.all(core.loop.rp_state[3] == 0) and np.any(core.loop.rp_state[0] != 0)  # committed, learning over
+    assert np.all(state.dirty == 0) and np.any(state.P != 0)  # committed, learning over
     assert core.n_interval == S
 
 

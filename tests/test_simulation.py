@@ -33,8 +33,8 @@ def test_compiled_loop_equals_dlsim_on_the_frozen_lti_loop(name, variant, with_f
         gf = GroupFilter.for_drive(drive, THUM2009)
         K0, Z0 = THUM2009.gains_at(0.0)
         F = gf.discrete(K0, Z0)
-        b = ServoLoop([drive], gf).run(n, K0[None, None], Z0[None, None], hold=n, d=d[None], w=w[None],
-                                       sensor=s[None])
+        b = ServoLoop([drive], gf).run(n, hold=n, d=d[None], w=w[None], sensor=s[None],
+                                       group_filter={"K": K0[None, None], "zeta": Z0[None, None]})
     else:
         F = None
         b = ServoLoop([drive]).run(n, d=d[None], w=w[None], sensor=s[None])
@@ -50,11 +50,12 @@ def test_block_stepping_is_bit_exact_and_seeded():
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = 10_000
     K, Z = THUM2009.gains_at(np.arange(n) * drive.Ts)
-    one = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, K, Z)
-    many = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, K, Z, block=100)
+    g = {"K": K, "zeta": Z}
+    one = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, group_filter=g)
+    many = simulate(drive, n, RunoutStream(drive, seed=5, track=42), gf, block=100, group_filter=g)
     for f in ("z", "y", "u", "uf", "rro", "nrro_out", "sensor"):
         assert np.array_equal(getattr(one, f), getattr(many, f)), f
-    other = simulate(drive, n, RunoutStream(drive, seed=6, track=42), gf, K, Z)
+    other = simulate(drive, n, RunoutStream(drive, seed=6, track=42), gf, group_filter=g)
     assert not np.array_equal(one.y, other.y)
 
 
@@ -64,9 +65,9 @@ def test_batched_members_equal_single_runs():
     gf = GroupFilter.for_drive(drive, THUM2009)
     K, Z = THUM2009.gains_at(np.arange(2000) * drive.Ts)
     loop = ServoLoop([drive, var], gf, streams=[RunoutStream(drive, seed=1), RunoutStream(var, seed=2)])
-    both = loop.run(2000, np.stack([K, K]), np.stack([Z, Z]))
+    both = loop.run(2000, group_filter={"K": np.stack([K, K]), "zeta": np.stack([Z, Z])})
     for i, (dr, seed) in enumerate(((drive, 1), (var, 2))):
-        single = simulate(dr, 2000, RunoutStream(dr, seed=seed), gf, K, Z)
+        single = simulate(dr, 2000, RunoutStream(dr, seed=seed), gf, group_filter={"K": K, "zeta": Z})
         assert np.array_equal(both.y[i], single.y[0])
 
 
@@ -74,8 +75,8 @@ def test_unstable_loop_stops_with_flag_and_no_nan():
     drive = drives.load("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = 4000
-    b = simulate(drive, n, RunoutStream(drive, seed=0), gf, np.full((n, 2), 40.0), np.full((n, 2), 0.001),
-                 offtrack_limit_nm=1e4)
+    b = simulate(drive, n, RunoutStream(drive, seed=0), gf, offtrack_limit_nm=1e4,
+                 group_filter={"K": np.full((n, 2), 40.0), "zeta": np.full((n, 2), 0.001)})
     assert b.fail_step[0] >= 0
     assert np.all(np.isfinite(b.y)) and np.all(b.y[0, b.fail_step[0] + 1:] == 0)
 

@@ -5,7 +5,11 @@ who sets the gains (a paper's rule or an agent) lives in ``baselines/`` and ``ag
 The registry (:mod:`.registry`) is the one place that knows every compensator by name; a user adds
 one with :func:`register` (a :func:`linear_spec` needs no kernel code)."""
 
-from . import adaptive_repetitive, afc, group_filter, linear, rptc  # noqa: F401  (each registers its own)
+# isort: off
+# each family registers its own compensators on import; this order is the registry's (and so the
+# order of the CLI's lists and of the benchmark's rows)
+from . import group_filter, afc, adaptive_repetitive, rptc, linear  # noqa: F401
+# isort: on
 from .base import ActionMap, BuildContext, Compensator, CompensatorSpec, KernelStage, LinearGainMap, LogGainMap
 from .group_filter import GainMap, GroupFilter, GroupFilterDesign, SubFilterSchedule
 from .linear import LinearAddOn, linear_spec

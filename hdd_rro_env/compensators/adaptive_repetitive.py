@@ -46,8 +46,9 @@ from .afc import AFCCompensator, input_to_pes_system
 from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
 from .registry import register
 
-__all__ = ["ARCDesign", "ARC", "ARCCompensator", "ARCOptions", "G2Factor", "STAGES", "zero_phase_lowpass", "tune_fo", "g2_exact",
-           "factor_g2", "gamma_for", "eq5_condition", "bezout_residual", "filter_ss"]
+__all__ = ["ARCDesign", "ARC", "ARCCompensator", "ARCOptions", "tuning_record", "G2Factor", "STAGES",
+           "zero_phase_lowpass", "tune_fo", "g2_exact", "factor_g2", "gamma_for", "eq5_condition", "bezout_residual",
+           "filter_ss"]
 
 #: stage → (what the schedulable gain does, its name)
 STAGES = {

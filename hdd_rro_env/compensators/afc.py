@@ -315,7 +315,9 @@ class AFC:
     @property
     def kalman_mode(self) -> int:
         """Kernel flag: KALMAN_NONE, KALMAN_INJECTED (its estimate injected) or KALMAN_ESTIMATOR."""
-        return KALMAN_NONE if not self.kalman else (KALMAN_INJECTED if self.design.kalman_injected else KALMAN_ESTIMATOR)
+        if not self.kalman:
+            return KALMAN_NONE
+        return KALMAN_INJECTED if self.design.kalman_injected else KALMAN_ESTIMATOR
 
     @classmethod
     def for_drive(cls, drive, design: AFCDesign, strict: bool = True, g2: StateSpace | None = None) -> AFC:

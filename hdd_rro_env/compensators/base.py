@@ -23,8 +23,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "KernelStage", "Compensator", "CompensatorSpec", "BuildContext", "Rule",
-           "broadcast_gain", "reset_members"]
+__all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "KernelStage", "Compensator", "CompensatorSpec",
+           "BuildContext", "Rule", "broadcast_gain", "reset_members"]
 
 
 @runtime_checkable
@@ -208,7 +208,7 @@ class Compensator(ABC):
         """The ``ServoLoop.run`` keywords (slot → gains by name) that hold ``gains`` (B, n) for one
         decision interval of ``n_interval`` samples, ``members`` being stepped."""
 
-    def reset(self, members: np.ndarray) -> None:
+    def reset(self, members: np.ndarray) -> None:  # noqa: B027  (most compensators keep no decision-level state)
         """Restart the decision-level state of ``members`` (new episodes)."""
 
     def error_signal(self, blk) -> np.ndarray:
@@ -276,7 +276,8 @@ class CompensatorSpec:
         for g, rs in self.bench.items():
             unknown = set(rs) - set(self.rules)
             if unknown:
-                raise ValueError(f"CompensatorSpec {self.name!r}: bench group {g!r} names unknown rules {sorted(unknown)}")
+                raise ValueError(f"CompensatorSpec {self.name!r}: bench group {g!r} names unknown rules "
+                                 f"{sorted(unknown)}")
 
     @property
     def reference(self) -> str:

@@ -39,8 +39,8 @@ from .. import kernel
 from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
 from .registry import register
 
-__all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps", "alpha_bounds", "paper_learning_gain",
-           "learning_schedule"]
+__all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps",
+           "alpha_bounds", "paper_learning_gain", "learning_schedule"]
 
 MODES = ("fb", "ff", "relearn")
 
@@ -173,7 +173,7 @@ class RPTC:
         g = dict(given or {})
         if set(g) - {"learn"}:
             raise ValueError(f"unknown RPTC gain(s) {sorted(set(g) - {'learn'})}; allowed: ('learn',)")
-        return broadcast_gain("learn", g.get("learn", 0.0), (B, n_steps), lo=0.0, hi=1.0)
+        return broadcast_gain("RPTC learning gain 'learn'", g.get("learn", 0.0), (B, n_steps), lo=0.0, hi=1.0)
 
     def check_loop(self, loop) -> None:
         if self.sectors != loop.S or loop.N != 2:
