@@ -180,7 +180,8 @@ def _settling_s(y: np.ndarray, Ts: float, period_s: float, band: float = 0.1) ->
 def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow:
     d = core.drive
     revs = (core.cfg.revs_per_track if core.seek
-            else max(1, core.n_steps * core.n_interval // d.spec.sectors))  # whole revolutions per episode
+            else max(2, core.n_steps * core.n_interval // d.spec.sectors))  # whole revolutions per episode
+    # (the split needs two: an episode shorter than that reports no σ(RPES), σ(NRPES))
     s_rp, s_nr = _split_stats(r, d.spec.sectors, revs)
     final = np.median(r.gains[np.arange(r.episodes), np.maximum(r.lengths // core.n_interval - 1, 0)], axis=0)
     addon = core.compensator.frozen_addon(final)
