@@ -79,7 +79,7 @@ Records = namedtuple("Records", "z y u uf ul rro nrro a ar fail_step")
 Stage = namedtuple("Stage", "params state gains")
 
 #: LTV group filter (Thum et al.): ω_i, sin φ_i, cos φ_i, trapezoid constants c_i (ng,);
-#: state gp (B,ng,2), the trapezoid's carried term; gains (B,rows,2ng) = [K_1..K_ng, ζ_1..ζ_ng]
+#: state gp (B,ng,2), the trapezoid's carried term; gains (K, ζ), each (B,rows,ng)
 GroupFilterParams = namedtuple("GroupFilterParams", "w sin cos c")
 GroupFilterState = namedtuple("GroupFilterState", "gp")
 #: linear add-on: x ← A x + B y, outputs C x + D y (p,), weighted by the gains (B,rows,p), injected
@@ -328,6 +328,19 @@ def rptc_learn(immediate, P, Pn, s, g, y, dirty):
     return 0
 
 
+@njit(cache=True)
+def _linear_step(lp, g, x, y, tmp):
+    """The linear add-on for the PES ``y``: Σ_i g_i (C_i x + D_i y), then x ← A x + B y."""
+    u = 0.0
+    for i in range(lp.C.shape[0]):
+        o = lp.D[i] * y
+        for j in range(x.shape[0]):
+            o += lp.C[i, j] * x[j]
+        u += g[i] * o
+    _ss_advance(lp.A, lp.B, x, y, tmp)
+    return u
+
+
 # reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
 # holds; results are deterministic for a given build whatever the block sizes
 @njit(cache=True, fastmath={"reassoc", "contract"})
@@ -399,7 +412,8 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         gs = gfp.sin
         gco = gfp.cos
         gc = gfp.c
-        Gb = group_filter.gains[b]
+        Kb = group_filter.gains[0][b]
+        Zb = group_filter.gains[1][b]
         db = inputs.d[b]
         nb = inputs.n[b]
         wb = inputs.w[b]
@@ -453,8 +467,8 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 for i in range(ng):
                     wi = gw[i]
                     ci = gc[i]
-                    zeta = Gb[gi, ng + i]
-                    Kk = Gb[gi, i]
+                    zeta = Zb[gi, i]
+                    Kk = Kb[gi, i]
                     si = gs[i]
                     m11 = 1.0 + 2.0 * ci * wi * zeta
                     inv = 1.0 / (m11 + ci * ci * wi * wi)
@@ -482,12 +496,7 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
             e = yk + uf
             ul = 0.0
             if has_lin:
-                for i in range(n_lin):
-                    oi = lp.D[i] * yk
-                    for j in range(xl.shape[0]):
-                        oi += lp.C[i, j] * xl[j]
-                    ul += Lg[gi, i] * oi
-                _ss_advance(lp.A, lp.B, xl, yk, tmpl)
+                ul = _linear_step(lp, Lg[gi], xl, yk, tmpl)
                 if not lin_at_input:
                     e += ul
             if has_rptc:
@@ -533,7 +542,8 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
             out.z[b, k] = zk
             out.y[b, k] = yk
             out.uf[b, k] = uf
-            out.ul[b, k] = ul
+            if has_lin:
+                out.ul[b, k] = ul
             out.rro[b, k] = rk
             out.nrro[b, k] = mk
             out.a[b, k] = ak
@@ -542,8 +552,8 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
             if cnt == hold:
                 cnt = 0
                 gi += 1
-            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ul)
-                    and math.isfinite(ak) and math.isfinite(ar)):
+            if not (math.isfinite(zk) and abs(zk) <= limit and math.isfinite(uf) and math.isfinite(ak)
+                    and math.isfinite(ar) and (not has_lin or math.isfinite(ul))):
                 active[b] = False
                 out.fail_step[b] = k
                 _zero_from(k + 1, b, N, out)
@@ -576,7 +586,7 @@ def _z(*shape, dtype=np.float64):
 
 def empty_group_filter(B: int, rows: int) -> Stage:
     z = _z(0)
-    return Stage(GroupFilterParams(z, z, z, z), GroupFilterState(_z(B, 0, 2)), _z(B, rows, 0))
+    return Stage(GroupFilterParams(z, z, z, z), GroupFilterState(_z(B, 0, 2)), (_z(B, rows, 0), _z(B, rows, 0)))
 
 
 def empty_linear(B: int, rows: int) -> Stage:

@@ -136,6 +136,7 @@ class ServoLoop:
             st.check_loop(self)
             self.stages[slot] = st
         self._params = {slot: st.params for slot, st in self.stages.items()}
+        self._empty: dict[tuple, kernel.Stage] = {}
         self.last_gains: dict[str, np.ndarray] = {}
         self.streams: list[RunoutStream | None] = list(streams) if streams is not None else [None] * B
         if len(self.streams) != B:
@@ -239,7 +240,10 @@ class ServoLoop:
         for slot in kernel.SLOTS:
             st = self.stages.get(slot)
             if st is None:
-                out.append(_EMPTY[slot](B, n_steps if slot == "rptc" else rows))
+                key = (slot, B, n_steps if slot == "rptc" else rows)
+                if key not in self._empty:  # read-only for the kernel: zero-sized, or written but unused
+                    self._empty[key] = _EMPTY[slot](*key[1:])
+                out.append(self._empty[key])
                 continue
             g = st.kernel_gains(gains.get(slot), B, rows, n_steps)
             self.last_gains[slot] = g
@@ -275,9 +279,10 @@ class ServoLoop:
         ww = frc if w is None else frc + np.asarray(w, dtype=np.float64).reshape(B, n_steps * N)
         if sensor is not None:
             sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
+        # ul is zeros: only a linear add-on writes it
         out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
                     *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
-                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.empty((B, n_steps)))
+                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.zeros((B, n_steps)))
         plant = kernel.Plant(N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                              self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc)
         loop = kernel.LoopState(self.xf, self.xc, self.sector, self.xm, self.active)

@@ -145,8 +145,12 @@ def broadcast_gain(name: str, value, shape: tuple[int, ...], lo: float = -np.inf
         a = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), shape))
     except ValueError:
         raise ValueError(f"gain {name!r} of shape {np.shape(value)} does not broadcast to {shape}") from None
-    ok = np.isfinite(a) & (a >= lo) & ((a <= hi) if closed_hi else (a < hi))
-    if not ok.all():
+    # one pass per side: comparisons with NaN are False, and min/max propagate NaN
+    ok = not a.size or (
+        bool((a >= lo).all()) if math.isfinite(lo) else math.isfinite(a.min())) and (
+        bool((a <= hi).all() if closed_hi else (a < hi).all()) if math.isfinite(hi) else math.isfinite(a.max()))
+    if not ok:
+        ok = np.isfinite(a) & (a >= lo) & ((a <= hi) if closed_hi else (a < hi))
         bad = a[~ok].flat[0]
         rng = f"[{lo:g}, {hi:g}{']' if closed_hi else ')'}"
         raise ValueError(f"gain {name!r} must be finite and in {rng}, got {bad!r}")

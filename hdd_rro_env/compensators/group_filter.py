@@ -14,6 +14,7 @@ losing the filter state (at frozen gains this *is* the prewarped Tustin transfer
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -205,8 +206,8 @@ class GroupFilter:
     def new_state(self, B: int) -> kernel.GroupFilterState:
         return kernel.GroupFilterState(np.zeros((B, self.n, 2)))
 
-    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> np.ndarray:
-        """[K, ζ] as (B, rows, 2n) from ``given`` = {"K": ..., "zeta": ...}, each broadcastable to
+    def kernel_gains(self, given, B: int, rows: int, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """(K, ζ), each (B, rows, n), from ``given`` = {"K": ..., "zeta": ...}, each broadcastable to
         (B, rows, n); K finite and >= 0, ζ in [0, 1]."""
         if not given or set(given) != {"K", "zeta"}:
             raise ValueError("this loop has a group filter: give group_filter={'K': ..., 'zeta': ...}, "
@@ -214,7 +215,7 @@ class GroupFilter:
         shape = (B, rows, self.n)
         K = broadcast_gain("K", given["K"], shape, lo=0.0)
         Z = broadcast_gain("zeta", given["zeta"], shape, lo=0.0, hi=1.0)
-        return np.ascontiguousarray(np.concatenate([K, Z], axis=-1))
+        return K, Z
 
     def check_loop(self, loop) -> None:
         if abs(self.Ts - loop.Ts) > 1e-12 * loop.Ts:
@@ -271,7 +272,7 @@ class GainMap:
     def n(self) -> int:
         return 2 * len(self.k_max)
 
-    @property
+    @functools.cached_property
     def names(self) -> tuple[str, ...]:
         m = len(self.k_max)
         return tuple(f"K{i + 1}" for i in range(m)) + tuple(f"zeta{i + 1}" for i in range(m))
