@@ -239,7 +239,7 @@ class ServoLoop:
         out = []
         for slot in kernel.SLOTS:
             st = self.stages.get(slot)
-            if st is None:
+            if st is None:  # an empty stage of the right shape
                 key = (slot, B, n_steps if slot == "rptc" else rows)
                 if key not in self._empty:  # read-only for the kernel: zero-sized, or written but unused
                     self._empty[key] = _EMPTY[slot](*key[1:])

@@ -142,7 +142,10 @@ def broadcast_gain(name: str, value, shape: tuple[int, ...], lo: float = -np.inf
     """``value`` broadcast to ``shape`` as a contiguous float64 array, checked finite and within
     [lo, hi] (or [lo, hi) with ``closed_hi=False``); ValueError naming ``name`` otherwise."""
     try:
-        a = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=np.float64), shape))
+        a = np.asarray(value, dtype=np.float64)
+        if a.shape != shape:
+            a = np.broadcast_to(a, shape)
+        a = np.ascontiguousarray(a)
     except ValueError:
         raise ValueError(f"gain {name!r} of shape {np.shape(value)} does not broadcast to {shape}") from None
     # one pass per side: comparisons with NaN are False, and min/max propagate NaN
