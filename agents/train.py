@@ -33,7 +33,7 @@ def training_env(compensator: str) -> tuple[str | None, dict]:
     training disk); one without (Thum's group filter, a user's) on the env's defaults."""
     g = group_for(compensator)
     if g is None:
-        return None, ({} if compensator == "group-filter" else {"compensator": compensator})
+        return None, {"compensator": compensator}
     return g.env_id, {**g.kwargs, "compensator": compensator, "disk_seed": TRAIN_DISK_SEED}
 
 

@@ -235,7 +235,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)
         paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
-        if any(r.core.cfg.compensator != "group-filter" for (e, _), r in results.items() if e == env_id):
+        if "[" in env_id:
             # paper groups: the agents' schedules of the add-on's gains against their papers'
             # rules; an adaptive table has no frozen |S|
             if any(x.learned for x in env_rows):

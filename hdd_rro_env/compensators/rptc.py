@@ -91,6 +91,21 @@ class RPTCDesign:
                     self.alpha_range)
 
 
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """The schedulable gains, in action order: the learn switch (0/1) and the weight α."""
+        return ("learn", "alpha")
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        """Not learning, at the design's α."""
+        return (0.0, self.alpha)
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        return ((0.0, 1.0), self.alpha_range)
+
+
 def alpha_bounds(n0: int) -> tuple[float, float]:
     """Nishina & Fujimoto eq. 17: 1/(N0 + 1) ≤ α ≤ N0/(N0 + 1)."""
     return 1.0 / (n0 + 1), n0 / (n0 + 1)
@@ -245,8 +260,8 @@ class RPTCCompensator(Compensator):
         self.design = design
         self.rptc = RPTC.for_drive(ctx.drive, design)
         self.stages = (self.rptc,)
-        self.action_map = LearnMap(*design.alpha_range)
-        self.nominal_gains = np.array([0.0, design.alpha])
+        self.action_map = LearnMap(*design.alpha_range, names=design.gain_names)
+        self.nominal_gains = np.array(design.nominal_gains)
         self.off_gains = self.nominal_gains
         self.rev_s = 1.0 / ctx.drive.spec.spindle_hz
         self.learn_left = np.zeros(ctx.num_envs, dtype=np.int64)  # samples left in the learning window
