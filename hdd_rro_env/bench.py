@@ -21,6 +21,7 @@ from scipy import stats
 from . import analysis, pes
 from .compensators import registry
 from .drives import PlantVariation
+from .drives import sample_ms as _ms
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
@@ -59,19 +60,24 @@ class PaperGroup:
 
 
 _FUJI_REV_MS, _NISH_REV_MS = 1000.0 / 70.0, 1000.0 / 60.0
+
+
+_WU_DEC, _PEREZ_DEC = _ms("wu2007", 22), _ms("perez2008", 94)  # the whole samples nearest 1 ms and 10 ms
 #: the AFC family, the adaptive-repetitive stages and the RPTC family on their papers' drives.
-#: perez2008 runs the reproduce.perez2008 runout for 1 s episodes (the adaptive Q needs ~100
-#: revolutions) with a 1-track off-track limit (from rest on its 0.6-track eccentricity C alone
-#: overshoots half a track); fujimoto2005 the reproduce.fujimoto2005 experiment (RRO + NRRO,
+#: wu2007 runs 100 decisions of 22 samples (1.02 ms); perez2008 runs the reproduce.perez2008 runout
+#: for 1 s episodes (100 decisions of 94 samples, 10.04 ms; the adaptive Q needs ~100 revolutions)
+#: with a 1-track off-track limit (from rest on its 0.6-track eccentricity C alone overshoots half a
+#: track); fujimoto2005 the reproduce.fujimoto2005 experiment (RRO + NRRO,
 #: 100 revolutions, one decision per revolution); nishina2009 the seek sequence 40 000 → 40 100
 #: of Table III (instant seeks, 8 revolutions per track) with and without re-learning.
 PAPER_GROUPS = (
     PaperGroup("wu2007", "HDDTrackFollow-v0",
-               dict(drive="wu2007", rro_lines=(), episode_ms=100.0, decision_ms=1.0, harmonic_window_ms=2.0)),
+               dict(drive="wu2007", rro_lines=(), episode_ms=100 * _WU_DEC, decision_ms=_WU_DEC,
+                    harmonic_window_ms=_ms("wu2007", 43))),
     PaperGroup("perez2008", "HDDTrackFollow-v0",
                dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
-                    written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=1000.0, decision_ms=10.0,
-                    harmonic_window_ms=10.0, offtrack_limit_tracks=1.0)),
+                    written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=100 * _PEREZ_DEC,
+                    decision_ms=_PEREZ_DEC, harmonic_window_ms=_PEREZ_DEC, offtrack_limit_tracks=1.0)),
     PaperGroup("fujimoto2005", "HDDTrackFollow-v0",
                dict(drive="fujimoto2005", rro_lines=(), ecc_amplitude_tracks=0.2, written_in_rms_tracks=0.012,
                     rpes_nrpes_ratio=0.55, episode_ms=100 * _FUJI_REV_MS, decision_ms=_FUJI_REV_MS,

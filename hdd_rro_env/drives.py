@@ -328,6 +328,12 @@ def names() -> list[str]:
     return list(PRESETS)
 
 
+def sample_ms(name: str, samples: int = 1) -> float:
+    """``samples`` PES sample periods of preset ``name`` in ms: environment times (decision
+    interval, harmonic window) are whole multiples of it."""
+    return samples * 1e3 * spec(name).Ts
+
+
 def spec(name: str) -> DriveSpec:
     """The preset ``name`` (ValueError listing the presets if unknown)."""
     try:

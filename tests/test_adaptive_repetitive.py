@@ -223,9 +223,10 @@ def test_adaptive_q_lowers_the_pes_below_c_u1_u2(perez):
 
 
 # ---- environments -----------------------------------------------------------------------------
+_DEC = drives.sample_ms("perez2008", 47)  # the whole samples nearest 5 ms
 ENV_KW = dict(drive="perez2008", rro_lines=(), ecc_amplitude_tracks=0.6, written_in_rms_tracks=0.01,
-              written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=60.0, decision_ms=5.0,
-              harmonic_window_ms=5.0, offtrack_limit_tracks=1.0)
+              written_in_corner_hz=300.0, rpes_nrpes_ratio=2.5, episode_ms=12 * _DEC, decision_ms=_DEC,
+              harmonic_window_ms=_DEC, offtrack_limit_tracks=1.0)
 
 
 def test_arc_env_passes_both_check_envs_and_exposes_the_gain():
@@ -256,7 +257,7 @@ def test_arc_paper_policy_beats_no_compensation():
     from baselines import make_policy
     from hdd_rro_env.evaluation import evaluate_policy
 
-    kw = {**ENV_KW, "episode_ms": 200.0}
+    kw = {**ENV_KW, "episode_ms": 40 * _DEC}
     none = evaluate_policy(lambda e: make_policy("none", e), "HDDTrackFollow-v0", 2, **kw)
     arc = evaluate_policy(lambda e: make_policy("arc-paper", e), "HDDTrackFollow-v0", 2,
                           **{**kw, "compensator": "arc-lms128"})

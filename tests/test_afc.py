@@ -256,7 +256,9 @@ def test_paired_difference_is_the_mean_and_standard_error_of_track_differences()
     assert m == pytest.approx(-8.0 / 3) and se == pytest.approx(np.std([-1, -2, -5], ddof=1) / np.sqrt(3))
 
 
-AFC_ENV = dict(drive="wu2007", rro_lines=(), episode_ms=50.0, decision_ms=1.0, harmonic_window_ms=2.0)
+_DEC = drives.sample_ms("wu2007", 22)  # the whole samples nearest 1 ms
+AFC_ENV = dict(drive="wu2007", rro_lines=(), episode_ms=50 * _DEC, decision_ms=_DEC,
+               harmonic_window_ms=drives.sample_ms("wu2007", 43))
 
 
 @pytest.mark.parametrize("comp", ["afc-mfxlms-kalman", "afc-fxlms", "repetitive", "afc-harmonic"])
@@ -265,7 +267,7 @@ def test_afc_compensators_pass_both_check_envs(comp):
     from gymnasium.utils.env_checker import check_env as gym_check_env
     from stable_baselines3.common.env_checker import check_env
 
-    kw = {**AFC_ENV, "compensator": comp, **({"drive": "perez2008"} if comp == "afc-harmonic" else {})}
+    kw = {**({"drive": "perez2008", "rro_lines": ()} if comp == "afc-harmonic" else AFC_ENV), "compensator": comp}
     env = gym.make("HDDTrackFollow-v0", **kw).unwrapped
     gym_check_env(env, skip_render_check=True)
     check_env(env, warn=True)
@@ -299,7 +301,7 @@ def test_paper_gains_policy_beats_no_compensation_with_mfxlms_kalman():
     from baselines import make_policy
     from hdd_rro_env.evaluation import evaluate_policy
 
-    kw = {**AFC_ENV, "episode_ms": 100.0}
+    kw = {**AFC_ENV, "episode_ms": 100 * _DEC}
     none = evaluate_policy(lambda e: make_policy("none", e), "HDDTrackFollow-v0", 6, **kw)
     afc = evaluate_policy(lambda e: make_policy("afc-paper", e), "HDDTrackFollow-v0", 6,
                           **kw, compensator="afc-mfxlms-kalman")

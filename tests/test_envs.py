@@ -128,7 +128,7 @@ def test_gain_map_round_trips_and_documents_ranges():
 
 @pytest.mark.parametrize("field,value,msg", [
     ("episode_ms", 0.1, r"episode_ms must be in \[1, 10000\] ms"),
-    ("decision_ms", 50.0, r"decision_ms must be in \[0.05, episode_ms=20.0\] ms"),
+    ("decision_ms", 2000.0, r"decision_ms must be in \(0, 1000\] ms"),
     ("drive", "nope", "drive must be one of"),
     ("plant_variation", 0.5, r"plant_variation must be in \[0, 0.3\]"),
     ("zeta_range", (0.2, 0.1), "zeta_range must be"),

@@ -1,13 +1,18 @@
 """Environment configuration: every ``gym.make`` keyword, validated, with its default.
 
 Units: times in ms (as users think of servo intervals), positions in track pitches, frequencies
-in Hz. Each field says its allowed range; bad values raise ValueError naming the field.
+in Hz. Each field says its allowed range. Every keyword is type-checked (real numbers where
+numbers are meant, integers for counts, no booleans for either); times counted in samples or
+decision intervals must be whole multiples of that period (the error names the nearest valid
+values). Bad values raise ValueError naming the field; wrong types raise TypeError naming it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+
+import numpy as np
 
 from .. import designs, drives
 from ..compensators import registry
@@ -18,6 +23,56 @@ __all__ = ["TrackFollowConfig", "TrackSeekConfig"]
 def _check(name: str, ok: bool, allowed: str, value) -> None:
     if not ok:
         raise ValueError(f"{name} must be {allowed}, got {value!r}")
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+
+
+def _check_types(cfg) -> None:
+    """TypeError naming the field for a value of the wrong kind (the annotation says which)."""
+    for f in fields(cfg):
+        v, t = getattr(cfg, f.name), str(f.type)
+        if v is None and "None" in t:
+            continue
+        base = t.replace(" | None", "")
+        if base == "float":
+            ok, want = _is_real(v) and math.isfinite(v), "a finite real number"
+        elif base == "int":
+            ok, want = _is_int(v), "an integer"
+        elif base == "str":
+            ok, want = isinstance(v, str), "a string"
+        elif base == "bool":
+            ok, want = isinstance(v, bool | np.bool_), "True or False"
+        elif base == "dict":
+            ok, want = isinstance(v, dict) or hasattr(v, "__dataclass_fields__"), "a dict"
+        elif base.startswith("tuple"):
+            inner = base.replace("tuple[", "").replace("]", "").replace(", ...", "")
+            flat = [x for item in v for x in (item if isinstance(item, tuple | list) else (item,))] \
+                if isinstance(v, tuple | list) else None
+            check = _is_int if inner.startswith("int") else _is_real
+            ok = flat is not None and all(check(x) and math.isfinite(x) for x in flat)
+            want = f"a tuple of {'integers' if check is _is_int else 'finite real numbers'}"
+        else:  # pragma: no cover - every field's annotation is one of the above
+            continue
+        if not ok:
+            raise TypeError(f"{f.name} must be {want}, got {v!r} ({type(v).__name__})")
+
+
+def _whole_multiple(name: str, value_ms: float, period_ms: float, what: str) -> int:
+    """The number of ``period_ms`` periods in ``value_ms``; ValueError naming the nearest valid
+    values when it is not a whole number (1e-9 relative tolerance for decimal round-off)."""
+    k = value_ms / period_ms
+    n = round(k)
+    if n < 1 or abs(k - n) > 1e-9 * max(1.0, k):
+        lo, hi = max(1, math.floor(k)), max(1, math.floor(k)) + 1
+        raise ValueError(f"{name} must be a whole multiple of {what} ({period_ms:.9g} ms); nearest valid values: "
+                         f"{lo * period_ms:.9g} or {hi * period_ms:.9g} ms, got {value_ms!r}")
+    return n
 
 
 @dataclass(frozen=True)
@@ -32,8 +87,8 @@ class TrackFollowConfig:
     compensator: str = "group-filter"
     compensator_options: dict | None = None  # the compensator's own settings (its spec's options dataclass)
     design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
-    episode_ms: float = 20.0  # drive time per episode
-    decision_ms: float = 0.5  # gains are held for this long
+    episode_ms: float | None = None  # drive time per episode; None: 40 decision intervals (20 ms on thum2009)
+    decision_ms: float | None = None  # gains are held this long; None: the whole samples nearest 0.5 ms
     offtrack_limit_tracks: float = 0.5  # |PES| beyond this ends the episode (terminated)
     termination_penalty: float = 100.0  # subtracted from the reward of a terminating step
     reward_scale: float = 100.0  # reward = -reward_scale · mean((PES / pitch)²) over the interval
@@ -48,13 +103,17 @@ class TrackFollowConfig:
     plant_variation: float = 0.0  # ± fraction drawn at reset for resonance ω, ζ and loop gain
     k_max_scale: float = 1.5  # K_i ∈ [0, k_max_scale · K0_i of the design]
     zeta_range: tuple[float, float] = (0.002, 0.1)  # ζ_i, mapped logarithmically
-    harmonic_window_ms: float = 2.0  # window of the PES harmonic estimates in the observation
+    # window of the PES harmonic estimates in the observation; None: the whole samples nearest 2 ms
+    # (at least one decision interval)
+    harmonic_window_ms: float | None = None
     pes_obs_scale_tracks: float = 0.05  # PES features are divided by this (tracks)
     phase: str = "continuous"  # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop
     action_mode: str = "absolute"  # 'absolute': a sets K, ζ; 'residual': a scales the design's schedule
     residual_range: float = 4.0  # residual mode: K, ζ = schedule(t) · residual_range^a (then the box)
+    strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
         comps = registry.names()
         _check("compensator", isinstance(self.compensator, str) and self.compensator in comps, f"one of {comps}",
@@ -63,9 +122,7 @@ class TrackFollowConfig:
         object.__setattr__(self, "compensator_options", spec.parse_options(self.compensator_options))
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)
-        _check("episode_ms", 1.0 <= self.episode_ms <= 10_000.0, "in [1, 10000] ms", self.episode_ms)
-        _check("decision_ms", 0.05 <= self.decision_ms <= self.episode_ms,
-               f"in [0.05, episode_ms={self.episode_ms}] ms", self.decision_ms)
+        self._resolve_times()
         _check("offtrack_limit_tracks", 0.05 <= self.offtrack_limit_tracks <= 100.0, "in [0.05, 100] tracks",
                self.offtrack_limit_tracks)
         _check("termination_penalty", 0.0 <= self.termination_penalty <= 1e6, "in [0, 1e6]",
@@ -88,9 +145,6 @@ class TrackFollowConfig:
         _check("k_max_scale", 0.0 < self.k_max_scale <= 2.0, "in (0, 2]", self.k_max_scale)
         zl, zh = self.zeta_range
         _check("zeta_range", 0.0 < zl < zh <= 1.0, "(lo, hi) with 0 < lo < hi <= 1", self.zeta_range)
-        _check("harmonic_window_ms", self.decision_ms <= self.harmonic_window_ms <= self.episode_ms,
-               f"in [decision_ms, episode_ms] = [{self.decision_ms}, {self.episode_ms}] ms",
-               self.harmonic_window_ms)
         _check("pes_obs_scale_tracks", 1e-4 <= self.pes_obs_scale_tracks <= 10.0, "in [1e-4, 10] tracks",
                self.pes_obs_scale_tracks)
         _check("phase", self.phase in ("continuous", "discrete"), "'continuous' or 'discrete'", self.phase)
@@ -101,8 +155,43 @@ class TrackFollowConfig:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
                              f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "
                              "which only compensators with a time-varying paper schedule have)")
-        for name in ("episode_ms", "decision_ms"):
-            _check(name, math.isfinite(getattr(self, name)), "finite", getattr(self, name))
+
+    def _resolve_times(self) -> None:
+        """Fill the derived times and check every time against the period it is counted in: the
+        drive's sample period for the decision interval and the harmonic window, the decision
+        interval for the episode."""
+        ts_ms = 1e3 * drives.spec(self.drive).Ts
+        dec = self.decision_ms
+        if dec is None:
+            dec = max(1, round(0.5 / ts_ms)) * ts_ms
+        _check("decision_ms", 0.0 < dec <= 1000.0, "in (0, 1000] ms", dec)
+        n_dec = _whole_multiple("decision_ms", dec, ts_ms, f"the {self.drive} sample period")
+        object.__setattr__(self, "decision_ms", n_dec * ts_ms if self.decision_ms is None else dec)
+        ep = self.episode_ms if self.episode_ms is not None else 40 * self.decision_ms
+        object.__setattr__(self, "episode_ms", ep)
+        _check("episode_ms", 1.0 <= ep <= 10_000.0, "in [1, 10000] ms", ep)
+        _check("decision_ms", self.decision_ms <= ep, f"at most episode_ms={ep} ms", self.decision_ms)
+        _whole_multiple("episode_ms", ep, self.decision_ms, "decision_ms")
+        win = self.harmonic_window_ms
+        if win is None:
+            win = max(n_dec, round(2.0 / ts_ms)) * ts_ms
+        _check("harmonic_window_ms", self.decision_ms - 1e-9 <= win <= ep + 1e-9,
+               f"in [decision_ms, episode_ms] = [{self.decision_ms:.9g}, {ep:.9g}] ms", win)
+        _whole_multiple("harmonic_window_ms", win, ts_ms, f"the {self.drive} sample period")
+        object.__setattr__(self, "harmonic_window_ms", win)
+
+    @property
+    def samples_per_decision(self) -> int:
+        """PES samples per decision interval (exact: decision_ms is a whole multiple of Ts)."""
+        return round(self.decision_ms / (1e3 * drives.spec(self.drive).Ts))
+
+    @property
+    def decisions_per_episode(self) -> int:
+        return round(self.episode_ms / self.decision_ms)
+
+    @property
+    def samples_per_window(self) -> int:
+        return round(self.harmonic_window_ms / (1e3 * drives.spec(self.drive).Ts))
 
     @classmethod
     def from_kwargs(cls, **kwargs) -> TrackFollowConfig:
@@ -120,7 +209,7 @@ class TrackSeekConfig(TrackFollowConfig):
     """HDDTrackSeek-v0: every ``revs_per_track`` revolutions the head seeks to another track,
     whose RRO is correlated with the previous one's by their distance."""
 
-    episode_ms: float = 0.0  # derived: (n_seeks + 1) · revs_per_track revolutions (0 = derive)
+    episode_ms: float | None = None  # derived: (n_seeks + 1) · revs_per_track revolutions
     revs_per_track: int = 2
     n_seeks: int = 5
     seek_tracks: tuple[int, int] = (1, 20)  # |Δ| drawn uniformly in [lo, hi], random sign
@@ -129,6 +218,7 @@ class TrackSeekConfig(TrackFollowConfig):
     seek_time_ms: float = 1.0  # duration of the feedforward move
 
     def __post_init__(self) -> None:
+        _check_types(self)
         _check("revs_per_track", 1 <= self.revs_per_track <= 1000, "in [1, 1000]", self.revs_per_track)
         seq = self.track_sequence
         if seq is not None:
@@ -141,9 +231,11 @@ class TrackSeekConfig(TrackFollowConfig):
         _check("seek_mode", self.seek_mode in ("move", "instant"), "'move' or 'instant'", self.seek_mode)
         _check("seek_time_ms", 0.05 <= self.seek_time_ms <= 20.0, "in [0.05, 20] ms", self.seek_time_ms)
         rev_ms = 1e3 / drives.spec(self.drive).spindle_hz if self.drive in drives.PRESETS else 0.0
-        if self.episode_ms == 0.0 and rev_ms:
+        if self.episode_ms is None and rev_ms:
             object.__setattr__(self, "episode_ms", (n_seeks + 1) * self.revs_per_track * rev_ms)
         super().__post_init__()
+        _whole_multiple(f"revs_per_track ({self.revs_per_track} revolutions)", self.revs_per_track * rev_ms,
+                        self.decision_ms, "decision_ms")
 
     @property
     def seeks(self) -> int:

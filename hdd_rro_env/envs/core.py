@@ -74,10 +74,9 @@ class BatchedCore:
         self.gain_map = self.compensator.action_map
         self.harmonics_hz = tuple(self.compensator.harmonics_hz)
         pitch = self.pitch = self.drive.spec.track_pitch_nm
-        Ts = self.drive.Ts
-        self.n_interval = max(1, int(round(c.decision_ms * 1e-3 / Ts)))
-        self.n_steps = max(1, int(round(c.episode_ms / c.decision_ms)))
-        self.n_window = max(self.n_interval, int(round(c.harmonic_window_ms * 1e-3 / Ts)))
+        self.n_interval = c.samples_per_decision
+        self.n_steps = c.decisions_per_episode
+        self.n_window = c.samples_per_window
         self.loop = ServoLoop([self.drive] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
                               streams=[None] * self.B)
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
@@ -99,7 +98,7 @@ class BatchedCore:
         self.obs_low, self.obs_high = lo, hi
         # harmonic estimator: complex exponentials against the disk angle (sector index)
         S = self.drive.spec.sectors
-        self._harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * Ts  # rad per sample
+        self._harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * self.drive.Ts  # rad per sample
         self._S = S
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
