@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from gymnasium.error import ResetNeeded
 
 from .. import drives
 from ..compensators import registry
@@ -107,6 +108,8 @@ class BatchedCore:
     # ---- state ---------------------------------------------------------------------------------
     def _alloc(self) -> None:
         B, W = self.B, self.n_window
+        # episode state: a member steps only between a successful reset and the end of its episode
+        self.needs_reset = np.ones(B, dtype=bool)
         self.step_count = np.zeros(B, dtype=np.int64)
         self.since = np.zeros(B, dtype=np.int64)  # samples since arrival / last seek
         self.window = np.zeros((B, W))
@@ -139,6 +142,9 @@ class BatchedCore:
         """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
         (× calibrated NRRO), ``variation`` (a PlantVariation or dict), ``track_sequence`` (seek)."""
         c = self.cfg
+        self.needs_reset[i] = True  # until this reset has succeeded
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
         opts = dict(options or {})
         unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence"}
         if unknown:
@@ -198,6 +204,7 @@ class BatchedCore:
         self.bias[i] = 0.0
         self.profile[i] = None
         self.compensator.reset(np.array([i]))
+        self.needs_reset[i] = False
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
 
     # ---- seeks ---------------------------------------------------------------------------------
@@ -230,18 +237,39 @@ class BatchedCore:
         return -r[:: d.N], u
 
     # ---- stepping ------------------------------------------------------------------------------
-    def step(self, actions: np.ndarray, members: np.ndarray | None = None):
-        """Advance the given members (default all) one decision interval with ``actions``
-        (B, act_dim) in [-1, 1] (clipped; NaN/inf raise). Returns obs, reward, terminated,
-        truncated (arrays over all B; rows of other members untouched and meaningless) and the
-        interval's Block."""
-        a = np.asarray(actions, dtype=np.float64).reshape(self.B, self.act_dim)
+    def check_actions(self, actions) -> np.ndarray:
+        """``actions`` as a (B, act_dim) float64 array, or ValueError: the shape must match
+        exactly (no reshape or broadcast), the dtype be real (bool, complex, strings, objects
+        refused), every value finite; with ``strict_actions`` within [-1, 1] (else clipped)."""
+        shape = (self.B, self.act_dim)
+        a = np.asarray(actions)
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"actions must be real numbers, got dtype {a.dtype}")
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape} (num_envs, action dim), got {a.shape}")
+        a = a.astype(np.float64)
         if not np.all(np.isfinite(a)):
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"action contains NaN or inf (env {bad[0]}, component {bad[1]}); "
                              f"actions must be finite, in [-1, 1]")
-        a = np.clip(a, -1.0, 1.0)
+        if self.cfg.strict_actions and np.any(np.abs(a) > 1.0):
+            bad = np.argwhere(np.abs(a) > 1.0)[0]
+            raise ValueError(f"action {a[tuple(bad)]!r} (env {bad[0]}, component {bad[1]}) is outside [-1, 1] "
+                             "(strict_actions=True; without it, it is clipped)")
+        return a
+
+    def step(self, actions: np.ndarray, members: np.ndarray | None = None):
+        """Advance the given members (default all) one decision interval with ``actions``
+        (B, act_dim) in [-1, 1] (:meth:`check_actions`: out-of-box values clipped unless
+        ``strict_actions``). Returns obs, reward, terminated, truncated (arrays over all B; rows of
+        other members untouched and meaningless) and the interval's Block. A member that was never
+        reset, whose reset failed or whose episode has ended raises ``ResetNeeded``."""
+        a = np.clip(self.check_actions(actions), -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
+        if np.any(self.needs_reset[sel]):
+            i = int(sel[np.argmax(self.needs_reset[sel])])
+            raise ResetNeeded(f"env {i} needs a reset before it can step (never reset, its reset failed, or its "
+                              "episode ended: terminated or truncated)")
         self.action[sel] = a[sel]
         G = self.gains_for(self.action)
         self.gains_applied[sel] = G[sel]
@@ -276,6 +304,7 @@ class BatchedCore:
         else:
             self.window[sel] = np.concatenate([self.window[sel, n:], y[sel]], axis=1)
         truncated = (self.step_count >= self.n_steps) & ~terminated
+        self.needs_reset[sel] |= (terminated | truncated)[sel]
         if self.seek:
             self._start_due_seeks(sel)
         obs = self._obs(np.arange(self.B), y)

@@ -49,7 +49,10 @@ class HDDTrackFollowEnv(gym.Env):
         return obs, info
 
     def step(self, action):
-        obs, r, term, trunc, blk = self.core.step(np.asarray(action)[None])
+        a = np.asarray(action)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        obs, r, term, trunc, blk = self.core.step(a[None])
         info = self.core.info(0, blk)
         self._history["pes"].append(info["pes_nm"])
         self._history["gains"].append(self.core.gains_applied[0].copy())

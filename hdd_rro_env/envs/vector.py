@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -82,22 +83,31 @@ class _HDDVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._was_reset = False
         self._obs = np.zeros((num_envs, self.core.obs_dim), dtype=np.float32)
 
     def reset(self, *, seed=None, options: dict | None = None):
         super().reset(seed=seed)
         seeds = self.episodes.seeds_for(seed)
+        self._was_reset = False
         for i in range(self.num_envs):
             self._obs[i] = self.episodes.reset_member(i, seeds[i], options)
         self._needs_reset[:] = False
+        self._was_reset = True
         return self._obs.copy(), {"track": self.core.tracks.copy(), "_track": np.ones(self.num_envs, bool)}
 
     def step(self, actions):
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        """Gymnasium's next-step autoreset: a member whose episode ended on the previous call is
+        reset on this one (its action ignored, reward 0, not terminated or truncated). The
+        actions are checked before any member moves, so a refused call changes nothing."""
+        actions = self.core.check_actions(actions)
+        if not self._was_reset:
+            raise ResetNeeded("call reset() before step()")
         redo = np.nonzero(self._needs_reset)[0]
         run = np.nonzero(~self._needs_reset)[0]
         for i in redo:  # next-step autoreset: these members only reset this call
             self._obs[i] = self.episodes.reset_member(i)
+            self._needs_reset[i] = False
         rew = np.zeros(self.num_envs)
         term = np.zeros(self.num_envs, dtype=bool)
         trunc = np.zeros(self.num_envs, dtype=bool)
@@ -170,7 +180,7 @@ def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | 
             return obs
 
         def step_async(self, actions: np.ndarray) -> None:
-            self._actions = np.asarray(actions, dtype=np.float64)
+            self._actions = self.core.check_actions(actions)
 
         def step_wait(self):
             obs, r, te, tr, blk = self.core.step(self._actions)
