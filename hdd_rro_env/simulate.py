@@ -157,23 +157,42 @@ class ServoLoop:
         return self.stages[slot]
 
     def set_drive(self, member: int, drive: Drive) -> None:
-        """Give ``member`` another drive of the same structure (e.g. a plant variation)."""
+        """Give ``member`` another drive of the same preset structure (multirate N, sectors), e.g.
+        a plant variation. A variation may change the state orders (an extra dead time adds delay
+        states): the loop's state arrays grow to the largest order, and a smaller system sits in
+        the leading states with the rest zero and unreachable, so it computes exactly as before."""
         f, c = drive.fast_system(), drive.controller_d
-        if (f.order != self.Af.shape[1] or c.order != self.Ac.shape[1] or drive.N != self.N
-                or drive.spec.sectors != self.S):
-            raise ValueError("all members of a ServoLoop must share the drive structure "
-                             "(state orders, multirate N, sectors)")
-        i = member
+        if drive.N != self.N or drive.spec.sectors != self.S:
+            raise ValueError("all members of a ServoLoop must share the drive structure (multirate N, sectors)")
+        self._grow(f.order, c.order)
+        i, n, m = member, f.order, c.order
         self.drives[i] = drive
-        self.Af[i] = f.A
+        for a in (self.Af, self.Bv, self.Bw, self.Cy, self.Cu, self.Af_lo, self.Af_hi, self.Ac, self.Bc, self.Cc):
+            a[i] = 0
+        self.Af[i, :n, :n] = f.A
         nz = np.abs(f.A) > 0
-        n = f.order
-        self.Af_lo[i] = np.where(nz.any(-1), np.argmax(nz, -1), 0)
-        self.Af_hi[i] = np.where(nz.any(-1), n - np.argmax(nz[:, ::-1], -1), 0)
-        self.Bv[i], self.Bw[i] = f.B[:, 0], f.B[:, 1]
-        self.Cy[i], self.Cu[i] = f.C[0], f.C[1]
+        self.Af_lo[i, :n] = np.where(nz.any(-1), np.argmax(nz, -1), 0)
+        self.Af_hi[i, :n] = np.where(nz.any(-1), n - np.argmax(nz[:, ::-1], -1), 0)
+        self.Bv[i, :n], self.Bw[i, :n] = f.B[:, 0], f.B[:, 1]
+        self.Cy[i, :n], self.Cu[i, :n] = f.C[0], f.C[1]
         self.Du0[i], self.Du1[i] = f.D[1, 0], f.D[1, 1]
-        self.Ac[i], self.Bc[i], self.Cc[i], self.Dc[i] = c.A, c.B[:, 0], c.C[0], c.D[0, 0]
+        self.Ac[i, :m, :m], self.Bc[i, :m], self.Cc[i, :m], self.Dc[i] = c.A, c.B[:, 0], c.C[0], c.D[0, 0]
+
+    def _grow(self, nf: int, nc: int) -> None:
+        """Pad the plant and controller arrays (and their states) with zero states up to (nf, nc)."""
+        df, dc = nf - self.Af.shape[1], nc - self.Ac.shape[1]
+        if df > 0:
+            self.Af = np.pad(self.Af, ((0, 0), (0, df), (0, df)))
+            self.Af_lo, self.Af_hi = (np.pad(a, ((0, 0), (0, df))) for a in (self.Af_lo, self.Af_hi))
+            self.Bv, self.Bw, self.Cy, self.Cu = (np.pad(a, ((0, 0), (0, df))) for a in
+                                                  (self.Bv, self.Bw, self.Cy, self.Cu))
+            if hasattr(self, "xf"):
+                self.xf = np.pad(self.xf, ((0, 0), (0, df)))
+        if dc > 0:
+            self.Ac = np.pad(self.Ac, ((0, 0), (0, dc), (0, dc)))
+            self.Bc, self.Cc = (np.pad(a, ((0, 0), (0, dc))) for a in (self.Bc, self.Cc))
+            if hasattr(self, "xc"):
+                self.xc = np.pad(self.xc, ((0, 0), (0, dc)))
 
     def reset(self, members=None) -> None:
         """Zero the loop, compensator and mode states (all members, or the given indices),

@@ -43,7 +43,7 @@ from ..compensators.base import BuildContext
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
-from .config import TrackFollowConfig, TrackSeekConfig
+from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real
 
 __all__ = ["BatchedCore"]
 
@@ -157,20 +157,25 @@ class BatchedCore:
         var = (PlantVariation(*(1.0 + g.uniform(-pv, pv, 3))) if pv > 0 else PlantVariation())
         stream_seed = int(g.integers(0, 2**62))
         if "track" in opts:
-            track = int(opts["track"])
-            if not 0 <= track:
-                raise ValueError(f"option track must be >= 0, got {track}")
+            track = opts["track"]
+            if not _is_int(track) or not 0 <= track < 10**8:
+                raise ValueError(f"option track must be an integer in [0, 1e8), got {track!r}")
+            track = int(track)
         if "nrro_level" in opts:
-            level = float(opts["nrro_level"])
-            if not 0.0 <= level <= 10.0:
-                raise ValueError(f"option nrro_level must be in [0, 10], got {level}")
+            level = opts["nrro_level"]
+            if not (_is_real(level) and 0.0 <= level <= 10.0):
+                raise ValueError(f"option nrro_level must be a real number in [0, 10], got {level!r}")
+            level = float(level)
         if "variation" in opts:
-            v = opts["variation"]
-            var = v if isinstance(v, PlantVariation) else PlantVariation(**v)
+            var = self._variation(opts["variation"])
+        if "track_sequence" in opts and not self.seek:
+            raise ValueError("option track_sequence is for HDDTrackSeek-v0 only")
         plan: list[tuple[int, int]] = []
         if self.seek:
             seq = opts.get("track_sequence", c.track_sequence)
             if seq is not None:
+                if not (isinstance(seq, list | tuple) and len(seq) >= 2 and all(_is_int(t) and t >= 0 for t in seq)):
+                    raise ValueError(f"option track_sequence must be at least two integer tracks >= 0, got {seq!r}")
                 seq = [int(t) for t in seq]
                 track = seq[0]
                 targets = seq[1:]
@@ -206,6 +211,29 @@ class BatchedCore:
         self.compensator.reset(np.array([i]))
         self.needs_reset[i] = False
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
+
+    def _variation(self, v) -> PlantVariation:
+        """A reset's plant variation: a PlantVariation, a dict of its fields or the name of one of
+        the preset's variants (e.g. fujimoto2005's "kp1.4-L")."""
+        if isinstance(v, PlantVariation):
+            return v
+        if isinstance(v, str):
+            variants = self.drive.spec.variants
+            if v not in variants:
+                raise ValueError(f"option variation {v!r} is not a variant of {self.cfg.drive}; "
+                                 f"its variants: {list(variants) or 'none'}")
+            return variants[v]
+        if isinstance(v, dict):
+            allowed = set(PlantVariation.__dataclass_fields__)
+            if set(v) - allowed:
+                raise ValueError(f"option variation: unknown field(s) {sorted(set(v) - allowed)}; allowed: "
+                                 f"{sorted(allowed)}")
+            bad = [k for k, x in v.items() if not _is_real(x)]
+            if bad:
+                raise ValueError(f"option variation: {bad[0]} must be a real number, got {v[bad[0]]!r}")
+            return PlantVariation(**v)
+        raise ValueError(f"option variation must be a PlantVariation, a dict of its fields or a variant name, "
+                         f"got {type(v).__name__}")
 
     # ---- seeks ---------------------------------------------------------------------------------
     def _rigid_body(self) -> tuple[float, float, float]:
