@@ -312,47 +312,83 @@ class RecordedRunout:
         return self.rro[idx[0]]
 
 
-def load_recorded(path: str | Path, sectors: int) -> RecordedRunout:
-    """Load recorded runout.
+#: recorded runout beyond this many track pitches is not a measurement of a track-following drive
+#: (its head would be on another track): refused rather than simulated
+MAX_RECORDED_PITCHES = 10.0
+
+
+def _real_array(path: Path, name: str, a) -> np.ndarray:
+    a = np.asarray(a)
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"{path}: {name!r} must hold real numbers, got dtype {a.dtype}")
+    return a.astype(np.float64)
+
+
+def load_recorded(path: str | Path, sectors: int, pitch_nm: float) -> RecordedRunout:
+    """Load recorded runout for a drive with ``sectors`` sectors and a track pitch of
+    ``pitch_nm``.
 
     Schema — ``.npz``: ``rro`` float array (n_tracks, sectors) in nm; optional ``track_ids`` int
     (n_tracks,) (default 0..n-1); optional ``nrro`` float (n_tracks, n_samples) in nm.
     ``.csv``: one row per track, first column the track id, then ``sectors`` RRO values in nm; a
-    header line starting with ``#`` is skipped. No padding or truncation: every mismatch raises.
+    header line starting with ``#`` is skipped. No padding or truncation: every mismatch raises a
+    ValueError naming the file and the problem — an unreadable file (empty, truncated, of another
+    format, pickled objects), a missing, empty, complex or non-finite array, a wrong shape, track
+    ids that are not distinct integers in [0, 2^53), values beyond ±MAX_RECORDED_PITCHES pitches.
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"recorded runout file not found: {path}")
     nrro = None
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            if "rro" not in z:
-                raise ValueError(f"{path}: missing array 'rro' (n_tracks, sectors) in nm")
-            rro = np.asarray(z["rro"], dtype=np.float64)
-            ids = np.asarray(z["track_ids"]) if "track_ids" in z else np.arange(len(rro))
-            nrro = np.asarray(z["nrro"], dtype=np.float64) if "nrro" in z else None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "rro" not in z:
+                    raise ValueError(f"{path}: missing array 'rro' (n_tracks, sectors) in nm")
+                rro = _real_array(path, "rro", z["rro"])
+                ids = _real_array(path, "track_ids", z["track_ids"]) if "track_ids" in z else np.arange(len(rro))
+                nrro = _real_array(path, "nrro", z["nrro"]) if "nrro" in z else None
+        except ValueError as e:
+            if str(e).startswith(str(path)):
+                raise
+            raise ValueError(f"{path}: not a readable .npz of numeric arrays ({e})") from None
+        except (OSError, EOFError, KeyError) as e:  # truncated or not a zip archive at all
+            raise ValueError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
     elif path.suffix == ".csv":
         try:
             data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-        except ValueError as e:
+        except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"{path}: not a numeric CSV ({e})") from None
+        if data.size == 0:
+            raise ValueError(f"{path}: the CSV holds no track")
         ids, rro = data[:, 0], data[:, 1:]
     else:
         raise ValueError(f"{path}: recorded runout must be .npz or .csv, got {path.suffix!r}")
     if rro.ndim != 2:
         raise ValueError(f"{path}: 'rro' must be 2-D (n_tracks, sectors), got shape {rro.shape}")
+    if rro.shape[0] == 0:
+        raise ValueError(f"{path}: 'rro' holds no track")
     if rro.shape[1] != sectors:
         raise ValueError(f"{path}: 'rro' has {rro.shape[1]} sectors per track, the drive has {sectors}")
     if not np.all(np.isfinite(rro)):
         bad = np.argwhere(~np.isfinite(rro))[0]
         raise ValueError(f"{path}: 'rro' has a non-finite value at track row {bad[0]}, sector {bad[1]}")
-    if np.any(ids != np.round(ids)) or np.any(ids < 0) or len(np.unique(ids)) != len(ids):
-        raise ValueError(f"{path}: track ids must be distinct integers >= 0")
+    bound = MAX_RECORDED_PITCHES * pitch_nm
+    if np.max(np.abs(rro)) > bound:
+        bad = np.unravel_index(np.argmax(np.abs(rro)), rro.shape)
+        raise ValueError(f"{path}: 'rro' reaches {rro[bad]:.4g} nm at track row {bad[0]}, sector {bad[1]}: beyond "
+                         f"±{MAX_RECORDED_PITCHES:g} track pitches ({bound:g} nm); is it in nm?")
+    ids = np.asarray(ids)
+    if (ids.ndim != 1 or not np.all(np.isfinite(ids)) or np.any(ids != np.round(ids)) or np.any(ids < 0)
+            or np.any(ids >= 2.0**53) or len(np.unique(ids)) != len(ids)):
+        raise ValueError(f"{path}: track ids must be distinct integers in [0, 2^53)")
     if len(ids) != len(rro):
         raise ValueError(f"{path}: {len(ids)} track ids for {len(rro)} RRO rows")
     if nrro is not None:
-        if nrro.ndim != 2 or nrro.shape[0] != len(rro):
-            raise ValueError(f"{path}: 'nrro' must be (n_tracks={len(rro)}, n_samples), got {nrro.shape}")
+        if nrro.ndim != 2 or nrro.shape[0] != len(rro) or nrro.shape[1] == 0:
+            raise ValueError(f"{path}: 'nrro' must be (n_tracks={len(rro)}, n_samples >= 1), got {nrro.shape}")
         if not np.all(np.isfinite(nrro)):
             raise ValueError(f"{path}: 'nrro' has non-finite values")
+        if np.max(np.abs(nrro)) > bound:
+            raise ValueError(f"{path}: 'nrro' goes beyond ±{MAX_RECORDED_PITCHES:g} track pitches ({bound:g} nm)")
     return RecordedRunout(rro, ids.astype(np.int64), nrro)

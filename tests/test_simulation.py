@@ -182,14 +182,14 @@ def test_recorded_runout_round_trips_and_drives_the_loop(tmp_path):
     S = drive.spec.sectors
     rro = np.random.default_rng(0).standard_normal((3, S))
     np.savez(tmp_path / "r.npz", rro=rro, track_ids=np.array([10, 11, 12]), nrro=np.zeros((3, 100)))
-    rec = load_recorded(tmp_path / "r.npz", S)
+    rec = load_recorded(tmp_path / "r.npz", S, drive.spec.track_pitch_nm)
     assert np.array_equal(rec.table(11), rro[1])
     stream = RunoutStream(drive, seed=0)
     stream.set_track(11, rec.table(11))
     b = ServoLoop([drive], streams=[stream]).run(S)
     assert np.array_equal(b.rro[0], rro[1])
     np.savetxt(tmp_path / "r.csv", np.column_stack([[5, 6, 7], rro]), delimiter=",", header="track,sectors...")
-    assert np.array_equal(load_recorded(tmp_path / "r.csv", S).table(6), rro[1])
+    assert np.array_equal(load_recorded(tmp_path / "r.csv", S, drive.spec.track_pitch_nm).table(6), rro[1])
 
 
 @pytest.mark.parametrize("case,msg", [
@@ -218,13 +218,13 @@ def test_malformed_recorded_runout_names_the_problem(tmp_path, case, msg):
         arrays["nrro"] = np.zeros((2, 10))
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(ValueError, match=msg):
-        load_recorded(tmp_path / "bad.npz", S)
+        load_recorded(tmp_path / "bad.npz", S, 100.0)
 
 
 def test_recorded_runout_rejects_unknown_format(tmp_path):
     (tmp_path / "x.txt").write_text("1,2,3")
     with pytest.raises(ValueError, match=".npz or .csv"):
-        load_recorded(tmp_path / "x.txt", 2)
+        load_recorded(tmp_path / "x.txt", 2, 100.0)
 
 
 # ---- CLI --------------------------------------------------------------------------------------------
