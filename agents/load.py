@@ -32,6 +32,8 @@ def load_agent(path: str | Path, env_id: str | None = None):
     from stable_baselines3 import PPO, SAC, TD3
 
     p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: no such agent (give a run directory saved by hdd-rro train, or its model.zip)")
     run = p if p.is_dir() else p.parent
     meta_file = run / "train.json"
     if not meta_file.exists():
@@ -43,6 +45,9 @@ def load_agent(path: str | Path, env_id: str | None = None):
     model = cls.load(run / "model.zip", device="cpu")
     obs_rms = clip = None
     norm = run / "vecnormalize.pkl"
+    if meta.get("hyperparams", {}).get("normalize", False) and not norm.exists():
+        raise FileNotFoundError(f"{run}: train.json says the agent was trained with normalized observations, but "
+                                f"{norm.name} is missing; without it the agent would see unnormalized inputs")
     if norm.exists():
         with open(norm, "rb") as f:
             vn = pickle.load(f)

@@ -58,7 +58,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
     hp = hyperparams(env_id, algo)
-    steps = int(timesteps or hp["timesteps"])
+    steps = int(hp["timesteps"] if timesteps is None else timesteps)
     if steps < 1:
         raise ValueError(f"timesteps must be >= 1, got {steps}")
     kw = {**comp_kw, **hp.get("env_kwargs", {}), **(env_kwargs or {})}

@@ -1,12 +1,65 @@
-"""hdd-rro: the command-line front end (every subcommand only calls the public API)."""
+"""hdd-rro: the command-line front end (every subcommand only calls the public API).
+
+A user error (a bad argument, an unknown name, a missing file, a folder that cannot be written,
+a missing optional extra) prints one line ``hdd-rro: error: …`` and exits with status 2; ``hdd-rro
+--debug …`` shows the traceback instead.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import json
+import math
 import sys
+import tempfile
 from pathlib import Path
+
+#: which extra installs a module the optional commands import
+EXTRAS = {"torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train", "rich": "train",
+          "matplotlib": "plot"}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``hdd-rro: error: …``, exit status 2)."""
+
+    def error(self, message: str):  # noqa: D401  (argparse's hook)
+        self.exit(2, f"hdd-rro: error: {self.prog}: {message}\n")
+
+
+def _count(text: str) -> int:
+    """An integer >= 1 (counts: episodes, timesteps)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {v}")
+    return v
+
+
+def _duration(text: str) -> float:
+    """A finite duration > 0 (s)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def writable_dir(path: str | Path, flag: str) -> Path:
+    """``path`` created if needed and checked writable before a long run (ValueError naming
+    ``flag`` otherwise), so a run never fails at its end for want of a place to write."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=p, prefix=".hdd-rro-write-check-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{flag} {p}: not a writable folder ({e.strerror or e})") from None
+    return p
 
 
 def _drives(args) -> int:
@@ -34,6 +87,8 @@ def _drives(args) -> int:
 def _reproduce(args) -> int:
     from .reproduce import format_table, to_json
 
+    if args.out:
+        writable_dir(args.out, "--out")
     mod = importlib.import_module(f".reproduce.{args.paper}", __package__)
     rows = mod.rows()
     print(to_json(rows) if args.format == "json" else format_table(rows))
@@ -81,12 +136,12 @@ def _evaluate(args) -> int:
         name = args.policy
         comp = args.compensator or "group-filter"
     if comp not in registry.names():
-        raise SystemExit(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
+        raise ValueError(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
     kw = {"compensator": comp}
     g = group_for(comp)
     if g is not None:  # the paper group's episodes (the benchmark's disk)
         if g.env_id != args.env:
-            raise SystemExit(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
+            raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
         kw = {**g.kwargs, "compensator": comp}
     r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0,
                         **{**kw, **getattr(factory, "env_kwargs", {})})
@@ -95,7 +150,7 @@ def _evaluate(args) -> int:
         print(json.dumps(out, indent=2))
     else:
         print(f"{name} on {args.env}, {out['episodes']} held-out episodes:")
-        print(f"  return      {out['mean_return']:.3f} ± {out['std_return']:.3f}")
+        print(f"  return      {out['mean_return']:.3f} ± {out['std_return']:.3f} (mean ± std over episodes)")
         print(f"  3σ PES      {out['sigma3_pct_pitch']:.2f} % of track pitch")
     return 0
 
@@ -103,6 +158,7 @@ def _evaluate(args) -> int:
 def _train(args) -> int:
     from agents.train import train
 
+    writable_dir(args.out, "--out")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
                 progress_bar=not args.no_progress,
                 env_kwargs={"action_mode": "residual"} if args.residual else None)
@@ -114,6 +170,8 @@ def _bench(args) -> int:
     from .bench import format_markdown, run_bench, write_outputs
 
     per_case = args.episodes or (4 if args.quick else 50)
+    if args.out:
+        writable_dir(args.out, "--out")
     rows, results = run_bench(per_case, progress=not args.no_progress)
     if args.format == "json":
         print(json.dumps([r.as_dict() for r in rows], indent=2))
@@ -129,10 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     from .compensators import registry
     from .reproduce import PAPERS
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="hdd-rro", description="HDD head-positioning servo with repeatable and non-repeatable runout: "
         "drive presets, paper reproductions, speed, evaluation, training and the benchmark.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     d = sub.add_parser("drives", help="list the drive presets with their loop margins")
     d.add_argument("--format", choices=("table", "json"), default="table")
     d.set_defaults(func=_drives)
@@ -142,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="directory for the figures")
     r.set_defaults(func=_reproduce)
     f = sub.add_parser("perf", help="benchmark the compiled loop against dlsim and a numpy loop")
-    f.add_argument("--seconds", type=float, default=2.0, help="drive time to simulate (s)")
+    f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, > 0)")
     f.add_argument("--format", choices=("table", "json"), default="table")
     f.set_defaults(func=_perf)
     e = sub.add_parser("evaluate", help="score a reference policy or a trained agent on held-out episodes")
@@ -154,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--compensator", default=None, choices=registry.names(), metavar="COMPENSATOR",
                    help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter): "
                    + ", ".join(registry.names()))
-    e.add_argument("--episodes", type=int, default=50)
+    e.add_argument("--episodes", type=_count, default=50)
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
     e.set_defaults(func=_evaluate)
@@ -164,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
                    + ", ".join(registry.names()))
-    t.add_argument("--timesteps", type=int, default=None, help="default: the per-env/per-algo budget")
+    t.add_argument("--timesteps", type=_count, default=None, help="default: the per-env/per-algo budget")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent")
     t.add_argument("--residual", action="store_true",
@@ -173,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_train)
     b = sub.add_parser("bench", help="every reference policy and shipped agent on the held-out scenario set")
     b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
-    b.add_argument("--episodes", type=int, default=None, help="episodes per plant case (overrides --quick)")
+    b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick)")
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots")
     b.add_argument("--format", choices=("table", "json"), default="table")
     b.add_argument("--no-plots", action="store_true")
@@ -184,7 +243,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except ModuleNotFoundError as e:
+        root = (e.name or "").split(".")[0]
+        if args.debug or root not in EXTRAS:
+            raise
+        print(f"hdd-rro: error: {args.command} needs {root}, from the [{EXTRAS[root]}] extra: "
+              f"pip install 'hdd-rro-env[{EXTRAS[root]}]'", file=sys.stderr)
+        return 2
+    except (ValueError, TypeError, OSError) as e:
+        if args.debug:
+            raise
+        print(f"hdd-rro: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover
