@@ -21,6 +21,7 @@ output disturbances, by default the IEEJ benchmark's, scaled by one factor per d
 from __future__ import annotations
 
 import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -342,7 +343,10 @@ def load_recorded(path: str | Path, sectors: int, pitch_nm: float) -> RecordedRu
     nrro = None
     if path.suffix == ".npz":
         try:
-            with np.load(path, allow_pickle=False) as z:
+            z = np.load(path, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError(f"{path}: not a readable .npz file (it holds a single array, not named ones)")
+            with z:
                 if "rro" not in z:
                     raise ValueError(f"{path}: missing array 'rro' (n_tracks, sectors) in nm")
                 rro = _real_array(path, "rro", z["rro"])
@@ -352,7 +356,7 @@ def load_recorded(path: str | Path, sectors: int, pitch_nm: float) -> RecordedRu
             if str(e).startswith(str(path)):
                 raise
             raise ValueError(f"{path}: not a readable .npz of numeric arrays ({e})") from None
-        except (OSError, EOFError, KeyError) as e:  # truncated or not a zip archive at all
+        except (OSError, EOFError, KeyError, zipfile.BadZipFile) as e:  # truncated or not a zip archive at all
             raise ValueError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
     elif path.suffix == ".csv":
         try:

@@ -229,6 +229,6 @@ def test_cli_evaluates_a_reference_policy_on_its_papers_episodes(capsys):
     assert main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackSeek-v0", "--compensator", "rptc-relearn",
                  "--episodes", "1", "--format", "json"]) == 0
     assert '"episodes": 1' in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="HDDTrackSeek-v0"):
-        main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackFollow-v0", "--compensator", "rptc-relearn",
-              "--episodes", "1"])
+    assert main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackFollow-v0", "--compensator", "rptc-relearn",
+                 "--episodes", "1"]) == 2
+    assert "pass --env HDDTrackSeek-v0" in capsys.readouterr().err

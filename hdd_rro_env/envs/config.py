@@ -50,13 +50,18 @@ def _check_types(cfg) -> None:
             ok, want = isinstance(v, bool | np.bool_), "True or False"
         elif base == "dict":
             ok, want = isinstance(v, dict) or hasattr(v, "__dataclass_fields__"), "a dict"
+        elif base.startswith("tuple[tuple["):  # pairs, e.g. rro_lines ((Hz, tracks), ...)
+            ok = isinstance(v, tuple | list) and all(
+                isinstance(p, tuple | list) and len(p) == 2 and all(_is_real(x) and math.isfinite(x) for x in p)
+                for p in v)
+            want = "a tuple of (real, real) pairs"
         elif base.startswith("tuple"):
-            inner = base.replace("tuple[", "").replace("]", "").replace(", ...", "")
-            flat = [x for item in v for x in (item if isinstance(item, tuple | list) else (item,))] \
-                if isinstance(v, tuple | list) else None
-            check = _is_int if inner.startswith("int") else _is_real
-            ok = flat is not None and all(check(x) and math.isfinite(x) for x in flat)
-            want = f"a tuple of {'integers' if check is _is_int else 'finite real numbers'}"
+            check = _is_int if base.startswith("tuple[int") else _is_real
+            n = None if base.endswith(", ...]") else base.count(",") + 1
+            ok = isinstance(v, tuple | list) and (n is None or len(v) == n) and all(
+                check(x) and math.isfinite(x) for x in v)
+            kind = "integers" if check is _is_int else "finite real numbers"
+            want = f"a tuple of {kind}" if n is None else f"a tuple of {n} {kind}"
         else:  # pragma: no cover - every field's annotation is one of the above
             continue
         if not ok:
@@ -173,8 +178,8 @@ class TrackFollowConfig:
         _check("decision_ms", self.decision_ms <= ep, f"at most episode_ms={ep} ms", self.decision_ms)
         _whole_multiple("episode_ms", ep, self.decision_ms, "decision_ms")
         win = self.harmonic_window_ms
-        if win is None:
-            win = max(n_dec, round(2.0 / ts_ms)) * ts_ms
+        if win is None:  # 2 ms in whole samples, within [one decision interval, the episode]
+            win = min(max(n_dec, round(2.0 / ts_ms)), n_dec * round(ep / self.decision_ms)) * ts_ms
         _check("harmonic_window_ms", self.decision_ms - 1e-9 <= win <= ep + 1e-9,
                f"in [decision_ms, episode_ms] = [{self.decision_ms:.9g}, {ep:.9g}] ms", win)
         _whole_multiple("harmonic_window_ms", win, ts_ms, f"the {self.drive} sample period")
@@ -200,8 +205,12 @@ class TrackFollowConfig:
         if unknown:
             raise TypeError(f"unknown keyword(s) {sorted(unknown)} for {cls.__name__}; "
                             f"allowed: {sorted(names)}")
-        return cls(**{k: (tuple(map(tuple, v)) if k == "rro_lines" else tuple(v) if isinstance(v, list) else v)
-                      for k, v in kwargs.items()})
+        def as_tuple(k, v):  # JSON gives lists; tuples of pairs stay tuples of tuples
+            if not isinstance(v, list | tuple):
+                return v
+            return tuple(tuple(x) if isinstance(x, list | tuple) else x for x in v) if k == "rro_lines" else tuple(v)
+
+        return cls(**{k: as_tuple(k, v) for k, v in kwargs.items()})
 
 
 @dataclass(frozen=True)

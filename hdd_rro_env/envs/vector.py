@@ -87,7 +87,8 @@ class _HDDVectorEnv(VectorEnv):
         self._obs = np.zeros((num_envs, self.core.obs_dim), dtype=np.float32)
 
     def reset(self, *, seed=None, options: dict | None = None):
-        super().reset(seed=seed)
+        """``seed``: an int (member i gets seed + i), a list of num_envs ints, or None."""
+        super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
         seeds = self.episodes.seeds_for(seed)
         self._was_reset = False
         for i in range(self.num_envs):
