@@ -5,7 +5,53 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["load_agent", "LearnedPolicy"]
+__all__ = ["load_agent", "LearnedPolicy", "ZOO", "resolve", "shipped"]
+
+#: the shipped agents (installed as package data)
+ZOO = Path(__file__).resolve().parent / "zoo"
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A run directory: ``name_or_path`` itself when it exists, else the shipped agent of that
+    name (``hdd-rro zoo`` lists them); FileNotFoundError naming both otherwise."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    if (ZOO / str(name_or_path) / "train.json").exists():
+        return ZOO / str(name_or_path)
+    names = ", ".join(sorted(d.name for d in ZOO.iterdir() if (d / "train.json").exists()))
+    raise FileNotFoundError(f"{p}: no such agent (give a run directory saved by hdd-rro train, its model.zip, "
+                            f"or a shipped agent: {names})")
+
+
+def _steps_trained(run: Path) -> int:
+    """The env steps the saved model was trained for (SB3 keeps ``num_timesteps`` in the zip's
+    ``data`` record; read without loading torch)."""
+    import zipfile
+
+    with zipfile.ZipFile(run / "model.zip") as z:
+        return int(json.loads(z.read("data"))["num_timesteps"])
+
+
+def shipped() -> list[dict]:
+    """One row per shipped agent: name, env, compensator, algo, the steps trained, the training
+    time, and its last validation return (EvalCallback's mean over the fixed validation episodes)."""
+    import numpy as np
+
+    rows = []
+    for meta_file in sorted(ZOO.glob("*/train.json")):
+        m = json.loads(meta_file.read_text())
+        ev = meta_file.parent / "eval" / "evaluations.npz"
+        last = None
+        if ev.exists():
+            with np.load(ev) as z:
+                last = float(z["results"].mean(axis=1)[-1])
+        rows.append({"name": meta_file.parent.name, "env": m["env_id"],
+                     "compensator": m.get("compensator", "group-filter"), "algo": m["algo"],
+                     "steps": _steps_trained(meta_file.parent),
+                     "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
+                     "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last})
+    return rows
 
 
 class LearnedPolicy:
@@ -25,15 +71,14 @@ class LearnedPolicy:
 
 
 def load_agent(path: str | Path, env_id: str | None = None):
-    """A policy factory (env -> LearnedPolicy) for the agent saved in ``path`` (a run directory or
-    its ``model.zip``). Checks that the agent was trained on ``env_id`` when given."""
+    """A policy factory (env -> LearnedPolicy) for the agent saved in ``path`` (a run directory,
+    its ``model.zip`` or a shipped agent's name). Checks that the agent was trained on ``env_id``
+    when given; ``factory.env_id`` and ``factory.compensator`` say what it was trained on."""
     import pickle
 
     from stable_baselines3 import PPO, SAC, TD3
 
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such agent (give a run directory saved by hdd-rro train, or its model.zip)")
+    p = resolve(path)
     run = p if p.is_dir() else p.parent
     meta_file = run / "train.json"
     if not meta_file.exists():
@@ -58,6 +103,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
         return LearnedPolicy(model, obs_rms, clip or 10.0, name=name)
 
     factory.compensator = meta.get("compensator", "group-filter")
+    factory.env_id = meta["env_id"]
     # the action semantics the agent was trained with; evaluation must use them too
     factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range")}
     return factory

@@ -80,16 +80,22 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     ef = eval_freq or max(steps // (10 * hp["n_envs"]), episode_steps)
     cb = EvalCallback(eval_env, n_eval_episodes=8, eval_freq=ef, best_model_save_path=None,
                       log_path=str(out / "eval"), deterministic=True, verbose=0)
+    # SB3 collects whole rollouts (on-policy: n_steps per env) or whole vector steps: the run trains
+    # the requested steps rounded up to that unit, and the bar and the record say so
+    unit = hp["kwargs"].get("n_steps", 1) * hp["n_envs"]
+    total = -(-steps // unit) * unit
     t0 = time.time()
-    model.learn(total_timesteps=steps, callback=cb, progress_bar=progress_bar)
+    model.learn(total_timesteps=total, callback=cb, progress_bar=progress_bar)
     wall = time.time() - t0
     model.save(out / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(out / "vecnormalize.pkl"))
     record = {
-        "algo": algo, "env_id": env_id, "compensator": compensator, "timesteps": steps, "seed": seed,
+        "algo": algo, "env_id": env_id, "compensator": compensator, "seed": seed,
+        "timesteps": int(model.num_timesteps), "timesteps_requested": steps,
+        "timesteps_note": f"requested steps rounded up to whole rollouts of {unit} env steps",
         "env_kwargs": kw,
-        "hyperparams": {k: v for k, v in hp.items() if k != "kwargs"} | {"kwargs": repr(hp["kwargs"])},
+        "hyperparams": {k: v for k, v in hp.items() if k != "kwargs"} | {"kwargs": hp["kwargs"]},
         "wall_s": wall,
         "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "

@@ -98,7 +98,7 @@ def group_for(compensator: str, groups=None) -> PaperGroup | None:
 
 def _zoo() -> Path:
     """Where the shipped agents live (``agents/zoo``, installed as package data)."""
-    import agents
+    from hdd_rro_env import agents
 
     return Path(agents.__file__).resolve().parent / "zoo"
 
@@ -210,8 +210,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
     (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
     ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``."""
-    from agents.load import load_agent
-    from baselines import make_policy
+    from hdd_rro_env.agents.load import load_agent
+    from hdd_rro_env.baselines import make_policy
 
     jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
     for env_id in envs:

@@ -124,17 +124,19 @@ def _evaluate(args) -> int:
     from .evaluation import EVAL_SEED0, evaluate_policy
 
     if args.model:
-        from agents.load import load_agent
+        from hdd_rro_env.agents.load import load_agent
 
         factory = load_agent(args.model, args.env)
+        args.env = args.env or factory.env_id  # the env and compensator it was trained on, unless given
         name = args.model
         comp = args.compensator or factory.compensator
     else:
-        from baselines import make_policy
+        from hdd_rro_env.baselines import make_policy
 
         factory = lambda env: make_policy(args.policy, env)  # noqa: E731
         name = args.policy
         comp = args.compensator or "group-filter"
+        args.env = args.env or "HDDTrackFollow-v0"
     if comp not in registry.names():
         raise ValueError(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
     kw = {"compensator": comp}
@@ -155,8 +157,26 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _zoo(args) -> int:
+    from hdd_rro_env.agents.load import shipped
+
+    rows = shipped()
+    if args.format == "json":
+        print(json.dumps(rows, indent=2))
+        return 0
+    print("| name | env | compensator | algo | action mode | steps | train [min] | validation return |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
+        print(f"| {r['name']} | {r['env']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | {r['steps']:,} | "
+              f"{r['train_min']:g} | {v} |")
+    print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes (higher is better); "
+          "hdd-rro bench scores every agent against its paper's rule on held-out episodes.")
+    return 0
+
+
 def _train(args) -> int:
-    from agents.train import train
+    from hdd_rro_env.agents.train import train
 
     writable_dir(args.out, "--out")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
@@ -183,66 +203,104 @@ def _bench(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from .compensators import registry
+def _args_drives(d) -> None:
+    d.add_argument("--format", choices=("table", "json"), default="table")
+
+
+def _args_reproduce(r) -> None:
     from .reproduce import PAPERS
 
-    p = _Parser(
-        prog="hdd-rro", description="HDD head-positioning servo with repeatable and non-repeatable runout: "
-        "drive presets, paper reproductions, speed, evaluation, training and the benchmark.")
-    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    d = sub.add_parser("drives", help="list the drive presets with their loop margins")
-    d.add_argument("--format", choices=("table", "json"), default="table")
-    d.set_defaults(func=_drives)
-    r = sub.add_parser("reproduce", help="reproduce a paper's numbers (and figures with --out)")
     r.add_argument("paper", choices=PAPERS)
     r.add_argument("--format", choices=("table", "json"), default="table")
     r.add_argument("--out", help="directory for the figures")
-    r.set_defaults(func=_reproduce)
-    f = sub.add_parser("perf", help="benchmark the compiled loop against dlsim and a numpy loop")
-    f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, > 0)")
+
+
+def _args_perf(f) -> None:
+    f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, > 0; default 2)")
     f.add_argument("--format", choices=("table", "json"), default="table")
-    f.set_defaults(func=_perf)
-    e = sub.add_parser("evaluate", help="score a reference policy or a trained agent on held-out episodes")
+
+
+def _args_evaluate(e) -> None:
+    from .compensators import registry
+
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", choices=registry.rule_names(), metavar="POLICY",
                      help="reference policy (a paper rule of the compensator): " + ", ".join(registry.rule_names()))
-    who.add_argument("--model", help="a trained agent (.zip saved by hdd-rro train)")
-    e.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
+    who.add_argument("--model", help="a trained agent: a run directory saved by hdd-rro train, its model.zip, or a "
+                     "shipped agent's name (hdd-rro zoo)")
+    e.add_argument("--env", default=None, choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"),
+                   help="default: the agent's (train.json), or HDDTrackFollow-v0")
     e.add_argument("--compensator", default=None, choices=registry.names(), metavar="COMPENSATOR",
                    help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter): "
                    + ", ".join(registry.names()))
-    e.add_argument("--episodes", type=_count, default=50)
+    e.add_argument("--episodes", type=_count, default=50, help="held-out episodes (default 50)")
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
-    e.set_defaults(func=_evaluate)
-    t = sub.add_parser("train", help="train an SB3 agent that schedules the compensator gains")
+
+
+def _args_train(t) -> None:
+    from .compensators import registry
+
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
     t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
                    + ", ".join(registry.names()))
-    t.add_argument("--timesteps", type=_count, default=None, help="default: the per-env/per-algo budget")
+    t.add_argument("--timesteps", type=_count, default=None,
+                   help="env steps (rounded up to whole rollouts; default: the per-env/per-algo budget)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", default="runs/agent")
+    t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
     t.add_argument("--residual", action="store_true",
                    help="act as log-scale factors on Thum's schedule (action 0 = the paper's schedule)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
-    t.set_defaults(func=_train)
-    b = sub.add_parser("bench", help="every reference policy and shipped agent on the held-out scenario set")
+
+
+def _args_zoo(z) -> None:
+    z.add_argument("--format", choices=("table", "json"), default="table")
+
+
+def _args_bench(b) -> None:
     b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
     b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick)")
-    b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots")
+    b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
+                   "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")
     b.add_argument("--no-plots", action="store_true")
     b.add_argument("--no-progress", action="store_true")
-    b.set_defaults(func=_bench)
+
+
+#: subcommand -> (help, its arguments, what it runs)
+COMMANDS = {
+    "drives": ("list the drive presets with their loop margins", _args_drives, _drives),
+    "reproduce": ("reproduce a paper's numbers (and figures with --out)", _args_reproduce, _reproduce),
+    "perf": ("benchmark the compiled loop against dlsim and a numpy loop", _args_perf, _perf),
+    "evaluate": ("score a reference policy or a trained agent on held-out episodes", _args_evaluate, _evaluate),
+    "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
+    "zoo": ("list the shipped agents", _args_zoo, _zoo),
+    "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser; only ``command``'s arguments are built (all when None), so that the
+    top-level help imports nothing heavy."""
+    p = _Parser(
+        prog="hdd-rro", description="HDD head-positioning servo with repeatable and non-repeatable runout: "
+        "drive presets, paper reproductions, speed, evaluation, training and the benchmark.")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (text, args, func) in COMMANDS.items():
+        sp = sub.add_parser(name, help=text, description=text)
+        if command is None or command == name:
+            args(sp)
+        sp.set_defaults(func=func)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), "")
+    args = build_parser(command if command in COMMANDS else "").parse_args(argv)
     try:
         return args.func(args)
     except ModuleNotFoundError as e:

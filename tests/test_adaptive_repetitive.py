@@ -254,7 +254,8 @@ def test_arc_env_same_seed_same_trajectory(comp):
 
 
 def test_arc_paper_policy_beats_no_compensation():
-    from baselines import make_policy
+    from hdd_rro_env.baselines import make_policy
+
     from hdd_rro_env.evaluation import evaluate_policy
 
     kw = {**ENV_KW, "episode_ms": 40 * _DEC}

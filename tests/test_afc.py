@@ -298,7 +298,8 @@ def test_afc_env_is_deterministic_and_its_gains_follow_the_action():
 
 
 def test_paper_gains_policy_beats_no_compensation_with_mfxlms_kalman():
-    from baselines import make_policy
+    from hdd_rro_env.baselines import make_policy
+
     from hdd_rro_env.evaluation import evaluate_policy
 
     kw = {**AFC_ENV, "episode_ms": 100 * _DEC}

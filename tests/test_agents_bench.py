@@ -15,7 +15,7 @@ pytest.importorskip("stable_baselines3")
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from agents.train import train
+    from hdd_rro_env.agents.train import train
 
     out = tmp_path_factory.mktemp("ppo")
     train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=out, progress_bar=False)
@@ -25,13 +25,15 @@ def trained(tmp_path_factory):
 def test_short_training_saves_model_normalizer_and_record(trained):
     assert (trained / "model.zip").exists() and (trained / "vecnormalize.pkl").exists()
     meta = json.loads((trained / "train.json").read_text())
-    assert meta["algo"] == "ppo" and meta["timesteps"] == 2048 and meta["env_kwargs"]["plant_variation"] == 0.1
+    assert meta["algo"] == "ppo" and meta["env_kwargs"]["plant_variation"] == 0.1
+    assert meta["timesteps_requested"] == 2048 and meta["timesteps"] == 8192  # one whole rollout: 512 steps x 16 envs
+    assert isinstance(meta["hyperparams"]["kwargs"]["policy_kwargs"]["net_arch"], list)  # JSON values, not a repr
     assert any((trained / "tb").iterdir())  # TensorBoard logs
     assert (trained / "eval" / "evaluations.npz").exists()  # EvalCallback on validation seeds
 
 
 def test_loaded_agent_evaluates_to_the_same_numbers_twice(trained):
-    from agents.load import load_agent
+    from hdd_rro_env.agents.load import load_agent
 
     a = evaluate_policy(load_agent(trained, "HDDTrackFollow-v0"), "HDDTrackFollow-v0", 4)
     b = evaluate_policy(load_agent(trained / "model.zip"), "HDDTrackFollow-v0", 4)
@@ -39,8 +41,8 @@ def test_loaded_agent_evaluates_to_the_same_numbers_twice(trained):
 
 
 def test_training_is_reproducible_by_seed(trained, tmp_path):
-    from agents.load import load_agent
-    from agents.train import train
+    from hdd_rro_env.agents.load import load_agent
+    from hdd_rro_env.agents.train import train
 
     again = train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=tmp_path / "again", progress_bar=False)
     a = evaluate_policy(load_agent(trained), "HDDTrackFollow-v0", 3)
@@ -49,7 +51,7 @@ def test_training_is_reproducible_by_seed(trained, tmp_path):
 
 
 def test_loading_an_agent_for_the_wrong_env_is_refused(trained):
-    from agents.load import load_agent
+    from hdd_rro_env.agents.load import load_agent
 
     with pytest.raises(ValueError, match="trained on HDDTrackFollow-v0"):
         load_agent(trained, "HDDTrackSeek-v0")
@@ -61,8 +63,8 @@ def test_evaluate_cli_accepts_a_model(trained, capsys):
 
 
 def test_unknown_algo_and_pair_are_refused():
-    from agents.config import hyperparams
-    from agents.train import train
+    from hdd_rro_env.agents.config import hyperparams
+    from hdd_rro_env.agents.train import train
 
     with pytest.raises(ValueError, match="algo must be one of"):
         train("dqn")

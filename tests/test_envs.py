@@ -5,9 +5,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from hdd_rro_env.baselines import make_policy
 
 import hdd_rro_env  # noqa: F401  (registers the ids)
-from baselines import make_policy
 from hdd_rro_env import analysis, drives
 from hdd_rro_env.cli import main
 from hdd_rro_env.envs.config import TrackFollowConfig, TrackSeekConfig

@@ -11,9 +11,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from hdd_rro_env.baselines import make_policy
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
-from baselines import make_policy
 from hdd_rro_env import drives, kernel
 from hdd_rro_env.bench import PaperGroup, run_bench
 from hdd_rro_env.cli import main

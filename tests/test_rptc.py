@@ -213,7 +213,8 @@ def test_rptc_env_same_seed_same_trajectory():
 
 
 def test_relearning_policy_beats_keeping_the_first_tracks_signal():
-    from baselines import make_policy
+    from hdd_rro_env.baselines import make_policy
+
     from hdd_rro_env.evaluation import evaluate_policy
 
     g = _group("nishina2009")
