@@ -1,0 +1,52 @@
+"""What a newcomer meets: the README's Python example runs, the documentation site builds with
+``--strict``, and a (non-editable) install adds only ``hdd_rro_env`` to site-packages, from which
+a shipped agent evaluates by name."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_readme_python_example_runs(tmp_path):
+    readme = (ROOT / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert "3σ PES" in out.stdout and "Thum better on" in out.stdout
+
+
+def test_the_documentation_site_builds_strictly(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert (tmp_path / "site" / "reproductions" / "wu2007" / "index.html").exists()
+
+
+def test_an_install_adds_only_hdd_rro_env_and_its_agents_load_by_name(tmp_path):
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-compile", "--target", str(site),
+                    str(ROOT)], check=True, capture_output=True, timeout=600)
+    version = importlib.metadata.version("hdd-rro-env")
+    assert {p.name for p in site.iterdir()} - {"bin"} == {"hdd_rro_env", f"hdd_rro_env-{version}.dist-info"}
+    code = (
+        "import importlib.util, json, hdd_rro_env\n"
+        "mine = lambda n: (s := importlib.util.find_spec(n)) is not None and 'hdd_rro' in str(s.origin)\n"
+        "from hdd_rro_env.cli import main\n"
+        "print(json.dumps({'file': hdd_rro_env.__file__, 'agents': mine('agents'), 'baselines': mine('baselines')}))\n"
+        "main(['evaluate', '--model', 'follow-ppo-residual-seed0', '--episodes', '2', '--format', 'json'])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                         env={**os.environ, "PYTHONPATH": str(site)})
+    assert out.returncode == 0, out.stderr
+    first, rest = out.stdout.split("\n", 1)
+    info = json.loads(first)
+    assert info["file"].startswith(str(site)) and not info["agents"] and not info["baselines"]
+    assert json.loads(rest)["episodes"] == 2
