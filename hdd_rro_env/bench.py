@@ -129,17 +129,19 @@ class BenchRow:
     reference: str = ""
     diff_vs_ref: float = float("nan")
     diff_vs_ref_ci95: float = float("nan")
+    note: str = ""
 
     def set_reference(self, name: str, J: np.ndarray, J_ref: np.ndarray) -> None:
         """Record the paired difference of the per-episode costs ``J`` to those of ``name``."""
         d = J - J_ref
-        self.reference, self.diff_vs_ref, self.diff_vs_ref_ci95 = name, float(np.mean(d)), _ci95(d)
+        self.reference, self.diff_vs_ref, self.diff_vs_ref_ci95 = name, float(np.mean(d)), ci95(d)
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
-def _ci95(x: np.ndarray) -> float:
+def ci95(x: np.ndarray) -> float:
+    """Half-width of the 95 % confidence interval of the mean of ``x`` (Student t)."""
     n = len(x)
     return float(stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
 
@@ -201,7 +203,7 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
     first = int(round(core.reset_period_s / d.Ts)) if core.seek else r.pes_nm.shape[1]
     full = r.lengths >= first  # episodes that ran through the first track (no zero-filled tail)
     settle = _settling_s(r.pes_nm[full, :first], d.Ts, period) if full.any() else float("nan")
-    return BenchRow(env_id, core.cfg.compensator, name, learned, r.episodes, r.mean_return, _ci95(r.returns),
+    return BenchRow(env_id, core.cfg.compensator, name, learned, r.episodes, r.mean_return, ci95(r.returns),
                     r.sigma3_pct_pitch, s_rp, s_nr, gm, pm, 1e3 * settle)
 
 
@@ -240,6 +242,19 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     return summarize(rows, results), results
 
 
+def _mark_identical(env_rows: list[BenchRow], J: dict) -> None:
+    """Note rows whose per-episode costs equal an earlier row's, with the reason their
+    compensator's spec gives (``identical_to``) where they are identical by construction."""
+    for k, r in enumerate(env_rows):
+        twin = next((q for q in env_rows[:k] if q.policy in J and r.policy in J and np.array_equal(J[q.policy],
+                                                                                              J[r.policy])), None)
+        if twin is None or r.policy == twin.policy:
+            continue
+        spec = registry.get(r.compensator) if r.compensator in registry.names() else None
+        why = spec.identical_to.get(twin.compensator, "") if spec is not None else ""
+        r.note = f"= {twin.policy}" + (f" (by construction: {why})" if why else " (same per-episode results)")
+
+
 def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
     """Fill benefit, its ratio to Thum's and the paired difference to the reference (thum-ltv, or
     in a paper group the paper's rule for the row's compensator) per environment; add a
@@ -273,7 +288,7 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                     continue
                 Jm = np.mean([J[r.policy] for r in rs], axis=0)
                 mean = BenchRow(env_id, "group-filter", f"{algo} (mean of {len(rs)} seeds)", True, rs[0].episodes,
-                                float(np.mean([r.mean_return for r in rs])), _ci95(-Jm),
+                                float(np.mean([r.mean_return for r in rs])), ci95(-Jm),
                                 *(float(np.mean([getattr(r, k) for r in rs])) for k in
                                   ("sigma3_pct_pitch", "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg",
                                    "settle_ms")))
@@ -281,28 +296,51 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                 mean.benefit_ratio_vs_ltv = mean.benefit / b_ltv if b_ltv else float("nan")
                 mean.set_reference("thum-ltv", Jm, J["thum-ltv"])
                 env_rows.append(mean)
+        _mark_identical(env_rows, J)
         out += env_rows
     return out
 
 
-def format_markdown(rows: list[BenchRow]) -> str:
-    head = ("| env | compensator | policy | return (95 % CI) | 3σ PES [% pitch] | σ(RPES) [nm] | σ(NRPES) [nm] "
-            "| GM [dB] | PM [deg] | settle [ms] | B = J(none) − J | B/B(thum-ltv) | J − J(ref) (95 % CI) |")
-    lines = [head, "|" + "---|" * 13]
+#: the table's columns: field, heading, decimals; COMPACT the default view (``--wide``: all)
+COLUMNS = (("env", "env", None), ("compensator", "compensator", None), ("policy", "policy", None),
+           ("learned", "learned", None), ("episodes", "episodes", None),
+           ("mean_return", "return", 2), ("return_ci95", "± 95 % CI", 2), ("sigma3_pct_pitch", "3σ PES [% pitch] ↓", 1),
+           ("sigma_rpes_nm", "σ(RPES) [nm] ↓", 2), ("sigma_nrpes_nm", "σ(NRPES) [nm]", 2), ("gm_db", "GM [dB] ↑", 1),
+           ("pm_deg", "PM [deg] ↑", 1), ("settle_ms", "settle [ms] ↓", 1), ("benefit", "B ↑", 2),
+           ("benefit_ratio_vs_ltv", "B/B(thum-ltv) ↑", 3), ("reference", "ref", None),
+           ("diff_vs_ref", "J − J(ref) ↓", 2), ("diff_vs_ref_ci95", "± 95 % CI", 2), ("note", "note", None))
+COMPACT = ("env", "policy", "sigma3_pct_pitch", "benefit", "reference", "diff_vs_ref", "diff_vs_ref_ci95", "note")
+LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J, the benefit over no compensation, "
+          "higher is better; J − J(ref): the paired per-episode difference to the row named in ref (thum-ltv on "
+          "the Thum environments, the paper's rule for the row's compensator in a paper group), negative = better "
+          "than the reference; ± are 95 % confidence intervals (paired for differences); ↑/↓: higher/lower is "
+          "better; an empty cell: not applicable (e.g. no LTI add-on to take margins of).")
+
+
+def _cell(v, decimals) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    if decimals is None or isinstance(v, bool | str):
+        return str(v)
+    return f"{v:.{decimals}f}" if isinstance(v, float) else str(v)
+
+
+def format_markdown(rows: list[BenchRow], wide: bool = False) -> str:
+    """The table as markdown, with its legend: the compact view (env, policy, 3σ, B, difference to
+    the reference with its CI, note) or, ``wide``, every column (those of the csv and json)."""
+    cols = [c for c in COLUMNS if wide or c[0] in COMPACT]
+    lines = ["| " + " | ".join(h for _, h, _ in cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
-        f = lambda x, d=2: "—" if x is None or not math.isfinite(x) else f"{x:.{d}f}"  # noqa: E731
-        lines.append(f"| {r.env} | {r.compensator} | {r.policy} | {f(r.mean_return)} ± {f(r.return_ci95)} | "
-                     f"{f(r.sigma3_pct_pitch, 1)} | {f(r.sigma_rpes_nm)} | {f(r.sigma_nrpes_nm)} | {f(r.gm_db, 1)} | "
-                     f"{f(r.pm_deg, 1)} | {f(r.settle_ms, 1)} | {f(r.benefit)} | {f(r.benefit_ratio_vs_ltv, 3)} | "
-                     f"{f(r.diff_vs_ref)} ± {f(r.diff_vs_ref_ci95)} |")
-    return "\n".join(lines)
+        d = asdict(r)
+        lines.append("| " + " | ".join(_cell(d[f], k) for f, _, k in cols) + " |")
+    return "\n".join(lines) + "\n\n" + LEGEND
 
 
 def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "bench.md", out / "bench.csv", out / "bench.json"]
-    paths[0].write_text(format_markdown(rows) + "\n")
+    paths[0].write_text(format_markdown(rows, wide=True) + "\n")
     with open(paths[1], "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].as_dict()))
         w.writeheader()

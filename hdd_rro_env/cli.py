@@ -148,11 +148,15 @@ def _evaluate(args) -> int:
     r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0,
                         **{**kw, **getattr(factory, "env_kwargs", {})})
     out = r.summary()
+    from .bench import ci95
+
+    out["return_ci95"] = ci95(r.returns)
     if args.format == "json":
         print(json.dumps(out, indent=2))
     else:
         print(f"{name} on {args.env}, {out['episodes']} held-out episodes:")
-        print(f"  return      {out['mean_return']:.3f} ± {out['std_return']:.3f} (mean ± std over episodes)")
+        print(f"  return      {out['mean_return']:.3f} ± {out['return_ci95']:.3f} (mean ± 95 % CI over episodes; "
+              f"std {out['std_return']:.3f})")
         print(f"  3σ PES      {out['sigma3_pct_pitch']:.2f} % of track pitch")
     return 0
 
@@ -196,7 +200,7 @@ def _bench(args) -> int:
     if args.format == "json":
         print(json.dumps([r.as_dict() for r in rows], indent=2))
     else:
-        print(format_markdown(rows))
+        print(format_markdown(rows, wide=args.wide))
     if args.out:
         for p in write_outputs(rows, results, Path(args.out), plots=not args.no_plots):
             print(f"wrote {p}", file=sys.stderr)
@@ -265,6 +269,8 @@ def _args_bench(b) -> None:
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")
+    b.add_argument("--wide", action="store_true",
+                   help="print every column (the md, csv and json files always have them)")
     b.add_argument("--no-plots", action="store_true")
     b.add_argument("--no-progress", action="store_true")
 

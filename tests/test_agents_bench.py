@@ -121,9 +121,14 @@ def test_summarize_compares_agents_of_a_paper_group_with_the_papers_rule_for_the
 def test_markdown_csv_json_outputs_agree(tmp_path):
     rows = [_bench_row("none", mean=-10.0), _bench_row("thum-ltv", mean=-4.0)]
     rows[0].benefit_ratio_vs_ltv = float("nan")
-    md = format_markdown(rows)
-    assert md.count("\n") == 3 and "| E | group-filter | thum-ltv | -4.00 ± 0.10 |" in md
+    md = format_markdown(rows)  # compact: env, policy, 3σ, B, ref, J − J(ref) ± CI, note; then the legend
+    table, legend = md.split("\n\n")
+    assert table.count("\n") == 3 and "| E | thum-ltv |" in table and "lower is better" in legend
+    assert "— ± —" not in md and "|  |" in table  # empty cells are empty
     paths = write_outputs(rows, {}, tmp_path, plots=False)
+    wide_head = paths[0].read_text().splitlines()[0]
+    csv_head = paths[1].read_text().splitlines()[0]
+    assert wide_head.count("|") - 1 == csv_head.count(",") + 1  # the md file carries every csv column
     js = json.loads(paths[2].read_text())
     assert js[1]["policy"] == "thum-ltv" and js[0]["benefit_ratio_vs_ltv"] is None
     for key in ("env", "compensator", "policy", "learned", "mean_return", "return_ci95", "sigma3_pct_pitch",

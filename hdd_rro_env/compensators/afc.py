@@ -449,6 +449,11 @@ class AFCCompensator(Compensator):
         return blk.y - blk.a if self.afc.inject == INJECT_REFERENCE else blk.y
 
 
+#: compensators whose loop is another's by construction, and why
+_IDENTICAL = {"afc-fxlms-kalman": {"afc-fxlms": "its Kalman filter only estimates (Fig. 3): the loop runs FX-LMS "
+                                                "with the same μ"}}
+
+
 def _afc_spec(name: str, design: str, summary: str, group: str) -> CompensatorSpec:
     def build(spec, ctx):
         from .. import designs
@@ -456,7 +461,7 @@ def _afc_spec(name: str, design: str, summary: str, group: str) -> CompensatorSp
         return AFCCompensator(spec, ctx, designs.AFC_DESIGNS[design])
 
     return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,
-                           rules=("afc-paper",), bench={group: ("afc-paper",)})
+                           rules=("afc-paper",), bench={group: ("afc-paper",)}, identical_to=_IDENTICAL.get(name, {}))
 
 
 for _name, _design, _summary, _group in (

@@ -260,6 +260,8 @@ class CompensatorSpec:
     supports (``residual`` needs a reference schedule to scale). options: a dataclass of its own
     settings (``compensator_options=`` in the env config), or None. bench: paper group label →
     the rules the benchmark runs it with in that group (the first group is where it trains).
+    identical_to: another compensator's name → why this one gives the same loop under the same
+    gains (the benchmark then says so beside the identical rows).
     """
 
     name: str
@@ -271,6 +273,7 @@ class CompensatorSpec:
     action_modes: tuple[str, ...] = ("absolute",)
     options: type | None = None
     bench: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    identical_to: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
