@@ -1,10 +1,27 @@
-"""Matplotlib figures (optional dependency: ``pip install hdd-rro-env[plot]``)."""
+"""Matplotlib figures (optional dependency: ``pip install hdd-rro-env[plot]``), in one style.
+
+Every figure draws its series from one cycle of 24 distinct (colour, line style) pairs: the 8
+colours of Okabe & Ito's colour-blind-safe palette, solid, then dashed, then dotted, so no two of
+up to 24 series look alike (in colour or, for colour-blind readers, in line style). Legends sit
+outside the axes, axis labels say which direction is better where one is, and the titles of the
+reproductions name the paper and the figure they reproduce.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+
+#: Okabe & Ito (2008), the colour-blind-safe qualitative palette
+OKABE_ITO = ("#000000", "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7")
+LINE_STYLES = ("-", "--", ":")
+
+
+def series_style(k: int) -> dict:
+    """Colour and line style of the k-th series: 24 distinct pairs before any repeats."""
+    k %= len(OKABE_ITO) * len(LINE_STYLES)
+    return {"color": OKABE_ITO[k % len(OKABE_ITO)], "ls": LINE_STYLES[k // len(OKABE_ITO)]}
 
 
 def _plt():
@@ -13,16 +30,26 @@ def _plt():
 
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
+        from cycler import cycler
     except ImportError as e:  # pragma: no cover - exercised only without the extra
         raise ImportError("plots need matplotlib: pip install 'hdd-rro-env[plot]'") from e
+    plt.rcParams.update({"axes.prop_cycle": cycler(linestyle=list(LINE_STYLES)) * cycler(color=list(OKABE_ITO)),
+                         "axes.grid": True, "grid.alpha": 0.3, "legend.fontsize": 7, "legend.frameon": False,
+                         "figure.dpi": 110})
     return plt
+
+
+def _legend(ax, **kw) -> None:
+    """The legend outside the axes, on the right, so it never covers the data."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kw)
 
 
 def _save(fig, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     _plt().close(fig)
     return path
 
@@ -35,7 +62,7 @@ def sensitivity_plot(curves: dict[str, np.ndarray], f_hz: np.ndarray, path: Path
         ax.semilogx(f_hz, 20 * np.log10(np.abs(S)), label=label)
     ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB]", title=title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -52,7 +79,7 @@ def bode_plot(curves: dict[str, np.ndarray], f_hz: np.ndarray, path: Path, title
     a2.set(xlabel="frequency [Hz]", ylabel="∠L [deg]")
     for a in (a1, a2):
         a.grid(True, which="both", alpha=0.3)
-    a1.legend()
+    _legend(a1)
     return _save(fig, path)
 
 
@@ -68,7 +95,7 @@ def pole_map(poles: dict[str, np.ndarray], path: Path, title: str) -> Path:
         a2.plot(p.real, p.imag, m, label=label, mfc="none")
     a1.set(aspect="equal", xlabel="Re z", ylabel="Im z", title=title)
     a2.set(xlim=(0.6, 1.02), ylim=(-0.05, 0.6), xlabel="Re z", title="close-up near z = 1")
-    a1.legend(fontsize=8)
+    _legend(a1)
     return _save(fig, path)
 
 
@@ -76,13 +103,18 @@ def time_traces(t_s: np.ndarray, traces: dict[str, np.ndarray], path: Path, titl
                 ylabel: str = "position error [nm]") -> Path:
     """Signals against time (ms)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for label, y in traces.items():
-        ax.plot(t_s * 1e3, y, label=label, lw=0.8)
-    ax.set(xlabel="time [ms]", ylabel=ylabel, title=title)
-    ax.grid(True, alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(len(traces), 1, figsize=(8, 1.2 + 1.5 * len(traces)), sharex=True, sharey=True,
+                             squeeze=False)
+    # one panel per trace: overlaid, a small residual hides under a large one
+    for k, (ax, (label, y)) in enumerate(zip(axes[:, 0], traces.items())):
+        ax.plot(t_s * 1e3, y, lw=0.7, **series_style(k))
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.set_title(label, fontsize=9, loc="left")
+    axes[0, 0].figure.suptitle(title)
+    axes[-1, 0].set_xlabel("time [ms]")
     return _save(fig, path)
+
+
 
 
 def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, title: str,
@@ -94,7 +126,7 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
         ax.loglog(f[1:], a[1:], label=label, lw=0.8)
     ax.set(xlabel="frequency [Hz]", ylabel=ylabel, title=title)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -112,7 +144,7 @@ def convergence_plot(curves: dict[str, np.ndarray], path: Path, title: str, ylab
         ax.plot(rev, m - s, "--", color=line.get_color(), lw=0.8)
     ax.set(xlabel="revolutions", ylabel=ylabel, title=title)
     ax.grid(True, alpha=0.3)
-    ax.legend()
+    _legend(ax)
     return _save(fig, path)
 
 
@@ -123,11 +155,11 @@ def fir_model_plot(f_hz: np.ndarray, S: np.ndarray, S_hat: np.ndarray, path: Pat
     a1.semilogx(f_hz, 20 * np.log10(np.abs(S)), label="S")
     a1.semilogx(f_hz, 20 * np.log10(np.abs(S_hat)), "--", label="Ŝ (FIR)")
     a1.set(ylabel="magnitude [dB]", title=title)
-    a1.legend()
+    _legend(a1)
     a2.semilogx(f_hz, (S_hat / S).real, label="Re[Ŝ/S]")
     a2.axhline(0.5, color="k", ls=":", label="1/2 (eq. 28)")
     a2.set(xlabel="frequency [Hz]", ylabel="Re[Ŝ/S]", ylim=(-0.5, 3))
-    a2.legend()
+    _legend(a2)
     for a in (a1, a2):
         a.grid(True, which="both", alpha=0.3)
     return _save(fig, path)
@@ -144,11 +176,11 @@ def eq5_plot(f_hz: np.ndarray, conditions: dict, notches: dict[str, np.ndarray],
         rhs = c.rhs
     a1.semilogy(f_hz, rhs, "k--", label="1/|q|")
     a1.set(ylabel="|1 - γ G_i* G_i|", title=title, ylim=(1e-2, 1e3))
-    a1.legend(fontsize=8)
+    _legend(a1)
     for label, n in notches.items():
         a2.plot(f_hz, 20 * np.log10(np.maximum(np.abs(n), 1e-6)), lw=0.7, label=label)
     a2.set(xlabel="frequency [Hz]", ylabel="|1 - G2 K_o| [dB]", ylim=(-60, 15))
-    a2.legend(fontsize=8)
+    _legend(a2)
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     return _save(fig, path)
@@ -169,9 +201,9 @@ def psd_histogram_plot(traces: dict[str, np.ndarray], fs_hz: float, spindle_hz: 
     for k in range(1, int(0.5 * fs_hz / spindle_hz) + 1):
         a1.axvline(k * spindle_hz, color="0.85", lw=0.5, zorder=0)
     a1.set(xlabel="frequency [Hz]", ylabel="PSD [track²/Hz]", title=title)
-    a1.legend(fontsize=8)
+    _legend(a1)
     a2.set(xlabel="PES [track]", ylabel="density")
-    a2.legend(fontsize=8)
+    _legend(a2)
     for a in (a1, a2):
         a.grid(True, alpha=0.3)
     return _save(fig, path)
@@ -190,13 +222,12 @@ def _addon_schedules(env_id: str, agents, results: dict, path: Path) -> Path:
         t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
         g = r.gains.mean(axis=0)
         for j, n in enumerate(core.gain_names):
-            axes[names.index(n), 0].step(t, g[:, j], where="post", label=p, color=f"C{k % 10}",
-                                         ls="--" if any(a.policy == p for a in agents) else "-")
+            axes[names.index(n), 0].step(t, g[:, j], where="post", label=p, **series_style(k))
     for n, (a,) in zip(names, axes):
         vals = np.concatenate([ln.get_ydata() for ln in a.get_lines()])
         a.set(ylabel=f"{n} (mean over episodes)", yscale="log" if np.all(vals > 0) else "linear")
         a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=7)
+        _legend(a)
     axes[0, 0].set_title(f"{env_id}: schedules of the add-on's gains")
     axes[-1, 0].set_xlabel("time [ms]")
     return _save(fig, path)
@@ -218,7 +249,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.errorbar(range(len(env_rows)), [r.mean_return for r in env_rows],
                     yerr=[r.return_ci95 for r in env_rows], fmt="o", capsize=4)
         ax.set_xticks(range(len(env_rows)), [r.policy for r in env_rows], rotation=30, ha="right", fontsize=8)
-        ax.set(ylabel="mean episode return (95 % CI)", title=f"{env_id}: return per policy")
+        ax.set(ylabel="mean episode return ± 95 % CI (higher is better)", title=f"{env_id}: return per policy")
         ax.grid(True, alpha=0.3)
         paths.append(_save(fig, out_dir / f"bench_{tag}_returns.png"))
         # 2. PES envelope
@@ -231,9 +262,10 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             w = max(1, int(round(0.5e-3 / Ts)))
             sm = np.convolve(env_rms**2, np.ones(w) / w, mode="same") ** 0.5
             ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, lw=0.9, label=name)
-        ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track]", title=f"{env_id}: PES envelope")
+        ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track] (lower is better)",
+               title=f"{env_id}: PES envelope")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        _legend(ax)
         paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
         if "[" in env_id:
             # paper groups: the agents' schedules of the add-on's gains against their papers'
@@ -244,6 +276,7 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             continue
         # 3. gain schedules
         fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        k = 0
         for (e, name), r in results.items():
             if e != env_id or not (name == "thum-ltv" or any(x.learned and x.policy == name for x in env_rows)):
                 continue
@@ -251,16 +284,15 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             n = core.act_dim // 2
             t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
             g = r.gains.mean(axis=0)
-            for i in range(n):
-                axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}",
-                             ls="-" if name == "thum-ltv" else "--")
-                axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}",
-                             ls="-" if name == "thum-ltv" else "--")
+            for i in range(n):  # one style per (policy, sub-filter), the same in both panels
+                axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}", **series_style(k))
+                axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}", **series_style(k))
+                k += 1
         axes[0].set(ylabel="K (mean over episodes)", title=f"{env_id}: gain schedules")
         axes[1].set(xlabel="time [ms]", ylabel="ζ", yscale="log")
         for a in axes:
             a.grid(True, alpha=0.3)
-            a.legend(fontsize=6, ncol=2)
+            _legend(a)
         paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
         # 4. |S| at final gains
         fig, ax = plt.subplots(figsize=(8, 4))
@@ -276,8 +308,9 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.harmonics_hz)
             S = core.drive.sensitivity(f, addon)
             ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
-        ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB]", title=f"{env_id}: |S| at the final gains")
+        ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB] (lower is better at the RRO harmonics)",
+               title=f"{env_id}: |S| at the final gains")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        _legend(ax)
         paths.append(_save(fig, out_dir / f"bench_{tag}_sensitivity.png"))
     return paths
