@@ -47,9 +47,9 @@ class ActionMap(Protocol):
 
 
 @dataclass(frozen=True)
-class LogGainMap:
-    """g_i = lo_i·(hi_i/lo_i)^((a_i + 1)/2): logarithmic, for step sizes, noise ratios and
-    scale factors, which matter by factors."""
+class _BoxMap:
+    """Named gains g_i in a box [lo_i, hi_i], each mapped from a ∈ [-1, 1] by :meth:`_forward`
+    (u = (a + 1)/2 ∈ [0, 1]) and back by :meth:`_inverse`."""
 
     names: tuple[str, ...]
     lo: tuple[float, ...]
@@ -57,10 +57,10 @@ class LogGainMap:
 
     def __post_init__(self) -> None:
         if not (len(self.names) == len(self.lo) == len(self.hi)):
-            raise ValueError("LogGainMap needs one (lo, hi) per gain name")
+            raise ValueError(f"{type(self).__name__} needs one (lo, hi) per gain name")
         for nme, lo, hi in zip(self.names, self.lo, self.hi):
-            if not (0 < lo <= hi and math.isfinite(hi)):
-                raise ValueError(f"LogGainMap range of {nme!r} must satisfy 0 < lo <= hi < inf, got ({lo}, {hi})")
+            if not self._valid(lo, hi):
+                raise ValueError(f"{type(self).__name__} range of {nme!r} must satisfy {self._rule}, got ({lo}, {hi})")
 
     @property
     def n(self) -> int:
@@ -68,8 +68,7 @@ class LogGainMap:
 
     def gains(self, action: np.ndarray) -> np.ndarray:
         u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        return lo * (hi / lo) ** u
+        return self._forward(u, np.asarray(self.lo), np.asarray(self.hi))
 
     def clip(self, gains: np.ndarray) -> np.ndarray:
         return np.clip(gains, np.asarray(self.lo), np.asarray(self.hi))
@@ -77,42 +76,55 @@ class LogGainMap:
     def action(self, gains: np.ndarray) -> np.ndarray:
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         G = np.clip(np.asarray(gains, dtype=np.float64), lo, hi)
-        span = np.log(hi / lo)
-        return np.where(span > 0, 2.0 * np.log(G / lo) / np.where(span > 0, span, 1.0) - 1.0, 0.0)
+        span = self._span(lo, hi)
+        return np.where(span > 0, 2.0 * self._inverse(G, lo) / np.where(span > 0, span, 1.0) - 1.0, 0.0)
 
 
 @dataclass(frozen=True)
-class LinearGainMap:
+class LogGainMap(_BoxMap):
+    """g_i = lo_i·(hi_i/lo_i)^((a_i + 1)/2): logarithmic, for step sizes, noise ratios and
+    scale factors, which matter by factors."""
+
+    _rule = "0 < lo <= hi < inf"
+
+    @staticmethod
+    def _valid(lo, hi) -> bool:
+        return 0 < lo <= hi and math.isfinite(hi)
+
+    @staticmethod
+    def _forward(u, lo, hi):
+        return lo * (hi / lo) ** u
+
+    @staticmethod
+    def _span(lo, hi):
+        return np.log(hi / lo)
+
+    @staticmethod
+    def _inverse(G, lo):
+        return np.log(G / lo)
+
+
+@dataclass(frozen=True)
+class LinearGainMap(_BoxMap):
     """g_i = lo_i + (hi_i - lo_i)·(a_i + 1)/2: linear, for gains whose range includes 0 (off)."""
 
-    names: tuple[str, ...]
-    lo: tuple[float, ...]
-    hi: tuple[float, ...]
+    _rule = "finite with lo <= hi"
 
-    def __post_init__(self) -> None:
-        if not (len(self.names) == len(self.lo) == len(self.hi)):
-            raise ValueError("LinearGainMap needs one (lo, hi) per gain name")
-        for nme, lo, hi in zip(self.names, self.lo, self.hi):
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                raise ValueError(f"LinearGainMap range of {nme!r} must be finite with lo <= hi, got ({lo}, {hi})")
+    @staticmethod
+    def _valid(lo, hi) -> bool:
+        return math.isfinite(lo) and math.isfinite(hi) and lo <= hi
 
-    @property
-    def n(self) -> int:
-        return len(self.names)
-
-    def gains(self, action: np.ndarray) -> np.ndarray:
-        u = (np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) + 1.0) / 2.0
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
+    @staticmethod
+    def _forward(u, lo, hi):
         return lo + (hi - lo) * u
 
-    def clip(self, gains: np.ndarray) -> np.ndarray:
-        return np.clip(gains, np.asarray(self.lo), np.asarray(self.hi))
+    @staticmethod
+    def _span(lo, hi):
+        return hi - lo
 
-    def action(self, gains: np.ndarray) -> np.ndarray:
-        lo, hi = np.asarray(self.lo), np.asarray(self.hi)
-        G = np.clip(np.asarray(gains, dtype=np.float64), lo, hi)
-        span = hi - lo
-        return np.where(span > 0, 2.0 * (G - lo) / np.where(span > 0, span, 1.0) - 1.0, 0.0)
+    @staticmethod
+    def _inverse(G, lo):
+        return G - lo
 
 
 @runtime_checkable
