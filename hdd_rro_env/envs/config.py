@@ -241,7 +241,10 @@ class TrackSeekConfig(TrackFollowConfig):
         _check("seek_time_ms", 0.05 <= self.seek_time_ms <= 20.0, "in [0.05, 20] ms", self.seek_time_ms)
         rev_ms = 1e3 / drives.spec(self.drive).spindle_hz if self.drive in drives.PRESETS else 0.0
         if self.episode_ms is None and rev_ms:
-            object.__setattr__(self, "episode_ms", (n_seeks + 1) * self.revs_per_track * rev_ms)
+            ep = (n_seeks + 1) * self.revs_per_track * rev_ms
+            _check("revs_per_track", ep <= 10_000.0, f"such that (n_seeks + 1) · revs_per_track revolutions (the "
+                   f"episode, here {ep:.6g} ms) fit in 10000 ms", self.revs_per_track)
+            object.__setattr__(self, "episode_ms", ep)
         super().__post_init__()
         _whole_multiple(f"revs_per_track ({self.revs_per_track} revolutions)", self.revs_per_track * rev_ms,
                         self.decision_ms, "decision_ms")
