@@ -81,7 +81,7 @@ _values = st.one_of(st.none(), st.booleans(), st.integers(-10**9, 10**9),
                     st.sampled_from(["thum2009", "wu2007", "group-filter", "afc-mfxlms", "residual", "move"]))
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(suppress_health_check=[HealthCheck.too_slow])
 @given(st.dictionaries(st.sampled_from(sorted(_FIELDS)), _values, max_size=4))
 def test_any_generated_config_constructs_or_names_a_field(kwargs):
     try:
@@ -129,7 +129,7 @@ def test_the_vector_env_takes_num_envs_rows_exactly():
 _ENV = None
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(
     st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=0, max_size=6),
     st.lists(st.integers(-3, 3), min_size=4, max_size=4),

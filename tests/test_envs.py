@@ -265,7 +265,8 @@ def test_evaluate_cli_prints_the_json_summary(capsys):
 
     assert main(["evaluate", "--policy", "thum-ltv", "--episodes", "5", "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"mean_return", "std_return", "return_ci95", "sigma3_pct_pitch", "episodes"} and out["episodes"] == 5
+    assert set(out) == {"mean_return", "std_return", "return_ci95", "sigma3_pct_pitch", "episodes"}
+    assert out["episodes"] == 5
 
 
 def test_plant_variation_applies_per_episode():
