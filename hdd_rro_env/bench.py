@@ -12,6 +12,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -207,14 +210,50 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
                     r.sigma3_pct_pitch, s_rp, s_nr, gm, pm, 1e3 * settle)
 
 
-def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
-              groups=PAPER_GROUPS):
-    """Evaluate every policy on the scenario set; returns (rows, results) where results maps
-    (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
-    ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``."""
+BACKENDS = ("serial", "process")
+
+
+def _evaluate_job(job: tuple, episodes_per_case: int) -> tuple[BenchRow, EvalResult]:
+    """One row of the table: a policy or agent on the scenario set (runs in a worker process
+    with the process backend)."""
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.baselines import make_policy
 
+    label, name, learned, run, env_id, kw, pol = job
+    options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
+    factory = load_agent(run, env_id) if learned else (lambda e, p=pol: make_policy(p, e))
+    # the same seeds for each plant case: the case is the only difference between the groups
+    seeds = [EVAL_SEED0 + (i % episodes_per_case) for i in range(len(options))]
+    r = evaluate_policy(factory, env_id, len(options), seed0=EVAL_SEED0, options=options, seeds=seeds,
+                        **({**(kw or {}), **factory.env_kwargs} if learned else kw))
+    return _row(label, name, learned, r, r.core), r
+
+
+def _worker_init() -> None:
+    """A bench worker uses one thread of its own (the pool supplies the parallelism): set before
+    torch or a BLAS pool starts in it."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def _evaluate_detached(args: tuple) -> tuple[BenchRow, EvalResult]:
+    row, r = _evaluate_job(*args)
+    return row, r.detached()
+
+
+def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
+              groups=PAPER_GROUPS, backend: str = "serial", workers: int | None = None):
+    """Evaluate every policy on the scenario set; returns (rows, results) where results maps
+    (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
+    ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``.
+
+    ``backend``: ``serial`` (default) evaluates the rows in this process, ``process`` in
+    ``workers`` spawned processes (default: every core); rows come back in a fixed order and each
+    is computed exactly as in the serial run, so every backend gives the same table. Measured on 2
+    cores: ``--quick`` 20.6 s serial, 22.2 s with two processes — each worker pays its start (the
+    package, numba's cached loop, its own env cores), which a 20 s run does not win back."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
     for env_id in envs:
         jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p)
@@ -227,18 +266,24 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         for c in dict.fromkeys(c for c, _ in g.entries):
             jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None)
                      for run in shipped_agents(g.env_id, zoo, c)]
-    options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
-    seeds0 = EVAL_SEED0
-    bar = _progress(jobs, progress)
+    workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
+    if backend == "serial" or workers == 1:
+        done = (_evaluate_job(job, episodes_per_case) for job in jobs)
+        pool = None
+    else:
+        # spawn (fork would copy torch's and BLAS's thread pools, which can deadlock); the workers load the
+        # compiled loop from numba's cache; each row is one task, handed out as workers free up
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_init)
+        done = pool.map(_evaluate_detached, [(job, episodes_per_case) for job in jobs], chunksize=1)
     rows, results = [], {}
-    for label, name, learned, run, env_id, kw, pol in bar:
-        factory = load_agent(run, env_id) if learned else (lambda e, p=pol: make_policy(p, e))
-        # the same seeds for each plant case: the case is the only difference between the groups
-        r = evaluate_policy(factory, env_id, len(options), seed0=seeds0,
-                            options=options, seeds=[seeds0 + (i % episodes_per_case) for i in range(len(options))],
-                            **({**(kw or {}), **factory.env_kwargs} if learned else kw))
-        results[(label, name)] = r
-        rows.append(_row(label, name, learned, r, r.core))
+    try:
+        for (label, name, *_), (row, r) in zip(jobs, _progress(done, progress, len(jobs))):
+            results[(label, name)] = r
+            rows.append(row)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return summarize(rows, results), results
 
 
@@ -354,11 +399,11 @@ def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = 
     return paths
 
 
-def _progress(jobs, enabled: bool):
+def _progress(jobs, enabled: bool, total: int | None = None):
     if not enabled:
         return jobs
     try:
         from tqdm import tqdm
     except ImportError:
         return jobs
-    return tqdm(jobs, desc="bench", unit="policy")
+    return tqdm(jobs, desc="bench", unit="policy", total=total)

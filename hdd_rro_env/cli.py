@@ -196,7 +196,7 @@ def _bench(args) -> int:
     per_case = args.episodes or (4 if args.quick else 50)
     if args.out:
         writable_dir(args.out, "--out")
-    rows, results = run_bench(per_case, progress=not args.no_progress)
+    rows, results = run_bench(per_case, progress=not args.no_progress, backend=args.backend, workers=args.workers)
     if args.format == "json":
         print(json.dumps([r.as_dict() for r in rows], indent=2))
     else:
@@ -269,6 +269,10 @@ def _args_bench(b) -> None:
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")
+    b.add_argument("--backend", choices=("serial", "process"), default="serial",
+                   help="serial (default): rows in this process; process: in parallel worker processes (the same "
+                   "table; each worker pays a start of a few seconds)")
+    b.add_argument("--workers", type=_count, default=None, help="worker processes (default: every core)")
     b.add_argument("--wide", action="store_true",
                    help="print every column (the md, csv and json files always have them)")
     b.add_argument("--no-plots", action="store_true")

@@ -32,7 +32,22 @@ class EvalResult:
     gains: np.ndarray
     pitch_nm: float
     seeds: list[int] = field(default_factory=list)
-    core: object = None  # the BatchedCore that ran them (drive, gain map, timing)
+    _core: object = None  # the BatchedCore that ran them (drive, gain map, timing)
+    env: tuple[str, dict] | None = None  # (env id, keywords) that rebuild an equal core
+
+    @property
+    def core(self):
+        """The BatchedCore that ran the episodes, or (for a result that came back from another
+        process, which carries no core) an equal one built from ``env`` on first use."""
+        if self._core is None and self.env is not None:
+            self._core = make_eval_env(self.env[0], 1, **self.env[1]).core
+        return self._core
+
+    def detached(self) -> EvalResult:
+        """The same result without its core, to send to another process (a core holds compiled
+        state and closures); :attr:`core` rebuilds one there when asked."""
+        return EvalResult(self.returns, self.pes_nm, self.lengths, self.terminated, self.gains, self.pitch_nm,
+                          self.seeds, None, self.env)
 
     @property
     def episodes(self) -> int:
@@ -97,4 +112,4 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         alive[run] = ~(te[run] | tr[run])
         if not alive.any():
             break
-    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, core)
+    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, core, (env_id, dict(env_kwargs)))

@@ -1,7 +1,6 @@
 import os
 
 import pytest
-
 from hypothesis import settings
 
 from hdd_rro_env import drives
