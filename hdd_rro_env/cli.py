@@ -161,21 +161,44 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _bench_results(path: str | None) -> tuple[Path | None, dict]:
+    """The agents' rows of a bench.json written by ``hdd-rro bench`` (``path``, else bench_out/
+    or a checkout's docs/), by agent name."""
+    here = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
+    for p in ([Path(path)] if path else [Path("bench_out") / "bench.json", here]):
+        if p.exists():
+            return p, {r["policy"]: r for r in json.loads(p.read_text()) if r.get("learned")}
+    if path:
+        raise FileNotFoundError(f"--bench {path}: no such file (write one with hdd-rro bench --out DIR)")
+    return None, {}
+
+
 def _zoo(args) -> int:
     from hdd_rro_env.agents.load import shipped
 
     rows = shipped()
+    source, scored = _bench_results(args.bench)
+    for r in rows:
+        b = scored.get(r["name"])
+        r["bench_reference"] = b["reference"] if b else None
+        r["bench_diff_vs_ref"] = b["diff_vs_ref"] if b else None
+        r["bench_diff_vs_ref_ci95"] = b["diff_vs_ref_ci95"] if b else None
     if args.format == "json":
         print(json.dumps(rows, indent=2))
         return 0
-    print("| name | env | compensator | algo | action mode | steps | train [min] | validation return |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| name | env | compensator | algo | action mode | steps | train [min] | validation return ↑ "
+          "| J − J(ref) ↓ | ref |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
+        d = ("" if r["bench_diff_vs_ref"] is None
+             else f"{r['bench_diff_vs_ref']:.2f} ± {r['bench_diff_vs_ref_ci95']:.2f}")
         print(f"| {r['name']} | {r['env']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | {r['steps']:,} | "
-              f"{r['train_min']:g} | {v} |")
-    print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes (higher is better); "
-          "hdd-rro bench scores every agent against its paper's rule on held-out episodes.")
+              f"{r['train_min']:g} | {v} | {d} | {r['bench_reference'] or ''} |")
+    print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes; J − J(ref) ± 95 % CI: "
+          "the paired difference to the agent's reference on the held-out episodes of "
+          + (f"{source} (hdd-rro bench)" if source else "a bench run (none found: run hdd-rro bench)")
+          + "; negative = better than the reference.")
     return 0
 
 
@@ -261,6 +284,8 @@ def _args_train(t) -> None:
 
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table")
+    z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from "
+                   "(default: bench_out/bench.json, else the repository's docs/bench.json)")
 
 
 def _args_bench(b) -> None:
@@ -320,6 +345,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hdd-rro: error: {args.command} needs {root}, from the [{EXTRAS[root]}] extra: "
               f"pip install 'hdd-rro-env[{EXTRAS[root]}]'", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (e.g. | head): nothing left to say
+        return 0
     except (ValueError, TypeError, OSError) as e:
         if args.debug:
             raise

@@ -51,3 +51,17 @@ def test_an_install_adds_only_hdd_rro_env_and_its_agents_load_by_name(tmp_path):
     info = json.loads(first)
     assert info["file"].startswith(str(site)) and not info["agents"] and not info["baselines"]
     assert json.loads(rest)["episodes"] == 2
+
+
+def test_zoo_lists_every_shipped_agent_with_its_steps_and_bench_score(capsys, tmp_path):
+    from hdd_rro_env.cli import main
+
+    bench = [{"policy": "nishina-ppo-seed0", "learned": True, "reference": "rptc-paper: rptc-relearn",
+              "diff_vs_ref": -18.6, "diff_vs_ref_ci95": 0.1}]
+    (tmp_path / "bench.json").write_text(json.dumps(bench))
+    assert main(["zoo", "--format", "json", "--bench", str(tmp_path / "bench.json")]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert len(rows) == len(list((ROOT / "agents" / "zoo").glob("*/train.json")))
+    r = rows["nishina-ppo-seed0"]
+    assert r["env"] == "HDDTrackSeek-v0" and r["compensator"] == "rptc-relearn" and r["steps"] % 8192 == 0
+    assert r["bench_diff_vs_ref"] == -18.6 and rows["follow-sac-seed0"]["bench_diff_vs_ref"] is None
