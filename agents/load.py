@@ -76,7 +76,12 @@ def load_agent(path: str | Path, env_id: str | None = None):
     when given; ``factory.env_id`` and ``factory.compensator`` say what it was trained on."""
     import pickle
 
+    import torch
     from stable_baselines3 import PPO, SAC, TD3
+
+    # one thread: a multi-threaded matmul rounds differently with the thread count, and actions
+    # must be the same bit for bit in every process and backend (and small MLPs run faster so)
+    torch.set_num_threads(1)
 
     p = resolve(path)
     run = p if p.is_dir() else p.parent

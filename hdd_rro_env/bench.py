@@ -248,10 +248,10 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``.
 
     ``backend``: ``serial`` (default) evaluates the rows in this process, ``process`` in
-    ``workers`` spawned processes (default: every core); rows come back in a fixed order and each
+    ``workers`` worker processes (default: every core); rows come back in a fixed order and each
     is computed exactly as in the serial run, so every backend gives the same table. Measured on 2
-    cores: ``--quick`` 20.6 s serial, 22.2 s with two processes — each worker pays its start (the
-    package, numba's cached loop, its own env cores), which a 20 s run does not win back."""
+    cores: ``--quick`` 20.0 s serial, 22.0 s with two processes; the full bench 73.7 s and 70.7 s —
+    each worker pays its start (numba's cached loop, torch, its own env cores)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
@@ -271,10 +271,11 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         done = (_evaluate_job(job, episodes_per_case) for job in jobs)
         pool = None
     else:
-        # spawn (fork would copy torch's and BLAS's thread pools, which can deadlock); the workers load the
-        # compiled loop from numba's cache; each row is one task, handed out as workers free up
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init)
+        # a fork server with the package preloaded (a fork of this process would copy torch's and
+        # BLAS's thread pools, which can deadlock); each row is one task, handed out as workers free up
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["hdd_rro_env.bench", "hdd_rro_env.envs.core", "hdd_rro_env.evaluation"])
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
         done = pool.map(_evaluate_detached, [(job, episodes_per_case) for job in jobs], chunksize=1)
     rows, results = [], {}
     try:

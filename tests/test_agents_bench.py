@@ -163,9 +163,10 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
 def test_the_process_backend_gives_the_serial_table():
     from hdd_rro_env.bench import PAPER_GROUPS, run_bench
 
-    kw = dict(envs=(), groups=[PAPER_GROUPS[2]], progress=False)  # fujimoto2005: three reference rows, one agent
-    serial, _ = run_bench(1, backend="serial", **kw)
-    parallel, results = run_bench(1, backend="process", workers=2, **kw)
+    # wu2007: the reference rows and two agents (whose actions must not depend on the process's threads)
+    kw = dict(envs=(), groups=[PAPER_GROUPS[0]], progress=False)
+    serial, _ = run_bench(4, backend="serial", **kw)
+    parallel, results = run_bench(4, backend="process", workers=2, **kw)
     assert [r.as_dict() for r in parallel] == [r.as_dict() for r in serial]
     r = results[(serial[0].env, serial[0].policy)]
-    assert r._core is None and r.core.drive.spec.name == "fujimoto2005"  # rebuilt on demand for the plots
+    assert r._core is None and r.core.drive.spec.name == "wu2007"  # rebuilt on demand for the plots
