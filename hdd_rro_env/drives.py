@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Literal
 if TYPE_CHECKING:
     from .loop import Drive
 
-__all__ = ["Section", "PlantModel", "ControllerModel", "DriveSpec", "PlantVariation", "PRESETS",
-           "spec", "load", "names"]
+__all__ = ["Section", "PlantModel", "ControllerModel", "DiscreteModel", "ActuatorPath", "DriveSpec",
+           "PlantVariation", "PRESETS", "spec", "load", "names"]
 
 Method = Literal["zoh", "bilinear", "matched", "tustin-prewarp"]
 
@@ -72,6 +72,9 @@ class PlantModel:
     dead_time_s: float = 0.0
     output_nm: float = 1.0  # nm per unit of the model's output
     input_unit: str = "V"
+    #: divide the (varied) modes by their own DC gain |Σ residue/ω²| before ``gain`` is applied:
+    #: a micro-actuator specified by its stroke per volt (the IEEJ 2022 PZT model)
+    unit_dc_gain: bool = False
 
     def varied(self, v: PlantVariation) -> PlantModel:
         """The plant with every resonant section's poles (and, in product form, zeros) moved by
@@ -103,21 +106,56 @@ def _vary_section(s: Section, v: PlantVariation, keep_dc: bool) -> Section:
 
 
 @dataclass(frozen=True)
-class ControllerModel:
-    """Main feedback controller C (u = -C·PES). ``sections`` run at the PES rate 1/Ty; the
-    optional ``fast_sections`` run at the input rate N/Ty after the hold (e.g. a notch above the
-    PES Nyquist frequency, Nishina & Fujimoto eq. 26)."""
+class DiscreteModel:
+    """A discrete SISO state-space model as published (x ← A x + B u, y = C x + D u), e.g. a
+    benchmark's example controller; its sample period is the rate it is used at."""
 
-    sections: tuple[Section, ...]
+    A: tuple[tuple[float, ...], ...]
+    B: tuple[tuple[float, ...], ...]
+    C: tuple[tuple[float, ...], ...]
+    D: tuple[tuple[float, ...], ...]
+
+    @classmethod
+    def from_lists(cls, m: dict) -> DiscreteModel:
+        """From a mapping with list-of-rows entries ``A``, ``B``, ``C``, ``D``."""
+        return cls(*(tuple(tuple(float(v) for v in row) for row in m[k]) for k in "ABCD"))
+
+
+@dataclass(frozen=True)
+class ControllerModel:
+    """Feedback controller of one actuator (u = -C·PES). ``sections`` run at the PES rate 1/Ty;
+    the optional ``fast_sections`` run at the input rate N/Ty after the hold (e.g. a notch above
+    the PES Nyquist frequency, Nishina & Fujimoto eq. 26). A published discrete realization is
+    given instead as ``discrete`` (at Ty) and ``fast_discrete`` (at Ty/N, e.g. the IEEJ 2022
+    multirate filters); its sign convention is u = +C·(r - y), the same loop."""
+
+    sections: tuple[Section, ...] = ()
     gain: float = 1.0
     fast_sections: tuple[Section, ...] = ()
     input_nm: float = 1.0  # nm per unit of the PES the controller was designed for
+    discrete: DiscreteModel | None = None
+    fast_discrete: DiscreteModel | None = None
+
+
+@dataclass(frozen=True)
+class ActuatorPath:
+    """A further actuator in series with the drive's primary one (e.g. a PZT micro-actuator on
+    the suspension): its plant and its own controller from the same PES; the head position is the
+    sum of every path's output."""
+
+    name: str
+    plant: PlantModel
+    controller: ControllerModel
 
 
 @dataclass(frozen=True)
 class DriveSpec:
     """What a drive is. The PES sample rate is rpm/60 · sectors; the input is changed
-    ``multirate`` times per PES sample (Tu = Ty/N)."""
+    ``multirate`` times per PES sample (Tu = Ty/N) and the plant advances ``substeps`` times per
+    input change (Tc = Tu/R, ZOH). ``plant``/``controller`` are the primary actuator (the VCM,
+    named ``primary``); ``secondary`` lists further actuator paths (dual stage).
+    ``variants`` maps a name to a :class:`PlantVariation` (every path) or a tuple of them (one
+    per path)."""
 
     name: str
     description: str
@@ -128,10 +166,13 @@ class DriveSpec:
     sectors: int
     track_pitch_nm: float
     multirate: int = 1
-    variants: dict[str, PlantVariation] = field(default_factory=dict, compare=False)
+    variants: dict[str, PlantVariation | tuple[PlantVariation, ...]] = field(default_factory=dict, compare=False)
     #: output-disturbance NRRO modes (Hz, ζ, amplitude in tracks); None = the IEEJ benchmark's
     #: disk-flutter and suspension modes (hdd_rro_env.runout.IEEJ_NRRO_MODES)
     nrro_modes: tuple[tuple[float, float, float], ...] | None = None
+    substeps: int = 1
+    secondary: tuple[ActuatorPath, ...] = ()
+    primary: str = "vcm"
 
     def __post_init__(self) -> None:
         if not (self.rpm > 0 and math.isfinite(self.rpm)):
@@ -140,8 +181,19 @@ class DriveSpec:
             raise ValueError(f"DriveSpec.sectors must be >= 4, got {self.sectors}")
         if self.multirate < 1:
             raise ValueError(f"DriveSpec.multirate must be >= 1, got {self.multirate}")
+        if self.substeps < 1:
+            raise ValueError(f"DriveSpec.substeps must be >= 1, got {self.substeps}")
+        for name, v in self.variants.items():
+            if isinstance(v, tuple) and len(v) != 1 + len(self.secondary):
+                raise ValueError(f"variant {name!r}: give one PlantVariation per actuator path "
+                                 f"({1 + len(self.secondary)}), got {len(v)}")
         if not self.track_pitch_nm > 0:
             raise ValueError(f"DriveSpec.track_pitch_nm must be > 0, got {self.track_pitch_nm}")
+
+    @property
+    def paths(self) -> tuple[ActuatorPath, ...]:
+        """Every actuator path, the primary first."""
+        return (ActuatorPath(self.primary, self.plant, self.controller),) + self.secondary
 
     @property
     def spindle_hz(self) -> float:
@@ -320,7 +372,13 @@ _WU = DriveSpec(
     rpm=7200.0, sectors=180, track_pitch_nm=254.0,
 )
 
-PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA, _PEREZ, _IEEJ, _WU)}
+def _ieej2022() -> DriveSpec:
+    from .ieej2022 import DRIVE  # the benchmark's data files, read once
+
+    return DRIVE
+
+
+PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA, _PEREZ, _IEEJ, _WU, _ieej2022())}
 
 
 def names() -> list[str]:
@@ -342,7 +400,8 @@ def spec(name: str) -> DriveSpec:
         raise ValueError(f"unknown drive preset {name!r}; presets: {', '.join(PRESETS)}") from None
 
 
-def load(name: str = "thum2009", variation: PlantVariation | None = None, variant: str | None = None) -> Drive:
+def load(name: str = "thum2009", variation: PlantVariation | tuple[PlantVariation, ...] | None = None,
+         variant: str | None = None) -> Drive:
     """Build the discrete loop of preset ``name``, optionally with a plant ``variation`` or one of
     the preset's named ``variant``s (e.g. fujimoto2005's ``"kp1.4-L"``)."""
     from .loop import Drive

@@ -19,13 +19,22 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     e = y + uF (+ uL at the error)
     a = AFC output (table/LMS/Kalman, :func:`afc_output`)
     e = e - a   (a injected at the reference)   or  v += a (at the plant input)
-    v = -(Cc·xc + Dc·e);  xc ← Ac·xc + Bc·e  (+ uL at the plant input)
+    v_p = -(Cc_p·xc + Dc_p·e), p = 0..P-1   one command per actuator path (VCM, PZT, ...);
+    xc ← Ac·xc + Bc·e  (+ uL at the plant input of path 0)
     AFC update from e (:func:`afc_update`)
     v += adaptive-repetitive add-on U1 + U2 from e (:func:`arc_step`)
     RPTC (:func:`rptc_reference`): e -= y_0 before C, the lifted feedforward u_0 added to the
     plant input at each fast sub-sample, the PSG table learned from y (:func:`rptc_learn`)
-    for j in 0..N-1:                    input held / changed N times per PES sample
-        u = Cu·xf + Du0·v + Du1·w[kN+j];  xf ← Af·xf + Bv·v + Bw·w[kN+j]
+    for j in 0..N-1:                    commands changed N times per PES sample (Tu = Ty/N)
+        c = Ch·xh + Dh·v;  xh ← Ah·xh + Bh·v          command filters at Tu (none: c = v)
+        for r in 0..R-1:                plant substeps at Tc = Tu/R, commands held
+            i = (kN + j)R + r
+            fine[i] = Cq·xf   (each path's position, or the position)  recorded when asked
+            u = Cu·xf + Du0·c + Du1·w[i];  xf ← Af·xf + Σ_p Bv_p·c_p + Bw·w[i]
+A single-stage drive is P = 1 with its fast controller part folded into xf (no command filter,
+R = 1); a dual-stage drive (the IEEJ benchmark: VCM + PZT, filters at Ty/2, plants at Ty/20) has
+P = 2, its multirate filters in (Ah, Bh, Ch, Dh) and R > 1. At a PES sample the measurement is
+taken from the state before this sample's substeps (no computation delay beyond the model's).
 """
 
 from __future__ import annotations
@@ -62,19 +71,24 @@ RW1, RW2, RDW, RRHO, RDEL, RPHI = range(6)
 SLOTS = ("group_filter", "linear", "afc", "arc", "rptc")
 
 # ---- bundles --------------------------------------------------------------------------------
-#: the drive of every member (B batch, nf fast states, nc controller states): Af (B,nf,nf) with row
-#: i nonzero only in columns Af_lo[b,i]:Af_hi[b,i] (modal or Schur form), Bv/Bw/Cy/Cu (B,nf),
-#: Du0/Du1 (B,), Ac (B,nc,nc), Bc/Cc (B,nc), Dc (B,); N input sub-samples per PES sample
-Plant = namedtuple("Plant", "N Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Ac Bc Cc Dc")
-#: carried loop state: xf (B,nf), xc (B,nc), sector (B,) angular position, xm (B,M,2) NRRO mode
+#: the drive of every member (B batch, P actuator paths, nf fast states, nc controller states, nh
+#: command-filter states, nq fine outputs): Af (B,nf,nf) with row i nonzero only in columns
+#: Af_lo[b,i]:Af_hi[b,i] (modal or Schur form), Bv (B,nf,P), Bw/Cy/Cu (B,nf), Du0 (B,P), Du1 (B,),
+#: Cq (B,nq,nf); controller Ac (B,nc,nc), Bc (B,nc), Cc (B,P,nc), Dc (B,P); command filters Ah
+#: (B,nh,nh), Bh (B,nh,P), Ch (B,P,nh), Dh (B,P,P); N command changes per PES sample, R plant
+#: substeps per command
+Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh")
+#: carried loop state: xf (B,nf), xc (B,nc), xh (B,nh) command filters, sector (B,) angular position, xm (B,M,2) NRRO mode
 #: states, active (B,) bool (False: stopped)
-LoopState = namedtuple("LoopState", "xf xc sector xm active")
+LoopState = namedtuple("LoopState", "xf xc xh sector xm active")
 #: runout and extra inputs of one block: table (B,S) RRO per sector, modes mPhi (B,M,2,2),
 #: mG/mC (B,M,2), mse (B,), em (B,n) unit innovations, d/n (B,n) extra output disturbance and
-#: sensor noise (nm), w (B,n·N) plant-input signal
-Inputs = namedtuple("Inputs", "table mPhi mG mC mse em d n w")
-#: per-sample outputs (B,n) — u (B,n·N) — and fail_step (B,) int (-1: none)
-Records = namedtuple("Records", "z y u uf ul rro nrro a ar fail_step")
+#: sensor noise (nm), w (B,n·N·R) plant-input signal per substep (path 0's input unit), dfine
+#: (B,n·N·R) output disturbance per substep (nm; (B,0): none)
+Inputs = namedtuple("Inputs", "table mPhi mG mC mse em d n w dfine")
+#: per-sample outputs (B,n) — u (B,n·N·R), fine (B,n·N·R,nq) or (B,0,nq) when not recorded — and
+#: fail_step (B,) int (-1: none)
+Records = namedtuple("Records", "z y u uf ul rro nrro a ar fine fail_step")
 #: one compensator slot: its params, per-member state and this block's gains
 Stage = namedtuple("Stage", "params state gains")
 
@@ -356,7 +370,14 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     records the sample in ``out.fail_step``; its outputs from then on are zero.
     """
     N = plant.N
-    xf, xc, sector, xm, active = loop.xf, loop.xc, loop.sector, loop.xm, loop.active
+    R = plant.R
+    NR = N * R
+    P = plant.Dc.shape[1]
+    nh = plant.Ah.shape[1]
+    nq = plant.Cq.shape[1]
+    rec_fine = out.fine.shape[1] > 0
+    has_dfine = inputs.dfine.shape[1] > 0
+    xf, xc, xh_all, sector, xm, active = loop.xf, loop.xc, loop.xh, loop.sector, loop.xm, loop.active
     B = xf.shape[0]
     nf = xf.shape[1]
     nc = xc.shape[1]
@@ -366,6 +387,9 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     M = xm.shape[1]
     tmpf = np.empty(nf)
     tmpc = np.empty(nc)
+    tmph = np.empty(nh)
+    v = np.empty(P)
+    cmd = np.empty(P)
     co = np.empty((ng, 9))
     lp = linear.params
     n_lin = lp.C.shape[0]
@@ -389,7 +413,7 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     u0 = np.zeros(max(N, 2))
     for b in range(B):
         if not active[b]:
-            _zero_from(0, b, N, out)
+            _zero_from(0, b, NR, out)
             continue
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
         A = plant.Af[b]
@@ -405,8 +429,34 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         bc = plant.Bc[b]
         cc = plant.Cc[b]
         dc = plant.Dc[b]
+        Ahb = plant.Ah[b]
+        bh = plant.Bh[b]
+        ch = plant.Ch[b]
+        dh = plant.Dh[b]
+        cq = plant.Cq[b]
         x = xf[b]
         q = xc[b]
+        xh = xh_all[b]
+        # the primary input's state part is often zero (no fast controller part): skip its zeros
+        cu_lo, cu_hi = nf, 0
+        for i in range(nf):
+            if cu[i] != 0.0:
+                cu_lo = min(cu_lo, i)
+                cu_hi = i + 1
+        # a plant in 2×2 block-diagonal form (modal, pairs aligned, each block feeding one fine
+        # output row, rows in block order: the dual-stage presets) steps block by block in place
+        # from packed coefficients; any other form row by row
+        blk2, a2, bvt, grp = _pack_blocks(A, lo, hi, bv, cq)
+        gin = np.zeros(nf)
+        # command filters are block diagonal (one per path): each row's nonzero column range
+        h_lo = np.zeros(nh, dtype=np.int64)
+        h_hi = np.zeros(nh, dtype=np.int64)
+        for i in range(nh):
+            h_lo[i] = nh
+            for m in range(nh):
+                if Ahb[i, m] != 0.0:
+                    h_lo[i] = min(h_lo[i], m)
+                    h_hi[i] = m + 1
         g = group_filter.state.gp[b]
         gw = gfp.w
         gs = gfp.sin
@@ -417,6 +467,7 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         db = inputs.d[b]
         nb = inputs.n[b]
         wb = inputs.w[b]
+        dfb = inputs.dfine[b]
         tab = inputs.table[b]
         sec = sector[b]
         Pm = inputs.mPhi[b]
@@ -458,6 +509,8 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 xmb[m, 0] = Pm[m, 0, 0] * x0 + Pm[m, 0, 1] * x1 + Gm[m, 0] * ek
                 xmb[m, 1] = Pm[m, 1, 0] * x0 + Pm[m, 1, 1] * x1 + Gm[m, 1] * ek
             zk = rk + mk + db[k]
+            if has_dfine:
+                zk += dfb[k * NR]
             for i in range(nf):
                 zk += cy[i] * x[i]
             yk = zk + nb[k]
@@ -506,39 +559,102 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 _, ak = afc_output(sk, kal, AFb[gi, 1], aw, ap.xo, ap.xv, adh, aP)
                 if not at_input:
                     e -= ak
-            # slow controller
-            v = -dc * e - _ss_out(cc, q)
+            # slow controller: one command per actuator path; add-ons at the input act on path 0
+            for p in range(P):
+                v[p] = -dc[p] * e - _ss_out(cc[p], q)
             _ss_advance(Acb, bc, q, e, tmpc)
             if has_lin and lin_at_input:
-                v += ul
+                v[0] += ul
             if has_afc:
                 if at_input:
-                    v += ak
+                    v[0] += ak
                 if adapt != ADAPT_NONE:
                     azi = afc_update(sk, adapt, AFb[gi, 0], e, ak, aw, ap.fo, ap.fv, ap.s_hat, azh, azi)
             ar = 0.0
             if has_arc:
                 ar = arc_step(e, AGb[gi], rp, x1b, x2b, x3b, xob, rgb, thb, Lb_, ar_work, ar_tmp, tb)
                 tb += 1
-                v += ar
+                v[0] += ar
             if has_rptc:
                 dirty = rptc_learn(rp_fb, Pb, Pnb, sk, RLb[k], yk, dirty)
-            # fast part: N input sub-samples
+            # fast part: N command changes, R plant substeps each
             for j in range(N):
-                wj = wb[k * N + j]
-                if has_rptc:
-                    wj += u0[j]
-                u = du0 * v + du1 * wj
-                for i in range(nf):
-                    u += cu[i] * x[i]
-                out.u[b, k * N + j] = u
-                for i in range(nf):
-                    acc = bv[i] * v + bw[i] * wj
-                    for m in range(lo[i], hi[i]):
-                        acc += A[i, m] * x[m]
-                    tmpf[i] = acc
-                for i in range(nf):
-                    x[i] = tmpf[i]
+                if nh == 0:
+                    for p in range(P):
+                        cmd[p] = v[p]
+                else:  # command filters at Tu: c = Ch xh + Dh v, xh ← Ah xh + Bh v
+                    for p in range(P):
+                        acc = 0.0
+                        for i in range(P):
+                            acc += dh[p, i] * v[i]
+                        for i in range(nh):
+                            acc += ch[p, i] * xh[i]
+                        cmd[p] = acc
+                    for i in range(nh):
+                        acc = 0.0
+                        for p in range(P):
+                            acc += bh[i, p] * v[p]
+                        for m in range(h_lo[i], h_hi[i]):
+                            acc += Ahb[i, m] * xh[m]
+                        tmph[i] = acc
+                    for i in range(nh):
+                        xh[i] = tmph[i]
+                c0 = cmd[0]
+                if blk2:  # the commands' part of every state update, held over the R substeps
+                    for i in range(nf):
+                        acc = bvt[0, i] * c0
+                        for p in range(1, P):
+                            acc += bvt[p, i] * cmd[p]
+                        gin[i] = acc
+                for r in range(R):
+                    idx = (k * N + j) * R + r
+                    wj = wb[idx]
+                    if has_rptc:
+                        wj += u0[j]
+                    if rec_fine and not blk2:
+                        for iq in range(nq):
+                            acc = 0.0
+                            for i in range(nf):
+                                acc += cq[iq, i] * x[i]
+                            out.fine[b, idx, iq] = acc
+                    u = du0[0] * c0 + du1 * wj
+                    for i in range(cu_lo, cu_hi):
+                        u += cu[i] * x[i]
+                    out.u[b, idx] = u
+                    if blk2:
+                        for iq in range(grp.shape[0] - 1):
+                            f = 0.0
+                            for jb in range(grp[iq], grp[iq + 1]):
+                                i0 = 2 * jb
+                                i1 = i0 + 1
+                                x0 = x[i0]
+                                x1 = x[i1]
+                                f += cq[iq, i0] * x0 + cq[iq, i1] * x1
+                                acc0 = gin[i0] + bw[i0] * wj
+                                acc1 = gin[i1] + bw[i1] * wj
+                                acc0 += a2[0, jb] * x0
+                                acc0 += a2[1, jb] * x1
+                                acc1 += a2[2, jb] * x0
+                                acc1 += a2[3, jb] * x1
+                                x[i0] = acc0
+                                x[i1] = acc1
+                            if rec_fine:
+                                out.fine[b, idx, iq] = f
+                        continue
+                    for i in range(nf):
+                        acc = bv[i, 0] * c0 + bw[i] * wj
+                        for p in range(1, P):
+                            acc += bv[i, p] * cmd[p]
+                        l0 = lo[i]
+                        if hi[i] - l0 == 2:  # a 2×2 modal block: the common row, unrolled
+                            acc += A[i, l0] * x[l0]
+                            acc += A[i, l0 + 1] * x[l0 + 1]
+                        else:
+                            for m in range(l0, hi[i]):
+                                acc += A[i, m] * x[m]
+                        tmpf[i] = acc
+                    for i in range(nf):
+                        x[i] = tmpf[i]
             out.z[b, k] = zk
             out.y[b, k] = yk
             out.uf[b, k] = uf
@@ -556,12 +672,56 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                     and math.isfinite(ar) and (not has_lin or math.isfinite(ul))):
                 active[b] = False
                 out.fail_step[b] = k
-                _zero_from(k + 1, b, N, out)
+                _zero_from(k + 1, b, NR, out)
                 break
         sector[b] = sec
         afs.zi[b] = azi
         ars.t[b] = tb
         rps.dirty[b] = dirty
+
+
+@njit(cache=True)
+def _pack_blocks(A, lo, hi, bv, cq):
+    """(ok, a2, bvt, gs) for a plant stepped in 2×2 blocks: ok when every row's nonzeros lie in
+    its aligned pair and each block feeds at most one fine-output row, the rows in block order
+    (blocks gs[q]:gs[q+1] feed row q; a block feeding none joins its neighbour's group); a2 (4,
+    nf/2) the blocks' entries, bvt (P, nf) the command columns."""
+    nf, P, nq = A.shape[0], bv.shape[1], cq.shape[0]
+    nb2 = nf // 2
+    a2 = np.zeros((4, nb2))
+    bvt = np.zeros((P, nf))
+    gs = np.zeros(max(nq, 1) + 1, dtype=np.int64)
+    ok = nf % 2 == 0 and nf > 0 and nq > 0
+    for i in range(nf):
+        base = i - i % 2
+        if lo[i] < hi[i] and (lo[i] < base or hi[i] > base + 2):
+            ok = False
+    if not ok:
+        return False, a2, bvt, gs
+    row = 0
+    for jb in range(nb2):
+        i0 = 2 * jb
+        a2[0, jb], a2[1, jb] = A[i0, i0], A[i0, i0 + 1]
+        a2[2, jb], a2[3, jb] = A[i0 + 1, i0], A[i0 + 1, i0 + 1]
+        feeds = -1
+        for iq in range(nq):
+            if cq[iq, i0] != 0.0 or cq[iq, i0 + 1] != 0.0:
+                if feeds >= 0:
+                    return False, a2, bvt, gs
+                feeds = iq
+        if feeds >= 0:
+            if feeds < row:
+                return False, a2, bvt, gs
+            while row < feeds:
+                row += 1
+                gs[row] = jb
+    while row < nq:
+        row += 1
+        gs[row] = nb2
+    for p in range(P):
+        for i in range(nf):
+            bvt[p, i] = bv[i, p]
+    return True, a2, bvt, gs
 
 
 @njit(cache=True)
@@ -577,6 +737,10 @@ def _zero_from(k0, b, N, out):
         out.nrro[b, k] = 0.0
         for j in range(N):
             out.u[b, k * N + j] = 0.0
+        if out.fine.shape[1] > 0:
+            for j in range(N):
+                for iq in range(out.fine.shape[2]):
+                    out.fine[b, k * N + j, iq] = 0.0
 
 
 # ---- empty stages (a slot without a compensator) ------------------------------------------------

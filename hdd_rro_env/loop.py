@@ -12,10 +12,10 @@ import scipy.linalg as sla
 import scipy.signal as sg
 
 from . import lti
-from .drives import ControllerModel, DriveSpec, PlantModel, PlantVariation, Section
+from .drives import ActuatorPath, ControllerModel, DiscreteModel, DriveSpec, PlantModel, PlantVariation, Section
 from .lti import StateSpace
 
-__all__ = ["Drive", "closed_loop_noise_variances"]
+__all__ = ["Drive", "Actuator", "closed_loop_noise_variances"]
 
 
 def _continuous_plant(p: PlantModel) -> StateSpace:
@@ -23,7 +23,16 @@ def _continuous_plant(p: PlantModel) -> StateSpace:
     sys = secs[0]
     for s in secs[1:]:
         sys = sys.series(s) if p.form == "product" else sys.parallel(s)
-    return sys.scaled(p.gain * p.output_nm)
+    k = p.gain * p.output_nm
+    if p.unit_dc_gain:
+        k /= abs(float(_section_response(p.sections, np.zeros(1), p.form == "modal")[0]))
+    return sys.scaled(k)
+
+
+def _published(m: DiscreteModel, T: float, input_scale: float = 1.0) -> StateSpace:
+    """A published discrete realization at period T, input scaled (nm → the model's unit)."""
+    A, B, C, D = (np.array(x, dtype=np.float64) for x in (m.A, m.B, m.C, m.D))
+    return StateSpace(A, B * input_scale, C, D * input_scale, T)
 
 
 def _discrete_section(s: Section, T: float) -> StateSpace:
@@ -49,27 +58,73 @@ def _section_response(secs: tuple[Section, ...], s: np.ndarray, modal: bool) -> 
     return np.sum(parts, axis=0) if modal else np.prod(parts, axis=0)
 
 
+class Actuator:
+    """One actuator path of a built drive: ``plant_model`` (varied), ``plant_c`` (continuous,
+    input unit → nm), ``plant_d`` (ZOH with dead time at the plant period Tc), ``fast_d``
+    (controller part at Tu, identity if none) and ``controller_d`` (at Ts, nm → input unit;
+    u = -C y)."""
+
+    def __init__(self, path: ActuatorPath, variation: PlantVariation, Ts: float, N: int, R: int) -> None:
+        self.name = path.name
+        self.variation = variation
+        self.plant_model = path.plant.varied(variation)
+        Tu = Ts / N
+        c: ControllerModel = path.controller
+        self.plant_c = _continuous_plant(self.plant_model)
+        self.plant_d = lti.zoh(self.plant_c, Tu / R, self.plant_model.dead_time_s)
+        if c.fast_discrete is not None:
+            self.fast_d = _published(c.fast_discrete, Tu)
+        else:
+            self.fast_d = _discrete_chain(c.fast_sections, Tu, 1.0)
+        if c.discrete is not None:  # published as u = +C(r - y): the same loop as u = -C·PES
+            self.controller_d = _published(c.discrete, Ts, 1.0 / c.input_nm)
+        else:
+            self.controller_d = _discrete_chain(c.sections, Ts, c.gain / c.input_nm)
+        self.R, self.N = R, N
+
+    def plant_at_pes_rate(self) -> StateSpace:
+        """Fast controller part and plant seen at the PES rate through the holds (exact)."""
+        return lti.lift_held_input(self.fast_d.series(lti.lift_held_input(self.plant_d, self.R)), self.N)
+
+    def open_loop_ss(self) -> StateSpace:
+        """This path's own loop C_p(z)·P_p(z) at the PES rate."""
+        return self.controller_d.series(self.plant_at_pes_rate()).balanced()
+
+
 class Drive:
     """A drive preset discretized the way its paper says.
 
-    Attributes: ``spec`` (the data), ``Ts`` (PES period, s), ``Tu`` (input period, s),
-    ``plant_d`` (ZOH plant with dead time at Tu, input unit → nm), ``fast_d`` (controller part at
-    Tu, identity if none), ``controller_d`` (controller at Ts, nm → input unit; u = -C y).
+    Attributes: ``spec`` (the data), ``Ts`` (PES period, s), ``Tu`` (input period, s), ``Tc``
+    (plant period, Tu/R), ``actuators`` (one :class:`Actuator` per path, the primary first).
+    The primary path's ``plant_model``, ``plant_c``, ``plant_d``, ``fast_d`` and
+    ``controller_d`` are also the drive's own attributes (single-stage drives have no other).
+    The loop is the parallel connection of every path: L = Σ_p C_p·P_p.
     """
 
-    def __init__(self, spec: DriveSpec, variation: PlantVariation | None = None) -> None:
+    def __init__(self, spec: DriveSpec, variation: PlantVariation | tuple[PlantVariation, ...] | None = None) -> None:
         self.spec = spec
-        self.variation = variation or PlantVariation()
-        self.plant_model = spec.plant.varied(self.variation)
+        paths = spec.paths
+        v = variation or PlantVariation()
+        per_path = tuple(v) if isinstance(v, tuple) else (v,) * len(paths)
+        if len(per_path) != len(paths):
+            raise ValueError(f"drive {spec.name!r} has {len(paths)} actuator paths; give one PlantVariation "
+                             f"or {len(paths)}, got {len(per_path)}")
+        self.variation = v
         self.Ts = spec.Ts
         self.N = spec.multirate
+        self.R = spec.substeps
         self.Tu = self.Ts / self.N
-        c: ControllerModel = spec.controller
-        self.plant_c = _continuous_plant(self.plant_model)
-        self.plant_d = lti.zoh(self.plant_c, self.Tu, self.plant_model.dead_time_s)
-        self.fast_d = _discrete_chain(c.fast_sections, self.Tu, 1.0)
-        self.controller_d = _discrete_chain(c.sections, self.Ts, c.gain / c.input_nm)
+        self.Tc = self.Tu / self.R
+        self.actuators = [Actuator(p, pv, self.Ts, self.N, self.R) for p, pv in zip(paths, per_path)]
+        a0 = self.actuators[0]
+        self.plant_model, self.plant_c, self.plant_d = a0.plant_model, a0.plant_c, a0.plant_d
+        self.fast_d, self.controller_d = a0.fast_d, a0.controller_d
         self._fast: StateSpace | None = None
+        self._filters: StateSpace | None = None
+
+    @property
+    def n_paths(self) -> int:
+        return len(self.actuators)
 
     # ---- the loop at the PES rate ------------------------------------------------------------
     @property
@@ -77,15 +132,24 @@ class Drive:
         return self.spec.name
 
     def plant_at_pes_rate(self) -> StateSpace:
-        """Fast controller part and plant at Tu, seen at the PES rate through the hold (exact)."""
-        return lti.lift_held_input(self.fast_d.series(self.plant_d), self.N)
+        """The primary path's fast controller part and plant, seen at the PES rate through the
+        holds (exact)."""
+        return self.actuators[0].plant_at_pes_rate()
 
     def open_loop_ss(self, addon: StateSpace | None = None) -> StateSpace:
-        """L(z) = C(z)·(1 + F(z))·P(z) at the PES rate, as a :class:`~hdd_rro_env.lti.StateSpace`."""
-        c = self.controller_d
+        """L(z) = (1 + F(z))·Σ_p C_p(z)·P_p(z) at the PES rate, as a
+        :class:`~hdd_rro_env.lti.StateSpace`."""
+        if self.n_paths == 1:
+            c = self.controller_d
+            if addon is not None:
+                c = StateSpace.gain(1.0, self.Ts).parallel(addon).series(c)
+            return c.series(self.plant_at_pes_rate()).balanced()
+        L = self.actuators[0].open_loop_ss()
+        for a in self.actuators[1:]:
+            L = L.parallel(a.open_loop_ss())
         if addon is not None:
-            c = StateSpace.gain(1.0, self.Ts).parallel(addon).series(c)
-        return c.series(self.plant_at_pes_rate()).balanced()
+            L = StateSpace.gain(1.0, self.Ts).parallel(addon).series(L)
+        return L.balanced()
 
     def open_loop(self, addon: StateSpace | None = None) -> sg.StateSpace:
         """The discrete open loop L(z) = C(z)P(z) (times 1 + F(z) with an add-on) as a
@@ -95,7 +159,7 @@ class Drive:
     def open_loop_response(self, f_hz, addon: StateSpace | None = None) -> np.ndarray:
         """Discrete L(e^{j2πf·Ts}) at ``f_hz``, evaluated factor by factor."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
-        L = lti.freqresp(self.controller_d, f) * lti.freqresp(self.plant_at_pes_rate(), f)
+        L = sum(lti.freqresp(a.controller_d, f) * lti.freqresp(a.plant_at_pes_rate(), f) for a in self.actuators)
         if addon is not None:
             L = L * (1.0 + lti.freqresp(addon, f))
         return L
@@ -104,6 +168,9 @@ class Drive:
         """The continuous-time C(s)P(s)e^{-sL} of the printed model at ``f_hz`` (no sampling)."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
         s = 2j * np.pi * f
+        if self.n_paths > 1 or self.spec.controller.discrete is not None:
+            raise ValueError(f"drive {self.name!r}: its controller is published in discrete time only; "
+                             "use open_loop_response")
         p, c = self.plant_model, self.spec.controller
         P = p.gain * p.output_nm * _section_response(p.sections, s, p.form == "modal")
         P = P * np.exp(-s * p.dead_time_s)
@@ -131,50 +198,131 @@ class Drive:
 
     # ---- the fast part and the closed loop, for simulation and exact noise analysis -----------
     def fast_system(self) -> StateSpace:
-        """Fast controller part + plant at Tu with inputs [v (controller output), w (added at the
-        plant input: torque noise, feedforward)] and outputs [position (nm), plant input u].
+        """Every path's plant at Tc (with its fast controller part when that runs at the plant
+        rate, R = 1) in one block-diagonal system with inputs [c_0..c_{P-1} (the path commands),
+        w (added at the primary plant's input: torque noise, feedforward)] and outputs [position
+        (nm, the sum of the paths), primary plant input u], then, with several paths, each path's
+        own position y_p.
 
-        Returned in sparse coordinates, computed once: the real modal (2×2 block-diagonal) form
-        when the eigenvectors are well conditioned, else real Schur (orthogonal, quasi-triangular,
-        e.g. with dead-time shift registers). The compiled kernel skips the zeros, and
-        :meth:`closed_loop` uses the very same matrices, so the simulation and its LTI oracle
-        share one realization (the loop's slow dynamics turn any change of realization into
-        ~1e-8 relative differences of rounding)."""
+        Returned in sparse coordinates, computed once: each path's block in the real modal (2×2
+        block-diagonal) form when the eigenvectors are well conditioned, else real Schur
+        (orthogonal, quasi-triangular, e.g. with dead-time shift registers), unless the block is
+        already sparser (a modal plant with a rigid-body mode). The compiled kernel skips the
+        zeros, and :meth:`closed_loop` uses the very same matrices, so the simulation and its LTI
+        oracle share one realization (the loop's slow dynamics turn any change of realization
+        into ~1e-8 relative differences of rounding)."""
         if self._fast is None:
-            cf, p = self.fast_d, self.plant_d
-            nc, n_p = cf.order, p.order
-            A = np.block([[cf.A, np.zeros((nc, n_p))], [p.B @ cf.C, p.A]])
-            B = np.block([[cf.B, np.zeros((nc, 1))], [p.B @ cf.D, p.B]])
-            C = np.block([[np.zeros((1, nc)), p.C], [cf.C, np.zeros((1, n_p))]])
-            D = np.array([[0.0, 0.0], [cf.D[0, 0], 1.0]])
-            T, Ti = _sparsifying_transform(A)
-            At = Ti @ A @ T
-            At[np.abs(At) < 1e-13 * np.max(np.abs(At))] = 0.0
-            self._fast = StateSpace(At, Ti @ B, C @ T, D, self.Tu)
+            P = self.n_paths
+            blocks = []
+            for i, act in enumerate(self.actuators):
+                p = act.plant_d
+                cf = act.fast_d if self.R == 1 else StateSpace.gain(1.0, self.Tu)
+                nc, n_p = cf.order, p.order
+                A = np.block([[cf.A, np.zeros((nc, n_p))], [p.B @ cf.C, p.A]])
+                B = np.block([[cf.B, np.zeros((nc, 1))], [p.B @ cf.D, p.B if i == 0 else np.zeros_like(p.B)]])
+                C = np.block([[np.zeros((1, nc)), p.C], [cf.C, np.zeros((1, n_p))]])
+                D = np.array([[0.0, 0.0], [cf.D[0, 0], 1.0]])
+                T, Ti = _sparsifying_transform(A)
+                At = Ti @ A @ T
+                At[np.abs(At) < 1e-13 * np.max(np.abs(At))] = 0.0
+                if np.count_nonzero(A) < np.count_nonzero(At):
+                    At, T, Ti = A, np.eye(len(A)), np.eye(len(A))
+                blocks.append((At, Ti @ B, C @ T, D))
+            if P == 1:
+                At, Bt, Ct, D = blocks[0]
+                self._fast = StateSpace(At, Bt, Ct, D, self.Tc)
+            else:
+                n = [b[0].shape[0] for b in blocks]
+                off = np.concatenate([[0], np.cumsum(n)])
+                A = sla.block_diag(*(b[0] for b in blocks))
+                B = np.zeros((off[-1], P + 1))
+                C = np.zeros((2 + P, off[-1]))
+                D = np.zeros((2 + P, P + 1))
+                for i, (At, Bt, Ct, Di) in enumerate(blocks):
+                    sl = slice(off[i], off[i + 1])
+                    B[sl, i], B[sl, P] = Bt[:, 0], Bt[:, 1]
+                    C[0, sl] = Ct[0]
+                    C[2 + i, sl] = Ct[0]
+                    if i == 0:
+                        C[1, sl] = Ct[1]
+                        D[1, 0], D[1, P] = Di[1, 0], Di[1, 1]
+                self._fast = StateSpace(A, B, C, D, self.Tc)
         return self._fast
+
+    def command_filters(self) -> StateSpace:
+        """The paths' fast controller parts when they run slower than the plant (R > 1): one
+        block-diagonal system at Tu from the P controller outputs to the P commands (order 0,
+        identity, when R = 1: they are inside :meth:`fast_system`)."""
+        if self._filters is None:
+            P = self.n_paths
+            if self.R == 1:
+                self._filters = StateSpace(np.zeros((0, 0)), np.zeros((0, P)), np.zeros((P, 0)), np.eye(P), self.Tu)
+            else:
+                fs = [a.fast_d for a in self.actuators]
+                n = [f.order for f in fs]
+                off = np.concatenate([[0], np.cumsum(n)]).astype(int)
+                A = sla.block_diag(*(f.A for f in fs)) if off[-1] else np.zeros((0, 0))
+                B, C, D = np.zeros((off[-1], P)), np.zeros((P, off[-1])), np.zeros((P, P))
+                for i, f in enumerate(fs):
+                    B[off[i]:off[i + 1], i], C[i, off[i]:off[i + 1]], D[i, i] = f.B[:, 0], f.C[0], f.D[0, 0]
+                self._filters = StateSpace(A, B, C, D, self.Tu)
+        return self._filters
+
+    def controllers(self) -> StateSpace:
+        """Every path's controller at Ts in one block-diagonal system from the PES (nm) to the P
+        controller outputs (u_p = -C_p·PES)."""
+        cs = [a.controller_d for a in self.actuators]
+        if len(cs) == 1:
+            return cs[0]
+        n = [c.order for c in cs]
+        off = np.concatenate([[0], np.cumsum(n)]).astype(int)
+        A = sla.block_diag(*(c.A for c in cs))
+        B = np.vstack([c.B for c in cs])
+        C = np.zeros((len(cs), off[-1]))
+        for i, c in enumerate(cs):
+            C[i, off[i]:off[i + 1]] = c.C[0]
+        D = np.array([[c.D[0, 0]] for c in cs])
+        return StateSpace(A, B, C, D, self.Ts)
+
+    def lifted_plant(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, Bv, Bw, Cy) of command filters + plants at the PES rate, state [x_h; x_f]: inputs
+        the P controller outputs held over the sample (Bv, (n, P)) and the plant-input signal of
+        each of the N·R substeps (Bw, (n, N·R)); Cy the position at the sample instant."""
+        fs, h = self.fast_system(), self.command_filters()
+        N, R, P = self.N, self.R, self.n_paths
+        Af, Bv, Bw, Cy = fs.A, fs.B[:, :P], fs.B[:, P:], fs.C[:1]
+        nh, nf = h.order, Af.shape[0]
+        if R == 1 and nh == 0:
+            M, Nv, Nw = Af, Bv @ h.D, Bw
+        else:
+            G = sum(np.linalg.matrix_power(Af, r) for r in range(R))
+            M = np.block([[h.A, np.zeros((nh, nf))], [G @ Bv @ h.C, np.linalg.matrix_power(Af, R)]])
+            Nv = np.vstack([h.B, G @ Bv @ h.D])
+            Nw = np.vstack([np.zeros((nh, R)),
+                            np.hstack([np.linalg.matrix_power(Af, R - 1 - r) @ Bw for r in range(R)])])
+        Ab = np.linalg.matrix_power(M, N)
+        Bvb = sum(np.linalg.matrix_power(M, j) for j in range(N)) @ Nv
+        Bwb = np.hstack([np.linalg.matrix_power(M, N - 1 - j) @ Nw for j in range(N)])
+        return Ab, Bvb, Bwb, np.hstack([np.zeros((1, nh)), Cy])
 
     def closed_loop(self, addon: StateSpace | None = None) -> StateSpace:
         """The loop at the PES rate with inputs [d (output disturbance), n (sensor noise),
-        w_0..w_{N-1} (plant-input disturbance per fast sub-sample)] and outputs [y (PES), z (true
-        position error)], add-on frozen. Exact (lifted) for N > 1."""
-        fs = self.fast_system()
-        N = self.N
-        Af, Bv, Bw, Cy = fs.A, fs.B[:, :1], fs.B[:, 1:], fs.C[:1]
-        Ab = np.linalg.matrix_power(Af, N)
-        Bvb = sum(np.linalg.matrix_power(Af, j) for j in range(N)) @ Bv
-        Bwb = np.hstack([np.linalg.matrix_power(Af, N - 1 - j) @ Bw for j in range(N)])
-        c = self.controller_d
+        w_0..w_{N·R-1} (primary plant-input disturbance per substep)] and outputs [y (PES), z
+        (true position error)], add-on frozen. Exact (lifted) for multirate drives."""
+        Ab, Bvb, Bwb, Cy = self.lifted_plant()
+        NR = Bwb.shape[1]
+        c = self.controllers()
         F = addon if addon is not None else StateSpace.gain(0.0, self.Ts)
-        nf, nc, nF = Af.shape[0], c.order, F.order
-        ni = 2 + N
+        nf, nc, nF = Ab.shape[0], c.order, F.order
+        ni = 2 + NR
         # y = Cy xf + d + n ;  e = (1 + DF) y + CF xF ;  v = -Cc xc - Dc e
         Y_x = np.hstack([Cy, np.zeros((1, nc + nF))])
-        Y_i = np.hstack([[[1.0, 1.0]], np.zeros((1, N))])
+        Y_i = np.hstack([[[1.0, 1.0]], np.zeros((1, NR))])
         dF = 1.0 + F.D[0, 0]
         E_x = dF * Y_x + np.hstack([np.zeros((1, nf + nc)), F.C])
         E_i = dF * Y_i
-        V_x = -np.hstack([np.zeros((1, nf)), c.C, np.zeros((1, nF))]) - c.D[0, 0] * E_x
-        V_i = -c.D[0, 0] * E_i
+        V_x = -np.hstack([np.zeros((c.C.shape[0], nf)), c.C, np.zeros((c.C.shape[0], nF))]) - c.D @ E_x
+        V_i = -c.D @ E_i
         A = np.zeros((nf + nc + nF,) * 2)
         B = np.zeros((nf + nc + nF, ni))
         A[:nf, :nf] = Ab
@@ -188,7 +336,7 @@ class Drive:
         A[nf + nc :] += F.B @ Y_x
         B[nf + nc :] = F.B @ Y_i
         C = np.vstack([Y_x, Y_x])
-        D = np.vstack([Y_i, Y_i - np.hstack([[[0.0, 1.0]], np.zeros((1, N))])])
+        D = np.vstack([Y_i, Y_i - np.hstack([[[0.0, 1.0]], np.zeros((1, NR))])])
         return StateSpace(A, B, C, D, self.Ts)
 
     def __repr__(self) -> str:
@@ -218,7 +366,7 @@ def closed_loop_noise_variances(drive: Drive, sensor_sigma: float, force_sigma: 
     ``(Φ, L, C)`` (x[k+1] = Φx + Lw, d = Cx, w ~ N(0, I)), from the discrete Lyapunov equation."""
     cl = drive.closed_loop(addon)
     Phi, L, Cm = modes
-    n, nm, N = cl.order, Phi.shape[0], drive.N
+    n, nm, N = cl.order, Phi.shape[0], cl.B.shape[1] - 2
     A = np.block([[cl.A, cl.B[:, :1] @ Cm], [np.zeros((nm, n)), Phi]])
     Bn = np.vstack([cl.B[:, 1:2] * sensor_sigma, np.zeros((nm, 1))])
     Bw = np.vstack([cl.B[:, 2:] * force_sigma, np.zeros((nm, N))])

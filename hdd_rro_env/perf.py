@@ -21,7 +21,7 @@ from .compensators.group_filter import GroupFilter
 from .designs import THUM2009
 from .simulate import RunoutStream, ServoLoop
 
-__all__ = ["benchmark", "vector_speedup"]
+__all__ = ["benchmark", "vector_speedup", "dual_stage_speed"]
 
 
 def _best(f, repeat: int) -> float:
@@ -41,6 +41,67 @@ def _numpy_loop(cl, u: np.ndarray) -> np.ndarray:
         y[k] = C @ x + D @ u[k]
         x = A @ x + B @ u[k]
     return y
+
+
+def _numpy_substep_loop(drive, d: np.ndarray, w: np.ndarray, dfine: np.ndarray, n: int) -> np.ndarray:
+    """The dual-stage loop of :class:`~hdd_rro_env.simulate.ServoLoop` written as a plain numpy
+    loop over samples, command changes and plant substeps (same matrices, same inputs: ``d`` the
+    output disturbance at the samples, RRO included; ``w``/``dfine`` the plant-input force and
+    output disturbance per substep): the head position per substep."""
+    fs, h, c = drive.fast_system(), drive.command_filters(), drive.controllers()
+    P, N, R = drive.n_paths, drive.N, drive.R
+    Af, Bv, Bw, Cy = fs.A, fs.B[:, :P], fs.B[:, P], fs.C[0]
+    xf, xh, xc = np.zeros(fs.order), np.zeros(h.order), np.zeros(c.order)
+    head = np.empty(n * N * R)
+    for k in range(n):
+        e = Cy @ xf + d[k]
+        v = -(c.C @ xc + c.D[:, 0] * e)
+        xc = c.A @ xc + c.B[:, 0] * e
+        for j in range(N):
+            cmd = h.C @ xh + h.D @ v
+            xh = h.A @ xh + h.B @ v
+            for r in range(R):
+                i = (k * N + j) * R + r
+                head[i] = Cy @ xf + dfine[i]
+                xf = Af @ xf + Bv @ cmd + Bw * w[i]
+    return head
+
+
+def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
+    """The IEEJ 2022 dual-stage benchmark (example controller, case 2, the benchmark's
+    disturbances at Ts/20): samples/s of the whole simulation (disturbance generation and
+    compiled loop) and the compiled loop's speedup over :func:`_numpy_substep_loop` on identical
+    inputs (the numpy loop timed on a tenth of the stretch and scaled per sample)."""
+    from . import ieej2022
+    from .substep_disturbance import SubstepStream
+
+    drive = drives.load("ieej2022", variant=ieej2022.case_variant(2))
+    n = int(round(seconds / drive.Ts))
+
+    def full():
+        loop = ServoLoop([drive], streams=[SubstepStream(drive, ieej2022.DISTURBANCES, seed=1)])
+        return loop.run(n, fine=True)
+
+    full()
+    t_full = _best(full, repeat)
+    _, _, w, dfine = SubstepStream(drive, ieej2022.DISTURBANCES, seed=2).draw(n)
+    table = np.asarray(ieej2022.DISTURBANCES.rro_nm)
+    d = dfine[:: drive.N * drive.R] + table[np.arange(n) % len(table)]
+    bare = ServoLoop([drive])
+
+    def ours():
+        bare.reset()
+        return bare.run(n, w=w[None], fine=True, d=d[None])
+
+    ours()
+    t_ours = _best(ours, repeat)
+    m = max(n // 10, 1)
+    t_np = _best(lambda: _numpy_substep_loop(drive, d, w, dfine, m), 1) * n / m
+    head = _numpy_substep_loop(drive, d, w, dfine, m)
+    check = ours().fine[0, : len(head), 0] + dfine[: len(head)]
+    return {"ieej2022_samples_per_s": n / t_full, "ieej2022_realtime_factor": n * drive.Ts / t_full,
+            "ieej2022_kernel_samples_per_s": n / t_ours, "ieej2022_speedup_vs_numpy_loop": t_np / t_ours,
+            "ieej2022_max_abs_diff_vs_numpy_nm": float(np.max(np.abs(check - head)))}
 
 
 def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
@@ -91,7 +152,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
     K0, Z0 = THUM2009.gains_at(0.0)
     frozen = {"K": K0[None, None], "zeta": Z0[None, None]}
     rec = ServoLoop([drive], gf, streams=[RunoutStream(drive, seed=2)]).run(n, hold=n, group_filter=frozen)
-    _, sen, frc = RunoutStream(drive, seed=2).draw(n)  # the same draws the recorded run used
+    _, sen, frc, _ = RunoutStream(drive, seed=2).draw(n)  # the same draws the recorded run used
     dn = rec.rro + rec.nrro_out
     bare = ServoLoop([drive], gf)
 
@@ -117,6 +178,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
         "samples": n,
     }
     out.update(vector_speedup())
+    out.update(dual_stage_speed())
     if extra:
         out.update(extra)
     return out

@@ -25,7 +25,10 @@ __all__ = ["ServoLoop", "RunoutStream", "Block", "simulate"]
 @dataclass
 class Block:
     """Per-sample records of one block for B members (nm unless noted), shape (B, n); ``u`` is
-    (B, n·N) in the plant's input unit. ``rro``/``nrro_out`` are the runout's output-disturbance
+    (B, n·N·R), the primary plant's input per substep in its input unit; ``fine`` (B, n·N·R, q)
+    when asked for: the head position (row 0: every path's output plus the output disturbance at
+    the substep rate, without the RRO) and each path's own output (rows 1.., several paths),
+    per plant substep. ``rro``/``nrro_out`` are the runout's output-disturbance
     parts (z = P·u + rro + nrro_out + any extra d), ``sensor`` the measurement noise
     (y = z + sensor); ``a`` the AFC signal injected (nm at the reference, or input unit at the
     plant input); ``ar`` the adaptive-repetitive add-on's plant-input signal (input unit);
@@ -44,6 +47,7 @@ class Block:
     a: np.ndarray | None = None
     ar: np.ndarray | None = None
     ul: np.ndarray | None = None
+    fine: np.ndarray | None = None
 
 
 class RunoutStream:
@@ -57,7 +61,7 @@ class RunoutStream:
         self.drive = drive
         self.rro = rro if rro is not None else TrackRunout(drive, rro_spec, seed)
         self.nrro = nrro if nrro is not None else NRROModel(drive, nrro_spec, self.rro)
-        self.N = drive.N
+        self.N = drive.N * drive.R  # torque-noise samples per PES sample (one per plant substep)
         self.rro_scale = float(rro_scale)
         self.nrro_level = float(nrro_level)  # multiplies every NRRO source of the model
         ss = np.random.SeedSequence([int(seed), 0x4E52_524F])  # "NRRO"
@@ -79,13 +83,14 @@ class RunoutStream:
         self.table = self.rro_scale * t
         self.version += 1
 
-    def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, None]:
         """The random inputs of the next ``n`` PES samples: unit innovations of the NRRO modes,
-        sensor noise (nm) and torque noise (input unit, n·N samples)."""
+        sensor noise (nm), torque noise (input unit, n·N samples) and no substep output
+        disturbance (None; a stream of a substep-rate benchmark gives one, n·N·R samples)."""
         e = self._g_modes.standard_normal(n)
         sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * self._g_sensor.standard_normal(n)
         force = (self.nrro_level * self.nrro.force_sigma) * self._g_force.standard_normal(n * self.N)
-        return e, sensor, force
+        return e, sensor, force, None
 
 
 class ServoLoop:
@@ -110,16 +115,23 @@ class ServoLoop:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
         d0 = drives[0]
-        self.N, self.Ts, self.S = d0.N, d0.Ts, d0.spec.sectors
+        self.N, self.R, self.Ts, self.S = d0.N, d0.R, d0.Ts, d0.spec.sectors
+        self.P = P = d0.n_paths
         B = len(drives)
-        nf, nc = d0.fast_system().order, d0.controller_d.order
+        nf, nc, nh = d0.fast_system().order, d0.controllers().order, d0.command_filters().order
+        self.nq = nq = P  # fine outputs of the kernel: each path's position
         self.Af = np.zeros((B, nf, nf))
         self.Af_lo = np.zeros((B, nf), dtype=np.int64)
         self.Af_hi = np.zeros((B, nf), dtype=np.int64)
-        self.Bv, self.Bw, self.Cy, self.Cu = (np.zeros((B, nf)) for _ in range(4))
-        self.Du0, self.Du1, self.Dc = np.zeros(B), np.zeros(B), np.zeros(B)
+        self.Bw, self.Cy, self.Cu = (np.zeros((B, nf)) for _ in range(3))
+        self.Bv = np.zeros((B, nf, P))
+        self.Cq = np.zeros((B, nq, nf))
+        self.Du0, self.Dc = np.zeros((B, P)), np.zeros((B, P))
+        self.Du1 = np.zeros(B)
         self.Ac = np.zeros((B, nc, nc))
-        self.Bc, self.Cc = np.zeros((B, nc)), np.zeros((B, nc))
+        self.Bc, self.Cc = np.zeros((B, nc)), np.zeros((B, P, nc))
+        self.Ah, self.Bh = np.zeros((B, nh, nh)), np.zeros((B, nh, P))
+        self.Ch, self.Dh = np.zeros((B, P, nh)), np.zeros((B, P, P))
         for i, d in enumerate(drives):
             self.set_drive(i, d)
         self.limit = float(offtrack_limit_nm)
@@ -161,22 +173,28 @@ class ServoLoop:
         a plant variation. A variation may change the state orders (an extra dead time adds delay
         states): the loop's state arrays grow to the largest order, and a smaller system sits in
         the leading states with the rest zero and unreachable, so it computes exactly as before."""
-        f, c = drive.fast_system(), drive.controller_d
-        if drive.N != self.N or drive.spec.sectors != self.S:
-            raise ValueError("all members of a ServoLoop must share the drive structure (multirate N, sectors)")
+        f, c, h = drive.fast_system(), drive.controllers(), drive.command_filters()
+        if (drive.N, drive.R, drive.n_paths, drive.spec.sectors) != (self.N, self.R, self.P, self.S):
+            raise ValueError("all members of a ServoLoop must share the drive structure (multirate N, substeps R, "
+                             "actuator paths, sectors)")
         self._grow(f.order, c.order)
-        i, n, m = member, f.order, c.order
+        if h.order != self.Ah.shape[1]:
+            raise ValueError("all members of a ServoLoop must share the command-filter order")
+        i, n, m, P = member, f.order, c.order, self.P
         self.drives[i] = drive
-        for a in (self.Af, self.Bv, self.Bw, self.Cy, self.Cu, self.Af_lo, self.Af_hi, self.Ac, self.Bc, self.Cc):
+        for a in (self.Af, self.Bv, self.Bw, self.Cy, self.Cu, self.Cq, self.Af_lo, self.Af_hi, self.Ac, self.Bc,
+                  self.Cc):
             a[i] = 0
         self.Af[i, :n, :n] = f.A
         nz = np.abs(f.A) > 0
         self.Af_lo[i, :n] = np.where(nz.any(-1), np.argmax(nz, -1), 0)
         self.Af_hi[i, :n] = np.where(nz.any(-1), n - np.argmax(nz[:, ::-1], -1), 0)
-        self.Bv[i, :n], self.Bw[i, :n] = f.B[:, 0], f.B[:, 1]
+        self.Bv[i, :n], self.Bw[i, :n] = f.B[:, :P], f.B[:, P]
         self.Cy[i, :n], self.Cu[i, :n] = f.C[0], f.C[1]
-        self.Du0[i], self.Du1[i] = f.D[1, 0], f.D[1, 1]
-        self.Ac[i, :m, :m], self.Bc[i, :m], self.Cc[i, :m], self.Dc[i] = c.A, c.B[:, 0], c.C[0], c.D[0, 0]
+        self.Cq[i, :, :n] = f.C[2:] if P > 1 else f.C[:1]
+        self.Du0[i], self.Du1[i] = f.D[1, :P], f.D[1, P]
+        self.Ac[i, :m, :m], self.Bc[i, :m], self.Cc[i, :, :m], self.Dc[i] = c.A, c.B[:, 0], c.C, c.D[:, 0]
+        self.Ah[i], self.Bh[i], self.Ch[i], self.Dh[i] = h.A, h.B, h.C, h.D
 
     def _grow(self, nf: int, nc: int) -> None:
         """Pad the plant and controller arrays (and their states) with zero states up to (nf, nc)."""
@@ -184,13 +202,15 @@ class ServoLoop:
         if df > 0:
             self.Af = np.pad(self.Af, ((0, 0), (0, df), (0, df)))
             self.Af_lo, self.Af_hi = (np.pad(a, ((0, 0), (0, df))) for a in (self.Af_lo, self.Af_hi))
-            self.Bv, self.Bw, self.Cy, self.Cu = (np.pad(a, ((0, 0), (0, df))) for a in
-                                                  (self.Bv, self.Bw, self.Cy, self.Cu))
+            self.Bw, self.Cy, self.Cu = (np.pad(a, ((0, 0), (0, df))) for a in (self.Bw, self.Cy, self.Cu))
+            self.Bv = np.pad(self.Bv, ((0, 0), (0, df), (0, 0)))
+            self.Cq = np.pad(self.Cq, ((0, 0), (0, 0), (0, df)))
             if hasattr(self, "xf"):
                 self.xf = np.pad(self.xf, ((0, 0), (0, df)))
         if dc > 0:
             self.Ac = np.pad(self.Ac, ((0, 0), (0, dc), (0, dc)))
-            self.Bc, self.Cc = (np.pad(a, ((0, 0), (0, dc))) for a in (self.Bc, self.Cc))
+            self.Bc = np.pad(self.Bc, ((0, 0), (0, dc)))
+            self.Cc = np.pad(self.Cc, ((0, 0), (0, 0), (0, dc)))
             if hasattr(self, "xc"):
                 self.xc = np.pad(self.xc, ((0, 0), (0, dc)))
 
@@ -200,6 +220,7 @@ class ServoLoop:
         if members is None:
             self.xf = np.zeros(self.Af.shape[:2])
             self.xc = np.zeros(self.Ac.shape[:2])
+            self.xh = np.zeros(self.Ah.shape[:2])
             self.xm = np.zeros(self.mC.shape)
             self.sector = np.zeros(self.B, dtype=np.int64)
             self.active = np.ones(self.B, dtype=np.bool_)
@@ -207,7 +228,7 @@ class ServoLoop:
             self.last_gains = {}
         else:
             m = np.asarray(members)
-            for a in (self.xf, self.xc, self.xm, self.sector):
+            for a in (self.xf, self.xc, self.xh, self.xm, self.sector):
                 a[m] = 0
             for slot in self.stages:
                 self.reset_stage(slot, m)
@@ -269,7 +290,8 @@ class ServoLoop:
             out.append(kernel.Stage(self._params[slot], self.state[slot], g))
         return out
 
-    def run(self, n_steps: int, *, hold: int = 1, d=None, w=None, sensor=None, **gains) -> Block:
+    def run(self, n_steps: int, *, hold: int = 1, d=None, w=None, sensor=None, fine: bool = False,
+            **gains) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``gains``: per kernel slot, the stage's gains by name (each broadcastable to (B, rows)
@@ -278,10 +300,11 @@ class ServoLoop:
         "kalman_r": r}``, ``arc={"mu": mu}`` (the design's gain name), ``linear={name: g, ...}``,
         or ``rptc={"learn": g}`` (B, n_steps): the learning gain per PES sample. Gains not given
         are the design's (the group filter's must be given). ``d`` (B, n) extra output
-        disturbance in nm, ``w`` (B, n·N) extra plant-input signal (feedforward) in the input
-        unit, ``sensor`` (B, n) extra measurement noise in nm; all optional.
+        disturbance in nm, ``w`` (B, n·N·R) extra plant-input signal (feedforward) in the primary
+        input unit, ``sensor`` (B, n) extra measurement noise in nm; all optional. ``fine``: also
+        record the head position and each path's output at every plant substep (``Block.fine``).
         """
-        B, N = self.B, self.N
+        B, N = self.B, self.N * self.R
         hold = int(hold)
         if hold < 1:
             raise ValueError(f"hold must be >= 1 sample, got {hold}")
@@ -291,9 +314,16 @@ class ServoLoop:
         em = np.zeros((B, n_steps))
         sen = np.zeros((B, n_steps))
         frc = np.zeros((B, n_steps * N))
+        dfine = None
         for b, st in enumerate(self.streams):
             if st is not None:
-                em[b], sen[b], frc[b] = st.draw(n_steps)
+                em[b], sen[b], frc[b], df = st.draw(n_steps)
+                if df is not None:
+                    if dfine is None:
+                        dfine = np.zeros((B, n_steps * N))
+                    dfine[b] = df
+        if dfine is None:
+            dfine = np.zeros((B, 0))
         dd = np.zeros((B, n_steps)) if d is None else np.ascontiguousarray(d, dtype=np.float64).reshape(B, n_steps)
         ww = frc if w is None else frc + np.asarray(w, dtype=np.float64).reshape(B, n_steps * N)
         if sensor is not None:
@@ -301,14 +331,25 @@ class ServoLoop:
         # ul is zeros: only a linear add-on writes it
         out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
                     *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
-                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.zeros((B, n_steps)))
-        plant = kernel.Plant(N, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
-                             self.Du0, self.Du1, self.Ac, self.Bc, self.Cc, self.Dc)
-        loop = kernel.LoopState(self.xf, self.xc, self.sector, self.xm, self.active)
-        inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww)
+                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.zeros((B, n_steps)),
+                    np.empty((B, n_steps * N if fine else 0, self.nq)))
+        plant = kernel.Plant(self.N, self.R, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
+                             self.Du0, self.Du1, self.Cq, self.Ac, self.Bc, self.Cc, self.Dc, self.Ah, self.Bh,
+                             self.Ch, self.Dh)
+        loop = kernel.LoopState(self.xf, self.xc, self.xh, self.sector, self.xm, self.active)
+        inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,
-                             out.fail_step)
+                             out.fine, out.fail_step)
         kernel.run_loop(n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
+        if fine:  # the head position: every path's output plus the substep output disturbance
+            head = out.fine.sum(axis=2) if self.P > 1 else out.fine[:, :, 0].copy()
+            if dfine.shape[1]:
+                head += dfine
+                for i in np.flatnonzero(out.fail_step >= 0):  # a stopped member records zeros
+                    head[i, (out.fail_step[i] + 1) * N:] = 0.0
+            out.fine = np.concatenate([head[:, :, None], out.fine], axis=2) if self.P > 1 else head[:, :, None]
+        else:
+            out.fine = None
         return out
 
 
@@ -325,7 +366,7 @@ def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None, *st
     ``group_filter={"K": K, "zeta": Z}`` with K, Z (n_steps, n); ``d``/``w``: optional extra
     output disturbance (nm, n_steps) and plant-input signal (n_steps·N)."""
     loop = ServoLoop([drive], *stages, offtrack_limit_nm=offtrack_limit_nm, streams=[stream])
-    N = drive.N
+    N = drive.N * drive.R
     block = block or n_steps
 
     def window(v, s0, m):
