@@ -23,6 +23,7 @@ nav:
       - Pérez Arancibia et al. 2007: reproductions/perez2008.md
       - Fujimoto 2005: reproductions/fujimoto2005.md
       - Nishina & Fujimoto: reproductions/nishina2009.md
+      - IEEJ 2022 dual-stage benchmark: reproductions/ieej2022.md
   - Results: results.md
   - Benchmark table: bench.md
   - Training: training.md

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from hdd_rro_env.bench import group_for
+from hdd_rro_env.bench import PAPER_GROUPS, group_for
 from hdd_rro_env.compensators import registry
 from hdd_rro_env.evaluation import TRAIN_SEED0
 
@@ -27,19 +27,33 @@ VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training an
 TRAIN_DISK_SEED = 1
 
 
-def training_env(compensator: str) -> tuple[str | None, dict]:
-    """(env id or None, env keywords) an agent for ``compensator`` trains on: a compensator with a
-    paper group on that group's drive and episodes (the same the reference rows use, but on the
-    training disk); one without (Thum's group filter, a user's) on the env's defaults."""
-    g = group_for(compensator)
+def training_env(compensator: str, group: str | None = None) -> tuple[str | None, dict]:
+    """(env id or None, env keywords) an agent for ``compensator`` trains on: in ``group`` (a bench
+    group label) or by default its own paper group, on that group's drive and episodes (the same
+    the reference rows use, but on the training disk; with the group's plant cases drawn per
+    episode when it has its own); a compensator without a group (Thum's group filter, a user's)
+    on the env's defaults."""
+    if group is None:
+        g = group_for(compensator)
+    else:
+        g = next((x for x in PAPER_GROUPS if x.label == group), None)
+        if g is None:
+            raise ValueError(f"unknown group {group!r}; groups: {[x.label for x in PAPER_GROUPS]}")
+        if compensator not in {c for c, _ in g.entries}:
+            raise ValueError(f"group {group!r} has no compensator {compensator!r}; its compensators: "
+                             f"{sorted({c for c, _ in g.entries})}")
     if g is None:
         return None, {"compensator": compensator}
-    return g.env_id, {**g.kwargs, "compensator": compensator, "disk_seed": TRAIN_DISK_SEED}
+    kw = {**g.kwargs, "compensator": compensator, "disk_seed": TRAIN_DISK_SEED}
+    if g.cases is not None:  # its own plant cases, one drawn per episode (not TRAIN_ENV's variation)
+        kw.update(plant_cases=tuple(c["case"] for c in g.cases), plant_variation=0.0)
+    return g.env_id, kw
 
 
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
-          eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0) -> Path:
+          eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
+          group: str | None = None) -> Path:
     """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
     import numpy as np
     import torch
@@ -53,7 +67,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     registry.get(compensator)  # ValueError naming the registered ones
-    comp_env, comp_kw = training_env(compensator)
+    comp_env, comp_kw = training_env(compensator, group)
     if comp_env is not None and comp_env != env_id:
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
@@ -61,7 +75,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     steps = int(hp["timesteps"] if timesteps is None else timesteps)
     if steps < 1:
         raise ValueError(f"timesteps must be >= 1, got {steps}")
-    kw = {**comp_kw, **hp.get("env_kwargs", {}), **(env_kwargs or {})}
+    kw = {**hp.get("env_kwargs", {}), **comp_kw, **(env_kwargs or {})}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))
@@ -99,7 +113,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         "wall_s": wall,
         "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
-                   f"--timesteps {steps} --seed {seed} --out {out}"
+                   f"--timesteps {steps} --seed {seed} --out {out}" + (f" --group {group}" if group else "")
                    + (" --residual" if kw.get("action_mode") == "residual" else ""),
     }
     (out / "train.json").write_text(json.dumps(record, indent=2))

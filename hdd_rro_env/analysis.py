@@ -33,8 +33,11 @@ class Margins:
     phase_crossings_hz: tuple[float, ...] = field(default=())
 
 
-def margins(L: StateSpace, f_min_hz: float = 1.0, n_grid: int = 20000) -> Margins:
-    """Stability margins of the discrete SISO open loop ``L`` (negative feedback).
+def margins(L: StateSpace, f_min_hz: float = 1.0, n_grid: int = 20000, response=None) -> Margins:
+    """Stability margins of the discrete SISO open loop ``L`` (negative feedback). ``response``:
+    optionally a faster exact evaluation of L at an array of frequencies (Hz), e.g. one that
+    uses the loop's structure (:meth:`hdd_rro_env.loop.Drive.margins`); default: ``L``'s state
+    space.
 
     Gain crossings: |L| = 1; phase margin = min over them of 180° + ∠L (wrapped to (-180, 180]).
     Phase crossings: ∠L = -180° (Im L = 0, Re L < 0); gain margin = min over them of -20log10|L|
@@ -44,8 +47,9 @@ def margins(L: StateSpace, f_min_hz: float = 1.0, n_grid: int = 20000) -> Margin
         raise ValueError("margins needs a discrete open loop")
     f_nyq = 0.5 / L.dt
     f = np.geomspace(f_min_hz, f_nyq * (1 - 1e-9), n_grid)
-    H = lti.freqresp(L, f)
-    resp = lambda x: lti.freqresp(L, x)[0]  # noqa: E731
+    evaluate = response or (lambda x: lti.freqresp(L, x))
+    H = evaluate(f)
+    resp = lambda x: evaluate(np.atleast_1d(x))[0]  # noqa: E731
 
     def roots(g, vals) -> list[float]:
         out = []

@@ -3,8 +3,11 @@ scenario set (tracks × NRRO realizations × plant cases), for both environments
 
 Scenario set: episode seeds EVAL_SEED0 + i (each fixes a track, hence its RRO, and the NRRO
 realization and level) crossed with three plant cases — nominal, and every resonance's frequency
-and damping +10 % or -10 % (Thum et al.'s robustness test, Fig. 4). Every policy sees the same
-episodes, so differences between policies are paired.
+and damping +10 % or -10 % (Thum et al.'s robustness test, Fig. 4) — or a group's own cases (the
+IEEJ 2022 benchmark's nine). Every policy sees the same episodes, so differences between policies
+are paired. Besides the pooled 3σ, each row gives the worst plant case's 3σ: of the PES, and on a
+dual-stage drive of the absolute head position at the plant substep rate (the IEEJ 2022
+benchmark's headline, the worst of its nine cases).
 """
 
 from __future__ import annotations
@@ -21,9 +24,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from . import analysis, pes
+from . import pes
 from .compensators import registry
-from .drives import PlantVariation
 from .drives import sample_ms as _ms
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
 
@@ -32,6 +34,8 @@ __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES
 
 PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
+#: the reset options of those cases
+_CASE_OPTIONS = tuple({"variation": v} for v in PLANT_CASES.values())
 ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
 
 
@@ -47,11 +51,17 @@ class PaperGroup:
     """The compensators of one paper on its drive: a label, the environment and keywords shared
     by the group. Its (compensator, reference policy) entries come from the registry: every
     compensator whose spec lists this label in ``bench``, in registration order. The group's
-    "none" row is the same episodes with no add-on (the group filter at K = 0)."""
+    "none" row is the same episodes with no add-on (the group filter at K = 0). ``cases``: the
+    reset options of its plant cases (None: the bench's three, :data:`PLANT_CASES`)."""
 
     label: str
     env_id: str
     kwargs: dict
+    cases: tuple[dict, ...] | None = None
+
+    @property
+    def case_options(self) -> tuple[dict, ...]:
+        return self.cases if self.cases is not None else _CASE_OPTIONS
 
     @property
     def env_label(self) -> str:
@@ -66,13 +76,17 @@ _FUJI_REV_MS, _NISH_REV_MS = 1000.0 / 70.0, 1000.0 / 60.0
 
 
 _WU_DEC, _PEREZ_DEC = _ms("wu2007", 22), _ms("perez2008", 94)  # the whole samples nearest 1 ms and 10 ms
+_IEEJ22_DEC = _ms("ieej2022", 50)  # 0.992 ms
 #: the AFC family, the adaptive-repetitive stages and the RPTC family on their papers' drives.
 #: wu2007 runs 100 decisions of 22 samples (1.02 ms); perez2008 runs the reproduce.perez2008 runout
 #: for 1 s episodes (100 decisions of 94 samples, 10.04 ms; the adaptive Q needs ~100 revolutions)
 #: with a 1-track off-track limit (from rest on its 0.6-track eccentricity C alone overshoots half a
 #: track); fujimoto2005 the reproduce.fujimoto2005 experiment (RRO + NRRO,
 #: 100 revolutions, one decision per revolution); nishina2009 the seek sequence 40 000 → 40 100
-#: of Table III (instant seeks, 8 revolutions per track) with and without re-learning.
+#: of Table III (instant seeks, 8 revolutions per track) with and without re-learning; ieej2022 the
+#: IEEJ 2022 dual-stage benchmark's nine plant cases, its own disturbance model (a fresh seeded
+#: realization per episode, at the benchmark's level), 100 ms episodes (12 revolutions) of 100
+#: decisions.
 PAPER_GROUPS = (
     PaperGroup("wu2007", "HDDTrackFollow-v0",
                dict(drive="wu2007", rro_lines=(), episode_ms=100 * _WU_DEC, decision_ms=_WU_DEC,
@@ -89,6 +103,10 @@ PAPER_GROUPS = (
                dict(drive="nishina2009", rro_lines=(), ecc_amplitude_tracks=0.65, written_in_rms_tracks=0.13,
                     written_in_corner_hz=300.0, rpes_nrpes_ratio=3.0, track_sequence=tuple(range(40_000, 40_101, 10)),
                     seek_mode="instant", revs_per_track=8, decision_ms=_NISH_REV_MS, harmonic_window_ms=_NISH_REV_MS)),
+    PaperGroup("ieej2022", "HDDTrackFollow-v0",
+               dict(drive="ieej2022", episode_ms=100 * _IEEJ22_DEC, decision_ms=_IEEJ22_DEC,
+                    harmonic_window_ms=_ms("ieej2022", 100), nrro_level_range=(1.0, 1.0)),
+               cases=tuple({"case": k} for k in range(1, 10))),
 )
 
 
@@ -127,6 +145,8 @@ class BenchRow:
     gm_db: float
     pm_deg: float
     settle_ms: float
+    sigma3_worst_pct_pitch: float = float("nan")
+    head_sigma3_worst_pct_pitch: float = float("nan")
     benefit: float = float("nan")
     benefit_ratio_vs_ltv: float = float("nan")
     reference: str = ""
@@ -149,13 +169,16 @@ def ci95(x: np.ndarray) -> float:
     return float(stats.t.ppf(0.975, n - 1) * np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
 
 
-def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "group-filter") -> list[Path]:
-    """Run directories of the agents shipped for ``env_id`` and ``compensator`` (train.json)."""
+def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "group-filter",
+                   drive: str = "thum2009") -> list[Path]:
+    """Run directories of the agents shipped for ``env_id``, ``compensator`` and ``drive``
+    (train.json; an agent without a drive keyword trained on the default, thum2009)."""
     zoo = zoo or _zoo()
     out = []
     for meta in sorted(zoo.glob("*/train.json")):
         m = json.loads(meta.read_text())
         if (m["env_id"] == env_id and m.get("compensator", "group-filter") == compensator
+                and m.get("env_kwargs", {}).get("drive", "thum2009") == drive
                 and (meta.parent / "model.zip").exists()):
             out.append(meta.parent)
     return out
@@ -188,7 +211,22 @@ def _settling_s(y: np.ndarray, Ts: float, period_s: float, band: float = 0.1) ->
     return 0.0 if not len(above) else (above[-1] + w) * Ts
 
 
-def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow:
+def _worst_case(r: EvalResult, n_cases: int, pitch: float) -> tuple[float, float]:
+    """Worst plant case's 3σ (% of pitch) of the PES and (dual-stage drives) of the head position;
+    the episodes are ordered case by case, equally many each."""
+    per = r.episodes // n_cases
+    pes_w, head_w = [], []
+    for k in range(n_cases):
+        sl = slice(k * per, (k + 1) * per)
+        y = np.concatenate([p[:n] for p, n in zip(r.pes_nm[sl], r.lengths[sl])])
+        pes_w.append(300.0 * np.std(y) / pitch)
+        if r.head_stats is not None:
+            s, s2, n = r.head_stats[sl].sum(axis=0)
+            head_w.append(300.0 * math.sqrt(max(s2 / n - (s / n) ** 2, 0.0)) / pitch if n else float("nan"))
+    return float(max(pes_w)), (float(max(head_w)) if head_w else float("nan"))
+
+
+def _row(env_id: str, name: str, learned: bool, r: EvalResult, core, n_cases: int) -> BenchRow:
     d = core.drive
     revs = (core.cfg.revs_per_track if core.seek
             else max(2, core.n_steps * core.n_interval // d.spec.sectors))  # whole revolutions per episode
@@ -197,7 +235,7 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
     final = np.median(r.gains[np.arange(r.episodes), np.maximum(r.lengths // core.n_interval - 1, 0)], axis=0)
     addon = core.compensator.frozen_addon(final)
     if addon is not None:
-        m = analysis.margins(d.open_loop_ss(addon))
+        m = d.margins(addon)
         gm, pm = m.gm_db, m.pm_deg
     else:  # an adaptive table has no frozen LTI add-on to take margins of
         gm, pm = float("nan"), float("nan")
@@ -207,7 +245,8 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core) -> BenchRow
     full = r.lengths >= first  # episodes that ran through the first track (no zero-filled tail)
     settle = _settling_s(r.pes_nm[full, :first], d.Ts, period) if full.any() else float("nan")
     return BenchRow(env_id, core.cfg.compensator, name, learned, r.episodes, r.mean_return, ci95(r.returns),
-                    r.sigma3_pct_pitch, s_rp, s_nr, gm, pm, 1e3 * settle)
+                    r.sigma3_pct_pitch, s_rp, s_nr, gm, pm, 1e3 * settle,
+                    *_worst_case(r, n_cases, d.spec.track_pitch_nm))
 
 
 BACKENDS = ("serial", "process")
@@ -219,14 +258,14 @@ def _evaluate_job(job: tuple, episodes_per_case: int) -> tuple[BenchRow, EvalRes
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.baselines import make_policy
 
-    label, name, learned, run, env_id, kw, pol = job
-    options = [{"variation": PlantVariation(**v)} for v in PLANT_CASES.values() for _ in range(episodes_per_case)]
+    label, name, learned, run, env_id, kw, pol, cases = job
+    options = [dict(c) for c in cases for _ in range(episodes_per_case)]
     factory = load_agent(run, env_id) if learned else (lambda e, p=pol: make_policy(p, e))
     # the same seeds for each plant case: the case is the only difference between the groups
     seeds = [EVAL_SEED0 + (i % episodes_per_case) for i in range(len(options))]
     r = evaluate_policy(factory, env_id, len(options), seed0=EVAL_SEED0, options=options, seeds=seeds,
                         **({**(kw or {}), **factory.env_kwargs} if learned else kw))
-    return _row(label, name, learned, r, r.core), r
+    return _row(label, name, learned, r, r.core, len(cases)), r
 
 
 def _worker_init() -> None:
@@ -254,18 +293,21 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     each worker pays its start (numba's cached loop, torch, its own env cores)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    jobs = []  # (env label, policy name, learned, agent run dir, env id, env kwargs, policy)
+    # (env label, policy name, learned, agent run dir, env id, env kwargs, policy, case options)
+    jobs = []
     for env_id in envs:
-        jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p)
-                 for p in references() + (BOUND,)]
-        jobs += [(env_id, run.name, True, run, env_id, None, None) for run in shipped_agents(env_id, zoo)]
+        jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p,
+                  _CASE_OPTIONS) for p in references() + (BOUND,)]
+        jobs += [(env_id, run.name, True, run, env_id, None, None, _CASE_OPTIONS) for run in shipped_agents(env_id, zoo)]
     for g in groups:
-        jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none"))
+        cases = g.case_options
+        jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none", cases))
         for c, pol in g.entries:
-            jobs.append((g.env_label, f"{pol}: {c}", False, None, g.env_id, {**g.kwargs, "compensator": c}, pol))
+            jobs.append((g.env_label, f"{pol}: {c}", False, None, g.env_id, {**g.kwargs, "compensator": c}, pol,
+                         cases))
         for c in dict.fromkeys(c for c, _ in g.entries):
-            jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None)
-                     for run in shipped_agents(g.env_id, zoo, c)]
+            jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
+                     for run in shipped_agents(g.env_id, zoo, c, g.kwargs.get("drive", "thum2009"))]
     workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
     if backend == "serial" or workers == 1:
         done = (_evaluate_job(job, episodes_per_case) for job in jobs)
@@ -351,16 +393,21 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
 COLUMNS = (("env", "env", None), ("compensator", "compensator", None), ("policy", "policy", None),
            ("learned", "learned", None), ("episodes", "episodes", None),
            ("mean_return", "return", 2), ("return_ci95", "± 95 % CI", 2), ("sigma3_pct_pitch", "3σ PES [% pitch] ↓", 1),
+           ("sigma3_worst_pct_pitch", "worst case 3σ PES ↓", 1),
+           ("head_sigma3_worst_pct_pitch", "worst case 3σ head ↓", 2),
            ("sigma_rpes_nm", "σ(RPES) [nm] ↓", 2), ("sigma_nrpes_nm", "σ(NRPES) [nm]", 2), ("gm_db", "GM [dB] ↑", 1),
            ("pm_deg", "PM [deg] ↑", 1), ("settle_ms", "settle [ms] ↓", 1), ("benefit", "B ↑", 2),
            ("benefit_ratio_vs_ltv", "B/B(thum-ltv) ↑", 3), ("reference", "ref", None),
            ("diff_vs_ref", "J − J(ref) ↓", 2), ("diff_vs_ref_ci95", "± 95 % CI", 2), ("note", "note", None))
-COMPACT = ("env", "policy", "sigma3_pct_pitch", "benefit", "reference", "diff_vs_ref", "diff_vs_ref_ci95", "note")
+COMPACT = ("env", "policy", "sigma3_pct_pitch", "head_sigma3_worst_pct_pitch", "benefit", "reference", "diff_vs_ref",
+           "diff_vs_ref_ci95", "note")
 LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J, the benefit over no compensation, "
           "higher is better; J − J(ref): the paired per-episode difference to the row named in ref (thum-ltv on "
           "the Thum environments, the paper's rule for the row's compensator in a paper group), negative = better "
           "than the reference; ± are 95 % confidence intervals (paired for differences); ↑/↓: higher/lower is "
-          "better; an empty cell: not applicable (e.g. no LTI add-on to take margins of).")
+          "better; worst case: the plant case with the largest 3σ (of the PES; of the absolute head position at the "
+          "plant substeps on a dual-stage drive, the IEEJ 2022 benchmark's headline, % of track pitch); an empty "
+          "cell: not applicable (e.g. no LTI add-on to take margins of).")
 
 
 def _cell(v, decimals) -> str:

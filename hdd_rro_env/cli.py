@@ -68,7 +68,7 @@ def _drives(args) -> int:
     rows = []
     for name in drives.names():
         d = drives.load(name)
-        m = analysis.margins(d.open_loop_ss())
+        m = d.margins()
         s = d.spec
         rows.append({"name": name, "fs_hz": s.fs_hz, "rpm": s.rpm, "sectors": s.sectors,
                      "multirate": s.multirate, "track_pitch_nm": s.track_pitch_nm,
@@ -111,10 +111,16 @@ def _perf(args) -> int:
     print(f"  × real time                    {r['realtime_factor']:.0f}")
     print(f"  speedup vs scipy.signal.dlsim  {r['speedup_vs_dlsim']:.0f}×  (same LTI loop, same inputs)")
     print(f"  speedup vs numpy per-sample    {r['speedup_vs_numpy_loop']:.0f}×")
+    shown = {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop", "drive_seconds", "samples"}
     for k, v in r.items():
-        if k not in {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop",
-                     "drive_seconds", "samples"}:
+        if k not in shown and not k.startswith("ieej2022_"):
             print(f"  {k:<30} {v:,.4g}")
+    print("ieej2022 dual-stage benchmark (VCM + PZT, plants and disturbances at Ts/20 = 0.99 µs), case 2")
+    print(f"  samples/s (whole simulation)   {r['ieej2022_samples_per_s']:,.0f}  "
+          f"({r['ieej2022_realtime_factor']:.1f}× real time)")
+    print(f"  compiled loop samples/s        {r['ieej2022_kernel_samples_per_s']:,.0f}")
+    print(f"  speedup vs numpy per-substep   {r['ieej2022_speedup_vs_numpy_loop']:.0f}×  (same loop, same inputs; "
+          f"max difference {r['ieej2022_max_abs_diff_vs_numpy_nm']:.1e} nm)")
     return 0
 
 
@@ -208,7 +214,7 @@ def _train(args) -> int:
     writable_dir(args.out, "--out")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
                 progress_bar=not args.no_progress,
-                env_kwargs={"action_mode": "residual"} if args.residual else None)
+                env_kwargs={"action_mode": "residual"} if args.residual else None, group=args.group)
     print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
     return 0
 
@@ -273,6 +279,11 @@ def _args_train(t) -> None:
     t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
                    + ", ".join(registry.names()))
+    from .bench import PAPER_GROUPS
+
+    t.add_argument("--group", default=None, choices=[g.label for g in PAPER_GROUPS],
+                   help="train on this bench group's drive and episodes (default: the compensator's own group, "
+                   "or the env's defaults; e.g. --compensator group-filter --group ieej2022)")
     t.add_argument("--timesteps", type=_count, default=None,
                    help="env steps (rounded up to whole rollouts; default: the per-env/per-algo budget)")
     t.add_argument("--seed", type=int, default=0)

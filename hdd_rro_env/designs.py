@@ -8,7 +8,8 @@ from .compensators.afc import AFCDesign
 from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
 from .compensators.rptc import RPTCDesign
 
-__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "GROUP_FILTERS", "AFC_DESIGNS", "ARC_DESIGNS",
+__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "IEEJ2022_FANS", "GROUP_FILTERS",
+           "DEFAULT_GROUP_FILTER", "AFC_DESIGNS", "ARC_DESIGNS",
            "RPTC_DESIGNS"]
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
@@ -45,7 +46,32 @@ THUM2009_REMARK5 = GroupFilterDesign(
     ),
 )
 
-GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK5)}
+#: The IEEJ 2022 dual-stage benchmark (our design; the benchmark has no group filter). Its RRO is
+#: flat and small (0.05 nm at every one of the 210 harmonics, 3σ 2.9 % of the pitch), so a
+#: sub-filter at any harmonic gains nothing measurable; the narrow-band lines that dominate its head
+#: position are the fan-induced resonances at 5850 Hz (ζ 0.04, gain 15) and 6660 Hz (ζ 0.008,
+#: gain 10) (reproduce ieej2022's head-position spectrum). Thum et al.'s peak filter sits at those
+#: two lines, in parallel with both controllers (it adds to the PES), φ from the combined loop's
+#: discrete T0 (eq. 12). The disturbance is stationary, so the design is constant in time:
+#: K∞ = 0.3 and 0.2 with ζ∞ = 0.03 and 0.02, i.e. |F| = 0.5·K/ζ = 5 at both lines (eq. 31, about
+#: 12.5 dB of extra attenuation with |T0| ≈ 0.64), chosen by a grid over K ∈ {0.1, 0.2, 0.3,
+#: 0.45} × ζ ∈ {0.005, 0.01, 0.02, 0.03} per line for the worst case over the nine plant cases of
+#: 3σ(head), seeded realizations (not the benchmark's), 0.3 s each: 14.37 → 10.04 % Tp. A larger K
+#: loses on the cases whose PZT modes move T0's phase at 6660 Hz (case 9).
+IEEJ2022_FANS = GroupFilterDesign(
+    name="ieej2022-fans",
+    source="ours: Thum et al.'s filter at the IEEJ 2022 benchmark's 5850 Hz and 6660 Hz fan lines",
+    subfilters=(
+        SubFilterSchedule(5850.0, K0=0.3, Kinf=0.3, zeta0=0.03, zetainf=0.03, beta=0.0, gamma=0.0, lam=0.0,
+                          sigma=0.0, dip=0.0),
+        SubFilterSchedule(6660.0, K0=0.2, Kinf=0.2, zeta0=0.02, zetainf=0.02, beta=0.0, gamma=0.0, lam=0.0,
+                          sigma=0.0, dip=0.0),
+    ),
+)
+
+GROUP_FILTERS = {d.name: d for d in (THUM2009, THUM2009_REMARK4, THUM2009_REMARK5, IEEJ2022_FANS)}
+#: the group-filter design an environment uses on a drive when none is given
+DEFAULT_GROUP_FILTER = {"ieej2022": "ieej2022-fans"}
 
 # ---- Wu & Tomizuka 2007 (AFC family) and Pérez Arancibia et al. 2007 (standard AFC) -----------
 # The papers print the structures (10-tap Ŝ, impulse / rectangular regressor with N1 = 1, R = rI,

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from .loop import Drive
 
 __all__ = ["Section", "PlantModel", "ControllerModel", "DiscreteModel", "ActuatorPath", "DriveSpec",
-           "PlantVariation", "PRESETS", "spec", "load", "names"]
+           "PlantVariation", "PRESETS", "spec", "load", "names", "plant_cases", "sample_ms"]
 
 Method = Literal["zoh", "bilinear", "matched", "tustin-prewarp"]
 
@@ -173,6 +173,9 @@ class DriveSpec:
     substeps: int = 1
     secondary: tuple[ActuatorPath, ...] = ()
     primary: str = "vcm"
+    #: a benchmark's own disturbance model at the substep rate (a name in
+    #: hdd_rro_env.substep_disturbance.MODELS) used instead of the package's runout models
+    substep_disturbance: str | None = None
 
     def __post_init__(self) -> None:
         if not (self.rpm > 0 and math.isfinite(self.rpm)):
@@ -372,10 +375,48 @@ _WU = DriveSpec(
     rpm=7200.0, sectors=180, track_pitch_nm=254.0,
 )
 
-def _ieej2022() -> DriveSpec:
-    from .ieej2022 import DRIVE  # the benchmark's data files, read once
+# --------------------------------------------------------------------------------------------
+# ieej2022 — the IEEJ HDD benchmark problem, dual-stage edition (2022), from its data files
+# (hdd_rro_env/data/ieej2022, MIT, see NOTICE; hdd_rro_env.ieej2022 has its disturbances, metric
+# and published results). VCM (16 modes with the rigid body) and PZT (8 modes, divided by its own
+# DC gain) in series; controllers at Ts, multirate filters at Ts/2, plants at Ts/20 (ZOH); nine
+# plant cases scaling every mode's ω and ζ per actuator and the PZT gain. Nothing is chosen here.
+def _benchmark_modal(m: dict, unit_dc_gain: bool, input_unit: str) -> PlantModel:
+    """Σ κ_i·Kp/(s² + 2ζ_i ω_i s + ω_i²), ω_i = 2π f_i (f = 0: the rigid body κ·Kp/s²), metres."""
+    secs = []
+    for f, k, z in zip(m["f_hz"], m["kappa"], m["zeta"]):
+        w = 2 * math.pi * f
+        secs.append(Section((float(k),), (1.0, 2 * z * w, w * w), resonant=f > 0, label=f"mode {f:g} Hz"))
+    return PlantModel("modal", tuple(secs), gain=float(m["Kp"]), output_nm=1e9, input_unit=input_unit,
+                      unit_dc_gain=unit_dc_gain)
 
-    return DRIVE
+
+def _ieej2022() -> DriveSpec:
+    from .data import read_json
+
+    plant, ctrl = read_json("ieej2022", "plant.json"), read_json("ieej2022", "controllers.json")
+
+    def controller(c: str, f: str) -> ControllerModel:
+        return ControllerModel(discrete=DiscreteModel.from_lists(ctrl[c]), fast_discrete=DiscreteModel.from_lists(ctrl[f]),
+                               input_nm=1e9)  # designed for metres
+
+    variants = {f"case{c['case']}": (PlantVariation(freq=c["vcm_omega"], damping=c["vcm_zeta"]),
+                                     PlantVariation(freq=c["pzt_omega"], damping=c["pzt_zeta"], gain=c["pzt_gain"]))
+                for c in plant["cases"]}
+    return DriveSpec(
+        name="ieej2022",
+        description="IEEJ 2022 dual-stage benchmark: VCM + PZT, example controller, 50.4 kHz, 9 cases",
+        source="IEEJ HDD benchmark problem, dual-stage edition (2022); data of macs-lab/PyHDDBenchmark",
+        plant=_benchmark_modal(plant["vcm"], False, "A"),
+        controller=controller("Cd_vcm", "Fm_vcm"),
+        secondary=(ActuatorPath("pzt", _benchmark_modal(plant["pzt"], True, "V"), controller("Cd_pzt", "Fm_pzt")),),
+        rpm=float(plant["rpm"]), sectors=int(plant["sectors"]), track_pitch_nm=float(plant["track_pitch_m"]) * 1e9,
+        multirate=int(plant["multirate_filters"]),
+        substeps=int(plant["continuous_substeps"]) // int(plant["multirate_filters"]),
+        variants=variants,
+        nrro_modes=(),  # its NRRO is the substep-rate model of hdd_rro_env.ieej2022
+        substep_disturbance="ieej2022",
+    )
 
 
 PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA, _PEREZ, _IEEJ, _WU, _ieej2022())}
@@ -384,6 +425,12 @@ PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA,
 def names() -> list[str]:
     """Names of the drive presets."""
     return list(PRESETS)
+
+
+def plant_cases(name: str) -> list[int]:
+    """The numbered plant cases of preset ``name`` (its variants ``case1``, ``case2``, ...: the
+    IEEJ 2022 benchmark's nine), ascending; empty for a preset without cases."""
+    return sorted(int(k[4:]) for k in spec(name).variants if k.startswith("case") and k[4:].isdigit())
 
 
 def sample_ms(name: str, samples: int = 1) -> float:

@@ -23,7 +23,8 @@ class EvalResult:
     """Per-episode returns and PES; ``sigma3_pct_pitch`` is 3σ of all PES samples pooled over
     the episodes, % of track pitch. ``pes_nm`` (episodes, samples) is zero after a termination;
     ``gains`` (episodes, steps, n) the physical gains applied at each step (the compensator's
-    ``gain_names`` order)."""
+    ``gain_names`` order); ``head_stats`` (episodes, 3) on a dual-stage drive: Σ head, Σ head²
+    and the substep count of the absolute head position per episode (nm), else None."""
 
     returns: np.ndarray
     pes_nm: np.ndarray
@@ -32,6 +33,7 @@ class EvalResult:
     gains: np.ndarray
     pitch_nm: float
     seeds: list[int] = field(default_factory=list)
+    head_stats: np.ndarray | None = None
     _core: object = None  # the BatchedCore that ran them (drive, gain map, timing)
     env: tuple[str, dict] | None = None  # (env id, keywords) that rebuild an equal core
 
@@ -47,7 +49,7 @@ class EvalResult:
         """The same result without its core, to send to another process (a core holds compiled
         state and closures); :attr:`core` rebuilds one there when asked."""
         return EvalResult(self.returns, self.pes_nm, self.lengths, self.terminated, self.gains, self.pitch_nm,
-                          self.seeds, None, self.env)
+                          self.seeds, self.head_stats, None, self.env)
 
     @property
     def episodes(self) -> int:
@@ -112,4 +114,5 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
         alive[run] = ~(te[run] | tr[run])
         if not alive.any():
             break
-    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, core, (env_id, dict(env_kwargs)))
+    head = np.stack([core.head_sum, core.head_sum2, core.head_count], axis=1) if core.dual else None
+    return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, head, core, (env_id, dict(env_kwargs)))

@@ -14,33 +14,15 @@ Nothing here is chosen: every value is the benchmark's. The track pitch (52.697 
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
-from functools import cache
-from importlib import resources
 
-from .drives import ActuatorPath, ControllerModel, DiscreteModel, DriveSpec, PlantModel, PlantVariation, Section
+from . import drives
+from .data import read_json, read_text
+from .drives import PlantVariation
 from .substep_disturbance import ShapedNoise, SubstepDisturbanceModel
 
 __all__ = ["DRIVE", "CASES", "DISTURBANCES", "METRIC", "PUBLISHED", "Case", "Metric", "case_variant"]
-
-_DATA = resources.files("hdd_rro_env") / "data" / "ieej2022"
-
-
-@cache
-def _json(name: str) -> dict:
-    return json.loads((_DATA / name).read_text())
-
-
-def _modal(m: dict, unit_dc_gain: bool, input_unit: str) -> PlantModel:
-    """Σ κ_i·Kp/(s² + 2ζ_i ω_i s + ω_i²) (ω_i = 2π f_i; f = 0: the rigid body κ·Kp/s²), in metres."""
-    secs = []
-    for f, k, z in zip(m["f_hz"], m["kappa"], m["zeta"]):
-        w = 2 * math.pi * f
-        secs.append(Section((float(k),), (1.0, 2 * z * w, w * w), resonant=f > 0, label=f"mode {f:g} Hz"))
-    return PlantModel("modal", tuple(secs), gain=float(m["Kp"]), output_nm=1e9, input_unit=input_unit,
-                      unit_dc_gain=unit_dc_gain)
 
 
 @dataclass(frozen=True)
@@ -57,9 +39,8 @@ class Case:
 
     @property
     def variation(self) -> tuple[PlantVariation, PlantVariation]:
-        """(VCM, PZT) plant variations of this case."""
-        return (PlantVariation(freq=self.vcm_omega, damping=self.vcm_zeta),
-                PlantVariation(freq=self.pzt_omega, damping=self.pzt_zeta, gain=self.pzt_gain))
+        """(VCM, PZT) plant variations of this case (the drive's variant ``case<k>``)."""
+        return drives.spec("ieej2022").variants[case_variant(self.case)]
 
 
 @dataclass(frozen=True)
@@ -78,30 +59,11 @@ def case_variant(k: int) -> str:
     return f"case{k}"
 
 
-_PLANT = _json("plant.json")
-_CTRL = _json("controllers.json")
-_DIST = _json("disturbances.json")
+_DIST = read_json("ieej2022", "disturbances.json")
 
-CASES: tuple[Case, ...] = tuple(Case(**c) for c in _PLANT["cases"])
-
-DRIVE = DriveSpec(
-    name="ieej2022",
-    description="IEEJ 2022 dual-stage benchmark: VCM + PZT, example controller, 50.4 kHz, 9 cases",
-    source="IEEJ HDD benchmark problem, dual-stage edition (2022), data of macs-lab/PyHDDBenchmark",
-    plant=_modal(_PLANT["vcm"], False, "A"),
-    controller=ControllerModel(discrete=DiscreteModel.from_lists(_CTRL["Cd_vcm"]),
-                               fast_discrete=DiscreteModel.from_lists(_CTRL["Fm_vcm"]), input_nm=1e9),
-    secondary=(ActuatorPath("pzt", _modal(_PLANT["pzt"], True, "V"),
-                            ControllerModel(discrete=DiscreteModel.from_lists(_CTRL["Cd_pzt"]),
-                                            fast_discrete=DiscreteModel.from_lists(_CTRL["Fm_pzt"]), input_nm=1e9)),),
-    rpm=float(_PLANT["rpm"]),
-    sectors=int(_PLANT["sectors"]),
-    track_pitch_nm=float(_PLANT["track_pitch_m"]) * 1e9,
-    multirate=int(_PLANT["multirate_filters"]),
-    substeps=int(_PLANT["continuous_substeps"]) // int(_PLANT["multirate_filters"]),
-    variants={case_variant(c.case): c.variation for c in CASES},
-    nrro_modes=(),  # its NRRO is the substep-rate model below
-)
+#: the drive (built in :mod:`hdd_rro_env.drives` from the same files)
+DRIVE = drives.spec("ieej2022")
+CASES: tuple[Case, ...] = tuple(Case(**c) for c in read_json("ieej2022", "plant.json")["cases"])
 
 
 def _rv() -> ShapedNoise:
@@ -133,7 +95,7 @@ def _fans() -> tuple[ShapedNoise, ...]:
 def _rro_nm() -> tuple[float, ...]:
     """The RRO revolution as it appears in our PES (z = head - dRRO: the benchmark adds dRRO to
     the error e = dRRO - y), nm."""
-    text = (_DATA / _DIST["rro"]["file"]).read_text()
+    text = read_text("ieej2022", _DIST["rro"]["file"])
     scale = float(_DIST["rro"]["scale_to_m"]) * 1e9
     return tuple(-float(v) * scale for v in text.replace("\n", ",").split(",") if v.strip())
 

@@ -27,6 +27,7 @@ Per PES sample k and batch member b (Thum et al. Fig. 2 with a multirate input):
     plant input at each fast sub-sample, the PSG table learned from y (:func:`rptc_learn`)
     for j in 0..N-1:                    commands changed N times per PES sample (Tu = Ty/N)
         c = Ch·xh + Dh·v;  xh ← Ah·xh + Bh·v          command filters at Tu (none: c = v)
+        c = clip(c, -umax, umax)                    actuator saturation (a stroke limit)
         for r in 0..R-1:                plant substeps at Tc = Tu/R, commands held
             i = (kN + j)R + r
             fine[i] = Cq·xf   (each path's position, or the position)  recorded when asked
@@ -75,9 +76,9 @@ SLOTS = ("group_filter", "linear", "afc", "arc", "rptc")
 #: command-filter states, nq fine outputs): Af (B,nf,nf) with row i nonzero only in columns
 #: Af_lo[b,i]:Af_hi[b,i] (modal or Schur form), Bv (B,nf,P), Bw/Cy/Cu (B,nf), Du0 (B,P), Du1 (B,),
 #: Cq (B,nq,nf); controller Ac (B,nc,nc), Bc (B,nc), Cc (B,P,nc), Dc (B,P); command filters Ah
-#: (B,nh,nh), Bh (B,nh,P), Ch (B,P,nh), Dh (B,P,P); N command changes per PES sample, R plant
-#: substeps per command
-Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh")
+#: (B,nh,nh), Bh (B,nh,P), Ch (B,P,nh), Dh (B,P,P); umax (B,P) each command's saturation (inf:
+#: none; an actuator's stroke); N command changes per PES sample, R plant substeps per command
+Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh umax")
 #: carried loop state: xf (B,nf), xc (B,nc), xh (B,nh) command filters, sector (B,) angular position, xm (B,M,2) NRRO mode
 #: states, active (B,) bool (False: stopped)
 LoopState = namedtuple("LoopState", "xf xc xh sector xm active")
@@ -433,6 +434,7 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         bh = plant.Bh[b]
         ch = plant.Ch[b]
         dh = plant.Dh[b]
+        umax = plant.umax[b]
         cq = plant.Cq[b]
         x = xf[b]
         q = xc[b]
@@ -447,7 +449,20 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         # output row, rows in block order: the dual-stage presets) steps block by block in place
         # from packed coefficients; any other form row by row
         blk2, a2, bvt, grp = _pack_blocks(A, lo, hi, bv, cq)
-        gin = np.zeros(nf)
+        # in block form the state is held as two contiguous arrays (first and second state of each
+        # block), with every per-state coefficient split the same way: the block loop vectorizes
+        nb2 = a2.shape[1]
+        s0, s1 = np.zeros(nb2), np.zeros(nb2)
+        gin0, gin1 = np.zeros(nb2), np.zeros(nb2)
+        bw0, bw1, cy0, cy1 = np.zeros(nb2), np.zeros(nb2), np.zeros(nb2), np.zeros(nb2)
+        cq0, cq1 = np.zeros((nq, nb2)), np.zeros((nq, nb2))
+        if blk2:
+            for jb in range(nb2):
+                s0[jb], s1[jb] = x[2 * jb], x[2 * jb + 1]
+                bw0[jb], bw1[jb] = bw[2 * jb], bw[2 * jb + 1]
+                cy0[jb], cy1[jb] = cy[2 * jb], cy[2 * jb + 1]
+                for iq in range(nq):
+                    cq0[iq, jb], cq1[iq, jb] = cq[iq, 2 * jb], cq[iq, 2 * jb + 1]
         # command filters are block diagonal (one per path): each row's nonzero column range
         h_lo = np.zeros(nh, dtype=np.int64)
         h_hi = np.zeros(nh, dtype=np.int64)
@@ -511,8 +526,12 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
             zk = rk + mk + db[k]
             if has_dfine:
                 zk += dfb[k * NR]
-            for i in range(nf):
-                zk += cy[i] * x[i]
+            if blk2:
+                for jb in range(nb2):
+                    zk += cy0[jb] * s0[jb] + cy1[jb] * s1[jb]
+            else:
+                for i in range(nf):
+                    zk += cy[i] * x[i]
             yk = zk + nb[k]
             # group filter (trapezoidal LTV update, state kept across gain changes); the
             # coefficients depend on the gains only, so they are refreshed when a gain row starts
@@ -599,13 +618,21 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                         tmph[i] = acc
                     for i in range(nh):
                         xh[i] = tmph[i]
+                for p in range(P):
+                    if cmd[p] > umax[p]:
+                        cmd[p] = umax[p]
+                    elif cmd[p] < -umax[p]:
+                        cmd[p] = -umax[p]
                 c0 = cmd[0]
                 if blk2:  # the commands' part of every state update, held over the R substeps
-                    for i in range(nf):
-                        acc = bvt[0, i] * c0
+                    for jb in range(nb2):
+                        acc0 = bvt[0, 2 * jb] * c0
+                        acc1 = bvt[0, 2 * jb + 1] * c0
                         for p in range(1, P):
-                            acc += bvt[p, i] * cmd[p]
-                        gin[i] = acc
+                            acc0 += bvt[p, 2 * jb] * cmd[p]
+                            acc1 += bvt[p, 2 * jb + 1] * cmd[p]
+                        gin0[jb] = acc0
+                        gin1[jb] = acc1
                 for r in range(R):
                     idx = (k * N + j) * R + r
                     wj = wb[idx]
@@ -618,29 +645,30 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                                 acc += cq[iq, i] * x[i]
                             out.fine[b, idx, iq] = acc
                     u = du0[0] * c0 + du1 * wj
-                    for i in range(cu_lo, cu_hi):
-                        u += cu[i] * x[i]
-                    out.u[b, idx] = u
                     if blk2:
+                        for jb in range(cu_lo // 2, (cu_hi + 1) // 2):
+                            u += cu[2 * jb] * s0[jb] + cu[2 * jb + 1] * s1[jb]
+                        out.u[b, idx] = u
                         for iq in range(grp.shape[0] - 1):
                             f = 0.0
                             for jb in range(grp[iq], grp[iq + 1]):
-                                i0 = 2 * jb
-                                i1 = i0 + 1
-                                x0 = x[i0]
-                                x1 = x[i1]
-                                f += cq[iq, i0] * x0 + cq[iq, i1] * x1
-                                acc0 = gin[i0] + bw[i0] * wj
-                                acc1 = gin[i1] + bw[i1] * wj
+                                x0 = s0[jb]
+                                x1 = s1[jb]
+                                f += cq0[iq, jb] * x0 + cq1[iq, jb] * x1
+                                acc0 = gin0[jb] + bw0[jb] * wj
+                                acc1 = gin1[jb] + bw1[jb] * wj
                                 acc0 += a2[0, jb] * x0
                                 acc0 += a2[1, jb] * x1
                                 acc1 += a2[2, jb] * x0
                                 acc1 += a2[3, jb] * x1
-                                x[i0] = acc0
-                                x[i1] = acc1
+                                s0[jb] = acc0
+                                s1[jb] = acc1
                             if rec_fine:
                                 out.fine[b, idx, iq] = f
                         continue
+                    for i in range(cu_lo, cu_hi):
+                        u += cu[i] * x[i]
+                    out.u[b, idx] = u
                     for i in range(nf):
                         acc = bv[i, 0] * c0 + bw[i] * wj
                         for p in range(1, P):
@@ -674,6 +702,9 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 out.fail_step[b] = k
                 _zero_from(k + 1, b, NR, out)
                 break
+        if blk2:  # the block form's state back into the member's state
+            for jb in range(nb2):
+                x[2 * jb], x[2 * jb + 1] = s0[jb], s1[jb]
         sector[b] = sec
         afs.zi[b] = azi
         ars.t[b] = tb

@@ -81,10 +81,51 @@ class Actuator:
         else:
             self.controller_d = _discrete_chain(c.sections, Ts, c.gain / c.input_nm)
         self.R, self.N = R, N
+        self._lifted: StateSpace | None = None
+
+    @property
+    def dc_gain_nm(self) -> float:
+        """The plant's static gain, nm per input unit (inf with a rigid-body mode)."""
+        p = self.plant_model
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = abs(complex(_section_response(p.sections, np.zeros(1), p.form == "modal")[0]))
+        if not np.isfinite(r):
+            return float("inf")
+        return p.gain * p.output_nm * (1.0 if p.unit_dc_gain else r)
 
     def plant_at_pes_rate(self) -> StateSpace:
         """Fast controller part and plant seen at the PES rate through the holds (exact)."""
-        return lti.lift_held_input(self.fast_d.series(lti.lift_held_input(self.plant_d, self.R)), self.N)
+        if self._lifted is None:
+            self._lifted = lti.lift_held_input(self.fast_d.series(lti.lift_held_input(self.plant_d, self.R)), self.N)
+        return self._lifted
+
+    def plant_response(self, f_hz: np.ndarray) -> np.ndarray:
+        """:meth:`plant_at_pes_rate` at ``f_hz``, exactly, using its structure where it has it: with
+        the fast part slower than the plant (R > 1) the lifted system is block lower triangular
+        (fast part, then plant) and a modal plant stays 2×2 block diagonal through the holds, so
+        each point is a small dense solve for the fast part and closed-form 2×2 solves for the
+        plant (O(n) instead of O(n³) in the plant's order)."""
+        sys = self.plant_at_pes_rate()
+        nh = self.fast_d.order
+        A22 = sys.A[nh:, nh:]
+        n2 = A22.shape[0]
+        pair = np.arange(n2) // 2
+        blocks = n2 % 2 == 0 and not np.any(A22[np.subtract.outer(pair, pair) != 0])
+        if self.R == 1 or not blocks:
+            return lti.freqresp(sys, f_hz)
+        z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=np.float64) * sys.dt)
+        A11, A21 = sys.A[:nh, :nh], sys.A[nh:, :nh]
+        b1, b2 = sys.B[:nh, 0], sys.B[nh:, 0]
+        c1, c2 = sys.C[0, :nh], sys.C[0, nh:]
+        x1 = np.linalg.solve(z[:, None, None] * np.eye(nh) - A11, np.broadcast_to(b1, (len(z), nh))[..., None])[..., 0]
+        r = b2 + x1 @ A21.T  # (points, n2)
+        a, b_, c, d = A22[0::2, 0::2].diagonal(), A22[0::2, 1::2].diagonal(), A22[1::2, 0::2].diagonal(), \
+            A22[1::2, 1::2].diagonal()
+        zz = z[:, None]
+        det = (zz - a) * (zz - d) - b_ * c
+        x2a = ((zz - d) * r[:, 0::2] + b_ * r[:, 1::2]) / det
+        x2b = (c * r[:, 0::2] + (zz - a) * r[:, 1::2]) / det
+        return x1 @ c1 + x2a @ c2[0::2] + x2b @ c2[1::2] + sys.D[0, 0]
 
     def open_loop_ss(self) -> StateSpace:
         """This path's own loop C_p(z)·P_p(z) at the PES rate."""
@@ -159,10 +200,21 @@ class Drive:
     def open_loop_response(self, f_hz, addon: StateSpace | None = None) -> np.ndarray:
         """Discrete L(e^{j2πf·Ts}) at ``f_hz``, evaluated factor by factor."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
-        L = sum(lti.freqresp(a.controller_d, f) * lti.freqresp(a.plant_at_pes_rate(), f) for a in self.actuators)
+        L = sum(lti.freqresp(a.controller_d, f) * a.plant_response(f) for a in self.actuators)
         if addon is not None:
             L = L * (1.0 + lti.freqresp(addon, f))
         return L
+
+    def margins(self, addon: StateSpace | None = None):
+        """Stability margins of the loop (with a frozen add-on): :func:`hdd_rro_env.analysis.margins`
+        of :meth:`open_loop_ss`, evaluated path by path through :meth:`open_loop_response` where a
+        path's structure makes that faster (dual stage, plant substeps)."""
+        from . import analysis
+
+        L = self.open_loop_ss(addon)
+        if self.R == 1:
+            return analysis.margins(L)
+        return analysis.margins(L, response=lambda f: self.open_loop_response(f, addon))
 
     def open_loop_response_continuous(self, f_hz) -> np.ndarray:
         """The continuous-time C(s)P(s)e^{-sL} of the printed model at ``f_hz`` (no sampling)."""

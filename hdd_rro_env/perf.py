@@ -71,7 +71,8 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
     """The IEEJ 2022 dual-stage benchmark (example controller, case 2, the benchmark's
     disturbances at Ts/20): samples/s of the whole simulation (disturbance generation and
     compiled loop) and the compiled loop's speedup over :func:`_numpy_substep_loop` on identical
-    inputs (the numpy loop timed on a tenth of the stretch and scaled per sample)."""
+    inputs (each the best of several runs; the numpy loop on a tenth of the stretch, scaled per
+    sample)."""
     from . import ieej2022
     from .substep_disturbance import SubstepStream
 
@@ -96,7 +97,7 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
     ours()
     t_ours = _best(ours, repeat)
     m = max(n // 10, 1)
-    t_np = _best(lambda: _numpy_substep_loop(drive, d, w, dfine, m), 1) * n / m
+    t_np = _best(lambda: _numpy_substep_loop(drive, d, w, dfine, m), 3) * n / m
     head = _numpy_substep_loop(drive, d, w, dfine, m)
     check = ours().fine[0, : len(head), 0] + dfine[: len(head)]
     return {"ieej2022_samples_per_s": n / t_full, "ieej2022_realtime_factor": n * drive.Ts / t_full,

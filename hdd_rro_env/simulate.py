@@ -10,6 +10,7 @@ lookup and the NRRO mode filters run inside the compiled per-sample loop.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,11 +107,14 @@ class ServoLoop:
     :class:`~hdd_rro_env.compensators.linear.LinearAddOn`), at most one per kernel slot and the
     same for every member; ``streams`` one :class:`RunoutStream` each (None: no runout).
     ``offtrack_limit_nm``: a member whose |z| exceeds it stops (reported in ``Block.fail_step``);
-    ``inf`` never stops except on a non-finite value.
+    ``inf`` never stops except on a non-finite value. ``command_limits``: actuator path name →
+    the largest |command| it takes (its input unit; e.g. a PZT's stroke over its DC gain), the
+    command saturating there.
     """
 
     def __init__(self, drives: list[Drive], *stages, offtrack_limit_nm: float = np.inf,
-                 streams: list[RunoutStream | None] | None = None) -> None:
+                 streams: list[RunoutStream | None] | None = None,
+                 command_limits: dict[str, float] | None = None) -> None:
         if not drives:
             raise ValueError("ServoLoop needs at least one drive")
         self.drives = list(drives)
@@ -132,6 +136,14 @@ class ServoLoop:
         self.Bc, self.Cc = np.zeros((B, nc)), np.zeros((B, P, nc))
         self.Ah, self.Bh = np.zeros((B, nh, nh)), np.zeros((B, nh, P))
         self.Ch, self.Dh = np.zeros((B, P, nh)), np.zeros((B, P, P))
+        self.umax = np.full((B, P), np.inf)
+        names = [a.name for a in d0.actuators]
+        for name, lim in (command_limits or {}).items():
+            if name not in names:
+                raise ValueError(f"command_limits: {d0.name!r} has no actuator path {name!r}; its paths: {names}")
+            if not (math.isfinite(lim) and lim > 0):
+                raise ValueError(f"command_limits[{name!r}] must be a finite number > 0, got {lim!r}")
+            self.umax[:, names.index(name)] = lim
         for i, d in enumerate(drives):
             self.set_drive(i, d)
         self.limit = float(offtrack_limit_nm)
@@ -335,7 +347,7 @@ class ServoLoop:
                     np.empty((B, n_steps * N if fine else 0, self.nq)))
         plant = kernel.Plant(self.N, self.R, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                              self.Du0, self.Du1, self.Cq, self.Ac, self.Bc, self.Cc, self.Dc, self.Ah, self.Bh,
-                             self.Ch, self.Dh)
+                             self.Ch, self.Dh, self.umax)
         loop = kernel.LoopState(self.xf, self.xc, self.xh, self.sector, self.xm, self.active)
         inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,

@@ -11,22 +11,27 @@ filters are open loop (nothing feeds back into them), so generating them before 
 exact; the loop itself reads them substep by substep in the compiled kernel.
 
 Noise: ``legacy=True`` reproduces the reference realization (numpy's legacy ``RandomState(k)``
-per source, with the source's own seed k); otherwise every source draws from its own stream of a
-``SeedSequence`` of ``seed``, so environments get a fresh realization of the same models per
-episode.
+per source, with the source's own seed k, every filter starting at rest as the reference does);
+otherwise every source draws from its own stream of a ``SeedSequence`` of ``seed``, so
+environments get a fresh realization of the same models per episode, and each filter starts in a
+draw from its stationary distribution (Gaussian with the state covariance of the stationary
+filter: an episode begins in the middle of the drive's life, not as the disk spins up; the
+slowest filter, the rotational vibration's 3 Hz pole, would otherwise take about a second).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 from typing import Literal
 
 import numpy as np
 from numba import njit
 
 from . import lti
+from .loop import dlyap_doubling
 
-__all__ = ["ShapedNoise", "SubstepDisturbanceModel", "SubstepStream"]
+__all__ = ["ShapedNoise", "SubstepDisturbanceModel", "SubstepStream", "MODELS", "model"]
 
 
 @dataclass(frozen=True)
@@ -55,23 +60,78 @@ class SubstepDisturbanceModel:
     rro_nm: tuple[float, ...]
 
 
+#: the registered models by name (a drive names its model in DriveSpec.substep_disturbance); each
+#: entry loads its data on first use
+MODELS: dict[str, str] = {"ieej2022": "hdd_rro_env.ieej2022"}
+
+
+def model(name: str) -> SubstepDisturbanceModel:
+    """The substep disturbance model ``name`` (its module's ``DISTURBANCES``)."""
+    import importlib
+
+    if name not in MODELS:
+        raise ValueError(f"unknown substep disturbance model {name!r}; models: {', '.join(MODELS)}")
+    return importlib.import_module(MODELS[name]).DISTURBANCES
+
+
 @njit(cache=True)
-def _filter(A, B, C, x, u, y):
-    """y[n] = C·x;  x ← A·x + B·u[n] for every n (a small dense SISO filter, state carried)."""
-    m = x.shape[0]
+def _filter_bank(A, B, C, inp, X, U, force, out):
+    """Every source: y_k[n] = C_k·x_k;  x_k ← A_k x_k + B_k U[k, n], each output added to
+    ``force`` (inp[k]) or ``out``. A (K, m, m), B/C/X (K, m): the sources' filters padded to the
+    largest order m (zero rows and columns: the padding never moves); second-order sources (the
+    fan modes) run on scalars."""
+    K, m = B.shape
+    force[:] = 0.0
+    out[:] = 0.0
     tmp = np.empty(m)
-    for n in range(u.shape[0]):
-        acc = 0.0
-        for i in range(m):
-            acc += C[i] * x[i]
-        y[n] = acc
-        for i in range(m):
-            a = B[i] * u[n]
-            for j in range(m):
-                a += A[i, j] * x[j]
-            tmp[i] = a
-        for i in range(m):
-            x[i] = tmp[i]
+    for k in range(K):
+        acc = force if inp[k] else out
+        x = X[k]
+        if m >= 2 and A[k, :, 2:].sum() == 0.0 and A[k, 2:, :].sum() == 0.0 and B[k, 2:].sum() == 0.0:
+            a00, a01, a10, a11 = A[k, 0, 0], A[k, 0, 1], A[k, 1, 0], A[k, 1, 1]
+            b0, b1, c0, c1 = B[k, 0], B[k, 1], C[k, 0], C[k, 1]
+            x0, x1 = x[0], x[1]
+            for n in range(U.shape[1]):
+                acc[n] += c0 * x0 + c1 * x1
+                u = U[k, n]
+                x0, x1 = a00 * x0 + a01 * x1 + b0 * u, a10 * x0 + a11 * x1 + b1 * u
+            x[0], x[1] = x0, x1
+            continue
+        for n in range(U.shape[1]):
+            y = 0.0
+            for i in range(m):
+                y += C[k, i] * x[i]
+            acc[n] += y
+            u = U[k, n]
+            for i in range(m):
+                a = B[k, i] * u
+                for j in range(m):
+                    a += A[k, i, j] * x[j]
+                tmp[i] = a
+            for i in range(m):
+                x[i] = tmp[i]
+
+
+@cache
+def _discretized(model: SubstepDisturbanceModel, Tc: float):
+    """(A, B, C, inp, chol) of the model's sources ZOH at ``Tc``, padded to one order, with the
+    factor of each filter's stationary state covariance under uniform noise in [-0.5, 0.5)
+    (variance 1/12), computed once per model and rate."""
+    ds = [lti.zoh(lti.tf(src.num, src.den), Tc) for src in model.sources]
+    m = max(d.order for d in ds)
+    K = len(ds)
+    A, B, C, L = np.zeros((K, m, m)), np.zeros((K, m)), np.zeros((K, m)), np.zeros((K, m, m))
+    for k, (src, d) in enumerate(zip(model.sources, ds)):
+        n = d.order
+        A[k, :n, :n], B[k, :n] = d.A, d.B[:, 0]
+        C[k, :n] = d.C[0] * (src.output_nm if src.where == "output" else 1.0)
+        P = dlyap_doubling(d.A, np.outer(d.B[:, 0], d.B[:, 0]) / 12.0)
+        w, V = np.linalg.eigh(0.5 * (P + P.T))
+        L[k, :n, :n] = V * np.sqrt(np.clip(w, 0.0, None))
+    inp = np.array([src.where == "input" for src in model.sources])
+    for a in (A, B, C, L, inp):
+        a.setflags(write=False)
+    return A, B, C, inp, L
 
 
 class SubstepStream:
@@ -88,17 +148,17 @@ class SubstepStream:
         self.drive, self.model = drive, model
         self.per_sample = drive.N * drive.R
         self.level = float(level)
-        self.filters = []
-        for src in model.sources:
-            d = lti.zoh(lti.tf(src.num, src.den), drive.Tc)
-            scale = src.output_nm if src.where == "output" else 1.0
-            self.filters.append((src.where, np.ascontiguousarray(d.A), np.ascontiguousarray(d.B[:, 0]),
-                                 np.ascontiguousarray(d.C[0] * scale), np.zeros(d.order)))
-        if legacy:
+        self._A, self._B, self._C, self._inp, L = _discretized(model, drive.Tc)
+        K, m = self._B.shape
+        self._legacy = legacy
+        if legacy:  # every filter at rest, each source its own legacy generator
+            self._X = np.zeros((K, m))
             self._rngs = [np.random.RandomState(src.seed) for src in model.sources]
-        else:
+        else:  # each source its own stream of the seed
             ss = np.random.SeedSequence([int(seed), 0x5355_4253])  # "SUBS"
-            self._rngs = [np.random.Generator(np.random.SFC64(s)) for s in ss.spawn(len(model.sources))]
+            *streams, init = ss.spawn(K + 1)
+            self._rngs = [np.random.Generator(np.random.SFC64(x)) for x in streams]
+            self._X = self.level * np.einsum("kij,kj->ki", L, np.random.default_rng(init).standard_normal((K, m)))
         self.modes = (np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2)), 0.0)
         self.version = 0
         self.set_track(track)
@@ -112,17 +172,19 @@ class SubstepStream:
         self.table = t.copy()
         self.version += 1
 
-    def _noise(self, rng, n: int) -> np.ndarray:
-        u = rng.rand(n) if isinstance(rng, np.random.RandomState) else rng.random(n)
-        return u - 0.5
-
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The next ``n`` PES samples: no mode innovations or sensor noise (zeros), the plant-input
         force and the output disturbance (nm), n·N·R substeps each."""
         m = n * self.per_sample
-        force, out = np.zeros(m), np.zeros(m)
-        y = np.empty(m)
-        for (where, A, B, C, x), rng in zip(self.filters, self._rngs):
-            _filter(A, B, C, x, self.level * self._noise(rng, m), y)
-            (force if where == "input" else out)[:] += y
+        U = np.empty((len(self._rngs), m))
+        for k, r in enumerate(self._rngs):
+            if self._legacy:
+                U[k] = r.rand(m)
+            else:
+                r.random(out=U[k])
+        U -= 0.5
+        if self.level != 1.0:
+            U *= self.level
+        force, out = np.empty(m), np.empty(m)
+        _filter_bank(self._A, self._B, self._C, self._inp, self._X, U, force, out)
         return np.zeros(n), np.zeros(n), force, out

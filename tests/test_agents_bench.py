@@ -148,7 +148,9 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
     bound = {r["env"]: r for r in rows if r["policy"].startswith("bound")}
     none = {r["env"]: r for r in rows if r["policy"] == "none"}
     assert all(bound[e]["mean_return"] > none[e]["mean_return"] for e in bound)
-    assert all(r["episodes"] == 3 for r in rows if not r["policy"].endswith("seeds)"))
+    # one episode per plant case: the bench's three, or a group's own (the IEEJ 2022 benchmark's nine)
+    assert all(r["episodes"] == (9 if "[ieej2022]" in r["env"] else 3) for r in rows
+               if not r["policy"].endswith("seeds)"))
     assert (tmp_path / "bench_trackfollow_gains.png").exists()
     assert (tmp_path / "bench_trackfollow_wu2007_gains.png").exists()  # a paper group's agent schedules
     # every paper group's reference rows, and the shipped agents of the paper groups
@@ -156,7 +158,10 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
                    ("HDDTrackFollow-v0 [fujimoto2005]", "rptc-paper: rptc-ff"),
                    ("HDDTrackSeek-v0 [nishina2009]", "rptc-no-relearn: rptc-relearn"),
                    ("HDDTrackSeek-v0 [nishina2009]", "nishina-ppo-seed0"),
-                   ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0")):
+                   ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0"),
+                   ("HDDTrackFollow-v0 [ieej2022]", "thum-ltv: group-filter"),
+                   ("HDDTrackFollow-v0 [ieej2022]", "afc-paper: afc-mfxlms-kalman"),
+                   ("HDDTrackFollow-v0 [ieej2022]", "ieej2022-ppo-residual-seed0")):
         assert (env, p) in seen
 
 

@@ -234,6 +234,9 @@ def test_perf_cli_reports_the_ratios_as_json(capsys):
     for k in ("samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop"):
         assert r[k] > 0
     assert r["realtime_factor"] == pytest.approx(r["samples_per_s"] / 40e3)
+    for k in ("ieej2022_samples_per_s", "ieej2022_kernel_samples_per_s", "ieej2022_speedup_vs_numpy_loop"):
+        assert r[k] > 0
+    assert r["ieej2022_max_abs_diff_vs_numpy_nm"] < 1e-9  # the compiled loop computes what the numpy loop does
 
 
 def test_reproduce_writes_the_time_domain_figures(tmp_path, capsys):

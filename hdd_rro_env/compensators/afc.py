@@ -454,28 +454,33 @@ _IDENTICAL = {"afc-fxlms-kalman": {"afc-fxlms": "its Kalman filter only estimate
                                                 "with the same μ"}}
 
 
-def _afc_spec(name: str, design: str, summary: str, group: str) -> CompensatorSpec:
+def _afc_spec(name: str, design: str, summary: str, groups: tuple[str, ...]) -> CompensatorSpec:
     def build(spec, ctx):
         from .. import designs
 
         return AFCCompensator(spec, ctx, designs.AFC_DESIGNS[design])
 
     return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,
-                           rules=("afc-paper",), bench={group: ("afc-paper",)}, identical_to=_IDENTICAL.get(name, {}))
+                           rules=("afc-paper",), bench={g: ("afc-paper",) for g in groups},
+                           identical_to=_IDENTICAL.get(name, {}))
 
 
-for _name, _design, _summary, _group in (
-    ("afc-fxlms", "wu2007-fxlms", "Wu & Tomizuka's AFC with FX-LMS (eqs. 2-9): μ", "wu2007"),
+# On the IEEJ 2022 dual-stage drive the AFC sits at the reference: the table is subtracted from
+# the PES both controllers see, so each actuator takes its own band of the cancellation as the
+# example controller splits it (VCM below the ~2.9 kHz crossover, PZT above), and no PZT stroke
+# is spent on harmonics the VCM can follow; Ŝ is fitted to the combined loop's S.
+for _name, _design, _summary, _groups in (
+    ("afc-fxlms", "wu2007-fxlms", "Wu & Tomizuka's AFC with FX-LMS (eqs. 2-9): μ", ("wu2007", "ieej2022")),
     ("afc-fxlms-kalman", "wu2007-fxlms-kalman", "FX-LMS with Kalman filtering over revolutions, estimator only "
-     "(eqs. 2-13): μ", "wu2007"),
-    ("afc-mfxlms", "wu2007-mfxlms", "Wu & Tomizuka's MFX-LMS (eqs. 23-28): μ", "wu2007"),
+     "(eqs. 2-13): μ", ("wu2007",)),
+    ("afc-mfxlms", "wu2007-mfxlms", "Wu & Tomizuka's MFX-LMS (eqs. 23-28): μ", ("wu2007",)),
     ("afc-mfxlms-kalman", "wu2007-mfxlms-kalman", "MFX-LMS with its Kalman estimate injected (eqs. 12-13, "
-     "23-28): μ, r", "wu2007"),
+     "23-28): μ, r", ("wu2007", "ieej2022")),
     ("afc-mfxlms-kalman-rect", "wu2007-mfxlms-kalman-rect", "MFX-LMS + Kalman with the rectangular regressor "
-     "(eqs. 35-38): μ, r", "wu2007"),
+     "(eqs. 35-38): μ, r", ("wu2007",)),
     ("repetitive", "wu2007-repetitive", "repetitive-control RRO estimator with Ŝ⁻¹ (Wu & Tomizuka Figs. 8-9): K_r",
-     "wu2007"),
+     ("wu2007",)),
     ("afc-harmonic", "perez2008-afc", "standard harmonic AFC at the plant input (Pérez Arancibia et al. "
-     "eqs. 10-15): μ", "perez2008"),
+     "eqs. 10-15): μ", ("perez2008",)),
 ):
-    register(_afc_spec(_name, _design, _summary, _group))
+    register(_afc_spec(_name, _design, _summary, _groups))

@@ -271,7 +271,8 @@ class CompensatorSpec:
     (reference policies), the paper's own first. action_modes: the env ``action_mode`` values it
     supports (``residual`` needs a reference schedule to scale). options: a dataclass of its own
     settings (``compensator_options=`` in the env config), or None. bench: paper group label →
-    the rules the benchmark runs it with in that group (the first group is where it trains).
+    the rules the benchmark runs it with in that group. home: the group it trains and is evaluated
+    on by default: "first" (the first bench group), None (the environments' defaults) or a label.
     identical_to: another compensator's name → why this one gives the same loop under the same
     gains (the benchmark then says so beside the identical rows).
     """
@@ -286,6 +287,7 @@ class CompensatorSpec:
     options: type | None = None
     bench: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     identical_to: Mapping[str, str] = field(default_factory=dict)
+    home: str | None = "first"
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
@@ -309,7 +311,7 @@ class CompensatorSpec:
     @property
     def home_group(self) -> str | None:
         """The paper group it trains and is evaluated on by default (None: the env defaults)."""
-        return next(iter(self.bench), None)
+        return next(iter(self.bench), None) if self.home == "first" else self.home
 
     def parse_options(self, options: Mapping[str, Any] | None):
         """The validated options dataclass from ``compensator_options`` (None: the defaults)."""

@@ -49,10 +49,12 @@ def _check_gains(K: np.ndarray, zeta: np.ndarray) -> None:
 class SubFilterSchedule:
     """Parameters of one sub-filter and its schedules (Thum et al. eqs. 33-34):
 
-    K(t) = K∞ + (K0 - K∞) e^{-βt};  ζ(t) = ζ∞ + (ζ0 - ζ∞) e^{-γt} - ζ∞ e^{-λ|t-σ|}.
+    K(t) = K∞ + (K0 - K∞) e^{-βt};  ζ(t) = ζ∞ + (ζ0 - ζ∞) e^{-γt} - dip·ζ∞ e^{-λ|t-σ|}.
 
-    ``freq_hz`` is the RRO harmonic; ``phi_deg`` the printed φ (None: computed from the drive).
-    Times in s, rates in 1/s.
+    ``freq_hz`` is the RRO harmonic (or the narrow-band line the sub-filter targets); ``phi_deg``
+    the printed φ (None: computed from the drive); ``dip`` the depth of eq. 34's damping dip as a
+    fraction of ζ∞ (1: Thum et al.'s; 0: none, e.g. a design with constant gains). Times in s,
+    rates in 1/s.
     """
 
     freq_hz: float
@@ -65,8 +67,11 @@ class SubFilterSchedule:
     lam: float
     sigma: float
     phi_deg: float | None = None
+    dip: float = 1.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.dip <= 1.0:
+            raise ValueError(f"SubFilterSchedule.dip must be in [0, 1], got {self.dip}")
         if not self.freq_hz > 0:
             raise ValueError(f"SubFilterSchedule.freq_hz must be > 0, got {self.freq_hz}")
         for name in ("K0", "Kinf"):
@@ -93,7 +98,7 @@ class SubFilterSchedule:
         t = np.asarray(t, dtype=np.float64)
         eg = _exp(self.gamma, 0.0) if _exp else np.exp(-self.gamma * t)
         el = _exp(self.lam, self.sigma) if _exp else np.exp(-self.lam * np.abs(t - self.sigma))
-        return np.clip(self.zetainf + (self.zeta0 - self.zetainf) * eg - self.zetainf * el, 0.0, 1.0)
+        return np.clip(self.zetainf + (self.zeta0 - self.zetainf) * eg - self.dip * self.zetainf * el, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -358,4 +363,4 @@ class GroupFilterCompensator(Compensator):
 register(CompensatorSpec(
     "group-filter", "group-filter", "Thum et al.'s LTV group filter: K and ζ of each sub-filter",
     "Thum et al. 2009, eqs. 9-14, 28-34", GroupFilterCompensator, rules=("thum-ltv", "thum-lti1", "thum-lti2"),
-    action_modes=("absolute", "residual")))
+    action_modes=("absolute", "residual"), bench={"ieej2022": ("thum-ltv",)}, home=None))

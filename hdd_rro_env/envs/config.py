@@ -91,7 +91,9 @@ class TrackFollowConfig:
     # family, the adaptive-repetitive stages, the RPTCs or a user's own
     compensator: str = "group-filter"
     compensator_options: dict | None = None  # the compensator's own settings (its spec's options dataclass)
-    design: str = "thum2009"  # group-filter design (harmonics, reference schedule, gain ranges)
+    # group-filter design (harmonics, reference schedule, gain ranges); None: the drive's own
+    # (designs.DEFAULT_GROUP_FILTER: ieej2022-fans on ieej2022, else thum2009)
+    design: str | None = None
     episode_ms: float | None = None  # drive time per episode; None: 40 decision intervals (20 ms on thum2009)
     decision_ms: float | None = None  # gains are held this long; None: the whole samples nearest 0.5 ms
     offtrack_limit_tracks: float = 0.5  # |PES| beyond this ends the episode (terminated)
@@ -106,13 +108,22 @@ class TrackFollowConfig:
     n_tracks: int = 100_000  # track index drawn uniformly in [0, n_tracks) at reset
     disk_seed: int = 0  # which disk surface (its RRO map); episodes draw tracks on it
     plant_variation: float = 0.0  # ± fraction drawn at reset for resonance ω, ζ and loop gain
+    # plant cases of the drive (its variants case1, case2, ...: ieej2022's nine) drawn uniformly at
+    # reset; None: the nominal plant (a reset option "case" picks one)
+    plant_cases: tuple[int, ...] | None = None
+    observe_case: bool = False  # True: the observation ends with plant_case = k / (number of cases)
+    # the secondary actuator's stroke limit (dual-stage drives: the PZT), nm; its command saturates
+    # at the limit over the actuator's DC gain. None: no limit
+    stroke_limit_nm: float | None = None
     k_max_scale: float = 1.5  # K_i ∈ [0, k_max_scale · K0_i of the design]
     zeta_range: tuple[float, float] = (0.002, 0.1)  # ζ_i, mapped logarithmically
     # window of the PES harmonic estimates in the observation; None: the whole samples nearest 2 ms
     # (at least one decision interval)
     harmonic_window_ms: float | None = None
     pes_obs_scale_tracks: float = 0.05  # PES features are divided by this (tracks)
-    phase: str = "continuous"  # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop
+    # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop; None: 'continuous' where the
+    # drive's controller has a continuous model, else 'discrete' (ieej2022)
+    phase: str | None = None
     action_mode: str = "absolute"  # 'absolute': a sets K, ζ; 'residual': a scales the design's schedule
     residual_range: float = 4.0  # residual mode: K, ζ = schedule(t) · residual_range^a (then the box)
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
@@ -125,8 +136,25 @@ class TrackFollowConfig:
                self.compensator)
         spec = registry.get(self.compensator)
         object.__setattr__(self, "compensator_options", spec.parse_options(self.compensator_options))
+        if self.design is None:
+            object.__setattr__(self, "design", designs.DEFAULT_GROUP_FILTER.get(self.drive, "thum2009"))
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
                self.design)
+        dspec = drives.spec(self.drive)
+        if self.phase is None:
+            object.__setattr__(self, "phase", "continuous" if dspec.controller.discrete is None and not dspec.secondary
+                               else "discrete")
+        cases = drives.plant_cases(self.drive)
+        if self.plant_cases is not None:
+            _check("plant_cases", len(self.plant_cases) > 0 and all(int(k) in cases for k in self.plant_cases),
+                   f"a non-empty tuple of the {self.drive} plant cases {cases}" if cases
+                   else f"None ({self.drive} has no plant cases)", self.plant_cases)
+        _check("observe_case", not self.observe_case or bool(cases), f"False ({self.drive} has no plant cases)",
+               self.observe_case)
+        lim = self.stroke_limit_nm
+        _check("stroke_limit_nm", lim is None or (bool(dspec.secondary) and 0.1 <= lim <= 1e4),
+               "None or in [0.1, 1e4] nm" if dspec.secondary else f"None ({self.drive} has no secondary actuator)",
+               lim)
         self._resolve_times()
         _check("offtrack_limit_tracks", 0.05 <= self.offtrack_limit_tracks <= 100.0, "in [0.05, 100] tracks",
                self.offtrack_limit_tracks)
@@ -153,6 +181,9 @@ class TrackFollowConfig:
         _check("pes_obs_scale_tracks", 1e-4 <= self.pes_obs_scale_tracks <= 10.0, "in [1e-4, 10] tracks",
                self.pes_obs_scale_tracks)
         _check("phase", self.phase in ("continuous", "discrete"), "'continuous' or 'discrete'", self.phase)
+        if self.phase == "continuous" and (dspec.controller.discrete is not None or dspec.secondary):
+            raise ValueError(f"phase='continuous' needs a continuous controller model; {self.drive}'s is published "
+                             "in discrete time only: use phase='discrete'")
         _check("action_mode", self.action_mode in ("absolute", "residual"), "'absolute' or 'residual'",
                self.action_mode)
         _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
@@ -184,6 +215,11 @@ class TrackFollowConfig:
                f"in [decision_ms, episode_ms] = [{self.decision_ms:.9g}, {ep:.9g}] ms", win)
         _whole_multiple("harmonic_window_ms", win, ts_ms, f"the {self.drive} sample period")
         object.__setattr__(self, "harmonic_window_ms", win)
+
+    @property
+    def plant_case_count(self) -> int:
+        """How many plant cases the drive has (variants case1..caseK; 0: none)."""
+        return len(drives.plant_cases(self.drive))
 
     @property
     def samples_per_decision(self) -> int:
@@ -219,6 +255,9 @@ class TrackSeekConfig(TrackFollowConfig):
     whose RRO is correlated with the previous one's by their distance."""
 
     episode_ms: float | None = None  # derived: (n_seeks + 1) · revs_per_track revolutions
+    # None: the whole samples dividing the revolution nearest 0.5 ms (a track's revolutions are
+    # whole decisions; 20 of 400 on thum2009, 28 of 420 on ieej2022)
+    decision_ms: float | None = None
     revs_per_track: int = 2
     n_seeks: int = 5
     seek_tracks: tuple[int, int] = (1, 20)  # |Δ| drawn uniformly in [lo, hi], random sign
@@ -240,6 +279,10 @@ class TrackSeekConfig(TrackFollowConfig):
         _check("seek_mode", self.seek_mode in ("move", "instant"), "'move' or 'instant'", self.seek_mode)
         _check("seek_time_ms", 0.05 <= self.seek_time_ms <= 20.0, "in [0.05, 20] ms", self.seek_time_ms)
         rev_ms = 1e3 / drives.spec(self.drive).spindle_hz if self.drive in drives.PRESETS else 0.0
+        if self.decision_ms is None and rev_ms:  # the divisor of the revolution nearest 0.5 ms
+            S, ts_ms = drives.spec(self.drive).sectors, drives.sample_ms(self.drive)
+            n = min((k for k in range(1, S + 1) if S % k == 0), key=lambda k: (abs(k * ts_ms - 0.5), k))
+            object.__setattr__(self, "decision_ms", n * ts_ms)
         if self.episode_ms is None and rev_ms:
             ep = (n_seeks + 1) * self.revs_per_track * rev_ms
             _check("revs_per_track", ep <= 10_000.0, f"such that (n_seeks + 1) · revs_per_track revolutions (the "

@@ -27,7 +27,18 @@ Observation (float32, ``obs_names`` lists them in order):
                  a_alpha); harmonic features only for compensators that name harmonics
   t_since        time since arrival (or since the last seek) / reference period, in [0, 1]
   (seek only) seek_dist  last seek distance / max seek distance, in [-1, 1]
-Everything is measurable on a drive: the true RRO never enters.
+  (observe_case only) plant_case  the episode's plant case k / number of cases (0: nominal)
+Everything is measurable on a drive: the true RRO never enters (and the plant case only when
+``observe_case`` asks for it: by default a scheduler has to infer it from what it observes).
+
+Dual-stage drives (ieej2022): the compensator's add-on enters the PES (group filter, AFC at the
+reference) and so acts through both controllers, or the primary (VCM) input; the loop records the
+head position and each actuator's output at the plant substeps, and ``info`` adds the interval's
+secondary-actuator stroke max |y_pzt| (``stroke_nm``) and the episode's 3σ of the absolute head
+position at the substep rate (``head_sigma3_pct_pitch``, the benchmark's metric). A drive with its
+own substep-rate disturbance model (DriveSpec.substep_disturbance) runs it instead of the
+package's runout models: a fresh seeded realization per episode, its level × the episode's NRRO
+level.
 """
 
 from __future__ import annotations
@@ -43,6 +54,8 @@ from ..compensators.base import BuildContext
 from ..drives import PlantVariation
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
+from ..substep_disturbance import SubstepStream
+from ..substep_disturbance import model as substep_model
 from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real
 
 __all__ = ["BatchedCore"]
@@ -78,8 +91,16 @@ class BatchedCore:
         self.n_interval = c.samples_per_decision
         self.n_steps = c.decisions_per_episode
         self.n_window = c.samples_per_window
-        self.loop = ServoLoop([self.drive] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
-                              streams=[None] * self.B)
+        d = self.drive
+        self.substep = substep_model(d.spec.substep_disturbance) if d.spec.substep_disturbance else None
+        self.dual = d.n_paths > 1
+        limits = None
+        if c.stroke_limit_nm is not None:  # every secondary actuator's command saturates at its stroke
+            limits = {a.name: c.stroke_limit_nm / abs(a.dc_gain_nm) for a in d.actuators[1:]}
+        self.loop = ServoLoop([d] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
+                              streams=[None] * self.B, command_limits=limits)
+        self._drives = {PlantVariation(): d}  # built drives by plant variation (a reset reuses them)
+        self.n_cases = c.plant_case_count
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
@@ -87,14 +108,14 @@ class BatchedCore:
             names += [f"h{f:g}_amp", f"h{f:g}_cos", f"h{f:g}_sin"]
         names += [f"a_{g}" for g in self.gain_map.names]
         self.act_dim = self.gain_map.n
-        names += ["t_since"] + (["seek_dist"] if self.seek else [])
+        names += ["t_since"] + (["seek_dist"] if self.seek else []) + (["plant_case"] if c.observe_case else [])
         self.obs_names = tuple(names)
         self.obs_dim = len(names)
         lo = np.zeros(self.obs_dim, dtype=np.float32)
         hi = np.zeros(self.obs_dim, dtype=np.float32)
         for i, nme in enumerate(names):
             lo[i], hi[i] = ((-1.0, 1.0) if nme.endswith(("_cos", "_sin")) or nme.startswith(("a_", "seek_dist"))
-                            else (0.0, 2.0) if nme == "pes_peak" else (0.0, 1.0) if nme == "t_since"
+                            else (0.0, 2.0) if nme == "pes_peak" else (0.0, 1.0) if nme in ("t_since", "plant_case")
                             else (0.0, 50.0))
         self.obs_low, self.obs_high = lo, hi
         # harmonic estimator: complex exponentials against the disk angle (sector index)
@@ -124,7 +145,12 @@ class BatchedCore:
         self.offset_nm = np.zeros(B)  # accumulated target move since the episode's first track
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
         self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
-        self.variation: list[PlantVariation] = [PlantVariation()] * B
+        self.variation: list = [PlantVariation()] * B  # a PlantVariation, or one per actuator path
+        self.case = np.zeros(B, dtype=np.int64)  # the episode's plant case (0: none)
+        self.stroke_nm = np.zeros(B)  # max |secondary actuator output| over the last interval
+        self.head_sum = np.zeros(B)  # head position at the substeps: running sums for its 3σ
+        self.head_sum2 = np.zeros(B)
+        self.head_count = np.zeros(B, dtype=np.int64)
         # the physical gains in force (last interval), in the compensator's gain order
         self.gains_applied = np.tile(self._initial_gains(), (B, 1))
         self.nrro_level = np.ones(B)
@@ -146,16 +172,29 @@ class BatchedCore:
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
         opts = dict(options or {})
-        unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence"}
+        unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence", "case"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: track, nrro_level, "
-                             "variation, track_sequence")
+                             "variation, track_sequence, case")
         g = _episode_rng(seed)
         track = int(g.integers(0, c.n_tracks))
         level = float(g.uniform(*c.nrro_level_range))
         pv = c.plant_variation
         var = (PlantVariation(*(1.0 + g.uniform(-pv, pv, 3))) if pv > 0 else PlantVariation())
         stream_seed = int(g.integers(0, 2**62))
+        case = 0
+        if c.plant_cases is not None:  # drawn after the draws above, so they stay as without cases
+            case = int(c.plant_cases[int(g.integers(0, len(c.plant_cases)))])
+        if "case" in opts:
+            k = opts["case"]
+            cases = drives.plant_cases(c.drive)
+            if not (_is_int(k) and int(k) in cases):
+                raise ValueError(f"option case must be one of the {c.drive} plant cases {cases or '(none)'}, got {k!r}")
+            case = int(k)
+        if case:
+            if "variation" in opts:
+                raise ValueError("give either option case or option variation, not both")
+            var = self.drive.spec.variants[f"case{case}"]
         if "track" in opts:
             track = opts["track"]
             if not _is_int(track) or not 0 <= track < 10**8:
@@ -188,11 +227,19 @@ class BatchedCore:
             steps_per_track = max(1, int(round(self.reset_period_s / (self.n_interval * self.drive.Ts))))
             plan = [((k + 1) * steps_per_track, tr) for k, tr in enumerate(targets)]
         self.seek_plan[i] = plan
+        if isinstance(var, tuple) and all(v == PlantVariation() for v in var):
+            var = PlantVariation()
         if self.loop.drives[i].variation != var:
-            self.loop.set_drive(i, drives.load(c.drive, var) if var != PlantVariation() else self.drive)
+            if var not in self._drives:
+                self._drives[var] = drives.load(c.drive, var)
+            self.loop.set_drive(i, self._drives[var])
         self.variation[i] = var
+        self.case[i] = case
         self.nrro_level[i] = level
-        st = RunoutStream(self.drive, self.rro, self.nrro, seed=stream_seed, track=track, nrro_level=level)
+        if self.substep is not None:
+            st = SubstepStream(self.drive, self.substep, seed=stream_seed, level=level, track=track)
+        else:
+            st = RunoutStream(self.drive, self.rro, self.nrro, seed=stream_seed, track=track, nrro_level=level)
         self.streams[i] = st
         self.loop.set_stream(i, st)
         self.loop.reset([i])
@@ -204,6 +251,9 @@ class BatchedCore:
         self.gains_applied[i] = self._initial_gains()
         self.sum_y[i] = self.sum_y2[i] = 0.0
         self.count[i] = 0
+        self.stroke_nm[i] = 0.0
+        self.head_sum[i] = self.head_sum2[i] = 0.0
+        self.head_count[i] = 0
         self.last_seek[i] = 0.0
         self.offset_nm[i] = 0.0
         self.bias[i] = 0.0
@@ -256,13 +306,13 @@ class BatchedCore:
         # seek_time_ms is for up to 10 tracks; longer moves keep the peak acceleration (T ∝ √D)
         T = self.cfg.seek_time_ms * 1e-3 * math.sqrt(max(abs(dist_nm) / self.pitch, 10.0) / 10.0)
         n = int(math.ceil(T / d.Ts))
-        tu = np.arange(n * d.N) * d.Tu
+        tu = np.arange(n * d.N * d.R) * d.Tc
         s = np.clip(tu / T, 0.0, 1.0)
         r = dist_nm * (10 * s**3 - 15 * s**4 + 6 * s**5)
         rd = dist_nm / T * (30 * s**2 - 60 * s**3 + 30 * s**4)
         rdd = dist_nm / T**2 * (60 * s - 180 * s**2 + 120 * s**3)
         u = (rdd + a1 * rd + a0 * r) / g
-        return -r[:: d.N], u
+        return -r[:: d.N * d.R], u
 
     # ---- stepping ------------------------------------------------------------------------------
     def check_actions(self, actions) -> np.ndarray:
@@ -301,7 +351,7 @@ class BatchedCore:
         self.action[sel] = a[sel]
         G = self.gains_for(self.action)
         self.gains_applied[sel] = G[sel]
-        n, N = self.n_interval, self.drive.N
+        n, N = self.n_interval, self.drive.N * self.drive.R
         d = np.zeros((self.B, n))
         w = np.zeros((self.B, n * N))
         active = self.loop.active.copy()
@@ -311,7 +361,7 @@ class BatchedCore:
         if self.seek:
             for i in sel:
                 moving[i] = self._seek_inputs(i, d, w)
-        blk = self.loop.run(n, hold=n, d=d, w=w, **self.compensator.kernel_gains(G, sel, n))
+        blk = self.loop.run(n, hold=n, d=d, w=w, fine=self.dual, **self.compensator.kernel_gains(G, sel, n))
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = self.error_signal(blk)
         unstable = blk.fail_step >= 0
@@ -326,6 +376,12 @@ class BatchedCore:
         self.sum_y[sel] += y[sel].sum(axis=1)
         self.sum_y2[sel] += (y[sel] ** 2).sum(axis=1)
         self.count[sel] += n
+        if self.dual:
+            head = blk.fine[sel, :, 0]
+            self.stroke_nm[sel] = np.max(np.abs(blk.fine[sel, :, 2:]), axis=(1, 2))
+            self.head_sum[sel] += head.sum(axis=1)
+            self.head_sum2[sel] += (head**2).sum(axis=1)
+            self.head_count[sel] += head.shape[1]
         W = self.n_window
         if n >= W:
             self.window[sel] = y[sel, -W:]
@@ -372,7 +428,7 @@ class BatchedCore:
     def _seek_inputs(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
         """Fill member i's extra output disturbance (the moved target) and feedforward for this
         interval; True while a seek move plays."""
-        n, N = self.n_interval, self.drive.N
+        n, N = self.n_interval, self.drive.N * self.drive.R
         d[i] = -self.offset_nm[i]
         w[i] = self.bias[i]
         prof = self.profile[i]
@@ -413,7 +469,10 @@ class BatchedCore:
         j += self.act_dim
         o[:, j] = self.since[rows] * self.drive.Ts / self.reset_period_s
         if self.seek:
-            o[:, j + 1] = self.last_seek[rows] / max(1, self.cfg.seek_tracks[1])
+            j += 1
+            o[:, j] = self.last_seek[rows] / max(1, self.cfg.seek_tracks[1])
+        if self.cfg.observe_case:
+            o[:, j + 1] = self.case[rows] / max(1, self.n_cases)
         o = np.clip(o, self.obs_low, self.obs_high)
         return np.nan_to_num(o, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
 
@@ -425,11 +484,13 @@ class BatchedCore:
 
     def sigma3_pct(self, i: int) -> float:
         """3σ of the PES so far in this episode, % of track pitch."""
-        if self.count[i] == 0:
+        return self._sigma3(self.sum_y[i], self.sum_y2[i], self.count[i])
+
+    def _sigma3(self, s: float, s2: float, n: int) -> float:
+        if n == 0:
             return 0.0
-        m = self.sum_y[i] / self.count[i]
-        var = max(self.sum_y2[i] / self.count[i] - m * m, 0.0)
-        return 300.0 * math.sqrt(var) / self.pitch
+        m = s / n
+        return 300.0 * math.sqrt(max(s2 / n - m * m, 0.0)) / self.pitch
 
     def info(self, i: int, blk) -> dict:
         G = self.gains_applied[i].copy()
@@ -443,4 +504,8 @@ class BatchedCore:
             "offtrack": bool(self.last_offtrack[i]),
             "track": int(self.tracks[i]),
             "t_s": float(self.step_count[i] * self.n_interval * self.drive.Ts),
+            **({"case": int(self.case[i])} if self.n_cases else {}),
+            **({"stroke_nm": float(self.stroke_nm[i]),
+                "head_sigma3_pct_pitch": self._sigma3(self.head_sum[i], self.head_sum2[i], self.head_count[i])}
+               if self.dual else {}),
         }

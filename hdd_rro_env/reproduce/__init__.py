@@ -43,4 +43,4 @@ def to_json(rows: list[Row]) -> str:
     return json.dumps([r.as_dict() for r in rows], indent=2)
 
 
-PAPERS = ("thum2009", "wu2007", "perez2008", "fujimoto2005", "nishina2009")
+PAPERS = ("thum2009", "wu2007", "perez2008", "fujimoto2005", "nishina2009", "ieej2022")
