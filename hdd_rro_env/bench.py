@@ -298,7 +298,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     for env_id in envs:
         jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p,
                   _CASE_OPTIONS) for p in references() + (BOUND,)]
-        jobs += [(env_id, run.name, True, run, env_id, None, None, _CASE_OPTIONS) for run in shipped_agents(env_id, zoo)]
+        jobs += [(env_id, run.name, True, run, env_id, None, None, _CASE_OPTIONS)
+                 for run in shipped_agents(env_id, zoo)]
     for g in groups:
         cases = g.case_options
         jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none", cases))

@@ -63,7 +63,7 @@ def writable_dir(path: str | Path, flag: str) -> Path:
 
 
 def _drives(args) -> int:
-    from . import analysis, drives
+    from . import drives
 
     rows = []
     for name in drives.names():
@@ -111,7 +111,8 @@ def _perf(args) -> int:
     print(f"  × real time                    {r['realtime_factor']:.0f}")
     print(f"  speedup vs scipy.signal.dlsim  {r['speedup_vs_dlsim']:.0f}×  (same LTI loop, same inputs)")
     print(f"  speedup vs numpy per-sample    {r['speedup_vs_numpy_loop']:.0f}×")
-    shown = {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop", "drive_seconds", "samples"}
+    shown = {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop", "drive_seconds",
+             "samples"}
     for k, v in r.items():
         if k not in shown and not k.startswith("ieej2022_"):
             print(f"  {k:<30} {v:,.4g}")

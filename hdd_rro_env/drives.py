@@ -397,8 +397,8 @@ def _ieej2022() -> DriveSpec:
     plant, ctrl = read_json("ieej2022", "plant.json"), read_json("ieej2022", "controllers.json")
 
     def controller(c: str, f: str) -> ControllerModel:
-        return ControllerModel(discrete=DiscreteModel.from_lists(ctrl[c]), fast_discrete=DiscreteModel.from_lists(ctrl[f]),
-                               input_nm=1e9)  # designed for metres
+        return ControllerModel(discrete=DiscreteModel.from_lists(ctrl[c]),
+                               fast_discrete=DiscreteModel.from_lists(ctrl[f]), input_nm=1e9)  # designed for metres
 
     variants = {f"case{c['case']}": (PlantVariation(freq=c["vcm_omega"], damping=c["vcm_zeta"]),
                                      PlantVariation(freq=c["pzt_omega"], damping=c["pzt_zeta"], gain=c["pzt_gain"]))

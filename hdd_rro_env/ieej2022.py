@@ -72,7 +72,8 @@ def _rv() -> ShapedNoise:
     w1, w2 = 2 * math.pi * 2000, 2 * math.pi * 250
     num = [3e-10 * c for c in _polymul([1.0, 2 * math.pi * 50], [1.0, 2 * 20 * w1, w1 * w1])]
     den = _polymul([1.0, 2 * math.pi * 3], [1.0, 2 * 0.1 * w2, w2 * w2])
-    return ShapedNoise("rotational vibration", tuple(num), tuple(den), "input", int(_DIST["rotational_vibration"]["seed"]))
+    seed = int(_DIST["rotational_vibration"]["seed"])
+    return ShapedNoise("rotational vibration", tuple(num), tuple(den), "input", seed)
 
 
 def _polymul(a: list[float], b: list[float]) -> list[float]:

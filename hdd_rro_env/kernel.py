@@ -79,8 +79,8 @@ SLOTS = ("group_filter", "linear", "afc", "arc", "rptc")
 #: (B,nh,nh), Bh (B,nh,P), Ch (B,P,nh), Dh (B,P,P); umax (B,P) each command's saturation (inf:
 #: none; an actuator's stroke); N command changes per PES sample, R plant substeps per command
 Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh umax")
-#: carried loop state: xf (B,nf), xc (B,nc), xh (B,nh) command filters, sector (B,) angular position, xm (B,M,2) NRRO mode
-#: states, active (B,) bool (False: stopped)
+#: carried loop state: xf (B,nf), xc (B,nc), xh (B,nh) command filters, sector (B,) angular
+#: position, xm (B,M,2) NRRO mode states, active (B,) bool (False: stopped)
 LoopState = namedtuple("LoopState", "xf xc xh sector xm active")
 #: runout and extra inputs of one block: table (B,S) RRO per sector, modes mPhi (B,M,2,2),
 #: mG/mC (B,M,2), mse (B,), em (B,n) unit innovations, d/n (B,n) extra output disturbance and

@@ -290,7 +290,7 @@ class Drive:
                 B = np.zeros((off[-1], P + 1))
                 C = np.zeros((2 + P, off[-1]))
                 D = np.zeros((2 + P, P + 1))
-                for i, (At, Bt, Ct, Di) in enumerate(blocks):
+                for i, (_, Bt, Ct, Di) in enumerate(blocks):
                     sl = slice(off[i], off[i + 1])
                     B[sl, i], B[sl, P] = Bt[:, 0], Bt[:, 1]
                     C[0, sl] = Ct[0]
