@@ -158,6 +158,11 @@ def test_the_env_runs_the_benchmark_with_cases_hidden_unless_asked():
     o, _ = seen.reset(seed=3, options={"case": 9})
     assert o[-1] == pytest.approx(1.0)
     check_env(env.unwrapped, skip_render_check=True)
+    venv = gym.make_vec("HDDTrackFollow-v0", num_envs=2, vectorization_mode="vector_entry_point", drive="ieej2022")
+    venv.reset(seed=3, options={"case": 9})
+    _, _, _, _, vinfo = venv.step(np.zeros((2, env.action_space.shape[0]), dtype=np.float32))
+    assert list(vinfo["case"]) == [9, 9] and np.all(vinfo["stroke_nm"] > 0)
+    assert vinfo["head_sigma3_pct_pitch"][0] == pytest.approx(info["head_sigma3_pct_pitch"], rel=1e-12)
 
 
 def test_the_stroke_limit_saturates_the_pzt_command():

@@ -61,6 +61,13 @@ class BatchedEpisodes:
             "gains": c.gains_applied.copy(),
             "t_s": c.step_count * c.n_interval * c.drive.Ts,
         }
+        if c.n_cases:
+            out["case"] = c.case.copy()
+        if c.dual:
+            out["stroke_nm"] = c.stroke_nm.copy()
+            hm = c.head_sum / np.maximum(c.head_count, 1)
+            hv = np.maximum(c.head_sum2 / np.maximum(c.head_count, 1) - hm**2, 0.0)
+            out["head_sigma3_pct_pitch"] = 300.0 * np.sqrt(hv) / c.pitch
         mask = np.zeros(self.B, dtype=bool)
         mask[members] = True
         for k in list(out):
