@@ -18,7 +18,7 @@ from hdd_rro_env.evaluation import TRAIN_SEED0
 
 from .config import ALGOS, hyperparams
 
-__all__ = ["train", "VALIDATION_SEED0", "training_env", "TRAIN_DISK_SEED"]
+__all__ = ["train", "build_training", "VALIDATION_SEED0", "training_env", "TRAIN_DISK_SEED"]
 
 VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training and from the test set
 #: agents for the papers' groups train on another disk surface than the one the benchmark scores
@@ -50,15 +50,15 @@ def training_env(compensator: str, group: str | None = None) -> tuple[str | None
     return g.env_id, kw
 
 
-def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
-          out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
-          eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
-          group: str | None = None) -> Path:
-    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
+def build_training(algo: str, env_id: str, seed: int, compensator: str, group: str | None = None,
+                   env_kwargs: dict | None = None, hp_overrides: dict | None = None, tb_dir: str | None = None,
+                   verbose: int = 0):
+    """(model, venv, eval_env, hp, env keywords) of a run: the SB3 model on the batched training
+    envs (VecNormalize where the hyperparameters ask for it) and the fixed validation envs.
+    ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (a sweep's point)."""
     import numpy as np
     import torch
     from stable_baselines3 import PPO, SAC, TD3
-    from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -71,13 +71,9 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     if comp_env is not None and comp_env != env_id:
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
-    hp = hyperparams(env_id, algo)
-    steps = int(hp["timesteps"] if timesteps is None else timesteps)
-    if steps < 1:
-        raise ValueError(f"timesteps must be >= 1, got {steps}")
+    hp = dict(hyperparams(env_id, algo))
+    hp["kwargs"] = {**hp["kwargs"], **(hp_overrides or {})}
     kw = {**hp.get("env_kwargs", {}), **comp_kw, **(env_kwargs or {})}
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))
     eval_env = VecMonitor(SB3VecEnv(env_id, 8, seed=VALIDATION_SEED0, fixed_seeds=True, **kw))
     if hp.get("normalize", True):
@@ -88,8 +84,26 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     if hp.get("action_noise"):
         n = venv.action_space.shape[0]
         extra["action_noise"] = NormalActionNoise(np.zeros(n), hp["action_noise"] * np.ones(n))
-    model = cls("MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=str(out / "tb"),
-                device="cpu", **hp["kwargs"], **extra)
+    model = cls("MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu",
+                **hp["kwargs"], **extra)
+    return model, venv, eval_env, hp, kw
+
+
+def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
+          out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
+          eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
+          group: str | None = None) -> Path:
+    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
+    from stable_baselines3.common.callbacks import EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = Path(out)
+    model, venv, eval_env, hp, kw = build_training(algo, env_id, seed, compensator, group, env_kwargs,
+                                                   tb_dir=str(out / "tb"), verbose=verbose)
+    steps = int(hp["timesteps"] if timesteps is None else timesteps)
+    if steps < 1:
+        raise ValueError(f"timesteps must be >= 1, got {steps}")
+    out.mkdir(parents=True, exist_ok=True)
     episode_steps = venv.unwrapped.core.n_steps
     ef = eval_freq or max(steps // (10 * hp["n_envs"]), episode_steps)
     cb = EvalCallback(eval_env, n_eval_episodes=8, eval_freq=ef, best_model_save_path=None,

@@ -15,19 +15,18 @@ from __future__ import annotations
 import csv
 import json
 import math
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-from . import pes
+from . import drives, pes
 from .compensators import registry
 from .drives import sample_ms as _ms
-from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy
+from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy, merge_results
+from .parallel import BACKENDS, DEFAULT_BACKEND, default_workers, run_tasks
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
            "PaperGroup", "PAPER_GROUPS", "group_for", "references"]
@@ -249,48 +248,54 @@ def _row(env_id: str, name: str, learned: bool, r: EvalResult, core, n_cases: in
                     *_worst_case(r, n_cases, d.spec.track_pitch_nm))
 
 
-BACKENDS = ("serial", "process")
-
-
-def _evaluate_job(job: tuple, episodes_per_case: int) -> tuple[BenchRow, EvalResult]:
-    """One row of the table: a policy or agent on the scenario set (runs in a worker process
-    with the process backend)."""
+def _evaluate_job(job: tuple, episodes_per_case: int, case_ids: Sequence[int] | None = None) -> EvalResult:
+    """A policy or agent on the scenario set, or on the plant cases ``case_ids`` of it (a chunk
+    of whole episodes): the episodes ordered case by case."""
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.baselines import make_policy
 
     label, name, learned, run, env_id, kw, pol, cases = job
-    options = [dict(c) for c in cases for _ in range(episodes_per_case)]
+    ids = range(len(cases)) if case_ids is None else case_ids
+    options = [dict(cases[c]) for c in ids for _ in range(episodes_per_case)]
     factory = load_agent(run, env_id) if learned else (lambda e, p=pol: make_policy(p, e))
     # the same seeds for each plant case: the case is the only difference between the groups
     seeds = [EVAL_SEED0 + (i % episodes_per_case) for i in range(len(options))]
-    r = evaluate_policy(factory, env_id, len(options), seed0=EVAL_SEED0, options=options, seeds=seeds,
-                        **({**(kw or {}), **factory.env_kwargs} if learned else kw))
-    return _row(label, name, learned, r, r.core, len(cases)), r
+    return evaluate_policy(factory, env_id, len(options), seed0=EVAL_SEED0, options=options, seeds=seeds,
+                           **({**(kw or {}), **factory.env_kwargs} if learned else kw))
 
 
-def _worker_init() -> None:
-    """A bench worker uses one thread of its own (the pool supplies the parallelism): set before
-    torch or a BLAS pool starts in it."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+def _task(args: tuple) -> tuple[BenchRow | None, EvalResult]:
+    """One task of the bench: a whole row (its result and row, computed where the core is), or a
+    chunk of a row's plant cases (its result only; the parent merges the chunks). ``detach``:
+    send the result back without its core (another process)."""
+    job, episodes_per_case, case_ids, detach = args
+    r = _evaluate_job(job, episodes_per_case, case_ids)
+    row = _row(job[0], job[1], job[2], r, r.core, len(job[7])) if case_ids is None else None
+    return row, (r.detached() if detach else r)
 
 
-def _evaluate_detached(args: tuple) -> tuple[BenchRow, EvalResult]:
-    row, r = _evaluate_job(*args)
-    return row, r.detached()
+def _job_cost(job: tuple, episodes_per_case: int) -> float:
+    """An estimate of a row's run time: episodes × plant substeps per episode (+ a set-up)."""
+    from .envs import ENV_CONFIGS
+
+    label, name, learned, run, env_id, kw, pol, cases = job
+    cfg = ENV_CONFIGS[env_id].from_kwargs(**(kw or {}))  # an agent: its group's episodes (or the env's)
+    d = drives.spec(cfg.drive)
+    substeps = cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
+    return len(cases) * episodes_per_case * substeps + 2e5
 
 
 def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
-              groups=PAPER_GROUPS, backend: str = "serial", workers: int | None = None):
+              groups=PAPER_GROUPS, backend: str = DEFAULT_BACKEND, workers: int | None = None):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
     (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
     ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``.
 
-    ``backend``: ``serial`` (default) evaluates the rows in this process, ``process`` in
-    ``workers`` worker processes (default: every core); rows come back in a fixed order and each
-    is computed exactly as in the serial run, so every backend gives the same table. Measured on 2
-    cores: ``--quick`` 20.0 s serial, 22.0 s with two processes; the full bench 73.7 s and 70.7 s —
-    each worker pays its start (numba's cached loop, torch, its own env cores)."""
+    ``backend`` (:mod:`hdd_rro_env.parallel`): ``process`` (default; ``workers`` processes, every
+    core), ``serial`` (this process) or ``ray``. The work goes out in tasks of whole episodes,
+    longest first: a row, or for a long row a chunk of its plant cases; the chunks come back
+    merged in case order and every episode is computed as in the serial run, so every backend
+    gives the same table bit for bit."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     # (env label, policy name, learned, agent run dir, env id, env kwargs, policy, case options)
@@ -309,25 +314,35 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         for c in dict.fromkeys(c for c, _ in g.entries):
             jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
                      for run in shipped_agents(g.env_id, zoo, c, g.kwargs.get("drive", "thum2009"))]
-    workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
-    if backend == "serial" or workers == 1:
-        done = (_evaluate_job(job, episodes_per_case) for job in jobs)
-        pool = None
-    else:
-        # a fork server with the package preloaded (a fork of this process would copy torch's and
-        # BLAS's thread pools, which can deadlock); each row is one task, handed out as workers free up
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["hdd_rro_env.bench", "hdd_rro_env.envs.core", "hdd_rro_env.evaluation"])
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-        done = pool.map(_evaluate_detached, [(job, episodes_per_case) for job in jobs], chunksize=1)
-    rows, results = [], {}
+    workers = max(1, workers or default_workers())
+    remote = backend != "serial" and workers > 1
+    tasks, costs, owner = [], [], []
+    cost = [_job_cost(j, episodes_per_case) for j in jobs]
+    target = sum(cost) / (2 * workers)  # a row longer than half a worker's share is cut up
+    for k, (job, c) in enumerate(zip(jobs, cost)):
+        n_chunks = min(len(job[7]), math.ceil(c / target)) if remote else 1
+        if n_chunks <= 1:
+            tasks.append((job, episodes_per_case, None, remote))
+            costs.append(c)
+            owner.append(k)
+            continue
+        for part in np.array_split(np.arange(len(job[7])), n_chunks):
+            tasks.append((job, episodes_per_case, tuple(int(i) for i in part), remote))
+            costs.append(c * len(part) / len(job[7]))
+            owner.append(k)
+    bar = _progress_bar(progress, len(tasks))
     try:
-        for (label, name, *_), (row, r) in zip(jobs, _progress(done, progress, len(jobs))):
-            results[(label, name)] = r
-            rows.append(row)
+        done = run_tasks(_task, tasks, backend, workers, costs, progress=bar.update if bar else None)
     finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+        if bar:
+            bar.close()
+    rows, results = [], {}
+    for k, job in enumerate(jobs):
+        parts = [done[i] for i in range(len(tasks)) if owner[i] == k]
+        r = merge_results([p[1] for p in parts])
+        row = parts[0][0] if len(parts) == 1 else _row(job[0], job[1], job[2], r, r.core, len(job[7]))
+        results[(job[0], job[1])] = r
+        rows.append(row)
     return summarize(rows, results), results
 
 
@@ -448,11 +463,24 @@ def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = 
     return paths
 
 
-def _progress(jobs, enabled: bool, total: int | None = None):
+class _Bar:
+    """A tqdm bar advanced to the number of finished tasks."""
+
+    def __init__(self, tqdm, total: int) -> None:
+        self.bar = tqdm(total=total, desc="bench", unit="task")
+
+    def update(self, done: int) -> None:
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _progress_bar(enabled: bool, total: int) -> _Bar | None:
     if not enabled:
-        return jobs
+        return None
     try:
         from tqdm import tqdm
     except ImportError:
-        return jobs
-    return tqdm(jobs, desc="bench", unit="policy", total=total)
+        return None
+    return _Bar(tqdm, total)

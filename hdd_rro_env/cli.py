@@ -128,7 +128,7 @@ def _perf(args) -> int:
 def _evaluate(args) -> int:
     from .bench import group_for
     from .compensators import registry
-    from .evaluation import EVAL_SEED0, evaluate_policy
+    from .evaluation import EVAL_SEED0, evaluate
 
     if args.model:
         from hdd_rro_env.agents.load import load_agent
@@ -152,8 +152,9 @@ def _evaluate(args) -> int:
         if g.env_id != args.env:
             raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
         kw = {**g.kwargs, "compensator": comp}
-    r = evaluate_policy(factory, args.env, args.episodes, seed0=args.seed if args.seed is not None else EVAL_SEED0,
-                        **{**kw, **getattr(factory, "env_kwargs", {})})
+    r = evaluate(args.env, args.episodes, policy=None if args.model else args.policy, model=args.model,
+                 seed0=args.seed if args.seed is not None else EVAL_SEED0, backend=args.backend, workers=args.workers,
+                 **{**kw, **getattr(factory, "env_kwargs", {})})
     out = r.summary()
     from .bench import ci95
 
@@ -222,11 +223,13 @@ def _train(args) -> int:
 
 def _bench(args) -> int:
     from .bench import format_markdown, run_bench, write_outputs
+    from .parallel import DEFAULT_BACKEND
 
     per_case = args.episodes or (4 if args.quick else 50)
     if args.out:
         writable_dir(args.out, "--out")
-    rows, results = run_bench(per_case, progress=not args.no_progress, backend=args.backend, workers=args.workers)
+    rows, results = run_bench(per_case, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
+                              workers=args.workers)
     if args.format == "json":
         print(json.dumps([r.as_dict() for r in rows], indent=2))
     else:
@@ -270,6 +273,7 @@ def _args_evaluate(e) -> None:
     e.add_argument("--episodes", type=_count, default=50, help="held-out episodes (default 50)")
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
+    _backend_args(e)
 
 
 def _args_train(t) -> None:
@@ -294,6 +298,56 @@ def _args_train(t) -> None:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _backend_args(p) -> None:
+    from .parallel import BACKENDS, DEFAULT_BACKEND
+
+    p.add_argument("--backend", choices=BACKENDS, default=None,
+                   help=f"{DEFAULT_BACKEND} (default; an evaluation too short to pay the workers' start stays in this "
+                   "process): tasks of whole episodes in worker processes, every core; serial: in this process; ray: "
+                   "on the Ray cluster at RAY_ADDRESS or a local one (the [ray] extra). Every backend gives the same "
+                   "numbers")
+    p.add_argument("--workers", type=_count, default=None, help="workers (default: every core)")
+
+
+def _args_sweep(w) -> None:
+    from .compensators import registry
+
+    w.add_argument("--out", required=True, help="the sweep's folder (trials, checkpoints, results, best.json)")
+    w.add_argument("--algo", default="ppo", choices=("ppo", "sac", "td3"))
+    w.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
+    w.add_argument("--compensator", nargs="+", default=["group-filter"], choices=registry.names(),
+                   metavar="COMPENSATOR", help="one or more (a grid axis)")
+    w.add_argument("--group", nargs="+", default=None, help="bench groups to train on (a grid axis; default: each "
+                   "compensator's own)")
+    w.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds (a grid axis)")
+    w.add_argument("--learning-rate", nargs="+", type=float, default=None, help="values to try (a grid axis)")
+    w.add_argument("--n-steps", nargs="+", type=int, default=None, help="PPO rollout lengths to try (a grid axis)")
+    w.add_argument("--batch-size", nargs="+", type=int, default=None, help="minibatch sizes to try (a grid axis)")
+    w.add_argument("--timesteps", type=_count, default=100_000, help="env steps per trial")
+    w.add_argument("--report-every", type=_count, default=20_000, help="env steps between validations (ASHA's rungs)")
+    w.add_argument("--scheduler", choices=("asha", "pbt", "fifo"), default="asha")
+    w.add_argument("--residual", action="store_true", help="residual action mode")
+    w.add_argument("--resume", action="store_true", help="continue the sweep in --out")
+    w.add_argument("--cpus", type=_count, default=None, help="a local cluster's CPUs (default: every core; "
+                   "ignored with RAY_ADDRESS)")
+
+
+def _sweep(args) -> int:
+    from hdd_rro_env.agents.sweep import sweep
+
+    writable_dir(args.out, "--out")
+    grid = {k: v for k, v in (("learning_rate", args.learning_rate), ("n_steps", args.n_steps),
+                              ("batch_size", args.batch_size)) if v}
+    rows = sweep(args.out, algo=args.algo, env_id=args.env, seeds=args.seeds, compensators=args.compensator,
+                 groups=args.group or [None], hyper_grid=grid, timesteps=args.timesteps,
+                 report_every=args.report_every, scheduler=args.scheduler, resume=args.resume, cpus=args.cpus,
+                 env_kwargs={"action_mode": "residual"} if args.residual else None)
+    print(Path(args.out, "results.md").read_text(), end="")
+    print(f"wrote {args.out}/results.md, results.csv, results.json" + (", best.json" if
+          Path(args.out, "best.json").exists() else ""), file=sys.stderr)
+    return 0 if all(r["error"] is None for r in rows) else 1
+
+
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table")
     z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from "
@@ -306,10 +360,7 @@ def _args_bench(b) -> None:
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")
-    b.add_argument("--backend", choices=("serial", "process"), default="serial",
-                   help="serial (default): rows in this process; process: in parallel worker processes (the same "
-                   "table; each worker pays a start of a few seconds)")
-    b.add_argument("--workers", type=_count, default=None, help="worker processes (default: every core)")
+    _backend_args(b)
     b.add_argument("--wide", action="store_true",
                    help="print every column (the md, csv and json files always have them)")
     b.add_argument("--no-plots", action="store_true")
@@ -325,6 +376,7 @@ COMMANDS = {
     "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
     "zoo": ("list the shipped agents", _args_zoo, _zoo),
     "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
+    "sweep": ("Ray Tune over training configurations (the [ray] extra)", _args_sweep, _sweep),
 }
 
 

@@ -12,7 +12,7 @@ import numpy as np
 from .envs import ENV_CONFIGS
 from .envs.vector import BatchedEpisodes
 
-__all__ = ["EVAL_SEED0", "TRAIN_SEED0", "EvalResult", "evaluate_policy", "make_eval_env"]
+__all__ = ["EVAL_SEED0", "TRAIN_SEED0", "EvalResult", "evaluate_policy", "evaluate", "merge_results", "make_eval_env"]
 
 EVAL_SEED0 = 1_000_000  # held-out seeds: EVAL_SEED0 + i (< 2**32)
 TRAIN_SEED0 = 2**40  # training resets start here; later episodes draw seeds in [2**32, 2**62)
@@ -116,3 +116,66 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
             break
     head = np.stack([core.head_sum, core.head_sum2, core.head_count], axis=1) if core.dual else None
     return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, head, core, (env_id, dict(env_kwargs)))
+
+
+#: an evaluation with more plant substeps than this in all goes to worker processes by default
+#: (measured on 2 cores: 64 thum-ltv episodes, 51 200 substeps, take 2.1 s in this process and
+#: 6.4 s with the workers' start; the start costs about 3 s)
+AUTO_PROCESS_SUBSTEPS = 500_000
+
+
+def merge_results(parts: list[EvalResult]) -> EvalResult:
+    """Results of consecutive chunks of episodes as one, in their order (the core: the first
+    chunk's, or rebuilt from ``env`` when asked for)."""
+    if len(parts) == 1:
+        return parts[0]
+    cat = lambda f: np.concatenate([getattr(p, f) for p in parts])  # noqa: E731
+    head = None if parts[0].head_stats is None else cat("head_stats")
+    return EvalResult(cat("returns"), cat("pes_nm"), cat("lengths"), cat("terminated"), cat("gains"),
+                      parts[0].pitch_nm, [s for p in parts for s in p.seeds], head, parts[0]._core, parts[0].env)
+
+
+def _factory(policy: str | None, model: str | None, env_id: str | None):
+    if model is not None:
+        from hdd_rro_env.agents.load import load_agent
+
+        return load_agent(model, env_id)
+    from hdd_rro_env.baselines import make_policy
+
+    return lambda env, p=policy: make_policy(p, env)
+
+
+def _evaluate_chunk(args: tuple) -> EvalResult:
+    policy, model, env_id, seeds, options, kwargs, detach = args
+    r = evaluate_policy(_factory(policy, model, env_id), env_id, len(seeds), seeds=list(seeds), options=options,
+                        **kwargs)
+    return r.detached() if detach else r
+
+
+def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: str | None = None,
+             seed0: int = EVAL_SEED0, backend: str | None = None, workers: int | None = None,
+             **env_kwargs) -> EvalResult:
+    """:func:`evaluate_policy` for a reference policy (``policy``: its name) or a trained agent
+    (``model``: its run directory or shipped name) on ``backend`` (:mod:`hdd_rro_env.parallel`;
+    default processes on every core): the episodes go out in chunks, come back merged in seed
+    order, each computed as in one serial batch. ``backend`` None: processes when the run is long
+    enough to pay the workers' start (a few seconds: more than ``AUTO_PROCESS_SUBSTEPS`` plant
+    substeps in all), else this process."""
+    from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+
+    if (policy is None) == (model is None):
+        raise ValueError("give either policy or model")
+    if backend is None:
+        cfg = ENV_CONFIGS[env_id].from_kwargs(**{k: v for k, v in env_kwargs.items() if k != "compensator_options"})
+        from .drives import spec
+
+        d = spec(cfg.drive)
+        work = episodes * cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
+        backend = DEFAULT_BACKEND if work > AUTO_PROCESS_SUBSTEPS else "serial"
+    workers = max(1, min(episodes, workers or default_workers()))
+    seeds = [seed0 + i for i in range(episodes)]
+    remote = backend != "serial" and workers > 1
+    n_chunks = 2 * workers if remote else 1
+    chunks = [c for c in np.array_split(np.array(seeds), n_chunks) if len(c)]
+    tasks = [(policy, model, env_id, tuple(int(s) for s in c), None, env_kwargs, remote) for c in chunks]
+    return merge_results(run_tasks(_evaluate_chunk, tasks, backend, workers))

@@ -42,7 +42,7 @@ from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadc
 from .registry import register
 
 __all__ = ["AFCDesign", "AFC", "AFCCompensator", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
-           "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition", "reduced_order",
+           "sensitivity_response", "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition", "reduced_order",
            "kalman_gains",
            "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
            "repetitive_gains", "learning_factors", "periodic_response"]
@@ -140,6 +140,14 @@ def input_to_pes_system(drive) -> StateSpace:
                       cl.D[:1, 2:].sum(axis=1, keepdims=True), cl.dt)
 
 
+def sensitivity_response(drive, f_hz) -> np.ndarray:
+    """S at ``f_hz``: from :func:`sensitivity_system`, or for a drive with plant substeps (whose
+    lifted closed loop has ~100 states) as 1/(1 + L) path by path (the same function, exact)."""
+    if drive.R > 1:
+        return drive.sensitivity(f_hz)
+    return lti.freqresp(sensitivity_system(drive), f_hz)
+
+
 def _fir_matrix(f_hz: np.ndarray, Ts: float, taps: int) -> np.ndarray:
     return np.exp(-2j * np.pi * np.outer(np.asarray(f_hz) * Ts, np.arange(taps)))
 
@@ -153,7 +161,7 @@ def fit_sensitivity_fir(drive, taps: int = 10) -> np.ndarray:
     """Ŝ: the ``taps``-tap FIR closest to S at the harmonics Ω in least squares (equal weights:
     the fit is best where |S| is large, i.e. where RRO shows in the PES)."""
     f = harmonic_freqs_hz(drive)
-    Sk = lti.freqresp(sensitivity_system(drive), f)
+    Sk = sensitivity_response(drive, f)
     E = _fir_matrix(f, drive.Ts, taps)
     A = np.vstack([E.real, E.imag])
     b = np.concatenate([Sk.real, Sk.imag])
@@ -178,13 +186,12 @@ def mfx_condition(drive, s_hat: np.ndarray, n_dense: int = 20000) -> MFXConditio
     """Check the MFX-LMS stability condition (Wu & Tomizuka eq. 28) for the model ``s_hat``.
     Below f_1 the regressor has no energy (and S(1) = 0 with integral action), so the dense grid
     of ``n_dense`` points (0: none) starts at the fundamental."""
-    Ssys = sensitivity_system(drive)
     f = harmonic_freqs_hz(drive)
-    rk = (fir_response(s_hat, f, drive.Ts) / lti.freqresp(Ssys, f)).real
+    rk = (fir_response(s_hat, f, drive.Ts) / sensitivity_response(drive, f)).real
     rd = np.nan
     if n_dense:
         fd = np.linspace(f[0], 0.5 / drive.Ts, n_dense)
-        rd = float((fir_response(s_hat, fd, drive.Ts) / lti.freqresp(Ssys, fd)).real.min())
+        rd = float((fir_response(s_hat, fd, drive.Ts) / sensitivity_response(drive, fd)).real.min())
     return MFXCondition(float(rk.min()), rd, float(f[np.argmin(rk)]))
 
 
@@ -255,7 +262,7 @@ def inverse_sensitivity_gains(drive, skip: int = 3) -> np.ndarray:
     """Response of the inverse-sensitivity FIR at the harmonics: S⁻¹(e^{jω_k}) for k > skip, 0 at
     the first ``skip`` harmonics (Wu & Tomizuka Fig. 6)."""
     f = harmonic_freqs_hz(drive)
-    H = 1.0 / lti.freqresp(sensitivity_system(drive), f)
+    H = 1.0 / sensitivity_response(drive, f)
     H[:skip] = 0.0
     return H
 
@@ -277,7 +284,7 @@ def repetitive_gains(drive, order: int = 5) -> np.ndarray:
 def learning_factors(drive, H: np.ndarray, gain: float) -> np.ndarray:
     """|1 - gain·H·S| per harmonic: the per-revolution contraction of a learning update
     d̂ ← d̂ + gain·H·e (< 1 everywhere: the repetitive estimator converges)."""
-    S = lti.freqresp(sensitivity_system(drive), harmonic_freqs_hz(drive))
+    S = sensitivity_response(drive, harmonic_freqs_hz(drive))
     return np.abs(1.0 - gain * H * S)
 
 

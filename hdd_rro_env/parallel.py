@@ -1,0 +1,146 @@
+"""Run independent tasks on every core: in this process, in worker processes, or on a Ray cluster.
+
+The harnesses (``hdd-rro bench``, ``hdd-rro evaluate``) cut their work into tasks of whole
+episodes; :func:`run_tasks` runs them and returns the results in task order, whatever the backend
+and however the tasks were scheduled, so every backend gives the same table bit for bit (each
+episode is computed exactly as in a serial run: members of a batch are independent, agents infer
+single-threaded).
+
+- ``serial``: one after the other, in this process.
+- ``process`` (the default): ``workers`` worker processes started from a fork server with the
+  package preloaded (:mod:`hdd_rro_env.worker_start`: the compiled loop, torch; a plain fork
+  would copy torch's and BLAS's thread pools, which can deadlock); tasks go out longest first (by
+  the caller's cost estimate), each to the next free worker.
+- ``ray``: long-lived Ray actors (each pays the compiled loop's and torch's start once) on the
+  cluster at ``RAY_ADDRESS``, or on a local one started here with ``workers`` CPUs and shut down
+  afterwards; ``NUMBA_CACHE_DIR`` goes along in the runtime environment so every worker reads the
+  compiled loop from the same cache.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers"]
+
+BACKENDS = ("serial", "process", "ray")
+DEFAULT_BACKEND = "process"
+#: what the fork server imports once, so every worker starts with it (hdd_rro_env.worker_start)
+PRELOAD = ["hdd_rro_env.worker_start"]
+
+
+def default_workers() -> int:
+    """Every core this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        return os.cpu_count() or 1
+
+
+#: the thread-count variables of OpenMP and the BLAS libraries
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _single_threaded() -> None:
+    """A worker uses one thread (the pool supplies the parallelism)."""
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+
+
+def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, workers: int | None = None,
+              costs: Sequence[float] | None = None, progress: Callable[[int], None] | None = None) -> list:
+    """``[fn(t) for t in tasks]`` on ``backend`` with ``workers`` workers (default: every core).
+    ``fn`` must be importable (a module-level function) for the process and Ray backends, and its
+    results picklable. ``costs``: an estimate per task (longest first); ``progress(k)`` is called
+    as each task finishes, with the number finished."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    n = len(tasks)
+    workers = max(1, min(n or 1, workers or default_workers()))
+    order = sorted(range(n), key=lambda i: -(costs[i] if costs is not None else 0.0))
+    out: list = [None] * n
+    if backend == "serial" or (backend == "process" and workers == 1) or n == 0:
+        for k, i in enumerate(range(n)):
+            out[i] = fn(tasks[i])
+            if progress:
+                progress(k + 1)
+        return out
+    if backend == "process":
+        return _run_processes(fn, tasks, order, workers, progress)
+    return _run_ray(fn, tasks, order, workers, progress)
+
+
+def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
+    """``workers`` processes from the fork server; tasks submitted longest first, each taken by
+    the next free worker."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    out: list = [None] * len(tasks)
+    # the fork server inherits this environment when it starts: single-threaded BLAS from its
+    # first numpy import on (numpy loads with the package, before any preload code runs; two
+    # workers with two BLAS threads each on two cores ran every task 1.6× slower)
+    saved = {v: os.environ.get(v) for v in THREAD_VARS}
+    _single_threaded()
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_single_threaded) as pool:
+            futures = {pool.submit(fn, tasks[i]): i for i in order}
+            try:
+                for k, f in enumerate(as_completed(futures)):
+                    out[futures[f]] = f.result()
+                    if progress:
+                        progress(k + 1)
+            except BaseException:
+                pool.shutdown(cancel_futures=True)
+                raise
+    finally:
+        for v, x in saved.items():
+            if x is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = x
+    return out
+
+
+def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray backend needs Ray: pip install 'hdd-rro-env[ray]'") from None
+    from ray.util import ActorPool
+
+    started = not ray.is_initialized()
+    if started:
+        env = {"env_vars": {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}}
+        address = os.environ.get("RAY_ADDRESS")
+        if address:
+            ray.init(address=address, runtime_env=env, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+    try:
+        @ray.remote(num_cpus=1)
+        class _Worker:
+            def __init__(self) -> None:
+                _single_threaded()
+
+            def run(self, f, task):
+                return f(task)
+
+        actors = [_Worker.remote() for _ in range(workers)]
+        pool = ActorPool(actors)
+        out: list = [None] * len(tasks)
+        try:
+            # submit longest first; results come back in submission order
+            for k, (i, res) in enumerate(zip(order, pool.map(lambda a, i: a.run.remote(fn, tasks[i]), order))):
+                out[i] = res
+                if progress:
+                    progress(k + 1)
+        finally:
+            for a in actors:  # on a cluster that outlives this call, too
+                ray.kill(a)
+        return out
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,96 @@
+"""Every core and a Ray cluster: the backends give the serial numbers, a Ray Tune sweep runs,
+checkpoints restore and resume, and no Ray process outlives the cluster."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdd_rro_env.bench import PAPER_GROUPS, run_bench
+from hdd_rro_env.cli import main
+from hdd_rro_env.parallel import DEFAULT_BACKEND, run_tasks
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_every_backend_returns_the_results_in_task_order():
+    tasks = list(range(7))
+    costs = [1, 9, 3, 7, 2, 8, 4]  # longest first: the order of the work, not of the results
+    assert run_tasks(_square, tasks, "serial") == [x * x for x in tasks]
+    assert run_tasks(_square, tasks, "process", workers=2, costs=costs) == [x * x for x in tasks]
+    with pytest.raises(ValueError, match="backend must be one of"):
+        run_tasks(_square, tasks, "threads")
+
+
+def test_the_default_backend_is_processes_on_every_core(capsys):
+    assert DEFAULT_BACKEND == "process"
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    assert "process (default" in capsys.readouterr().out
+
+
+def _ray_processes() -> list[str]:
+    """Command lines of the Ray processes running on this machine (from /proc)."""
+    names = ("raylet", "gcs_server", "ray::", "plasma_store", "dashboard", "default_worker.py")
+    out = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            text = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # gone meanwhile
+            continue
+        if any(n in text for n in names):
+            out.append(text[:80])
+    return out
+
+
+def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_bench(tmp_path):
+    import ray  # the [ray] extra (the test command installs it)
+    from hdd_rro_env.agents.sweep import sweep
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from hdd_rro_env.envs.vector import SB3VecEnv
+
+    groups = [g for g in PAPER_GROUPS if g.label == "wu2007"]
+    serial, _ = run_bench(1, envs=("HDDTrackFollow-v0",), groups=groups, progress=False, backend="serial")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        # a 2 x 2 grid (seeds x learning rates) on a tiny budget, ASHA cutting at the first rung
+        kw = dict(seeds=(0, 1), hyper_grid={"learning_rate": [1e-4, 3e-4], "n_steps": [32], "batch_size": [64]},
+                  timesteps=1024, report_every=512, scheduler="asha")
+        rows = sweep(tmp_path, **kw)
+        assert len(rows) == 4 and all(r["error"] is None for r in rows)
+        assert all(r["timesteps"] in (512, 1024) and np.isfinite(r["best_val_return"]) for r in rows)
+        best = json.loads((tmp_path / "best.json").read_text())
+        assert best["best_val_return"] == max(r["best_val_return"] for r in rows)
+        assert (tmp_path / "results.md").read_text().count("\n") == 2 + 4
+        # a checkpoint restores: the model and its normalization statistics act on the env
+        ck = tmp_path / "sweep" / best["trial"]
+        last = sorted(ck.glob("checkpoint_*"))[-1]
+        env = SB3VecEnv("HDDTrackFollow-v0", 2, seed=7)
+        norm = VecNormalize.load(str(last / "vecnormalize.pkl"), env)
+        model = PPO.load(last / "model.zip", device="cpu")
+        act, _ = model.predict(norm.normalize_obs(env.reset()), deterministic=True)
+        assert act.shape == (2, 4) and np.all(np.isfinite(act))
+        assert json.loads((last / "state.json").read_text())["timesteps"] == best["timesteps"]
+        # the finished sweep resumes to the same four results
+        again = sweep(tmp_path, resume=True, **kw)
+        assert sorted(r["trial"] for r in again) == sorted(r["trial"] for r in rows)
+        assert all(r["error"] is None for r in again)
+        # the bench on the cluster: the serial table, bit for bit
+        on_ray, _ = run_bench(1, envs=("HDDTrackFollow-v0",), groups=groups, progress=False, backend="ray", workers=2)
+        assert json.dumps([r.as_dict() for r in on_ray]) == json.dumps([r.as_dict() for r in serial])
+    finally:
+        ray.shutdown()
+    for _ in range(100):  # the workers exit asynchronously after the shutdown
+        if not _ray_processes():
+            break
+        time.sleep(0.1)
+    assert _ray_processes() == []
