@@ -42,8 +42,8 @@ from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadc
 from .registry import register
 
 __all__ = ["AFCDesign", "AFC", "AFCCompensator", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
-           "sensitivity_response", "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition", "reduced_order",
-           "kalman_gains",
+           "sensitivity_response", "input_to_pes_system", "fir_response", "fit_sensitivity_fir", "mfx_condition",
+           "reduced_order", "kalman_gains",
            "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
            "repetitive_gains", "learning_factors", "periodic_response"]
 
