@@ -26,7 +26,7 @@ from . import drives, pes
 from .compensators import registry
 from .drives import sample_ms as _ms
 from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy, merge_results
-from .parallel import BACKENDS, DEFAULT_BACKEND, default_workers, run_tasks
+from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, default_workers, run_tasks
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
            "PaperGroup", "PAPER_GROUPS", "group_for", "references"]
@@ -315,6 +315,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
             jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
                      for run in shipped_agents(g.env_id, zoo, c, g.kwargs.get("drive", "thum2009"))]
     workers = max(1, workers or default_workers())
+    backend = backend_for(backend, {(j[5] or {}).get("compensator", "group-filter") for j in jobs})
     remote = backend != "serial" and workers > 1
     tasks, costs, owner = [], [], []
     cost = [_job_cost(j, episodes_per_case) for j in jobs]

@@ -161,7 +161,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     order, each computed as in one serial batch. ``backend`` None: processes when the run is long
     enough to pay the workers' start (a few seconds: more than ``AUTO_PROCESS_SUBSTEPS`` plant
     substeps in all), else this process."""
-    from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+    from .parallel import DEFAULT_BACKEND, backend_for, default_workers, run_tasks
 
     if (policy is None) == (model is None):
         raise ValueError("give either policy or model")
@@ -172,6 +172,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
         d = spec(cfg.drive)
         work = episodes * cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
         backend = DEFAULT_BACKEND if work > AUTO_PROCESS_SUBSTEPS else "serial"
+    backend = backend_for(backend, [env_kwargs.get("compensator", "group-filter")])
     workers = max(1, min(episodes, workers or default_workers()))
     seeds = [seed0 + i for i in range(episodes)]
     remote = backend != "serial" and workers > 1

@@ -11,6 +11,9 @@ single-threaded).
   package preloaded (:mod:`hdd_rro_env.worker_start`: the compiled loop, torch; a plain fork
   would copy torch's and BLAS's thread pools, which can deadlock); tasks go out longest first (by
   the caller's cost estimate), each to the next free worker.
+A compensator registered at run time in this process (a user's, not one of the package's
+families) is unknown to other processes: work that uses one runs here (:func:`backend_for`).
+
 - ``ray``: long-lived Ray actors (each pays the compiled loop's and torch's start once) on the
   cluster at ``RAY_ADDRESS``, or on a local one started here with ``workers`` CPUs and shut down
   afterwards; ``NUMBA_CACHE_DIR`` goes along in the runtime environment so every worker reads the
@@ -24,7 +27,7 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for"]
 
 BACKENDS = ("serial", "process", "ray")
 DEFAULT_BACKEND = "process"
@@ -48,6 +51,14 @@ def _single_threaded() -> None:
     """A worker uses one thread (the pool supplies the parallelism)."""
     for var in THREAD_VARS:
         os.environ[var] = "1"
+
+
+def backend_for(backend: str, compensators) -> str:
+    """``backend``, or ``serial`` when one of ``compensators`` was registered in this process at
+    run time (a user's): another process would not know it."""
+    from .compensators import registry
+
+    return backend if all(registry.packaged(c) for c in compensators) else "serial"
 
 
 def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, workers: int | None = None,

@@ -13,8 +13,10 @@ from . import group_filter, afc, adaptive_repetitive, rptc, linear  # noqa: F401
 from .base import ActionMap, BuildContext, Compensator, CompensatorSpec, KernelStage, LinearGainMap, LogGainMap
 from .group_filter import GainMap, GroupFilter, GroupFilterDesign, SubFilterSchedule
 from .linear import LinearAddOn, linear_spec
-from .registry import get, names, register, rule_names, specs, unregister
+from .registry import get, mark_packaged, names, register, rule_names, specs, unregister
 from .rptc import LearnMap
+
+mark_packaged()  # the families above: what every worker process knows
 
 __all__ = ["GroupFilter", "SubFilterSchedule", "GroupFilterDesign", "ActionMap", "GainMap", "LogGainMap",
            "LinearGainMap", "LearnMap", "KernelStage", "Compensator", "CompensatorSpec", "BuildContext",

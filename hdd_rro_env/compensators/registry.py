@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from .base import CompensatorSpec
 
-__all__ = ["register", "unregister", "get", "names", "specs", "rule_names"]
+__all__ = ["register", "unregister", "get", "names", "specs", "rule_names", "mark_packaged", "packaged"]
 
 _REGISTRY: dict[str, CompensatorSpec] = {}
+_PACKAGED: set[str] = set()
 
 
 def register(spec: CompensatorSpec, *, replace: bool = False) -> CompensatorSpec:
@@ -46,6 +47,18 @@ def names() -> list[str]:
 
 def specs() -> list[CompensatorSpec]:
     return list(_REGISTRY.values())
+
+
+def mark_packaged() -> None:
+    """Record every name registered so far as the package's own (called once its families have
+    registered): a worker process, which imports the package afresh, knows exactly these."""
+    _PACKAGED.update(_REGISTRY)
+
+
+def packaged(name: str) -> bool:
+    """Whether ``name`` is one of the package's own compensators (False for one registered at run
+    time, e.g. a user's: only this process knows it)."""
+    return name in _PACKAGED and _REGISTRY.get(name) is not None
 
 
 def rule_names() -> list[str]:
