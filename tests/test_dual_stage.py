@@ -191,6 +191,8 @@ def test_cases_and_strokes_are_refused_where_they_do_not_apply():
         gym.make("HDDTrackFollow-v0", plant_cases=(1,))
     with pytest.raises(ValueError, match="stroke_limit_nm must be None .thum2009 has no secondary actuator"):
         gym.make("HDDTrackFollow-v0", stroke_limit_nm=10.0)
+    with pytest.raises(ValueError, match="not a single-stage N = 2 multirate drive"):
+        gym.make("HDDTrackFollow-v0", drive="ieej2022", compensator="rptc-ff")  # Fujimoto's lifted plant
     with pytest.raises(ValueError, match="phase='continuous' needs a continuous controller model"):
         gym.make("HDDTrackFollow-v0", drive="ieej2022", phase="continuous")
     env = gym.make("HDDTrackFollow-v0", drive="ieej2022")

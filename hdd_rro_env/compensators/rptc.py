@@ -191,8 +191,9 @@ class RPTC:
         return broadcast_gain("RPTC learning gain 'learn'", g.get("learn", 0.0), (B, n_steps), lo=0.0, hi=1.0)
 
     def check_loop(self, loop) -> None:
-        if self.sectors != loop.S or loop.N != 2:
-            raise ValueError("the RPTC was built for another drive (sectors) or the drive is not N = 2 multirate")
+        if self.sectors != loop.S or loop.N != 2 or loop.R != 1 or loop.P != 1:
+            raise ValueError("the RPTC was built for another drive (sectors), or the drive is not a single-stage "
+                             "N = 2 multirate drive with its plant at the input rate (Fujimoto's lifted plant)")
 
 
 def paper_learning_gain(design: RPTCDesign, rev: int, first_track: bool = True) -> float:
