@@ -21,7 +21,7 @@ from .compensators.group_filter import GroupFilter
 from .designs import THUM2009
 from .simulate import RunoutStream, ServoLoop
 
-__all__ = ["benchmark", "vector_speedup", "dual_stage_speed"]
+__all__ = ["benchmark", "vector_speedup", "vector_parallel_speedup", "dual_stage_speed"]
 
 
 def _best(f, repeat: int) -> float:
@@ -129,6 +129,36 @@ def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
             "vector_speedup_vs_sync": batched / sync}
 
 
+def vector_parallel_speedup(num_envs: int = 256, steps: int = 30, workers: int | None = None) -> dict:
+    """Env-steps/s of the batched HDDTrackFollow-v0 vector env at ``num_envs`` members in one
+    process against the same members in ``workers`` shards (worker processes; default: every
+    core), same seeds and actions (autoresets included), and whether they gave the same
+    observations and rewards bit for bit."""
+    from .envs.vector import HDDTrackFollowVectorEnv
+    from .parallel import default_workers
+
+    workers = workers or default_workers()
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(-1, 1, (steps, num_envs, 4)).astype(np.float32)
+
+    def run(w):
+        env = HDDTrackFollowVectorEnv(num_envs=num_envs, workers=w)
+        try:
+            env.reset(seed=0)
+            env.step(acts[0])
+            t0 = time.perf_counter()
+            out = [env.step(a)[:2] for a in acts[1:]]
+            return (steps - 1) * num_envs / (time.perf_counter() - t0), out
+        finally:
+            env.close()
+
+    one, a = run(1)
+    many, b = run(workers)
+    same = all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
+    return {"vector_env_256_steps_per_s_one_core": one, f"vector_env_256_steps_per_s_{workers}_workers": many,
+            "vector_env_parallel_speedup": many / one, "vector_env_parallel_identical": float(same)}
+
+
 def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:
     """Run the benchmark; returns the ``hdd-rro perf --format json`` object."""
     if seconds < 0.1:
@@ -179,6 +209,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
         "samples": n,
     }
     out.update(vector_speedup())
+    out.update(vector_parallel_speedup())
     out.update(dual_stage_speed())
     if extra:
         out.update(extra)

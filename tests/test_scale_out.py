@@ -94,3 +94,29 @@ def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_
             break
         time.sleep(0.1)
     assert _ray_processes() == []
+
+
+def test_a_sharded_vector_env_steps_every_member_as_the_serial_one():
+    import gymnasium as gym
+
+    rng = np.random.default_rng(3)
+    acts = rng.uniform(-1, 1, (45, 6, 4)).astype(np.float32)  # past the 40-step episodes: autoresets
+
+    def run(workers):
+        env = gym.make_vec("HDDTrackFollow-v0", num_envs=6, vectorization_mode="vector_entry_point", workers=workers)
+        try:
+            first, _ = env.reset(seed=11)
+            steps = [env.step(a) for a in acts]
+        finally:
+            env.close()
+        return first, steps
+
+    (o1, s1), (o2, s2) = run(1), run(3)
+    assert np.array_equal(o1, o2)
+    for a, b in zip(s1, s2):
+        for x, y in zip(a[:4], b[:4]):
+            assert np.array_equal(x, y)
+        assert a[4].keys() == b[4].keys() and all(np.array_equal(a[4][k], b[4][k]) for k in a[4])
+    assert any(t.any() for _, _, _, t, _ in s1)  # the episodes ended and restarted
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        gym.make_vec("HDDTrackFollow-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=0)

@@ -20,21 +20,40 @@ __all__ = ["BatchedEpisodes", "HDDTrackFollowVectorEnv", "HDDTrackSeekVectorEnv"
 class BatchedEpisodes:
     """Per-member seeding and resets around a core (shared by both vector front ends)."""
 
-    def __init__(self, config: TrackFollowConfig, num_envs: int) -> None:
-        self.core = BatchedCore(config, num_envs)
+    def __init__(self, config: TrackFollowConfig, num_envs: int, workers: int = 1) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        if workers > 1:  # shards of the members in worker processes, each as a serial core
+            from .sharded import ShardedCore
+
+            self.core = ShardedCore(config, num_envs, int(workers))
+        else:
+            self.core = BatchedCore(config, num_envs)
         self.B = num_envs
         self.rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
         single_obs = spaces.Box(self.core.obs_low, self.core.obs_high, dtype=np.float32)
         single_act = spaces.Box(-1.0, 1.0, shape=(self.core.act_dim,), dtype=np.float32)
         self.single_observation_space, self.single_action_space = single_obs, single_act
 
-    def reset_member(self, i: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
+    def _episode_seed(self, i: int, seed: int | None) -> int:
         if seed is not None:
             self.rngs[i], _ = seeding.np_random(int(seed))
-            ep_seed = int(seed)
-        else:
-            ep_seed = int(self.rngs[i].integers(2**32, 2**62))
-        return self.core.reset_member(i, ep_seed, options)
+            return int(seed)
+        return int(self.rngs[i].integers(2**32, 2**62))
+
+    def reset_member(self, i: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
+        return self.core.reset_member(i, self._episode_seed(i, seed), options)
+
+    def reset_members(self, members, seeds=None, options: dict | None = None) -> np.ndarray:
+        """Reset several members (their observations, in order); a sharded core resets each
+        shard's members in one go, the shards in parallel."""
+        members = list(members)
+        seeds = [None] * len(members) if seeds is None else list(seeds)
+        eps = [self._episode_seed(i, s) for i, s in zip(members, seeds)]
+        if hasattr(self.core, "reset_members"):
+            return self.core.reset_members(members, eps, options)
+        return np.stack([self.core.reset_member(i, e, options) for i, e in zip(members, eps)]) if members else \
+            np.zeros((0, self.core.obs_dim), dtype=np.float32)
 
     def seeds_for(self, seed) -> list[int | None]:
         if seed is None:
@@ -79,9 +98,9 @@ class _HDDVectorEnv(VectorEnv):
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
     config_class = TrackFollowConfig
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs) -> None:
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, workers: int = 1, **kwargs) -> None:
         self.config = self.config_class.from_kwargs(**kwargs)
-        self.episodes = BatchedEpisodes(self.config, num_envs)
+        self.episodes = BatchedEpisodes(self.config, num_envs, workers)
         self.core = self.episodes.core
         self.num_envs = num_envs
         self.render_mode = render_mode
@@ -98,8 +117,7 @@ class _HDDVectorEnv(VectorEnv):
         super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
         seeds = self.episodes.seeds_for(seed)
         self._was_reset = False
-        for i in range(self.num_envs):
-            self._obs[i] = self.episodes.reset_member(i, seeds[i], options)
+        self._obs[:] = self.episodes.reset_members(range(self.num_envs), seeds, options)
         self._needs_reset[:] = False
         self._was_reset = True
         return self._obs.copy(), {"track": self.core.tracks.copy(), "_track": np.ones(self.num_envs, bool)}
@@ -113,9 +131,9 @@ class _HDDVectorEnv(VectorEnv):
             raise ResetNeeded("call reset() before step()")
         redo = np.nonzero(self._needs_reset)[0]
         run = np.nonzero(~self._needs_reset)[0]
-        for i in redo:  # next-step autoreset: these members only reset this call
-            self._obs[i] = self.episodes.reset_member(i)
-            self._needs_reset[i] = False
+        if len(redo):  # next-step autoreset: these members only reset this call
+            self._obs[redo] = self.episodes.reset_members(redo)
+            self._needs_reset[redo] = False
         rew = np.zeros(self.num_envs)
         term = np.zeros(self.num_envs, dtype=bool)
         trunc = np.zeros(self.num_envs, dtype=bool)
@@ -128,6 +146,10 @@ class _HDDVectorEnv(VectorEnv):
             infos = {}
         self._needs_reset = term | trunc
         return self._obs.copy(), rew, term, trunc, infos
+
+    def close_extras(self, **kwargs) -> None:
+        if hasattr(self.core, "close"):  # a sharded core's worker processes
+            self.core.close()
 
     def render(self):
         if self.render_mode != "rgb_array":
