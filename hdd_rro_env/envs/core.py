@@ -99,7 +99,7 @@ class BatchedCore:
             limits = {a.name: c.stroke_limit_nm / abs(a.dc_gain_nm) for a in d.actuators[1:]}
         self.loop = ServoLoop([d] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
                               streams=[None] * self.B, command_limits=limits)
-        self._drives = {PlantVariation(): d}  # built drives by plant variation (a reset reuses them)
+        self._drives = {PlantVariation(): d}  # built drives by plant variation (a reset reuses the last 32)
         self.n_cases = c.plant_case_count
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
         # observation layout
@@ -231,6 +231,8 @@ class BatchedCore:
             var = PlantVariation()
         if self.loop.drives[i].variation != var:
             if var not in self._drives:
+                if len(self._drives) >= 32:  # random variations are all different: keep the cache small
+                    del self._drives[next(k for k in self._drives if k != PlantVariation())]
                 self._drives[var] = drives.load(c.drive, var)
             self.loop.set_drive(i, self._drives[var])
         self.variation[i] = var
