@@ -130,6 +130,28 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
     return _save(fig, path)
 
 
+def paired_bars(labels: list[str], panels: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, title: str,
+                series: tuple[str, str] = ("paper", "ours")) -> Path:
+    """Grouped bars, one panel per quantity: each entry (ylabel → (published, computed)) per label
+    (e.g. plant case), with the difference written above each pair."""
+    plt = _plt()
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.6 * len(panels)), sharex=True, squeeze=False)
+    x = np.arange(len(labels))
+    for ax, (ylabel, (a, b)) in zip(axes[:, 0], panels.items()):
+        ax.bar(x - 0.2, a, 0.4, label=series[0], color=series_style(0)["color"])
+        ax.bar(x + 0.2, b, 0.4, label=series[1], color=series_style(1)["color"])
+        lo = min(np.min(a), np.min(b))
+        ax.set_ylim(lo * 0.9, max(np.max(a), np.max(b)) * 1.04)
+        for xi, ai, bi in zip(x, a, b):
+            ax.text(xi, max(ai, bi), f"{bi - ai:+.3f}", ha="center", va="bottom", fontsize=7)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xticks(x, labels, rotation=20, fontsize=8)
+    _legend(axes[0, 0])
+    return _save(fig, path)
+
+
 def convergence_plot(curves: dict[str, np.ndarray], path: Path, title: str, ylabel: str) -> Path:
     """Per method, a (revolutions, tracks) array of a score: mean (line with markers) and the
     spread over tracks (dashed, ± one standard deviation) against revolutions."""

@@ -77,8 +77,9 @@ def rows() -> list[Row]:
 
 
 def figures(out_dir: Path) -> list[Path]:
-    """Head-position spectrum (cases 2, 3 and 7), both example controllers' Bode plots, the
-    paths' and the combined open loops (case 2) and the nine sensitivity functions."""
+    """Head-position spectrum (cases 2, 3 and 7), the nine cases' 3σ and stroke against the
+    published ones, both example controllers' Bode plots, the paths' and the combined open loops
+    (case 2) and the nine sensitivity functions."""
     from .. import lti, plots
 
     out_dir = Path(out_dir)
@@ -91,6 +92,14 @@ def figures(out_dir: Path) -> list[Path]:
         spec[f"case {k} ({ieej2022.CASES[k - 1].name})"] = (r["f_hz"][band], r["asd"][band])
     paths = [plots.spectrum_plot(spec, out_dir / "ieej2022_head_spectrum.png",
                                  "IEEJ 2022: head position, example controller", ylabel="ASD [nm/√Hz]")]
+    pub = ieej2022.PUBLISHED
+    ours = [run_case(k) for k in CASES]
+    paths.append(plots.paired_bars(
+        [f"{c.case} {c.name}" for c in ieej2022.CASES],
+        {"3σ head [% Tp]": (np.array(pub["sigma3_pct_tp"]), np.array([r["sigma3_pct_tp"] for r in ours])),
+         "PZT stroke [nm]": (np.array(pub["stroke_nm"]), np.array([r["stroke_nm"] for r in ours]))},
+        out_dir / "ieej2022_cases.png", "IEEJ 2022: the nine cases, published and reproduced (difference above)",
+        series=("published", "reproduced")))
     ctrl = {f"C_{a.name} (nm → input)": lti.freqresp(a.controller_d, f) for a in d.actuators}
     paths.append(plots.bode_plot(ctrl, f, out_dir / "ieej2022_controllers.png",
                                  "IEEJ 2022: example controllers Cd_vcm, Cd_pzt"))
