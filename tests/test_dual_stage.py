@@ -227,5 +227,6 @@ def test_the_seek_env_runs_on_the_dual_stage_drive():
 
 def test_reproduce_writes_the_benchmark_figures(tmp_path):
     names = {p.name for p in rep.figures(tmp_path)}
-    assert names == {f"ieej2022_{n}.png" for n in ("head_spectrum", "cases", "controllers", "open_loops", "sensitivity")}
+    expected = ("head_spectrum", "cases", "controllers", "open_loops", "sensitivity")
+    assert names == {f"ieej2022_{n}.png" for n in expected}
     assert all((tmp_path / n).stat().st_size > 10_000 for n in names)
