@@ -71,7 +71,8 @@ def _drives(args) -> int:
         m = d.margins()
         s = d.spec
         rows.append({"name": name, "fs_hz": s.fs_hz, "rpm": s.rpm, "sectors": s.sectors,
-                     "multirate": s.multirate, "track_pitch_nm": s.track_pitch_nm,
+                     "multirate": s.multirate, "substeps": s.substeps, "actuators": [p.name for p in s.paths],
+                     "cases": len(drives.plant_cases(name)), "track_pitch_nm": s.track_pitch_nm,
                      "crossover_hz": m.crossover_hz, "gm_db": m.gm_db, "pm_deg": m.pm_deg})
     if args.format == "json":
         print(json.dumps(rows, indent=2))

@@ -162,8 +162,12 @@ def test_drives_cli_lists_every_preset_as_json(capsys):
     assert main(["drives", "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["name"] for r in out] == drives.names()
-    keys = {"name", "fs_hz", "rpm", "sectors", "multirate", "track_pitch_nm", "crossover_hz", "gm_db", "pm_deg"}
+    keys = {"name", "fs_hz", "rpm", "sectors", "multirate", "substeps", "actuators", "cases", "track_pitch_nm",
+            "crossover_hz", "gm_db", "pm_deg"}
     assert all(set(r) == keys for r in out)
+    ieej = out[-1]
+    assert ieej["name"] == "ieej2022" and ieej["actuators"] == ["vcm", "pzt"] and ieej["substeps"] == 10
+    assert ieej["cases"] == 9 and all(r["actuators"] == ["vcm"] for r in out[:-1])
     thum = out[0]
     assert thum["fs_hz"] == 40000 and thum["sectors"] == 400 and thum["rpm"] == 6000
 
