@@ -295,7 +295,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     core), ``serial`` (this process) or ``ray``. The work goes out in tasks of whole episodes,
     longest first: a row, or for a long row a chunk of its plant cases; the chunks come back
     merged in case order and every episode is computed as in the serial run, so every backend
-    gives the same table bit for bit."""
+    gives the same table bit for bit. From a script, call it under ``if __name__ == "__main__":``
+    (worker processes import the main module, as for any multiprocessing code)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     # (env label, policy name, learned, agent run dir, env id, env kwargs, policy, case options)

@@ -160,7 +160,8 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     default processes on every core): the episodes go out in chunks, come back merged in seed
     order, each computed as in one serial batch. ``backend`` None: processes when the run is long
     enough to pay the workers' start (a few seconds: more than ``AUTO_PROCESS_SUBSTEPS`` plant
-    substeps in all), else this process."""
+    substeps in all), else this process. From a script, a run on processes needs the
+    ``if __name__ == "__main__":`` guard (as any multiprocessing code)."""
     from .parallel import DEFAULT_BACKEND, backend_for, default_workers, run_tasks
 
     if (policy is None) == (model is None):
