@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from . import drives, pes
+from . import pes
 from .compensators import registry
 from .drives import sample_ms as _ms
-from .evaluation import EVAL_SEED0, EvalResult, evaluate_policy, merge_results
+from .evaluation import EVAL_SEED0, EvalResult, episode_substeps, evaluate_policy, merge_results
 from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, default_workers, run_tasks
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
@@ -275,14 +275,10 @@ def _task(args: tuple) -> tuple[BenchRow | None, EvalResult]:
 
 
 def _job_cost(job: tuple, episodes_per_case: int) -> float:
-    """An estimate of a row's run time: episodes × plant substeps per episode (+ a set-up)."""
-    from .envs import ENV_CONFIGS
-
+    """An estimate of a row's run time: episodes × plant substeps per episode (+ a set-up); an
+    agent's row by its group's episodes (or the env's)."""
     label, name, learned, run, env_id, kw, pol, cases = job
-    cfg = ENV_CONFIGS[env_id].from_kwargs(**(kw or {}))  # an agent: its group's episodes (or the env's)
-    d = drives.spec(cfg.drive)
-    substeps = cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
-    return len(cases) * episodes_per_case * substeps + 2e5
+    return len(cases) * episodes_per_case * episode_substeps(env_id, kw) + 2e5
 
 
 def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,

@@ -124,6 +124,18 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
 AUTO_PROCESS_SUBSTEPS = 500_000
 
 
+def episode_substeps(env_id: str, env_kwargs: dict | None = None) -> float:
+    """Plant substeps in one episode of ``env_id`` with ``env_kwargs``: the measure of work the
+    parallel harnesses schedule by."""
+    from .drives import spec
+
+    if env_id not in ENV_CONFIGS:
+        raise ValueError(f"unknown env id {env_id!r}; ids: {list(ENV_CONFIGS)}")
+    cfg = ENV_CONFIGS[env_id].from_kwargs(**(env_kwargs or {}))
+    d = spec(cfg.drive)
+    return cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
+
+
 def merge_results(parts: list[EvalResult]) -> EvalResult:
     """Results of consecutive chunks of episodes as one, in their order (the core: the first
     chunk's, or rebuilt from ``env`` when asked for)."""
@@ -167,11 +179,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     if (policy is None) == (model is None):
         raise ValueError("give either policy or model")
     if backend is None:
-        cfg = ENV_CONFIGS[env_id].from_kwargs(**{k: v for k, v in env_kwargs.items() if k != "compensator_options"})
-        from .drives import spec
-
-        d = spec(cfg.drive)
-        work = episodes * cfg.episode_ms * 1e-3 / d.Ts * d.multirate * d.substeps
+        work = episodes * episode_substeps(env_id, env_kwargs)
         backend = DEFAULT_BACKEND if work > AUTO_PROCESS_SUBSTEPS else "serial"
     backend = backend_for(backend, [env_kwargs.get("compensator", "group-filter")])
     workers = max(1, min(episodes, workers or default_workers()))

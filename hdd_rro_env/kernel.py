@@ -77,8 +77,13 @@ SLOTS = ("group_filter", "linear", "afc", "arc", "rptc")
 #: Af_lo[b,i]:Af_hi[b,i] (modal or Schur form), Bv (B,nf,P), Bw/Cy/Cu (B,nf), Du0 (B,P), Du1 (B,),
 #: Cq (B,nq,nf); controller Ac (B,nc,nc), Bc (B,nc), Cc (B,P,nc), Dc (B,P); command filters Ah
 #: (B,nh,nh), Bh (B,nh,P), Ch (B,P,nh), Dh (B,P,P); umax (B,P) each command's saturation (inf:
-#: none; an actuator's stroke); N command changes per PES sample, R plant substeps per command
-Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh umax")
+#: none; an actuator's stroke); N command changes per PES sample, R plant substeps per command.
+#: The layout of each member's drive, found once when it is set (:func:`plant_layout`): Cu's
+#: nonzero span cu_span (B,2), each command-filter row's nonzero columns Ah_lo:Ah_hi (B,nh), and
+#: for a plant in 2×2 blocks blk (B,) True, its entries a2 (B,4,nf/2) and the blocks feeding each
+#: fine output row grp (B,nq+1)
+Plant = namedtuple("Plant", "N R Af Af_lo Af_hi Bv Bw Cy Cu Du0 Du1 Cq Ac Bc Cc Dc Ah Bh Ch Dh umax "
+                            "cu_span Ah_lo Ah_hi blk a2 grp")
 #: carried loop state: xf (B,nf), xc (B,nc), xh (B,nh) command filters, sector (B,) angular
 #: position, xm (B,M,2) NRRO mode states, active (B,) bool (False: stopped)
 LoopState = namedtuple("LoopState", "xf xc xh sector xm active")
@@ -439,16 +444,12 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
         x = xf[b]
         q = xc[b]
         xh = xh_all[b]
-        # the primary input's state part is often zero (no fast controller part): skip its zeros
-        cu_lo, cu_hi = nf, 0
-        for i in range(nf):
-            if cu[i] != 0.0:
-                cu_lo = min(cu_lo, i)
-                cu_hi = i + 1
-        # a plant in 2×2 block-diagonal form (modal, pairs aligned, each block feeding one fine
-        # output row, rows in block order: the dual-stage presets) steps block by block in place
-        # from packed coefficients; any other form row by row
-        blk2, a2, bvt, grp = _pack_blocks(A, lo, hi, bv, cq)
+        cu_lo, cu_hi = plant.cu_span[b, 0], plant.cu_span[b, 1]
+        blk2 = plant.blk[b]
+        a2 = plant.a2[b]
+        grp = plant.grp[b]
+        h_lo = plant.Ah_lo[b]
+        h_hi = plant.Ah_hi[b]
         # in block form the state is held as two contiguous arrays (first and second state of each
         # block), with every per-state coefficient split the same way: the block loop vectorizes
         nb2 = a2.shape[1]
@@ -463,15 +464,6 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 cy0[jb], cy1[jb] = cy[2 * jb], cy[2 * jb + 1]
                 for iq in range(nq):
                     cq0[iq, jb], cq1[iq, jb] = cq[iq, 2 * jb], cq[iq, 2 * jb + 1]
-        # command filters are block diagonal (one per path): each row's nonzero column range
-        h_lo = np.zeros(nh, dtype=np.int64)
-        h_hi = np.zeros(nh, dtype=np.int64)
-        for i in range(nh):
-            h_lo[i] = nh
-            for m in range(nh):
-                if Ahb[i, m] != 0.0:
-                    h_lo[i] = min(h_lo[i], m)
-                    h_hi[i] = m + 1
         g = group_filter.state.gp[b]
         gw = gfp.w
         gs = gfp.sin
@@ -626,11 +618,11 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
                 c0 = cmd[0]
                 if blk2:  # the commands' part of every state update, held over the R substeps
                     for jb in range(nb2):
-                        acc0 = bvt[0, 2 * jb] * c0
-                        acc1 = bvt[0, 2 * jb + 1] * c0
+                        acc0 = bv[2 * jb, 0] * c0
+                        acc1 = bv[2 * jb + 1, 0] * c0
                         for p in range(1, P):
-                            acc0 += bvt[p, 2 * jb] * cmd[p]
-                            acc1 += bvt[p, 2 * jb + 1] * cmd[p]
+                            acc0 += bv[2 * jb, p] * cmd[p]
+                            acc1 += bv[2 * jb + 1, p] * cmd[p]
                         gin0[jb] = acc0
                         gin1[jb] = acc1
                 for r in range(R):
@@ -712,25 +704,34 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
 
 
 @njit(cache=True)
-def _pack_blocks(A, lo, hi, bv, cq):
-    """(ok, a2, bvt, gs) for a plant stepped in 2×2 blocks: ok when every row's nonzeros lie in
-    its aligned pair and each block feeds at most one fine-output row, the rows in block order
-    (blocks gs[q]:gs[q+1] feed row q; a block feeding none joins its neighbour's group); a2 (4,
-    nf/2) the blocks' entries, bvt (P, nf) the command columns."""
-    nf, P, nq = A.shape[0], bv.shape[1], cq.shape[0]
-    nb2 = nf // 2
-    a2 = np.zeros((4, nb2))
-    bvt = np.zeros((P, nf))
-    gs = np.zeros(max(nq, 1) + 1, dtype=np.int64)
-    ok = nf % 2 == 0 and nf > 0 and nq > 0
+def plant_layout(A, lo, hi, cu, Ah, cq, cu_span, Ah_lo, Ah_hi, a2, grp) -> bool:
+    """One member's layout (filled in place; returns blk): Cu's nonzero span, each command-filter
+    row's nonzero columns, and whether the plant steps in 2×2 blocks — every row's nonzeros in its
+    aligned pair and each block feeding at most one fine-output row, the rows in block order
+    (blocks grp[q]:grp[q+1] feed row q; a block feeding none joins its neighbour's group) — with
+    the blocks' entries a2."""
+    nf, nq, nh = A.shape[0], cq.shape[0], Ah.shape[0]
+    cu_span[0], cu_span[1] = nf, 0
+    for i in range(nf):
+        if cu[i] != 0.0:
+            cu_span[0] = min(cu_span[0], i)
+            cu_span[1] = i + 1
+    for i in range(nh):
+        Ah_lo[i], Ah_hi[i] = nh, 0
+        for m in range(nh):
+            if Ah[i, m] != 0.0:
+                Ah_lo[i] = min(Ah_lo[i], m)
+                Ah_hi[i] = m + 1
+    a2[:] = 0.0
+    grp[:] = 0
+    if nf % 2 != 0 or nf == 0 or nq == 0:
+        return False
     for i in range(nf):
         base = i - i % 2
         if lo[i] < hi[i] and (lo[i] < base or hi[i] > base + 2):
-            ok = False
-    if not ok:
-        return False, a2, bvt, gs
+            return False
     row = 0
-    for jb in range(nb2):
+    for jb in range(nf // 2):
         i0 = 2 * jb
         a2[0, jb], a2[1, jb] = A[i0, i0], A[i0, i0 + 1]
         a2[2, jb], a2[3, jb] = A[i0 + 1, i0], A[i0 + 1, i0 + 1]
@@ -738,21 +739,18 @@ def _pack_blocks(A, lo, hi, bv, cq):
         for iq in range(nq):
             if cq[iq, i0] != 0.0 or cq[iq, i0 + 1] != 0.0:
                 if feeds >= 0:
-                    return False, a2, bvt, gs
+                    return False
                 feeds = iq
         if feeds >= 0:
             if feeds < row:
-                return False, a2, bvt, gs
+                return False
             while row < feeds:
                 row += 1
-                gs[row] = jb
+                grp[row] = jb
     while row < nq:
         row += 1
-        gs[row] = nb2
-    for p in range(P):
-        for i in range(nf):
-            bvt[p, i] = bv[i, p]
-    return True, a2, bvt, gs
+        grp[row] = nf // 2
+    return True
 
 
 @njit(cache=True)

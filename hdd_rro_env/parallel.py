@@ -26,6 +26,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 
 __all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for"]
 
@@ -51,6 +52,25 @@ def _single_threaded() -> None:
     """A worker uses one thread (the pool supplies the parallelism)."""
     for var in THREAD_VARS:
         os.environ[var] = "1"
+
+
+@contextmanager
+def forkserver():
+    """The package's fork-server context, started from single-threaded BLAS settings: the server
+    inherits this environment when it starts, and numpy loads with the package before any preload
+    code runs (two workers with two BLAS threads each on two cores ran every task 1.6× slower)."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
+    saved = {v: os.environ.get(v) for v in THREAD_VARS}
+    _single_threaded()
+    try:
+        yield ctx
+    finally:
+        for v, x in saved.items():
+            if x is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = x
 
 
 def backend_for(backend: str, compensators) -> str:
@@ -87,31 +107,18 @@ def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, wor
 def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
     """``workers`` processes from the fork server; tasks submitted longest first, each taken by
     the next free worker."""
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(PRELOAD)
     out: list = [None] * len(tasks)
-    # the fork server inherits this environment when it starts: single-threaded BLAS from its
-    # first numpy import on (numpy loads with the package, before any preload code runs; two
-    # workers with two BLAS threads each on two cores ran every task 1.6× slower)
-    saved = {v: os.environ.get(v) for v in THREAD_VARS}
-    _single_threaded()
-    try:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_single_threaded) as pool:
-            futures = {pool.submit(fn, tasks[i]): i for i in order}
-            try:
-                for k, f in enumerate(as_completed(futures)):
-                    out[futures[f]] = f.result()
-                    if progress:
-                        progress(k + 1)
-            except BaseException:
-                pool.shutdown(cancel_futures=True)
-                raise
-    finally:
-        for v, x in saved.items():
-            if x is None:
-                os.environ.pop(v, None)
-            else:
-                os.environ[v] = x
+    with forkserver() as ctx, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                  initializer=_single_threaded) as pool:
+        futures = {pool.submit(fn, tasks[i]): i for i in order}
+        try:
+            for k, f in enumerate(as_completed(futures)):
+                out[futures[f]] = f.result()
+                if progress:
+                    progress(k + 1)
+        except BaseException:
+            pool.shutdown(cancel_futures=True)
+            raise
     return out
 
 

@@ -86,7 +86,8 @@ class RunoutStream:
 
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, None]:
         """The random inputs of the next ``n`` PES samples: unit innovations of the NRRO modes,
-        sensor noise (nm), torque noise (input unit, n·N samples) and no substep output
+        sensor noise (nm), torque noise (input unit, one per input change and plant substep, n·N·R
+        samples) and no substep output
         disturbance (None; a stream of a substep-rate benchmark gives one, n·N·R samples)."""
         e = self._g_modes.standard_normal(n)
         sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * self._g_sensor.standard_normal(n)
@@ -137,6 +138,7 @@ class ServoLoop:
         self.Ah, self.Bh = np.zeros((B, nh, nh)), np.zeros((B, nh, P))
         self.Ch, self.Dh = np.zeros((B, P, nh)), np.zeros((B, P, P))
         self.umax = np.full((B, P), np.inf)
+        self._alloc_layout()
         names = [a.name for a in d0.actuators]
         for name, lim in (command_limits or {}).items():
             if name not in names:
@@ -207,7 +209,21 @@ class ServoLoop:
         self.Du0[i], self.Du1[i] = f.D[1, :P], f.D[1, P]
         self.Ac[i, :m, :m], self.Bc[i, :m], self.Cc[i, :, :m], self.Dc[i] = c.A, c.B[:, 0], c.C, c.D[:, 0]
         self.Ah[i], self.Bh[i], self.Ch[i], self.Dh[i] = h.A, h.B, h.C, h.D
+        self._layout(i)
 
+    def _alloc_layout(self) -> None:
+        B, nf, nq, nh = self.Af.shape[0], self.Af.shape[1], self.Cq.shape[1], self.Ah.shape[1]
+        self.cu_span = np.zeros((B, 2), dtype=np.int64)
+        self.Ah_lo, self.Ah_hi = np.zeros((B, nh), dtype=np.int64), np.zeros((B, nh), dtype=np.int64)
+        self.blk = np.zeros(B, dtype=np.bool_)
+        self.a2 = np.zeros((B, 4, nf // 2))
+        self.grp = np.zeros((B, nq + 1), dtype=np.int64)
+
+    def _layout(self, i: int) -> None:
+        """Member ``i``'s drive layout for the kernel (kernel.plant_layout): once per drive, not
+        per call."""
+        self.blk[i] = kernel.plant_layout(self.Af[i], self.Af_lo[i], self.Af_hi[i], self.Cu[i], self.Ah[i], self.Cq[i],
+                                          self.cu_span[i], self.Ah_lo[i], self.Ah_hi[i], self.a2[i], self.grp[i])
     def _grow(self, nf: int, nc: int) -> None:
         """Pad the plant and controller arrays (and their states) with zero states up to (nf, nc)."""
         df, dc = nf - self.Af.shape[1], nc - self.Ac.shape[1]
@@ -219,6 +235,10 @@ class ServoLoop:
             self.Cq = np.pad(self.Cq, ((0, 0), (0, 0), (0, df)))
             if hasattr(self, "xf"):
                 self.xf = np.pad(self.xf, ((0, 0), (0, df)))
+            self._alloc_layout()  # the block form depends on the order: every member again
+            for j in range(len(self.drives)):
+                if j < self.Af.shape[0] and np.any(self.Af_hi[j]):
+                    self._layout(j)
         if dc > 0:
             self.Ac = np.pad(self.Ac, ((0, 0), (0, dc), (0, dc)))
             self.Bc = np.pad(self.Bc, ((0, 0), (0, dc)))
@@ -347,7 +367,8 @@ class ServoLoop:
                     np.empty((B, n_steps * N if fine else 0, self.nq)))
         plant = kernel.Plant(self.N, self.R, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                              self.Du0, self.Du1, self.Cq, self.Ac, self.Bc, self.Cc, self.Dc, self.Ah, self.Bh,
-                             self.Ch, self.Dh, self.umax)
+                             self.Ch, self.Dh, self.umax, self.cu_span, self.Ah_lo, self.Ah_hi, self.blk, self.a2,
+                             self.grp)
         loop = kernel.LoopState(self.xf, self.xc, self.xh, self.sector, self.xm, self.active)
         inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,

@@ -75,11 +75,11 @@ def model(name: str) -> SubstepDisturbanceModel:
 
 
 @njit(cache=True)
-def _filter_bank(A, B, C, inp, X, U, force, out):
+def _filter_bank(A, B, C, order, inp, X, U, force, out):
     """Every source: y_k[n] = C_k·x_k;  x_k ← A_k x_k + B_k U[k, n], each output added to
     ``force`` (inp[k]) or ``out``. A (K, m, m), B/C/X (K, m): the sources' filters padded to the
-    largest order m (zero rows and columns: the padding never moves); second-order sources (the
-    fan modes) run on scalars."""
+    largest order m (zero rows and columns: the padding never moves), ``order`` (K,) each one's
+    own; second-order sources (the fan modes) run on scalars."""
     K, m = B.shape
     force[:] = 0.0
     out[:] = 0.0
@@ -87,7 +87,7 @@ def _filter_bank(A, B, C, inp, X, U, force, out):
     for k in range(K):
         acc = force if inp[k] else out
         x = X[k]
-        if m >= 2 and A[k, :, 2:].sum() == 0.0 and A[k, 2:, :].sum() == 0.0 and B[k, 2:].sum() == 0.0:
+        if order[k] == 2:
             a00, a01, a10, a11 = A[k, 0, 0], A[k, 0, 1], A[k, 1, 0], A[k, 1, 1]
             b0, b1, c0, c1 = B[k, 0], B[k, 1], C[k, 0], C[k, 1]
             x0, x1 = x[0], x[1]
@@ -114,9 +114,9 @@ def _filter_bank(A, B, C, inp, X, U, force, out):
 
 @cache
 def _discretized(model: SubstepDisturbanceModel, Tc: float):
-    """(A, B, C, inp, chol) of the model's sources ZOH at ``Tc``, padded to one order, with the
-    factor of each filter's stationary state covariance under uniform noise in [-0.5, 0.5)
-    (variance 1/12), computed once per model and rate."""
+    """(A, B, C, order, inp, L) of the model's sources ZOH at ``Tc``, padded to one order, with
+    their orders, and L the factor (L Lᵀ = P) of each filter's stationary state covariance
+    under uniform noise in [-0.5, 0.5) (variance 1/12), computed once per model and rate."""
     ds = [lti.zoh(lti.tf(src.num, src.den), Tc) for src in model.sources]
     m = max(d.order for d in ds)
     K = len(ds)
@@ -129,9 +129,10 @@ def _discretized(model: SubstepDisturbanceModel, Tc: float):
         w, V = np.linalg.eigh(0.5 * (P + P.T))
         L[k, :n, :n] = V * np.sqrt(np.clip(w, 0.0, None))
     inp = np.array([src.where == "input" for src in model.sources])
-    for a in (A, B, C, L, inp):
+    order = np.array([d.order for d in ds], dtype=np.int64)
+    for a in (A, B, C, order, L, inp):
         a.setflags(write=False)
-    return A, B, C, inp, L
+    return A, B, C, order, inp, L
 
 
 class SubstepStream:
@@ -148,7 +149,7 @@ class SubstepStream:
         self.drive, self.model = drive, model
         self.per_sample = drive.N * drive.R
         self.level = float(level)
-        self._A, self._B, self._C, self._inp, L = _discretized(model, drive.Tc)
+        self._A, self._B, self._C, self._order, self._inp, L = _discretized(model, drive.Tc)
         K, m = self._B.shape
         self._legacy = legacy
         if legacy:  # every filter at rest, each source its own legacy generator
@@ -186,5 +187,5 @@ class SubstepStream:
         if self.level != 1.0:
             U *= self.level
         force, out = np.empty(m), np.empty(m)
-        _filter_bank(self._A, self._B, self._C, self._inp, self._X, U, force, out)
+        _filter_bank(self._A, self._B, self._C, self._order, self._inp, self._X, U, force, out)
         return np.zeros(n), np.zeros(n), force, out

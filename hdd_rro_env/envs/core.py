@@ -338,6 +338,13 @@ class BatchedCore:
                              "(strict_actions=True; without it, it is clipped)")
         return a
 
+    def check_ready(self, sel: np.ndarray) -> None:
+        """``ResetNeeded`` naming the first of the members ``sel`` that needs a reset."""
+        if np.any(self.needs_reset[sel]):
+            i = int(sel[np.argmax(self.needs_reset[sel])])
+            raise ResetNeeded(f"env {i} needs a reset before it can step (never reset, its reset failed, or its "
+                              "episode ended: terminated or truncated)")
+
     def step(self, actions: np.ndarray, members: np.ndarray | None = None):
         """Advance the given members (default all) one decision interval with ``actions``
         (B, act_dim) in [-1, 1] (:meth:`check_actions`: out-of-box values clipped unless
@@ -346,10 +353,7 @@ class BatchedCore:
         reset, whose reset failed or whose episode has ended raises ``ResetNeeded``."""
         a = np.clip(self.check_actions(actions), -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
-        if np.any(self.needs_reset[sel]):
-            i = int(sel[np.argmax(self.needs_reset[sel])])
-            raise ResetNeeded(f"env {i} needs a reset before it can step (never reset, its reset failed, or its "
-                              "episode ended: terminated or truncated)")
+        self.check_ready(sel)
         self.action[sel] = a[sel]
         G = self.gains_for(self.action)
         self.gains_applied[sel] = G[sel]

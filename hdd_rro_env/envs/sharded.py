@@ -10,11 +10,7 @@ gains) and merges the shards' rows in member order. Workers come from the packag
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-
 import numpy as np
-from gymnasium.error import ResetNeeded
 
 from .core import BatchedCore
 
@@ -66,18 +62,14 @@ class ShardedCore:
     ``reset_member``, ``step``, ``error_signal``, ``sigma3_pct`` and the per-member state."""
 
     def __init__(self, config, num_envs: int, workers: int) -> None:
-        from ..parallel import PRELOAD, THREAD_VARS
+        from ..parallel import forkserver
 
         self.template = BatchedCore(config, 1)  # spaces, drive, timing: shared by every member
         self.cfg, self.B = config, num_envs
         bounds = np.linspace(0, num_envs, min(workers, num_envs) + 1).round().astype(int)
         self.shards = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
-        saved = {v: os.environ.get(v) for v in THREAD_VARS}
-        os.environ.update({v: "1" for v in THREAD_VARS})
-        try:
-            self.conns, self.procs = [], []
+        self.conns, self.procs = [], []
+        with forkserver() as ctx:
             for a, b in self.shards:
                 parent, child = ctx.Pipe()
                 p = ctx.Process(target=_serve, args=(child, config, b - a), daemon=True)
@@ -85,12 +77,6 @@ class ShardedCore:
                 child.close()
                 self.conns.append(parent)
                 self.procs.append(p)
-        finally:
-            for v, x in saved.items():
-                if x is None:
-                    os.environ.pop(v, None)
-                else:
-                    os.environ[v] = x
         t = self.template
         for k in ("obs_dim", "act_dim", "obs_low", "obs_high", "obs_names", "drive", "pitch", "n_interval", "n_steps",
                   "n_cases", "dual", "gain_map", "seek"):
@@ -151,10 +137,7 @@ class ShardedCore:
         """As :meth:`BatchedCore.step`, every shard at once."""
         a = np.clip(self.check_actions(actions), -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
-        if np.any(self.needs_reset[sel]):  # refused before any shard moves
-            i = int(sel[np.argmax(self.needs_reset[sel])])
-            raise ResetNeeded(f"env {i} needs a reset before it can step (never reset, its reset failed, or its "
-                              "episode ended: terminated or truncated)")
+        BatchedCore.check_ready(self, sel)  # refused before any shard moves
         busy = []
         for k, (lo, hi) in enumerate(self.shards):
             mine = sel[(sel >= lo) & (sel < hi)] - lo
