@@ -211,6 +211,37 @@ class ServoLoop:
         self.Ah[i], self.Bh[i], self.Ch[i], self.Dh[i] = h.A, h.B, h.C, h.D
         self._layout(i)
 
+    def switch_drive(self, member: int, drive: Drive) -> None:
+        """Give ``member`` another plant in the middle of an episode (a head switch) without a jump:
+        :meth:`set_drive`, then the new plant state whose free response — every fast output
+        (position, plant input) over 4 × the order in substeps — matches the old plant's in least
+        squares (rows scaled to unit RMS, columns equilibrated). The two realizations have
+        different coordinates (each plant's own modal form), so copying the state would not do;
+        switching to the same plant keeps the state exactly. Controller and add-on states carry
+        over as they are: they run on the PES, which stays continuous."""
+        old = self.drives[member].fast_system()
+        x = self.xf[member, :old.order].copy()
+        self.set_drive(member, drive)
+        new = drive.fast_system()
+        m = 4 * max(old.order, new.order)
+
+        def observability(sys):  # stacked C A^k, k = 0..m-1
+            out, Ak = [], np.eye(sys.order)
+            for _ in range(m):
+                out.append(sys.C @ Ak)
+                Ak = sys.A @ Ak
+            return np.vstack(out)
+
+        O_old, O = observability(old), observability(new)
+        p = old.C.shape[0]
+        rms = np.sqrt(np.mean(O_old.reshape(m, p, -1) ** 2, axis=(0, 2)))  # per output
+        rows = np.tile(1.0 / np.maximum(rms, 1e-300), m)
+        O, y = O * rows[:, None], (O_old @ x) * rows
+        cols = np.maximum(np.linalg.norm(O, axis=0), 1e-300)
+        z, *_ = np.linalg.lstsq(O / cols, y, rcond=None)
+        self.xf[member] = 0.0
+        self.xf[member, :new.order] = z / cols
+
     def _alloc_layout(self) -> None:
         B, nf, nq, nh = self.Af.shape[0], self.Af.shape[1], self.Cq.shape[1], self.Ah.shape[1]
         self.cu_span = np.zeros((B, 2), dtype=np.int64)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .. import designs, drives
+from .. import designs, drives, scenarios
 from ..compensators import registry
 
 __all__ = ["TrackFollowConfig", "TrackSeekConfig"]
@@ -87,6 +87,10 @@ class TrackFollowConfig:
     gains once per decision interval."""
 
     drive: str = "thum2009"  # a preset of hdd_rro_env.drives
+    # the conditions episodes are drawn from (hdd_rro_env.scenarios): 'nominal' (the keywords
+    # below decide every draw) or a set registered for the drive, e.g. 'field' (hidden plant of a
+    # population, NRRO level, RRO line by zone, head switches; docs/scenarios.md)
+    scenario: str = "nominal"
     # a registered compensator (hdd_rro_env.compensators.names()): 'group-filter' (Thum), the AFC
     # family, the adaptive-repetitive stages, the RPTCs or a user's own
     compensator: str = "group-filter"
@@ -151,6 +155,7 @@ class TrackFollowConfig:
                    else f"None ({self.drive} has no plant cases)", self.plant_cases)
         _check("observe_case", not self.observe_case or bool(cases), f"False ({self.drive} has no plant cases)",
                self.observe_case)
+        self._check_scenario()
         lim = self.stroke_limit_nm
         _check("stroke_limit_nm", lim is None or (bool(dspec.secondary) and 0.1 <= lim <= 1e4),
                "None or in [0.1, 1e4] nm" if dspec.secondary else f"None ({self.drive} has no secondary actuator)",
@@ -191,6 +196,26 @@ class TrackFollowConfig:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
                              f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "
                              "which only compensators with a time-varying paper schedule have)")
+
+    def _check_scenario(self) -> None:
+        """The scenario exists on the drive, and no keyword it replaces is set as well."""
+        allowed = scenarios.names(self.drive)
+        _check("scenario", isinstance(self.scenario, str) and self.scenario in allowed,
+               f"one of {allowed} on drive {self.drive!r}", self.scenario)
+        sc = scenarios.get(self.scenario, self.drive)
+        if sc is None:
+            return
+        default = {f.name: f.default for f in fields(TrackFollowConfig)}
+        draws_plant = sc.plant is not None or sc.plant_cases
+        for name, replaced in (("plant_variation", draws_plant), ("plant_cases", draws_plant),
+                               ("nrro_level_range", sc.nrro_level is not None)):
+            if replaced and getattr(self, name) != default[name]:
+                raise ValueError(f"{name} cannot be set with scenario={self.scenario!r}: the scenario draws it "
+                                 f"(leave {name} at {default[name]!r})")
+        zl = sc.zone_lines
+        if zl is not None and not any(abs(f - zl.line_hz) < 1e-9 for f, _ in self.rro_lines):
+            raise ValueError(f"scenario={self.scenario!r} moves the {zl.line_hz:g} Hz RRO line by zone, but rro_lines "
+                             f"{self.rro_lines!r} has no line at {zl.line_hz:g} Hz")
 
     def _resolve_times(self) -> None:
         """Fill the derived times and check every time against the period it is counted in: the

@@ -44,11 +44,12 @@ level.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from gymnasium.error import ResetNeeded
 
-from .. import drives
+from .. import drives, scenarios
 from ..compensators import registry
 from ..compensators.base import BuildContext
 from ..drives import PlantVariation
@@ -78,6 +79,9 @@ class BatchedCore:
         rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks, written_in_rms_tracks=c.written_in_rms_tracks,
                            lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
         self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
+        self._rro_spec = rro_spec
+        self.field = scenarios.get(c.scenario, c.drive)
+        self._surfaces = {(c.disk_seed, 0): self.rro}  # (surface seed, line offset) → its TrackRunout
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         spec = registry.get(c.compensator)
         ctx = BuildContext(self.drive, c, self.rro, self.nrro, spec.parse_options(c.compensator_options), num_envs)
@@ -140,7 +144,7 @@ class BatchedCore:
         self.count = np.zeros(B, dtype=np.int64)
         self.tracks = np.zeros(B, dtype=np.int64)
         self.streams: list[RunoutStream | None] = [None] * B
-        self.seek_plan: list[list[tuple[int, int]]] = [[] for _ in range(B)]  # (step, new track)
+        self.seek_plan: list[list[tuple[int, int, int]]] = [[] for _ in range(B)]  # (step, new track, head)
         self.last_seek = np.zeros(B)
         self.offset_nm = np.zeros(B)  # accumulated target move since the episode's first track
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
@@ -154,6 +158,9 @@ class BatchedCore:
         # the physical gains in force (last interval), in the compensator's gain order
         self.gains_applied = np.tile(self._initial_gains(), (B, 1))
         self.nrro_level = np.ones(B)
+        self.head = np.zeros(B, dtype=np.int64)  # the head in use (field scenarios with head switches)
+        self.head_plants: list[tuple] = [(PlantVariation(),)] * B  # the episode's plant of each head
+        self.line_offset = np.zeros(B, dtype=np.int64)  # the zone's RRO line offset (harmonics)
 
     def _initial_gains(self) -> np.ndarray:
         comp = self.compensator
@@ -185,6 +192,13 @@ class BatchedCore:
         case = 0
         if c.plant_cases is not None:  # drawn after the draws above, so they stay as without cases
             case = int(c.plant_cases[int(g.integers(0, len(c.plant_cases)))])
+        heads: tuple = (var,)
+        if self.field is not None:  # the scenario's hidden draws, from their own stream of the seed
+            fd = scenarios.draw(self.field, seed, drives.plant_cases(c.drive))
+            if self.field.plant is not None or self.field.plant_cases:
+                var, case, heads = fd.plants[0], fd.case, fd.plants
+            if fd.nrro_level is not None:
+                level = fd.nrro_level
         if "case" in opts:
             k = opts["case"]
             cases = drives.plant_cases(c.drive)
@@ -207,9 +221,11 @@ class BatchedCore:
             level = float(level)
         if "variation" in opts:
             var = self._variation(opts["variation"])
+        if "case" in opts or "variation" in opts:
+            heads = (var,) * len(heads)
         if "track_sequence" in opts and not self.seek:
             raise ValueError("option track_sequence is for HDDTrackSeek-v0 only")
-        plan: list[tuple[int, int]] = []
+        plan: list[tuple[int, int, int]] = []
         if self.seek:
             seq = opts.get("track_sequence", c.track_sequence)
             if seq is not None:
@@ -225,23 +241,22 @@ class BatchedCore:
                     t = t + dist if t + dist >= 0 else t - dist
                     targets.append(t)
             steps_per_track = max(1, int(round(self.reset_period_s / (self.n_interval * self.drive.Ts))))
-            plan = [((k + 1) * steps_per_track, tr) for k, tr in enumerate(targets)]
+            on = self._head_plan(seed, len(targets))
+            plan = [((k + 1) * steps_per_track, tr, h) for k, (tr, h) in enumerate(zip(targets, on))]
         self.seek_plan[i] = plan
-        if isinstance(var, tuple) and all(v == PlantVariation() for v in var):
-            var = PlantVariation()
-        if self.loop.drives[i].variation != var:
-            if var not in self._drives:
-                if len(self._drives) >= 32:  # random variations are all different: keep the cache small
-                    del self._drives[next(k for k in self._drives if k != PlantVariation())]
-                self._drives[var] = drives.load(c.drive, var)
-            self.loop.set_drive(i, self._drives[var])
-        self.variation[i] = var
+        self._use_plant(i, var)
+        self.head_plants[i] = heads
+        self.head[i] = 0
         self.case[i] = case
         self.nrro_level[i] = level
         if self.substep is not None:
-            st = SubstepStream(self.drive, self.substep, seed=stream_seed, level=level, track=track)
+            model = self.substep
+            if self.field is not None and self.field.resonances_follow_case and case:
+                model = scenarios.with_resonances_scaled(model, self.drive.spec.variants[f"case{case}"][0].freq)
+            st = SubstepStream(self.drive, model, seed=stream_seed, level=level, track=track)
         else:
-            st = RunoutStream(self.drive, self.rro, self.nrro, seed=stream_seed, track=track, nrro_level=level)
+            st = RunoutStream(self.drive, self._surface(i, 0, track), self.nrro, seed=stream_seed, track=track,
+                              nrro_level=level)
         self.streams[i] = st
         self.loop.set_stream(i, st)
         self.loop.reset([i])
@@ -263,6 +278,48 @@ class BatchedCore:
         self.compensator.reset(np.array([i]))
         self.needs_reset[i] = False
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
+
+    def _use_plant(self, i: int, var, switch: bool = False) -> None:
+        """Give member ``i`` the drive of plant variation ``var`` (built once, the last 32 kept);
+        ``switch``: in the middle of an episode (a head switch, ServoLoop.switch_drive)."""
+        if isinstance(var, tuple) and all(v == PlantVariation() for v in var):
+            var = PlantVariation()
+        if self.loop.drives[i].variation != var:
+            if var not in self._drives:
+                if len(self._drives) >= 32:  # random variations are all different: keep the cache small
+                    del self._drives[next(k for k in self._drives if k != PlantVariation())]
+                self._drives[var] = drives.load(self.cfg.drive, var)
+            (self.loop.switch_drive if switch else self.loop.set_drive)(i, self._drives[var])
+        self.variation[i] = var
+
+    def _surface(self, i: int, head: int, track: int) -> TrackRunout:
+        """The RRO map under member ``i``'s ``head`` at ``track``: the head's own disk surface
+        (surface seed disk_seed + head) with the field scenario's line offset of the track's zone."""
+        surface = self.cfg.disk_seed + head
+        zl = self.field.zone_lines if self.field is not None else None
+        off = scenarios.zone_offset(zl, surface, track) if zl is not None else 0
+        self.line_offset[i] = off
+        key = (surface, off)
+        if key not in self._surfaces:
+            fr = self.drive.spec.spindle_hz
+            lines = tuple((f + off * fr, a) if zl is not None and abs(f - zl.line_hz) < 1e-9 else (f, a)
+                          for f, a in self._rro_spec.lines)
+            self._surfaces[key] = TrackRunout(self.drive, replace(self._rro_spec, lines=lines), surface)
+        return self._surfaces[key]
+
+    def _head_plan(self, seed: int, n_seeks: int) -> list[int]:
+        """The head after each of the episode's seeks (all 0 without head switches): a switch with
+        the scenario's probability, to another head uniformly, from its own stream of the seed."""
+        hs = self.field.head_switches if self.field is not None else None
+        if hs is None or hs.heads < 2:
+            return [0] * n_seeks
+        g = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x4845_4144])))  # "HEAD"
+        out, h = [], 0
+        for _ in range(n_seeks):
+            if g.random() < hs.probability:
+                h = (h + 1 + int(g.integers(0, hs.heads - 1))) % hs.heads
+            out.append(h)
+        return out
 
     def _variation(self, v) -> PlantVariation:
         """A reset's plant variation: a PlantVariation, a dict of its fields or the name of one of
@@ -418,9 +475,14 @@ class BatchedCore:
             plan = self.seek_plan[i]
             if not plan or plan[0][0] != self.step_count[i]:
                 continue
-            _, new = plan.pop(0)
+            _, new, head = plan.pop(0)
             dist = new - int(self.tracks[i])
             self.tracks[i] = new
+            if head != self.head[i]:  # a head switch: that head's plant and disk surface
+                self.head[i] = head
+                self._use_plant(i, self.head_plants[i][head], switch=True)
+            if isinstance(self.streams[i], RunoutStream):
+                self.streams[i].rro = self._surface(i, int(self.head[i]), new)
             self.streams[i].set_track(new)
             self.since[i] = 0
             self.last_seek[i] = dist
@@ -511,6 +573,8 @@ class BatchedCore:
             "track": int(self.tracks[i]),
             "t_s": float(self.step_count[i] * self.n_interval * self.drive.Ts),
             **({"case": int(self.case[i])} if self.n_cases else {}),
+            **({"head": int(self.head[i]), "line_offset_harmonics": int(self.line_offset[i]),
+                "nrro_level": float(self.nrro_level[i])} if self.field is not None else {}),
             **({"stroke_nm": float(self.stroke_nm[i]),
                 "head_sigma3_pct_pitch": self._sigma3(self.head_sum[i], self.head_sum2[i], self.head_count[i])}
                if self.dual else {}),
