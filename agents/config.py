@@ -44,10 +44,30 @@ HYPERPARAMS: dict[tuple[str, str], dict] = {
                     policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.6)),
     ),
 }
+# sb3-contrib's RecurrentPPO (an LSTM policy): for scenario sets whose hidden condition (plant,
+# RRO line position, head) must be inferred from the PES seen so far. Rollouts of whole episodes
+# (n_steps = 2 episodes of 40 decisions) so the LSTM's truncated back-propagation spans them.
+for _env in ("HDDTrackFollow-v0", "HDDTrackSeek-v0"):
+    HYPERPARAMS[(_env, "recurrentppo")] = dict(
+        n_envs=16, normalize=True, timesteps=400_000, env_kwargs=TRAIN_ENV,
+        kwargs=dict(n_steps=80, batch_size=640, n_epochs=5, gamma=0.98, gae_lambda=0.9, learning_rate=3e-4,
+                    clip_range=0.1, ent_coef=0.0,
+                    policy_kwargs=dict(net_arch=[64], lstm_hidden_size=64, log_std_init=-1.6)))
 HYPERPARAMS[("HDDTrackSeek-v0", "sac")] = HYPERPARAMS[("HDDTrackFollow-v0", "sac")]
 HYPERPARAMS[("HDDTrackSeek-v0", "td3")] = HYPERPARAMS[("HDDTrackFollow-v0", "td3")]
 
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac", "td3", "recurrentppo")
+
+
+def algo_class(algo: str):
+    """The SB3 (or sb3-contrib) class of ``algo``."""
+    if algo == "recurrentppo":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
 
 
 def hyperparams(env_id: str, algo: str) -> dict:

@@ -59,15 +59,30 @@ class LearnedPolicy:
 
     def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8, name: str = "agent"):
         self.model, self.obs_rms, self.clip_obs, self.epsilon, self.name = model, obs_rms, clip_obs, epsilon, name
+        self.recurrent = hasattr(model.policy, "lstm_actor")
+        self._state = None  # a recurrent policy's LSTM state, carried from call to call
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's predict on the normalized ``obs``. A recurrent policy carries its own state when
+        none is given: the first call after construction (or :meth:`reset`) starts every episode
+        of the batch, later calls continue them (the evaluation harness steps its episodes in
+        lockstep from their resets); pass ``state``/``episode_start`` to manage it yourself."""
         import numpy as np
 
         o = np.asarray(obs, dtype=np.float32)
         if self.obs_rms is not None:
             o = np.clip((o - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
                         -self.clip_obs, self.clip_obs).astype(np.float32)
-        return self.model.predict(o, state=state, episode_start=episode_start, deterministic=deterministic)
+        if not self.recurrent or state is not None or episode_start is not None:
+            return self.model.predict(o, state=state, episode_start=episode_start, deterministic=deterministic)
+        n = 1 if o.ndim == 1 else len(o)
+        start = np.full(n, self._state is None)
+        act, self._state = self.model.predict(o, state=self._state, episode_start=start, deterministic=deterministic)
+        return act, None
+
+    def reset(self) -> None:
+        """Forget a recurrent policy's state: the next call starts new episodes."""
+        self._state = None
 
 
 def load_agent(path: str | Path, env_id: str | None = None):
@@ -77,7 +92,8 @@ def load_agent(path: str | Path, env_id: str | None = None):
     import pickle
 
     import torch
-    from stable_baselines3 import PPO, SAC, TD3
+
+    from .config import algo_class
 
     # one thread: a multi-threaded matmul rounds differently with the thread count, and actions
     # must be the same bit for bit in every process and backend (and small MLPs run faster so)
@@ -91,8 +107,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
     meta = json.loads(meta_file.read_text())
     if env_id is not None and meta["env_id"] != env_id:
         raise ValueError(f"agent {run} was trained on {meta['env_id']}, not {env_id}")
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[meta["algo"]]
-    model = cls.load(run / "model.zip", device="cpu")
+    model = algo_class(meta["algo"]).load(run / "model.zip", device="cpu")
     obs_rms = clip = None
     norm = run / "vecnormalize.pkl"
     if meta.get("hyperparams", {}).get("normalize", False) and not norm.exists():
@@ -111,4 +126,5 @@ def load_agent(path: str | Path, env_id: str | None = None):
     factory.env_id = meta["env_id"]
     # the action semantics the agent was trained with; evaluation must use them too
     factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range")}
+    factory.scenario = meta["env_kwargs"].get("scenario", "nominal")
     return factory

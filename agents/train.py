@@ -16,7 +16,7 @@ from hdd_rro_env.bench import PAPER_GROUPS, group_for
 from hdd_rro_env.compensators import registry
 from hdd_rro_env.evaluation import TRAIN_SEED0
 
-from .config import ALGOS, hyperparams
+from .config import ALGOS, algo_class, hyperparams
 
 __all__ = ["train", "build_training", "VALIDATION_SEED0", "training_env", "TRAIN_DISK_SEED"]
 
@@ -50,15 +50,28 @@ def training_env(compensator: str, group: str | None = None) -> tuple[str | None
     return g.env_id, kw
 
 
+def field_training_env(env_id: str, group: str | None, scenario: str) -> dict:
+    """The env keywords of the field group an agent trains on under ``scenario``: ``group`` (a
+    label of hdd_rro_env.headroom.FIELD_GROUPS) or the group of ``env_id`` on thum2009."""
+    from hdd_rro_env.headroom import FIELD_GROUPS
+
+    cands = [g for g in FIELD_GROUPS if g.scenario == scenario and g.env_id == env_id
+             and (g.label == group if group else g.kwargs.get("drive", "thum2009") == "thum2009")]
+    if not cands:
+        raise ValueError(f"no {scenario} group for env {env_id!r}" + (f" and group {group!r}" if group else "")
+                         + f"; {scenario} groups: {[g.label for g in FIELD_GROUPS if g.scenario == scenario]}")
+    return dict(cands[0].kwargs)
+
+
 def build_training(algo: str, env_id: str, seed: int, compensator: str, group: str | None = None,
                    env_kwargs: dict | None = None, hp_overrides: dict | None = None, tb_dir: str | None = None,
-                   verbose: int = 0):
+                   verbose: int = 0, scenario: str = "nominal"):
     """(model, venv, eval_env, hp, env keywords) of a run: the SB3 model on the batched training
     envs (VecNormalize where the hyperparameters ask for it) and the fixed validation envs.
-    ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (a sweep's point)."""
+    ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (a sweep's point).
+    ``scenario`` other than nominal: the field group's episodes (:func:`field_training_env`)."""
     import numpy as np
     import torch
-    from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
@@ -67,24 +80,29 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     registry.get(compensator)  # ValueError naming the registered ones
-    comp_env, comp_kw = training_env(compensator, group)
+    if scenario != "nominal":
+        comp_env, comp_kw = env_id, {**field_training_env(env_id, group, scenario), "compensator": compensator}
+    else:
+        comp_env, comp_kw = training_env(compensator, group)
     if comp_env is not None and comp_env != env_id:
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
     hp = dict(hyperparams(env_id, algo))
     hp["kwargs"] = {**hp["kwargs"], **(hp_overrides or {})}
     kw = {**hp.get("env_kwargs", {}), **comp_kw, **(env_kwargs or {})}
+    if kw.get("scenario", "nominal") != "nominal":  # the scenario draws the plant itself
+        kw.pop("plant_variation", None)
     venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))
     eval_env = VecMonitor(SB3VecEnv(env_id, 8, seed=VALIDATION_SEED0, fixed_seeds=True, **kw))
     if hp.get("normalize", True):
         venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp["kwargs"].get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, norm_obs=True, norm_reward=False, training=False)
-    cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+    cls = algo_class(algo)
     extra = {}
     if hp.get("action_noise"):
         n = venv.action_space.shape[0]
         extra["action_noise"] = NormalActionNoise(np.zeros(n), hp["action_noise"] * np.ones(n))
-    model = cls("MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu",
+    model = cls("MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu",
                 **hp["kwargs"], **extra)
     return model, venv, eval_env, hp, kw
 
@@ -92,14 +110,14 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
           eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
-          group: str | None = None) -> Path:
+          group: str | None = None, scenario: str = "nominal") -> Path:
     """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
     from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     out = Path(out)
     model, venv, eval_env, hp, kw = build_training(algo, env_id, seed, compensator, group, env_kwargs,
-                                                   tb_dir=str(out / "tb"), verbose=verbose)
+                                                   tb_dir=str(out / "tb"), verbose=verbose, scenario=scenario)
     steps = int(hp["timesteps"] if timesteps is None else timesteps)
     if steps < 1:
         raise ValueError(f"timesteps must be >= 1, got {steps}")
@@ -128,7 +146,8 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
                    f"--timesteps {steps} --seed {seed} --out {out}" + (f" --group {group}" if group else "")
-                   + (" --residual" if kw.get("action_mode") == "residual" else ""),
+                   + (" --residual" if kw.get("action_mode") == "residual" else "")
+                   + (f" --scenario {scenario}" if scenario != "nominal" else ""),
     }
     (out / "train.json").write_text(json.dumps(record, indent=2))
     return out

@@ -217,7 +217,9 @@ def _train(args) -> int:
     writable_dir(args.out, "--out")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
                 progress_bar=not args.no_progress,
-                env_kwargs={"action_mode": "residual"} if args.residual else None, group=args.group)
+                env_kwargs={"action_mode": "residual"} if args.residual else None,
+                group=args.group,
+                scenario=args.scenario)
     print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
     return 0
 
@@ -226,9 +228,11 @@ def _bench(args) -> int:
     from .bench import format_markdown, run_bench, write_outputs
     from .parallel import DEFAULT_BACKEND
 
-    per_case = args.episodes or (4 if args.quick else 50)
     if args.out:
         writable_dir(args.out, "--out")
+    if args.scenario != "nominal":
+        return _field_bench(args)
+    per_case = args.episodes or (4 if args.quick else 50)
     rows, results = run_bench(per_case, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
                               workers=args.workers)
     if args.format == "json":
@@ -280,7 +284,10 @@ def _args_evaluate(e) -> None:
 def _args_train(t) -> None:
     from .compensators import registry
 
-    t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    from hdd_rro_env.agents.config import ALGOS
+
+    t.add_argument("--algo", required=True, choices=ALGOS,
+                   help="ppo, sac, td3 (stable-baselines3) or recurrentppo (sb3-contrib, an LSTM policy)")
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
     t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
@@ -296,6 +303,9 @@ def _args_train(t) -> None:
     t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
     t.add_argument("--residual", action="store_true",
                    help="act as log-scale factors on Thum's schedule (action 0 = the paper's schedule)")
+    t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
+                   help="train on the field group of --env (with --group ieej2022: the ieej2022 field group): "
+                   "the episodes of hdd-rro bench --scenario field")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -349,6 +359,20 @@ def _sweep(args) -> int:
     return 0 if all(r["error"] is None for r in rows) else 1
 
 
+def _field_bench(args) -> int:
+    from .field_bench import format_field_markdown, run_field_bench, write_field_outputs
+    from .parallel import DEFAULT_BACKEND
+
+    n = args.episodes or (16 if args.quick else 96)
+    rows, results, _ = run_field_bench(n, n, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
+                                       workers=args.workers)
+    print(json.dumps([r.as_dict() for r in rows], indent=2) if args.format == "json" else format_field_markdown(rows))
+    if args.out:
+        for p in write_field_outputs(rows, results, Path(args.out), plots=not args.no_plots):
+            print(f"wrote {p}", file=sys.stderr)
+    return 0
+
+
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table")
     z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from "
@@ -357,7 +381,11 @@ def _args_zoo(z) -> None:
 
 def _args_bench(b) -> None:
     b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
-    b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick)")
+    b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick; "
+                   "--scenario field: scored and tuning episodes per group, default 96, --quick 16)")
+    b.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
+                   help="nominal: the papers' conditions (every paper group); field: the field groups with the "
+                   "none / paper / robust / oracle / agent rows and the headroom (docs/scenarios.md)")
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")

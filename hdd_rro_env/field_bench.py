@@ -1,0 +1,164 @@
+"""``hdd-rro bench --scenario field``: does a learned scheduler beat every fixed rule under field
+conditions?
+
+Per field group (:data:`hdd_rro_env.headroom.FIELD_GROUPS`) the rows, all on the same held-out
+episodes (seeds EVAL_SEED0 + i; the scenario draws each episode's hidden plant, NRRO level, RRO
+line and heads from its seed), so every difference is paired:
+
+  kind ``none``    no compensation;
+  kind ``paper``   the paper's rule as printed;
+  kind ``robust``  the best constant action of the group's grid, tuned on tuning seeds;
+  kind ``oracle``  each episode's best constant action (it knows the hidden draw);
+  kind ``agent``   every shipped agent trained on the group's environment under this scenario.
+
+Each row carries ``headroom_pct`` (the group's (J_robust − J_oracle)/J_robust, measured before any
+training) and the paired differences J − J_paper and J − J_robust with their 95 % CIs (negative:
+better). The robust and oracle rows are re-run as policies and give exactly the grid's costs.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .bench import BenchRow, _cell, _progress_bar, _row, ci95
+from .evaluation import EVAL_SEED0, evaluate_policy
+from .headroom import FIELD_GROUPS, FieldGroup, measure
+from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+
+__all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents"]
+
+
+@dataclass
+class FieldRow(BenchRow):
+    """A bench row under a scenario set (see the module docstring for ``kind``)."""
+
+    scenario: str = ""
+    group: str = ""
+    kind: str = ""
+    headroom_pct: float = float("nan")
+    diff_vs_paper: float = float("nan")
+    diff_vs_paper_ci95: float = float("nan")
+    diff_vs_robust: float = float("nan")
+    diff_vs_robust_ci95: float = float("nan")
+
+
+class ConstantPolicy:
+    """The same action every interval, per episode: ``actions`` (d,) for all episodes or
+    (episodes, d), one per episode of the batch in seed order (the oracle's)."""
+
+    def __init__(self, actions) -> None:
+        self.actions = np.asarray(actions, dtype=np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        n = len(np.atleast_2d(obs))
+        a = self.actions if self.actions.ndim == 2 else np.tile(self.actions, (n, 1))
+        return (a[0] if np.ndim(obs) == 1 else a), state
+
+
+def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
+    """Run directories of the shipped agents trained on ``group``'s environment, drive and
+    scenario."""
+    from .bench import _zoo
+
+    out = []
+    for meta in sorted((zoo or _zoo()).glob("*/train.json")):
+        m = json.loads(meta.read_text())
+        kw = m.get("env_kwargs", {})
+        if (m["env_id"] == group.env_id and kw.get("scenario", "nominal") == group.scenario
+                and kw.get("drive", "thum2009") == group.kwargs.get("drive", "thum2009")
+                and (meta.parent / "model.zip").exists()):
+            out.append(meta.parent)
+    return out
+
+
+def _row_task(args: tuple) -> tuple[FieldRow, object]:
+    """One row: its policy on the group's held-out episodes (result detached for the parent)."""
+    group, name, kind, what, episodes, detach = args
+    if kind == "agent":
+        from hdd_rro_env.agents.load import load_agent
+
+        factory = load_agent(what, group.env_id)
+        kw = {**group.kwargs, **factory.env_kwargs}
+    elif kind in ("robust", "oracle"):
+        factory, kw = (lambda env, a=what: ConstantPolicy(a)), group.kwargs
+    else:
+        from hdd_rro_env.baselines import make_policy
+
+        factory, kw = (lambda env, p=what: make_policy(p, env)), group.kwargs
+    r = evaluate_policy(factory, group.env_id, episodes, seed0=EVAL_SEED0, **kw)
+    base = _row(group.env_label, name, kind == "agent", r, r.core, 1)
+    row = FieldRow(**{k: getattr(base, k) for k in BenchRow.__dataclass_fields__}, scenario=group.scenario,
+                   group=group.label, kind=kind)
+    return row, (r.detached() if detach else r)
+
+
+def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_GROUPS, zoo: Path | None = None,
+                    progress: bool = True, backend: str = DEFAULT_BACKEND, workers: int | None = None):
+    """Headroom and rows of every field group; returns (rows, results, headrooms) with results
+    keyed by (env label, policy) like :func:`hdd_rro_env.bench.run_bench`'s."""
+    workers = max(1, workers or default_workers())
+    rows, results, rooms = [], {}, {}
+    bar = _progress_bar(progress, len(groups))
+    try:
+        for g in groups:
+            h = rooms[g.label] = measure(g, episodes, tuning_episodes, backend=backend, workers=workers)
+            specs = [("none", "none", "none"), (g.paper, "paper", g.paper),
+                     ("robust: a = " + ", ".join(f"{x:+g}" for x in h.robust_action), "robust", h.robust_action),
+                     ("oracle (per episode)", "oracle", h.oracle_actions)]
+            specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
+            remote = backend != "serial" and workers > 1
+            done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
+            J = {row.policy: -r.returns for row, r in done}
+            paper, robust = J[specs[1][0]], J[specs[2][0]]
+            none = J["none"]
+            for row, r in done:
+                j = J[row.policy]
+                row.benefit = float(np.mean(none - j))
+                row.headroom_pct = h.headroom_pct
+                row.diff_vs_paper, row.diff_vs_paper_ci95 = float(np.mean(j - paper)), ci95(j - paper)
+                row.diff_vs_robust, row.diff_vs_robust_ci95 = float(np.mean(j - robust)), ci95(j - robust)
+                rows.append(row)
+                results[(row.env, row.policy)] = r
+            if bar:
+                bar.update(len(rooms))
+    finally:
+        if bar:
+            bar.close()
+    return rows, results, rooms
+
+
+FIELD_COLUMNS = (("env", "env", None), ("policy", "policy", None), ("kind", "kind", None),
+                 ("sigma3_pct_pitch", "3σ PES [% pitch] ↓", 1), ("mean_return", "return", 2),
+                 ("benefit", "B ↑", 2), ("headroom_pct", "headroom [%]", 1),
+                 ("diff_vs_paper", "J − J(paper) ↓", 2), ("diff_vs_paper_ci95", "± 95 % CI", 2),
+                 ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2))
+FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J; headroom = (J(robust) − "
+                "J(oracle)) / J(robust), measured before training: robust = the best constant action tuned on "
+                "tuning episodes, oracle = each episode's best constant action; J − J(paper), J − J(robust): paired "
+                "per-episode differences with 95 % confidence intervals, negative = better.")
+
+
+def format_field_markdown(rows: list[FieldRow]) -> str:
+    """The field table as markdown, with its legend."""
+    lines = ["| " + " | ".join(h for _, h, _ in FIELD_COLUMNS) + " |", "|" + "---|" * len(FIELD_COLUMNS)]
+    for r in rows:
+        lines.append("| " + " | ".join(_cell(getattr(r, f), k) for f, _, k in FIELD_COLUMNS) + " |")
+    return "\n".join(lines) + "\n\n" + FIELD_LEGEND
+
+
+def write_field_outputs(rows: list[FieldRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
+    """bench_field.md / .json (every column) and the field figures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "bench_field.md", out / "bench_field.json"]
+    paths[0].write_text(format_field_markdown(rows) + "\n")
+    paths[1].write_text(json.dumps([r.as_dict() for r in rows], indent=2))
+    if plots:
+        from . import plots as P
+
+        paths += P.field_plots(rows, results, out)
+    return paths

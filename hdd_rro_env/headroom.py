@@ -1,0 +1,154 @@
+"""Headroom, measured before any training: how much better than the best fixed rule could a
+scheduler do on a scenario set?
+
+For a field group (:class:`FieldGroup`: an environment, its keywords with ``scenario=`` and a
+grid of constant actions) three fixed rules are scored on the same held-out episodes:
+
+* the paper's rule as printed (a reference policy, e.g. ``thum-ltv``);
+* the robust rule: the constant action of the grid with the lowest mean cost J over the
+  scenario's distribution on *tuning* episodes (seeds disjoint from the scored ones) — the best
+  fixed setting one can choose without knowing the episode's hidden draw;
+* the per-episode oracle: for each scored episode, the grid's best constant action for that very
+  episode (it knows the hidden draw, and its noise realization: an optimistic bound on what any
+  fixed setting chosen per episode reaches).
+
+headroom = (J_robust − J_oracle) / J_robust, J = −(episode return), lower is better. In residual
+action mode a constant action a scales the paper's schedule by residual_range^a, so the grid holds
+the paper's rule (a = 0) and the rules around it.
+
+Each grid point runs as one member of a batched core; members of one seed share the episode's
+draws exactly, so the J matrix's columns are paired. The work goes out by chunks of seeds
+(:mod:`hdd_rro_env.parallel`) and comes back in seed order: the same matrix on every backend.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .evaluation import EVAL_SEED0, make_eval_env
+from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+
+__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "rule_costs", "measure", "field_group"]
+
+#: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
+#: from training's seeds, which start at 2**32)
+TUNING_SEED0 = 3_000_000
+
+
+@dataclass(frozen=True)
+class FieldGroup:
+    """One bench group under a scenario set: the environment and its keywords (with
+    ``scenario``), the paper's rule (a reference policy), and the grid of constant actions
+    (``levels[i]``: the values of action component i)."""
+
+    label: str
+    env_id: str
+    kwargs: dict
+    paper: str
+    levels: tuple[tuple[float, ...], ...]
+
+    @property
+    def scenario(self) -> str:
+        return self.kwargs.get("scenario", "nominal")
+
+    @property
+    def env_label(self) -> str:
+        return f"{self.env_id} [{self.label}, {self.scenario}]"
+
+    def actions(self) -> np.ndarray:
+        """The grid (G, action dim), component 0 varying slowest."""
+        return np.array(list(itertools.product(*self.levels)), dtype=np.float64)
+
+
+_FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
+_IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
+#: the field groups: the Thum environments (residual mode: a scales Thum's schedule, ×4^a; the
+#: 700 Hz sub-filter on a coarse grid, the 2 kHz one, whose line moves by zone, on a fine one) and
+#: ieej2022's fan-line filter (K and ζ at both lines ×4^a; 30 ms episodes, 30 decisions).
+FIELD_GROUPS = (
+    FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
+               (_COARSE, _COARSE, _FINE, _FINE)),
+    FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
+               (_COARSE, _COARSE, _FINE, _FINE)),
+    FieldGroup("ieej2022", "HDDTrackFollow-v0",
+               dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
+                    decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",
+               (_COARSE, _COARSE, _COARSE, _COARSE)),
+)
+
+
+def field_group(label: str) -> FieldGroup:
+    """The field group ``label``; ValueError naming the groups otherwise."""
+    for g in FIELD_GROUPS:
+        if g.label == label:
+            return g
+    raise ValueError(f"field group must be one of {[g.label for g in FIELD_GROUPS]}, got {label!r}")
+
+
+def _chunk_costs(args: tuple) -> np.ndarray:
+    """J (len(seeds), G) of the constant actions on the episodes of ``seeds``: one core of
+    len(seeds)·G members, member s·G + g running action g on seed s."""
+    env_id, kwargs, actions, seeds = args
+    G = len(actions)
+    ep = make_eval_env(env_id, len(seeds) * G, **kwargs)
+    core = ep.core
+    for s, seed in enumerate(seeds):
+        for g in range(G):
+            ep.reset_member(s * G + g, int(seed), None)
+    act = np.tile(actions, (len(seeds), 1))
+    ret = np.zeros(core.B)
+    alive = np.ones(core.B, dtype=bool)
+    for _ in range(core.n_steps):
+        run = np.nonzero(alive)[0]
+        _, r, te, tr, _ = core.step(act, run)
+        ret[run] += r[run]
+        alive[run] = ~(te[run] | tr[run])
+        if not alive.any():
+            break
+    return -ret.reshape(len(seeds), G)
+
+
+def rule_costs(group: FieldGroup, seeds, *, backend: str = DEFAULT_BACKEND, workers: int | None = None,
+               seeds_per_task: int = 2) -> np.ndarray:
+    """The cost J (len(seeds), G) of every constant action of the group's grid on every episode
+    seed, each episode computed exactly as a single environment of that seed would."""
+    seeds = [int(s) for s in seeds]
+    tasks = [(group.env_id, group.kwargs, group.actions(), tuple(seeds[k:k + seeds_per_task]))
+             for k in range(0, len(seeds), seeds_per_task)]
+    return np.concatenate(run_tasks(_chunk_costs, tasks, backend, workers or default_workers()))
+
+
+@dataclass
+class Headroom:
+    """A group's fixed rules on the scored episodes: the robust action (tuned on tuning seeds)
+    and its per-episode costs, the oracle's per-episode actions and costs, and the headroom."""
+
+    group: str
+    scenario: str
+    actions: np.ndarray  # the grid (G, d)
+    robust_action: np.ndarray  # (d,)
+    J_robust: np.ndarray  # per scored episode
+    oracle_actions: np.ndarray  # (episodes, d)
+    J_oracle: np.ndarray
+    J_tuning_mean: np.ndarray  # (G,) mean cost of each grid point on the tuning episodes
+
+    @property
+    def headroom_pct(self) -> float:
+        jr = float(np.mean(self.J_robust))
+        return 100.0 * (jr - float(np.mean(self.J_oracle))) / jr
+
+
+def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: str = DEFAULT_BACKEND,
+            workers: int | None = None) -> Headroom:
+    """Tune the robust rule on ``tuning_episodes`` tuning seeds, then score it and the per-episode
+    oracle on ``episodes`` held-out seeds (EVAL_SEED0 + i, the bench's)."""
+    tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)], backend=backend, workers=workers)
+    J = rule_costs(group, [EVAL_SEED0 + i for i in range(episodes)], backend=backend, workers=workers)
+    A = group.actions()
+    m = tune.mean(axis=0)
+    best = int(np.argmin(m))
+    per = np.argmin(J, axis=1)
+    return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[per], J[np.arange(len(J)), per], m)
