@@ -336,3 +336,70 @@ def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         _legend(ax)
         paths.append(_save(fig, out_dir / f"bench_{tag}_sensitivity.png"))
     return paths
+
+
+def _line_offsets(r) -> np.ndarray:
+    """Each episode's RRO line offset at its start (harmonics; field scenarios), from a reset of
+    its seed: the scenario's draws depend on the seed alone."""
+    from .evaluation import make_eval_env
+
+    env_id, kw = r.env
+    ep = make_eval_env(env_id, 1, **kw)
+    out = []
+    for s in r.seeds:
+        ep.reset_member(0, int(s), None)
+        out.append(int(ep.core.line_offset[0]))
+    return np.array(out)
+
+
+def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
+    """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
+    headroom), and the agents' gain schedules against the paper's and the robust rule, the
+    agents' split by whether the episode's RRO line sits on the filter (offset 0) or a spindle
+    harmonic away (±1)."""
+    plt = _plt()
+    out_dir = Path(out_dir)
+    paths = []
+    for env in dict.fromkeys(r.env for r in rows):
+        rs = [r for r in rows if r.env == env]
+        tag = f"field_{rs[0].group}"
+        fig, ax = plt.subplots(figsize=(8, 4))
+        ax.errorbar(range(len(rs)), [r.diff_vs_robust for r in rs], yerr=[r.diff_vs_robust_ci95 for r in rs],
+                    fmt="o", capsize=4)
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_xticks(range(len(rs)), [f"{r.kind}: {r.policy}" if r.kind != r.policy else r.policy for r in rs],
+                      rotation=30, ha="right", fontsize=8)
+        ax.set(ylabel="J − J(robust) ± paired 95 % CI (lower is better)",
+               title=f"{env}: against the robust rule (headroom {rs[0].headroom_pct:.1f} %)")
+        ax.grid(True, alpha=0.3)
+        paths.append(_save(fig, out_dir / f"bench_{tag}_vs_robust.png"))
+        agents = [r for r in rs if r.kind == "agent"]
+        if not agents:
+            continue
+        refs = [r for r in rs if r.kind in ("paper", "robust")]
+        core = results[(env, rs[0].policy)].core
+        names = core.gain_names
+        fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.3 * len(names) + 0.6), sharex=True, squeeze=False)
+        k = 0
+        for r in refs + agents:
+            res = results[(env, r.policy)]
+            t = np.arange(res.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
+            groups = [("", np.ones(res.episodes, dtype=bool))]
+            if r.kind == "agent" and core.field is not None and core.field.zone_lines is not None:
+                off = _line_offsets(res)
+                groups = [(", line on the filter", off == 0), (", line ±1 harmonic", off != 0)]
+            for label, sel in groups:
+                if not sel.any():
+                    continue
+                g = res.gains[sel].mean(axis=0)
+                for j in range(len(names)):
+                    axes[j, 0].step(t, g[:, j], where="post", label=f"{r.kind}: {r.policy}{label}", **series_style(k))
+                k += 1
+        for n, (a,) in zip(names, axes):
+            a.set(ylabel=f"{n} (mean)", yscale="log")
+            a.grid(True, which="both", alpha=0.3)
+        _legend(axes[0, 0], fontsize=7)
+        axes[0, 0].set_title(f"{env}: what the agents schedule")
+        axes[-1, 0].set_xlabel("time since arrival [ms]")
+        paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
+    return paths

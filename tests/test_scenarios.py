@@ -1,0 +1,217 @@
+"""Scenario sets (hdd_rro_env.scenarios), the bumpless head switch, headroom and the field bench."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from hdd_rro_env import drives, field_bench, headroom, scenarios
+from hdd_rro_env.cli import main
+from hdd_rro_env.drives import PlantVariation
+from hdd_rro_env.evaluation import make_eval_env
+from hdd_rro_env.runout import TrackRunout
+
+FIELD = dict(scenario="field", action_mode="residual")
+
+
+def _episode(env, seed, action=None):
+    obs, _ = env.reset(seed=seed)
+    a = np.zeros(env.action_space.shape, dtype=np.float32) if action is None else action
+    out = []
+    while True:
+        obs, r, te, tr, info = env.step(a)
+        out.append((r, info))
+        if te or tr:
+            return out
+
+
+def test_field_plant_population_keeps_only_plants_with_two_db_of_gain_margin():
+    spread = scenarios.get("field", "thum2009").plant
+    pool = scenarios.plant_pool("thum2009", spread)
+    assert len(pool) == 22  # 5 of the 27 combinations fail: +10 % frequency with low damping or high gain
+    for f in spread.freq:
+        for z in spread.damping:
+            for g in spread.gain:
+                v = PlantVariation(f, z, g)
+                gm = drives.load("thum2009", v).margins(None).gm_db
+                assert (v in pool) == (gm >= 2.0), (v, gm)
+
+
+def test_field_draws_are_seeded_hidden_and_leave_the_nominal_draws_alone():
+    nominal = gym.make("HDDTrackFollow-v0", action_mode="residual")
+    field = gym.make("HDDTrackFollow-v0", **FIELD)
+    _, i_nom = nominal.reset(seed=7)
+    _, i_f1 = field.reset(seed=7)
+    _, i_f2 = field.reset(seed=7)
+    assert i_f1["track"] == i_nom["track"]  # the field draws come from their own stream
+    assert i_f1["variation"] == i_f2["variation"] and i_f1["nrro_level"] == i_f2["nrro_level"]
+    pool = scenarios.plant_pool("thum2009", scenarios.get("field", "thum2009").plant)
+    levels, plants = [], set()
+    for s in range(40):
+        _, info = field.reset(seed=s)
+        assert info["variation"] in pool
+        plants.add(info["variation"])
+        levels.append(info["nrro_level"])
+    assert len(plants) > 10 and 0.5 <= min(levels) < 0.8 and 1.4 < max(levels) <= 2.0
+    # the observation never carries the hidden draw: same obs layout as nominal
+    assert field.unwrapped.obs_names == nominal.unwrapped.obs_names
+    a = _episode(field, 3)
+    b = _episode(field, 3)
+    assert [r for r, _ in a] == [r for r, _ in b]
+
+
+def test_zone_lines_move_the_2khz_line_by_one_spindle_harmonic_per_zone():
+    zl = scenarios.get("field", "thum2009").zone_lines
+    offs = [scenarios.zone_offset(zl, 0, z * zl.zone_tracks + 17) for z in range(20)]
+    assert set(offs) == {-1, 0, 1}
+    assert offs == [scenarios.zone_offset(zl, 0, z * zl.zone_tracks) for z in range(20)]  # one per zone
+    env = gym.make("HDDTrackFollow-v0", **FIELD, written_in_rms_tracks=0.0, ecc_amplitude_tracks=0.0,
+                   rro_lines=((2000.0, 0.05),))
+    core = env.unwrapped.core
+    for off in (-1, 0, 1):
+        z = offs.index(off)
+        env.reset(seed=0, options={"track": z * zl.zone_tracks + 5})
+        assert core.line_offset[0] == off
+        table = core.streams[0].table
+        h = int(np.argmax(np.abs(np.fft.rfft(table))))
+        assert h == 20 + off  # 2000 Hz = the 20th harmonic of 100 Hz
+
+
+def test_switch_drive_to_the_same_plant_keeps_the_state_and_to_another_has_no_jump():
+    env = gym.make("HDDTrackFollow-v0", action_mode="residual")
+    core = env.unwrapped.core
+    a = np.zeros(4, dtype=np.float32)
+
+    def run(switch_to):
+        env.reset(seed=4)
+        for _ in range(10):
+            env.step(a)
+        x = core.loop.xf[0].copy()
+        if switch_to is not None:
+            core.loop.switch_drive(0, drives.load("thum2009", switch_to))
+        return x, core.loop.xf[0].copy(), [env.step(a)[4]["pes_nm"] for _ in range(4)]
+
+    x0, x1, pes_same = run(PlantVariation())
+    assert np.max(np.abs(x1 - x0)) <= 1e-12 * np.max(np.abs(x0))
+    _, _, pes_ref = run(None)
+    np.testing.assert_allclose(np.concatenate(pes_same), np.concatenate(pes_ref), rtol=1e-9, atol=1e-9)
+    _, _, pes_other = run(PlantVariation(1.1, 1.2, 1.0))
+    # a different plant from the switch on: the PES stays within a fraction of a track of the
+    # unswitched one (copying the modal state instead sends it off-track at once)
+    assert np.max(np.abs(np.concatenate(pes_other) - np.concatenate(pes_ref))) < 0.1 * core.pitch
+
+
+def test_head_switches_change_plant_and_surface_at_seeks():
+    env = gym.make("HDDTrackSeek-v0", **FIELD)
+    core = env.unwrapped.core
+    seen = set()
+    for s in range(4):
+        steps = _episode(env, s)
+        heads = [info["head"] for _, info in steps]
+        seen |= set(heads)
+        assert not any(info["offtrack"] or info["unstable"] for _, info in steps)
+        for h in set(heads):  # each head its own plant of the episode's draw
+            assert core.head_plants[0][h] in scenarios.plant_pool("thum2009", core.field.plant)
+    assert len(seen) >= 3
+    assert core._surfaces[(0, 0)] is not core._surfaces.get((1, 0), None)
+
+
+def test_ieej2022_field_moves_the_fan_resonances_with_the_case_temperature():
+    env = gym.make("HDDTrackFollow-v0", drive="ieej2022", scenario="field", episode_ms=5 * 50 / 50.4,
+                   decision_ms=50 / 50.4, harmonic_window_ms=50 / 50.4)
+    core = env.unwrapped.core
+    _, info = env.reset(seed=0, options={"case": 1})  # low temperature: VCM modes × 1.04
+    fans = [s for s in core.streams[0].model.sources if s.where == "output"]
+    base = [s for s in core.substep.sources if s.where == "output"]
+    for f, b in zip(fans, base):
+        assert f.den[2] == pytest.approx(b.den[2] * 1.04**2) and f.num == b.num
+    cases = {env.reset(seed=s)[0] is not None and core.case[0] for s in range(30)}
+    assert cases == set(range(1, 10))
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(scenario="windy"), "scenario"),
+    (dict(scenario="field", plant_variation=0.1), "plant_variation"),
+    (dict(scenario="field", nrro_level_range=(1.0, 1.0)), "nrro_level_range"),
+    (dict(scenario="field", rro_lines=((700.0, 0.15),)), "rro_lines"),
+    (dict(drive="perez2008", scenario="field"), "scenario"),
+])
+def test_bad_scenario_keywords_name_the_field(kw, field):
+    with pytest.raises(ValueError, match=field):
+        gym.make("HDDTrackFollow-v0", **kw)
+
+
+def test_nominal_cannot_be_registered_and_names_list_nominal_first():
+    with pytest.raises(ValueError, match="nominal"):
+        scenarios.register(scenarios.Scenario("nominal", "thum2009", ""))
+    assert scenarios.names("thum2009")[:2] == ["nominal", "field"]
+    assert scenarios.names("perez2008") == ["nominal"]
+
+
+SMALL = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)))
+
+
+def test_rule_costs_are_the_single_env_returns_on_every_backend():
+    seeds = [11, 12, 13]
+    J = headroom.rule_costs(SMALL, seeds, backend="serial")
+    assert J.shape == (3, 6)
+    assert np.array_equal(J, headroom.rule_costs(SMALL, seeds, backend="process", workers=2))
+    env = gym.make("HDDTrackFollow-v0", **SMALL.kwargs)
+    A = SMALL.actions()
+    for g in (0, 5):
+        ret = sum(r for r, _ in _episode(env, seeds[1], A[g].astype(np.float32)))
+        assert -ret == J[1, g]
+
+
+def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
+    rows, results, rooms = field_bench.run_field_bench(4, 4, groups=(SMALL,), progress=False, backend="serial")
+    kinds = [r.kind for r in rows]
+    assert kinds[:4] == ["none", "paper", "robust", "oracle"]
+    h = rooms["trackfollow"]
+    J = {r.kind: -results[(r.env, r.policy)].returns for r in rows}
+    assert np.array_equal(J["robust"], h.J_robust) and np.array_equal(J["oracle"], h.J_oracle)
+    assert np.all(h.J_oracle <= h.J_robust)
+    for r in rows:
+        assert r.scenario == "field" and r.group == "trackfollow" and r.headroom_pct == pytest.approx(h.headroom_pct)
+        assert r.diff_vs_robust == pytest.approx(float(np.mean(J[r.kind] - J["robust"])))
+    paths = field_bench.write_field_outputs(rows, results, tmp_path, plots=True)
+    data = json.loads((tmp_path / "bench_field.json").read_text())
+    assert {"scenario", "group", "kind", "headroom_pct", "diff_vs_paper", "diff_vs_paper_ci95", "diff_vs_robust",
+            "diff_vs_robust_ci95"} <= set(data[0])
+    assert any(p.name.endswith("_vs_robust.png") for p in paths)
+
+
+def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
+    from hdd_rro_env.agents.load import load_agent
+    from hdd_rro_env.agents.train import train
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    out = train("recurrentppo", "HDDTrackFollow-v0", timesteps=16 * 80, out=tmp_path / "r", progress_bar=False,
+                env_kwargs={"action_mode": "residual"}, scenario="field", eval_freq=10_000)
+    meta = json.loads((out / "train.json").read_text())
+    assert meta["algo"] == "recurrentppo" and meta["env_kwargs"]["scenario"] == "field"
+    factory = load_agent(out, "HDDTrackFollow-v0")
+    kw = {**SMALL.kwargs, **factory.env_kwargs}
+    a = evaluate_policy(factory, "HDDTrackFollow-v0", 3, **kw)
+    b = evaluate_policy(factory, "HDDTrackFollow-v0", 3, **kw)
+    assert np.array_equal(a.returns, b.returns)  # a fresh policy starts its LSTM state again
+    assert factory.scenario == "field"
+
+
+def test_cli_bench_field_rejects_a_bad_scenario_in_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--scenario", "windy"])
+    assert e.value.code == 2
+    assert "scenario" in capsys.readouterr().err
+
+
+def test_field_group_lookup_names_the_groups():
+    with pytest.raises(ValueError, match="trackfollow"):
+        headroom.field_group("nope")
+    ep = make_eval_env("HDDTrackFollow-v0", 2, **SMALL.kwargs)
+    assert ep.core.field is scenarios.get("field", "thum2009")
+    assert isinstance(ep.core._surface(0, 0, 0), TrackRunout)
