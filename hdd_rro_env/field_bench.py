@@ -6,7 +6,7 @@ episodes (seeds EVAL_SEED0 + i; the scenario draws each episode's hidden plant, 
 line and heads from its seed), so every difference is paired:
 
   kind ``none``    no compensation;
-  kind ``paper``   the paper's rule as printed;
+  kind ``paper``   the paper's rule as printed (the reference of J − J_paper), then its others;
   kind ``robust``  the best constant action of the group's grid, tuned on tuning seeds;
   kind ``oracle``  each episode's best constant action (it knows the hidden draw);
   kind ``agent``   every shipped agent trained on the group's environment under this scenario.
@@ -85,10 +85,10 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
         kw = {**group.kwargs, **factory.env_kwargs}
     elif kind in ("robust", "oracle"):
         factory, kw = (lambda env, a=what: ConstantPolicy(a)), group.kwargs
-    else:
+    else:  # a rule sets physical gains: absolute action mode (residual may not reach them)
         from hdd_rro_env.baselines import make_policy
 
-        factory, kw = (lambda env, p=what: make_policy(p, env)), group.kwargs
+        factory, kw = (lambda env, p=what: make_policy(p, env)), {**group.kwargs, "action_mode": "absolute"}
     r = evaluate_policy(factory, group.env_id, episodes, seed0=EVAL_SEED0, **kw)
     base = _row(group.env_label, name, kind == "agent", r, r.core, 1)
     row = FieldRow(**{k: getattr(base, k) for k in BenchRow.__dataclass_fields__}, scenario=group.scenario,
@@ -107,13 +107,14 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
         for g in groups:
             h = rooms[g.label] = measure(g, episodes, tuning_episodes, backend=backend, workers=workers)
             specs = [("none", "none", "none"), (g.paper, "paper", g.paper),
+                     *((rule, "paper", rule) for rule in g.other_rules),
                      ("robust: a = " + ", ".join(f"{x:+g}" for x in h.robust_action), "robust", h.robust_action),
                      ("oracle (per episode)", "oracle", h.oracle_actions)]
             specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
             remote = backend != "serial" and workers > 1
             done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
             J = {row.policy: -r.returns for row, r in done}
-            paper, robust = J[specs[1][0]], J[specs[2][0]]
+            paper, robust = J[g.paper], J[specs[2 + len(g.other_rules)][0]]
             none = J["none"]
             for row, r in done:
                 j = J[row.policy]

@@ -41,14 +41,16 @@ TUNING_SEED0 = 3_000_000
 @dataclass(frozen=True)
 class FieldGroup:
     """One bench group under a scenario set: the environment and its keywords (with
-    ``scenario``), the paper's rule (a reference policy), and the grid of constant actions
-    (``levels[i]``: the values of action component i)."""
+    ``scenario``), the paper's rule (a reference policy), the grid of constant actions
+    (``levels[i]``: the values of action component i) and the paper's other rules, scored beside
+    it (reference policies run in absolute action mode: a rule sets physical gains)."""
 
     label: str
     env_id: str
     kwargs: dict
     paper: str
     levels: tuple[tuple[float, ...], ...]
+    other_rules: tuple[str, ...] = ()
 
     @property
     def scenario(self) -> str:
@@ -65,18 +67,23 @@ class FieldGroup:
 
 _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
 _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
-#: the field groups: the Thum environments (residual mode: a scales Thum's schedule, ×4^a; the
-#: 700 Hz sub-filter on a coarse grid, the 2 kHz one, whose line moves by zone, on a fine one) and
-#: ieej2022's fan-line filter (K and ζ at both lines ×4^a; 30 ms episodes, 30 decisions).
+#: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
+#: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
+#: dampings, which set how wide a notch is and so whether it covers a line that moved, on the fine
+#: grid ×1/4 … ×4 (the whole action box); the gains on ×1/2, ×1, ×2 (measured on the 96 scored
+#: field episodes with the robust dampings: K_1 or K_2 ×1/4 or ×4, or K_2 = 0, all cost more, J
+#: 17.2-32.6 against 13.9). ieej2022's fan-line filter (5850 and 6660 Hz; 30 ms episodes of 30
+#: decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of a ×1/2 … ×2
+#: grid, on the fine grid.
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_COARSE, _COARSE, _FINE, _FINE)),
+               (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
     FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_COARSE, _COARSE, _FINE, _FINE)),
+               (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
                     decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",
-               (_COARSE, _COARSE, _COARSE, _COARSE)),
+               (_FINE, _COARSE, _FINE, _COARSE)),
 )
 
 

@@ -170,14 +170,16 @@ def test_rule_costs_are_the_single_env_returns_on_every_backend():
 def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
     rows, results, rooms = field_bench.run_field_bench(4, 4, groups=(SMALL,), progress=False, backend="serial")
     kinds = [r.kind for r in rows]
-    assert kinds[:4] == ["none", "paper", "robust", "oracle"]
+    assert kinds[:6] == ["none", "paper", "paper", "paper", "robust", "oracle"]
     h = rooms["trackfollow"]
-    J = {r.kind: -results[(r.env, r.policy)].returns for r in rows}
+    J = {r.kind: -results[(r.env, r.policy)].returns for r in rows if r.policy not in ("thum-lti1", "thum-lti2")}
     assert np.array_equal(J["robust"], h.J_robust) and np.array_equal(J["oracle"], h.J_oracle)
     assert np.all(h.J_oracle <= h.J_robust)
     for r in rows:
         assert r.scenario == "field" and r.group == "trackfollow" and r.headroom_pct == pytest.approx(h.headroom_pct)
-        assert r.diff_vs_robust == pytest.approx(float(np.mean(J[r.kind] - J["robust"])))
+        j = -results[(r.env, r.policy)].returns
+        assert r.diff_vs_robust == pytest.approx(float(np.mean(j - J["robust"])))
+        assert r.diff_vs_paper == pytest.approx(float(np.mean(j - J["paper"])))
     paths = field_bench.write_field_outputs(rows, results, tmp_path, plots=True)
     data = json.loads((tmp_path / "bench_field.json").read_text())
     assert {"scenario", "group", "kind", "headroom_pct", "diff_vs_paper", "diff_vs_paper_ci95", "diff_vs_robust",
@@ -215,3 +217,15 @@ def test_field_group_lookup_names_the_groups():
     ep = make_eval_env("HDDTrackFollow-v0", 2, **SMALL.kwargs)
     assert ep.core.field is scenarios.get("field", "thum2009")
     assert isinstance(ep.core._surface(0, 0, 0), TrackRunout)
+
+
+def test_a_paper_rule_in_residual_mode_sets_the_same_gains_as_in_absolute_mode():
+    from hdd_rro_env.evaluation import evaluate
+
+    kw = dict(episodes=4, backend="serial", scenario="field")
+    a = evaluate("HDDTrackFollow-v0", policy="thum-ltv", action_mode="residual", **kw)
+    b = evaluate("HDDTrackFollow-v0", policy="thum-ltv", **kw)
+    np.testing.assert_allclose(a.gains, b.gains, rtol=1e-6)
+    np.testing.assert_allclose(a.returns, b.returns, rtol=1e-6)
+    with pytest.raises(ValueError, match="outside the residual box.*action_mode='absolute'"):
+        evaluate("HDDTrackFollow-v0", policy="thum-lti2", action_mode="residual", **kw)

@@ -222,6 +222,11 @@ class Compensator(ABC):
         relative to a paper's rule."""
         return self.action_map.gains(action)
 
+    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+        """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s``: the
+        inverse a reference policy acts through, in the env's action mode."""
+        return self.action_map.action(gains)
+
     @abstractmethod
     def kernel_gains(self, gains: np.ndarray, members: np.ndarray, n_interval: int) -> dict[str, dict]:
         """The ``ServoLoop.run`` keywords (slot → gains by name) that hold ``gains`` (B, n) for one

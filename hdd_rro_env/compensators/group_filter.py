@@ -347,6 +347,23 @@ class GroupFilterCompensator(Compensator):
         scale = self.residual_range ** np.clip(action, -1.0, 1.0)
         return self.action_map.clip(np.concatenate([Kr * scale[:, :n], Zr * scale[:, n:]], axis=-1))
 
+    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+        """Residual mode: a = log(gains / schedule(t_mid)) / log(residual_range) (ValueError
+        where the gains lie outside the residual box, which no action reaches)."""
+        if not self.residual:
+            return self.action_map.action(gains)
+        ref = np.concatenate(self.design.gains_at(np.asarray(t_mid_s, dtype=np.float64)), axis=-1)
+        g = np.asarray(gains, dtype=np.float64)
+        with np.errstate(divide="ignore"):
+            a = np.log(g / ref) / math.log(self.residual_range)
+        bad = np.any(~np.isfinite(a) | (np.abs(a) > 1.0 + 1e-9), axis=-1)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise ValueError(f"gains {np.atleast_2d(g)[i].round(6).tolist()} at t = {1e3 * np.ravel(t_mid_s)[i]:.3g} ms "
+                             f"are outside the residual box (the schedule ×{self.residual_range:g}^[-1, 1]): run this "
+                             "rule with action_mode='absolute'")
+        return np.clip(a, -1.0, 1.0)
+
     def kernel_gains(self, gains, members, n_interval):
         n = self.filter.n
         return {"group_filter": {"K": gains[:, None, :n], "zeta": gains[:, None, n:]}}
