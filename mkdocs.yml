@@ -17,6 +17,7 @@ nav:
   - Environments: environments.md
   - Drives: drives.md
   - Runout: runout.md
+  - Scenarios: scenarios.md
   - Reproductions:
       - Thum et al. 2009: reproductions/thum2009.md
       - Wu & Tomizuka 2007: reproductions/wu2007.md

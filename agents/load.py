@@ -50,6 +50,7 @@ def shipped() -> list[dict]:
                      "compensator": m.get("compensator", "group-filter"), "algo": m["algo"],
                      "steps": _steps_trained(meta_file.parent),
                      "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
+                     "scenario": m["env_kwargs"].get("scenario", "nominal"),
                      "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last})
     return rows
 

@@ -172,11 +172,18 @@ def _evaluate(args) -> int:
 
 def _bench_results(path: str | None) -> tuple[Path | None, dict]:
     """The agents' rows of a bench.json written by ``hdd-rro bench`` (``path``, else bench_out/
-    or a checkout's docs/), by agent name."""
+    or a checkout's docs/), by agent name, with those of the bench_field.json beside it (``hdd-rro
+    bench --scenario field``; their reference: the robust rule)."""
     here = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
     for p in ([Path(path)] if path else [Path("bench_out") / "bench.json", here]):
         if p.exists():
-            return p, {r["policy"]: r for r in json.loads(p.read_text()) if r.get("learned")}
+            rows = {r["policy"]: r for r in json.loads(p.read_text()) if r.get("learned")}
+            field = p.with_name("bench_field.json")
+            if field.exists():
+                rows |= {r["policy"]: {**r, "reference": "robust (field)", "diff_vs_ref": r["diff_vs_robust"],
+                                       "diff_vs_ref_ci95": r["diff_vs_robust_ci95"]}
+                         for r in json.loads(field.read_text()) if r.get("kind") == "agent"}
+            return p, rows
     if path:
         raise FileNotFoundError(f"--bench {path}: no such file (write one with hdd-rro bench --out DIR)")
     return None, {}
@@ -195,14 +202,14 @@ def _zoo(args) -> int:
     if args.format == "json":
         print(json.dumps(rows, indent=2))
         return 0
-    print("| name | env | compensator | algo | action mode | steps | train [min] | validation return ↑ "
+    print("| name | env | scenario | compensator | algo | action mode | steps | train [min] | validation return ↑ "
           "| J − J(ref) ↓ | ref |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
         d = ("" if r["bench_diff_vs_ref"] is None
              else f"{r['bench_diff_vs_ref']:.2f} ± {r['bench_diff_vs_ref_ci95']:.2f}")
-        print(f"| {r['name']} | {r['env']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | {r['steps']:,} | "
+        print(f"| {r['name']} | {r['env']} | {r['scenario']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | {r['steps']:,} | "
               f"{r['train_min']:g} | {v} | {d} | {r['bench_reference'] or ''} |")
     print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes; J − J(ref) ± 95 % CI: "
           "the paired difference to the agent's reference on the held-out episodes of "
