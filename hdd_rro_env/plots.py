@@ -352,6 +352,11 @@ def _line_offsets(r) -> np.ndarray:
     return np.array(out)
 
 
+def _field_label(r) -> str:
+    """A field row's name with its kind, once (``robust: a = …`` already says it)."""
+    return r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
+
+
 def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
     headroom), and the agents' gain schedules against the paper's and the robust rule, the
@@ -367,8 +372,7 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         ax.errorbar(range(len(rs)), [r.diff_vs_robust for r in rs], yerr=[r.diff_vs_robust_ci95 for r in rs],
                     fmt="o", capsize=4)
         ax.axhline(0.0, color="0.5", lw=0.8)
-        ax.set_xticks(range(len(rs)), [f"{r.kind}: {r.policy}" if r.kind != r.policy else r.policy for r in rs],
-                      rotation=30, ha="right", fontsize=8)
+        ax.set_xticks(range(len(rs)), [_field_label(r) for r in rs], rotation=30, ha="right", fontsize=8)
         ax.set(ylabel="J − J(robust) ± paired 95 % CI (lower is better)",
                title=f"{env}: against the robust rule (headroom {rs[0].headroom_pct:.1f} %)")
         ax.grid(True, alpha=0.3)
@@ -393,7 +397,7 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
                     continue
                 g = res.gains[sel].mean(axis=0)
                 for j in range(len(names)):
-                    axes[j, 0].step(t, g[:, j], where="post", label=f"{r.kind}: {r.policy}{label}", **series_style(k))
+                    axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label, **series_style(k))
                 k += 1
         for n, (a,) in zip(names, axes):
             a.set(ylabel=f"{n} (mean)", yscale="log")
