@@ -222,9 +222,12 @@ def _train(args) -> int:
     from hdd_rro_env.agents.train import train
 
     writable_dir(args.out, "--out")
+    if args.residual_base and not args.residual:
+        raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
                 progress_bar=not args.no_progress,
-                env_kwargs={"action_mode": "residual"} if args.residual else None,
+                env_kwargs=({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
+                                                            if args.residual_base else {})) if args.residual else None,
                 group=args.group,
                 scenario=args.scenario)
     print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
@@ -310,6 +313,9 @@ def _args_train(t) -> None:
     t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
     t.add_argument("--residual", action="store_true",
                    help="act as log-scale factors on Thum's schedule (action 0 = the paper's schedule)")
+    t.add_argument("--residual-base", type=float, nargs="+", default=None, metavar="A",
+                   help="with --residual: the constant action to act around, one per gain (e.g. the robust rule "
+                   "of hdd-rro bench --scenario field); default 0, the paper's schedule")
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="train on the field group of --env (with --group ieej2022: the ieej2022 field group): "
                    "the episodes of hdd-rro bench --scenario field")

@@ -310,7 +310,7 @@ class GroupFilterCompensator(Compensator):
     """Thum et al.'s group filter in an environment: the config's ``design`` on the drive with φ_i
     from its ``phase``; the action sets [K, ζ] through :class:`GainMap` (``k_max_scale``,
     ``zeta_range``) or, in ``residual`` mode, scales the design's schedule (eqs. 33-34) by
-    ``residual_range``^a. Paper rules: ``thum-ltv`` (eqs. 33-34 at the middle of each interval,
+    ``residual_range``^clip(base + a) (``residual_base``, default 0). Paper rules: ``thum-ltv`` (eqs. 33-34 at the middle of each interval,
     restarted at each arrival or seek), ``thum-lti1`` (frozen at t = 0, eq. 55) and ``thum-lti2``
     (t = ∞, eq. 56)."""
 
@@ -330,6 +330,11 @@ class GroupFilterCompensator(Compensator):
         self.initial_gains = self.off_gains
         self.residual = c.action_mode == "residual"
         self.residual_range = c.residual_range
+        base = np.zeros(self.action_map.n) if c.residual_base is None else np.asarray(c.residual_base, dtype=np.float64)
+        if base.shape != (self.action_map.n,):
+            raise ValueError(f"residual_base must have {self.action_map.n} entries (one per gain "
+                             f"{list(self.action_map.names)}), got {len(base)}")
+        self.residual_base = base
         self.rules = {"thum-ltv": lambda t, first, dt: self._schedule(t + 0.5 * dt),
                       "thum-lti1": lambda t, first, dt: self._schedule(np.zeros(len(t))),
                       "thum-lti2": lambda t, first, dt: self._schedule(np.ones(len(t)))}
@@ -344,7 +349,7 @@ class GroupFilterCompensator(Compensator):
             return self.action_map.gains(action)
         Kr, Zr = self.design.gains_at(t_mid_s)
         n = self.filter.n
-        scale = self.residual_range ** np.clip(action, -1.0, 1.0)
+        scale = self.residual_range ** np.clip(self.residual_base + np.clip(action, -1.0, 1.0), -1.0, 1.0)
         return self.action_map.clip(np.concatenate([Kr * scale[:, :n], Zr * scale[:, n:]], axis=-1))
 
     def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
@@ -355,7 +360,7 @@ class GroupFilterCompensator(Compensator):
         ref = np.concatenate(self.design.gains_at(np.asarray(t_mid_s, dtype=np.float64)), axis=-1)
         g = np.asarray(gains, dtype=np.float64)
         with np.errstate(divide="ignore"):
-            a = np.log(g / ref) / math.log(self.residual_range)
+            a = np.log(g / ref) / math.log(self.residual_range) - self.residual_base
         bad = np.any(~np.isfinite(a) | (np.abs(a) > 1.0 + 1e-9), axis=-1)
         if np.any(bad):
             i = int(np.argmax(bad))

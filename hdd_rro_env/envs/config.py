@@ -130,6 +130,9 @@ class TrackFollowConfig:
     phase: str | None = None
     action_mode: str = "absolute"  # 'absolute': a sets K, ζ; 'residual': a scales the design's schedule
     residual_range: float = 4.0  # residual mode: K, ζ = schedule(t) · residual_range^a (then the box)
+    # residual mode: the constant action the agent's acts around, a_total = clip(base + a, -1, 1)
+    # (e.g. a robust rule found before training); None: 0, the paper's schedule itself
+    residual_base: tuple[float, ...] | None = None
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
 
     def __post_init__(self) -> None:
@@ -192,6 +195,10 @@ class TrackFollowConfig:
         _check("action_mode", self.action_mode in ("absolute", "residual"), "'absolute' or 'residual'",
                self.action_mode)
         _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
+        base = self.residual_base
+        if base is not None:
+            _check("residual_base", self.action_mode == "residual", "None unless action_mode='residual'", base)
+            _check("residual_base", all(-1.0 <= x <= 1.0 for x in base), "a tuple of actions in [-1, 1]", base)
         if self.action_mode not in spec.action_modes:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
                              f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "
