@@ -229,3 +229,18 @@ def test_a_paper_rule_in_residual_mode_sets_the_same_gains_as_in_absolute_mode()
     np.testing.assert_allclose(a.returns, b.returns, rtol=1e-6)
     with pytest.raises(ValueError, match="outside the residual box.*action_mode='absolute'"):
         evaluate("HDDTrackFollow-v0", policy="thum-lti2", action_mode="residual", **kw)
+
+
+def test_residual_base_moves_the_origin_of_residual_actions():
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    base = (0.5, -0.5, 1.0, 0.0)
+    kw = dict(scenario="field", action_mode="residual")
+    a = evaluate_policy(lambda e: field_bench.ConstantPolicy(base), "HDDTrackFollow-v0", 3, **kw)
+    b = evaluate_policy(lambda e: field_bench.ConstantPolicy([0.0, 0.0, 0.0, 0.0]), "HDDTrackFollow-v0", 3,
+                        residual_base=base, **kw)
+    assert np.array_equal(a.gains, b.gains) and np.array_equal(a.returns, b.returns)
+    with pytest.raises(ValueError, match="residual_base"):
+        gym.make("HDDTrackFollow-v0", residual_base=base)  # absolute mode
+    with pytest.raises(ValueError, match="residual_base must have 4 entries"):
+        gym.make("HDDTrackFollow-v0", action_mode="residual", residual_base=(0.5,))

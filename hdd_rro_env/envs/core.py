@@ -31,6 +31,13 @@ Observation (float32, ``obs_names`` lists them in order):
 Everything is measurable on a drive: the true RRO never enters (and the plant case only when
 ``observe_case`` asks for it: by default a scheduler has to infer it from what it observes).
 
+A scenario set other than ``nominal`` (``scenario=``, :mod:`hdd_rro_env.scenarios`) adds hidden
+draws from their own stream of the episode seed: the plant of each head, the NRRO level, the RRO
+line's harmonic by zone (each head its own disk surface), head switches at seeks (the plant
+switched without a jump, :meth:`~hdd_rro_env.simulate.ServoLoop.switch_drive`); ``info`` reports
+them (``variation`` at reset, ``head``, ``line_offset_harmonics``, ``nrro_level``), the
+observation does not.
+
 Dual-stage drives (ieej2022): the compensator's add-on enters the PES (group filter, AFC at the
 reference) and so acts through both controllers, or the primary (VCM) input; the loop records the
 head position and each actuator's output at the plant substeps, and ``info`` adds the interval's
