@@ -27,6 +27,7 @@ nav:
       - IEEJ 2022 dual-stage benchmark: reproductions/ieej2022.md
   - Results: results.md
   - Benchmark table: bench.md
+  - Field benchmark table: bench_field.md
   - Training: training.md
   - Speed: speed.md
   - Architecture: architecture.md

@@ -359,9 +359,9 @@ def _field_label(r) -> str:
 
 def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
-    headroom), and the agents' gain schedules against the paper's and the robust rule, the
-    agents' split by whether the episode's RRO line sits on the filter (offset 0) or a spindle
-    harmonic away (±1)."""
+    headroom), and the agents' gain schedules against the paper's and the robust rule (means
+    over the episodes still running), the agents' split by whether the episode's RRO line starts
+    on the filter (offset 0) or a spindle harmonic away (±1)."""
     plt = _plt()
     out_dir = Path(out_dir)
     paths = []
@@ -392,10 +392,13 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             if r.kind == "agent" and core.field is not None and core.field.zone_lines is not None:
                 off = _line_offsets(res)
                 groups = [(", line on the filter", off == 0), (", line ±1 harmonic", off != 0)]
+            running = np.arange(res.gains.shape[1])[None, :] * core.n_interval < res.lengths[:, None]
             for label, sel in groups:
                 if not sel.any():
                     continue
-                g = res.gains[sel].mean(axis=0)
+                # mean over the episodes still running (an ended episode's gains are zero-filled)
+                w = running[sel][:, :, None]
+                g = (res.gains[sel] * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1)
                 for j in range(len(names)):
                     axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label, **series_style(k))
                 k += 1
@@ -404,6 +407,6 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             a.grid(True, which="both", alpha=0.3)
         _legend(axes[0, 0], fontsize=7)
         axes[0, 0].set_title(f"{env}: what the agents schedule")
-        axes[-1, 0].set_xlabel("time since arrival [ms]")
+        axes[-1, 0].set_xlabel("time in the episode [ms]")
         paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
     return paths
