@@ -45,8 +45,8 @@ HYPERPARAMS: dict[tuple[str, str], dict] = {
     ),
 }
 # sb3-contrib's RecurrentPPO (an LSTM policy): for scenario sets whose hidden condition (plant,
-# RRO line position, head) must be inferred from the PES seen so far. Rollouts of whole episodes
-# (n_steps = 2 episodes of 40 decisions) so the LSTM's truncated back-propagation spans them.
+# RRO line position, head) must be inferred from the PES seen so far. Rollouts of 80 steps per env
+# (two 40-decision track-follow episodes) for the LSTM's truncated back-propagation.
 for _env in ("HDDTrackFollow-v0", "HDDTrackSeek-v0"):
     HYPERPARAMS[(_env, "recurrentppo")] = dict(
         n_envs=16, normalize=True, timesteps=400_000, env_kwargs=TRAIN_ENV,

@@ -126,6 +126,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
     factory.compensator = meta.get("compensator", "group-filter")
     factory.env_id = meta["env_id"]
     # the action semantics the agent was trained with; evaluation must use them too
-    factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range", "residual_base")}
+    factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
+                          if k in ("action_mode", "residual_range", "residual_base")}
     factory.scenario = meta["env_kwargs"].get("scenario", "nominal")
     return factory

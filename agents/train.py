@@ -102,8 +102,8 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     if hp.get("action_noise"):
         n = venv.action_space.shape[0]
         extra["action_noise"] = NormalActionNoise(np.zeros(n), hp["action_noise"] * np.ones(n))
-    model = cls("MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy", venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu",
-                **hp["kwargs"], **extra)
+    policy = "MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy"
+    model = cls(policy, venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu", **hp["kwargs"], **extra)
     return model, venv, eval_env, hp, kw
 
 

@@ -209,7 +209,8 @@ def _zoo(args) -> int:
         v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
         d = ("" if r["bench_diff_vs_ref"] is None
              else f"{r['bench_diff_vs_ref']:.2f} ± {r['bench_diff_vs_ref_ci95']:.2f}")
-        print(f"| {r['name']} | {r['env']} | {r['scenario']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | {r['steps']:,} | "
+        print(f"| {r['name']} | {r['env']} | {r['scenario']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | "
+              f"{r['steps']:,} | "
               f"{r['train_min']:g} | {v} | {d} | {r['bench_reference'] or ''} |")
     print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes; J − J(ref) ± 95 % CI: "
           "the paired difference to the agent's reference on the held-out episodes of "
@@ -292,9 +293,9 @@ def _args_evaluate(e) -> None:
 
 
 def _args_train(t) -> None:
-    from .compensators import registry
-
     from hdd_rro_env.agents.config import ALGOS
+
+    from .compensators import registry
 
     t.add_argument("--algo", required=True, choices=ALGOS,
                    help="ppo, sac, td3 (stable-baselines3) or recurrentppo (sb3-contrib, an LSTM policy)")

@@ -17,8 +17,8 @@ without it) and hidden from the observation:
   temperatures and PZT gains), with the substep disturbance's output resonances moved by the
   case's VCM frequency factor (:attr:`Scenario.resonances_follow_case`).
 
-Why each range is what it is (sources and physical reasons) is said where it is set, in
-:data:`SCENARIOS`, and in docs/scenarios.md. One registration point: :func:`register`.
+Why each range is what it is (sources and physical reasons) is said where it is set, at the
+end of this module, and in docs/scenarios.md. One registration point: :func:`register`.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 
 from .drives import PlantVariation
 
-__all__ = ["PlantSpread", "ZoneLines", "HeadSwitches", "Scenario", "FieldDraw", "SCENARIOS", "NOMINAL",
+__all__ = ["PlantSpread", "ZoneLines", "HeadSwitches", "Scenario", "FieldDraw", "NOMINAL",
            "register", "get", "names", "plant_pool", "zone_offset"]
 
 NOMINAL = "nominal"

@@ -232,13 +232,13 @@ class ServoLoop:
                 Ak = sys.A @ Ak
             return np.vstack(out)
 
-        O_old, O = observability(old), observability(new)
+        obs_old, obs_new = observability(old), observability(new)
         p = old.C.shape[0]
-        rms = np.sqrt(np.mean(O_old.reshape(m, p, -1) ** 2, axis=(0, 2)))  # per output
+        rms = np.sqrt(np.mean(obs_old.reshape(m, p, -1) ** 2, axis=(0, 2)))  # per output
         rows = np.tile(1.0 / np.maximum(rms, 1e-300), m)
-        O, y = O * rows[:, None], (O_old @ x) * rows
-        cols = np.maximum(np.linalg.norm(O, axis=0), 1e-300)
-        z, *_ = np.linalg.lstsq(O / cols, y, rcond=None)
+        obs_new, y = obs_new * rows[:, None], (obs_old @ x) * rows
+        cols = np.maximum(np.linalg.norm(obs_new, axis=0), 1e-300)
+        z, *_ = np.linalg.lstsq(obs_new / cols, y, rcond=None)
         self.xf[member] = 0.0
         self.xf[member, :new.order] = z / cols
 

@@ -190,6 +190,7 @@ def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
 def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train
+
     from hdd_rro_env.evaluation import evaluate_policy
 
     out = train("recurrentppo", "HDDTrackFollow-v0", timesteps=16 * 80, out=tmp_path / "r", progress_bar=False,

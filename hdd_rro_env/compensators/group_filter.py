@@ -310,9 +310,9 @@ class GroupFilterCompensator(Compensator):
     """Thum et al.'s group filter in an environment: the config's ``design`` on the drive with φ_i
     from its ``phase``; the action sets [K, ζ] through :class:`GainMap` (``k_max_scale``,
     ``zeta_range``) or, in ``residual`` mode, scales the design's schedule (eqs. 33-34) by
-    ``residual_range``^clip(base + a) (``residual_base``, default 0). Paper rules: ``thum-ltv`` (eqs. 33-34 at the middle of each interval,
-    restarted at each arrival or seek), ``thum-lti1`` (frozen at t = 0, eq. 55) and ``thum-lti2``
-    (t = ∞, eq. 56)."""
+    ``residual_range``^clip(base + a) (``residual_base``, default 0). Paper rules: ``thum-ltv``
+    (eqs. 33-34 at the middle of each interval, restarted at each arrival or seek), ``thum-lti1``
+    (frozen at t = 0, eq. 55) and ``thum-lti2`` (t = ∞, eq. 56)."""
 
     def __init__(self, spec: CompensatorSpec, ctx: BuildContext) -> None:
         from .. import designs
@@ -364,7 +364,8 @@ class GroupFilterCompensator(Compensator):
         bad = np.any(~np.isfinite(a) | (np.abs(a) > 1.0 + 1e-9), axis=-1)
         if np.any(bad):
             i = int(np.argmax(bad))
-            raise ValueError(f"gains {np.atleast_2d(g)[i].round(6).tolist()} at t = {1e3 * np.ravel(t_mid_s)[i]:.3g} ms "
+            gi, ti = np.atleast_2d(g)[i].round(6).tolist(), 1e3 * np.ravel(t_mid_s)[i]
+            raise ValueError(f"gains {gi} at t = {ti:.3g} ms "
                              f"are outside the residual box (the schedule ×{self.residual_range:g}^[-1, 1]): run this "
                              "rule with action_mode='absolute'")
         return np.clip(a, -1.0, 1.0)
