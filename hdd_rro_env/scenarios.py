@@ -183,7 +183,7 @@ def get(name: str, drive: str) -> Scenario | None:
 #: benchmark's temperature cases move every mode's ζ by ×0.8 / ×1.2 and its PZT gain by ±5 %;
 #: a VCM's torque constant and a head's sensitivity each spread by several per cent, so ±10 % on
 #: the loop gain. Screened at 2 dB of gain margin (5 of the 27 combinations fail: +10 % frequency
-#: with low damping or high gain).
+#: with ×0.8 damping, or with ×1 damping and gain ≥ 1).
 THUM_SPREAD = PlantSpread(freq=(0.9, 1.0, 1.1), damping=(0.8, 1.0, 1.2), gain=(0.9, 1.0, 1.1))
 #: NRRO level ×0.5 … ×2 (log-uniform): disk flutter and windage scale with the air flow and the
 #: ambient vibration a drive meets (a quiet desktop, a loaded server chassis); the calibrated

@@ -32,7 +32,8 @@ def _episode(env, seed, action=None):
 def test_field_plant_population_keeps_only_plants_with_two_db_of_gain_margin():
     spread = scenarios.get("field", "thum2009").plant
     pool = scenarios.plant_pool("thum2009", spread)
-    assert len(pool) == 22  # 5 of the 27 combinations fail: +10 % frequency with low damping or high gain
+    # 5 of the 27 combinations fail: +10 % frequency with ×0.8 damping, or with ×1 damping and gain ≥ 1
+    assert len(pool) == 22
     for f in spread.freq:
         for z in spread.damping:
             for g in spread.gain:
