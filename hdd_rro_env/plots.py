@@ -357,26 +357,36 @@ def _field_label(r) -> str:
     return r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
 
 
+def field_vs_robust_plot(rows, path: Path) -> Path:
+    """One field group's rows as J − J(robust) with paired 95 % CIs; the ``none`` row, far above
+    the rest, is given in the title instead of stretching the axis."""
+    plt = _plt()
+    rs = [r for r in rows if r.kind != "none"]
+    none = next((r for r in rows if r.kind == "none"), None)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.errorbar(range(len(rs)), [r.diff_vs_robust for r in rs], yerr=[r.diff_vs_robust_ci95 for r in rs],
+                fmt="o", capsize=4)
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xticks(range(len(rs)), [_field_label(r) for r in rs], rotation=30, ha="right", fontsize=8)
+    off = f"; none: {none.diff_vs_robust:+.2f}, off the axis" if none is not None else ""
+    ax.set(ylabel="J − J(robust) ± paired 95 % CI (lower is better)",
+           title=f"{rows[0].env}: against the robust rule (headroom {rows[0].headroom_pct:.1f} %{off})")
+    ax.title.set_fontsize(10)
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
     headroom), and the agents' gain schedules against the paper's and the robust rule (means
     over the episodes still running), the agents' split by whether the episode's RRO line starts
     on the filter (offset 0) or a spindle harmonic away (±1)."""
-    plt = _plt()
     out_dir = Path(out_dir)
     paths = []
     for env in dict.fromkeys(r.env for r in rows):
         rs = [r for r in rows if r.env == env]
         tag = f"field_{rs[0].group}"
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.errorbar(range(len(rs)), [r.diff_vs_robust for r in rs], yerr=[r.diff_vs_robust_ci95 for r in rs],
-                    fmt="o", capsize=4)
-        ax.axhline(0.0, color="0.5", lw=0.8)
-        ax.set_xticks(range(len(rs)), [_field_label(r) for r in rs], rotation=30, ha="right", fontsize=8)
-        ax.set(ylabel="J − J(robust) ± paired 95 % CI (lower is better)",
-               title=f"{env}: against the robust rule (headroom {rs[0].headroom_pct:.1f} %)")
-        ax.grid(True, alpha=0.3)
-        paths.append(_save(fig, out_dir / f"bench_{tag}_vs_robust.png"))
+        paths.append(field_vs_robust_plot(rs, out_dir / f"bench_{tag}_vs_robust.png"))
         agents = [r for r in rs if r.kind == "agent"]
         if not agents:
             continue
