@@ -381,6 +381,7 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     headroom), and the agents' gain schedules against the paper's and the robust rule (means
     over the episodes still running), the agents' split by whether the episode's RRO line starts
     on the filter (offset 0) or a spindle harmonic away (±1)."""
+    plt = _plt()
     out_dir = Path(out_dir)
     paths = []
     for env in dict.fromkeys(r.env for r in rows):
