@@ -89,6 +89,8 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
         from hdd_rro_env.baselines import make_policy
 
         factory, kw = (lambda env, p=what: make_policy(p, env)), {**group.kwargs, "action_mode": "absolute"}
+        if kind == "none":  # the same episodes with no add-on: the group filter at K = 0
+            kw.pop("compensator", None)
     r = evaluate_policy(factory, group.env_id, episodes, seed0=EVAL_SEED0, **kw)
     base = _row(group.env_label, name, kind == "agent", r, r.core, 1)
     row = FieldRow(**{k: getattr(base, k) for k in BenchRow.__dataclass_fields__}, scenario=group.scenario,

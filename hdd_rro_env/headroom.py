@@ -66,6 +66,8 @@ class FieldGroup:
 
 
 _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
+_NINE = tuple(np.linspace(-1.0, 1.0, 9))
+_WU_DEC = 22 / 21_600 * 1e3  # ms: 22 samples
 _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
 #: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
@@ -80,6 +82,10 @@ FIELD_GROUPS = (
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
     FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
+    FieldGroup("wu2007", "HDDTrackFollow-v0",
+               dict(drive="wu2007", compensator="afc-mfxlms-kalman", scenario="field", rro_lines=(),
+                    episode_ms=100 * _WU_DEC, decision_ms=_WU_DEC, harmonic_window_ms=43 / 21_600 * 1e3), "afc-paper",
+               (_NINE, _FINE)),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
                     decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",

@@ -205,6 +205,13 @@ register(Scenario(
                 "line at 1900/2000/2100 Hz by zone, head switches at seeks (HDDTrackSeek-v0)",
     plant=THUM_SPREAD, nrro_level=FIELD_NRRO, zone_lines=THUM_ZONES,
     head_switches=HeadSwitches(heads=4, probability=0.5)))
+#: wu2007 (Wu & Tomizuka's AFC group): the same population on its drive (Wu & Tomizuka deploy
+#: one estimator design on every production unit; the reproduction's units spread ±10 %), screened
+#: the same way, and the NRRO level ×0.5-2; the RRO has no mid-frequency line to move.
+register(Scenario(
+    name="field", drive="wu2007",
+    description="wu2007 in the field: a plant of the production population, NRRO ×0.5-2",
+    plant=THUM_SPREAD, nrro_level=FIELD_NRRO))
 #: ieej2022: the benchmark's nine cases (low / room / high temperature × PZT gain) drawn per
 #: episode, its fan-induced resonances (5850 and 6660 Hz) moved with the case's temperature like the
 #: drive's own modes (×1.04 cold, ×0.96 hot: the same stiffness change), and the disturbance level

@@ -246,3 +246,16 @@ def test_residual_base_moves_the_origin_of_residual_actions():
         gym.make("HDDTrackFollow-v0", residual_base=base)  # absolute mode
     with pytest.raises(ValueError, match="residual_base must have 4 entries"):
         gym.make("HDDTrackFollow-v0", action_mode="residual", residual_base=(0.5,))
+
+
+def test_the_wu2007_field_group_scores_its_paper_rule_and_no_compensation_on_the_same_episodes():
+    g = headroom.field_group("wu2007")
+    assert g.kwargs["compensator"] == "afc-mfxlms-kalman" and g.actions().shape == (45, 2)
+    rows = {}
+    for name, kind, what in (("none", "none", "none"), ("afc-paper", "paper", "afc-paper")):
+        row, r = field_bench._row_task((g, name, kind, what, 2, False))
+        rows[kind] = (row, r)
+    assert rows["none"][0].compensator == "group-filter"  # no add-on: the group filter at K = 0
+    assert np.all(rows["none"][1].gains[:, :, :2] == 0.0)
+    assert rows["paper"][0].compensator == "afc-mfxlms-kalman"
+    assert rows["none"][1].seeds == rows["paper"][1].seeds
