@@ -392,7 +392,7 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         if not agents:
             continue
         refs = [r for r in rs if r.kind in ("paper", "robust")]
-        core = results[(env, rs[0].policy)].core
+        core = results[(env, agents[0].policy)].core  # the compensator's (the none row may run another)
         names = core.gain_names
         fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.3 * len(names) + 0.6), sharex=True, squeeze=False)
         k = 0
