@@ -259,3 +259,18 @@ def test_the_wu2007_field_group_scores_its_paper_rule_and_no_compensation_on_the
     assert np.all(rows["none"][1].gains[:, :, :2] == 0.0)
     assert rows["paper"][0].compensator == "afc-mfxlms-kalman"
     assert rows["none"][1].seeds == rows["paper"][1].seeds
+
+
+def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(tmp_path):
+    from hdd_rro_env import plots
+
+    g = headroom.field_group("wu2007")
+    agent = field_bench.field_agents(g)[0]
+    done = [field_bench._row_task((g, name, kind, what, 2, False)) for name, kind, what in
+            (("none", "none", "none"), ("afc-paper", "paper", "afc-paper"), (agent.name, "agent", str(agent)))]
+    rows = [row for row, _ in done]
+    for row in rows:
+        row.diff_vs_robust, row.diff_vs_robust_ci95, row.headroom_pct = 0.0, 0.0, 0.0
+    results = {(row.env, row.policy): r for row, r in done}
+    paths = plots.field_plots(rows, results, tmp_path)
+    assert [p.name for p in paths] == ["bench_field_wu2007_vs_robust.png", "bench_field_wu2007_gains.png"]
