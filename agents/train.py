@@ -89,9 +89,11 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
     hp = dict(hyperparams(env_id, algo))
     hp["kwargs"] = {**hp["kwargs"], **(hp_overrides or {})}
-    kw = {**hp.get("env_kwargs", {}), **comp_kw, **(env_kwargs or {})}
-    if kw.get("scenario", "nominal") != "nominal":  # the scenario draws the plant itself
-        kw.pop("plant_variation", None)
+    hp_env = dict(hp.get("env_kwargs", {}))
+    own = {**comp_kw, **(env_kwargs or {})}
+    if own.get("scenario", "nominal") != "nominal":  # the scenario draws the plant: not the default ±10 %
+        hp_env.pop("plant_variation", None)
+    kw = {**hp_env, **own}
     venv = VecMonitor(SB3VecEnv(env_id, hp["n_envs"], seed=TRAIN_SEED0 + 1000 * seed, **kw))
     eval_env = VecMonitor(SB3VecEnv(env_id, 8, seed=VALIDATION_SEED0, fixed_seeds=True, **kw))
     if hp.get("normalize", True):

@@ -169,17 +169,17 @@ def ci95(x: np.ndarray) -> float:
 
 
 def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "group-filter",
-                   drive: str = "thum2009") -> list[Path]:
+                   drive: str = "thum2009", scenario: str = "nominal") -> list[Path]:
     """Run directories of the agents shipped for ``env_id``, ``compensator`` and ``drive`` under
-    the nominal scenario (train.json; an agent without a drive keyword trained on the default,
-    thum2009; the field agents are scored by ``hdd-rro bench --scenario field``)."""
+    ``scenario`` (train.json; an agent without a drive keyword trained on the default, thum2009;
+    the field agents are scored by ``hdd-rro bench --scenario field``)."""
     zoo = zoo or _zoo()
     out = []
     for meta in sorted(zoo.glob("*/train.json")):
         m = json.loads(meta.read_text())
         kw = m.get("env_kwargs", {})
         if (m["env_id"] == env_id and m.get("compensator", "group-filter") == compensator
-                and kw.get("drive", "thum2009") == drive and kw.get("scenario", "nominal") == "nominal"
+                and kw.get("drive", "thum2009") == drive and kw.get("scenario", "nominal") == scenario
                 and (meta.parent / "model.zip").exists()):
             out.append(meta.parent)
     return out

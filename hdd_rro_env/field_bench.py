@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import BenchRow, _cell, _progress_bar, _row, ci95
+from .bench import BenchRow, _cell, _progress_bar, _row, ci95, shipped_agents
 from .evaluation import EVAL_SEED0, evaluate_policy
-from .headroom import FIELD_GROUPS, FieldGroup, measure
+from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents"]
@@ -46,33 +46,12 @@ class FieldRow(BenchRow):
     diff_vs_robust_ci95: float = float("nan")
 
 
-class ConstantPolicy:
-    """The same action every interval, per episode: ``actions`` (d,) for all episodes or
-    (episodes, d), one per episode of the batch in seed order (the oracle's)."""
-
-    def __init__(self, actions) -> None:
-        self.actions = np.asarray(actions, dtype=np.float32)
-
-    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        n = len(np.atleast_2d(obs))
-        a = self.actions if self.actions.ndim == 2 else np.tile(self.actions, (n, 1))
-        return (a[0] if np.ndim(obs) == 1 else a), state
-
-
 def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
-    """Run directories of the shipped agents trained on ``group``'s environment, drive and
-    scenario."""
-    from .bench import _zoo
-
-    out = []
-    for meta in sorted((zoo or _zoo()).glob("*/train.json")):
-        m = json.loads(meta.read_text())
-        kw = m.get("env_kwargs", {})
-        if (m["env_id"] == group.env_id and kw.get("scenario", "nominal") == group.scenario
-                and kw.get("drive", "thum2009") == group.kwargs.get("drive", "thum2009")
-                and (meta.parent / "model.zip").exists()):
-            out.append(meta.parent)
-    return out
+    """Run directories of the shipped agents trained on ``group``'s environment, compensator,
+    drive and scenario."""
+    kw = group.kwargs
+    return shipped_agents(group.env_id, zoo, kw.get("compensator", "group-filter"), kw.get("drive", "thum2009"),
+                          group.scenario)
 
 
 def _row_task(args: tuple) -> tuple[FieldRow, object]:

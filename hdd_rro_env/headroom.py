@@ -28,10 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluation import EVAL_SEED0, make_eval_env
+from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 
-__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "rule_costs", "measure", "field_group"]
+__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "ConstantPolicy", "rule_costs", "measure",
+           "field_group"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
@@ -101,27 +102,27 @@ def field_group(label: str) -> FieldGroup:
     raise ValueError(f"field group must be one of {[g.label for g in FIELD_GROUPS]}, got {label!r}")
 
 
+class ConstantPolicy:
+    """The same action every interval, per episode: ``actions`` (d,) for all episodes or
+    (episodes, d), one per episode of the batch in seed order (the grid's, the oracle's)."""
+
+    def __init__(self, actions) -> None:
+        self.actions = np.asarray(actions, dtype=np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        n = len(np.atleast_2d(obs))
+        a = self.actions if self.actions.ndim == 2 else np.tile(self.actions, (n, 1))
+        return (a[0] if np.ndim(obs) == 1 else a), state
+
+
 def _chunk_costs(args: tuple) -> np.ndarray:
-    """J (len(seeds), G) of the constant actions on the episodes of ``seeds``: one core of
-    len(seeds)·G members, member s·G + g running action g on seed s."""
+    """J (len(seeds), G) of the constant actions on the episodes of ``seeds``: one batch of
+    len(seeds)·G episodes, episode s·G + g running action g on seed s."""
     env_id, kwargs, actions, seeds = args
     G = len(actions)
-    ep = make_eval_env(env_id, len(seeds) * G, **kwargs)
-    core = ep.core
-    for s, seed in enumerate(seeds):
-        for g in range(G):
-            ep.reset_member(s * G + g, int(seed), None)
-    act = np.tile(actions, (len(seeds), 1))
-    ret = np.zeros(core.B)
-    alive = np.ones(core.B, dtype=bool)
-    for _ in range(core.n_steps):
-        run = np.nonzero(alive)[0]
-        _, r, te, tr, _ = core.step(act, run)
-        ret[run] += r[run]
-        alive[run] = ~(te[run] | tr[run])
-        if not alive.any():
-            break
-    return -ret.reshape(len(seeds), G)
+    r = evaluate_policy(lambda env: ConstantPolicy(np.tile(actions, (len(seeds), 1))), env_id, len(seeds) * G,
+                        seeds=[int(s) for s in seeds for _ in range(G)], **kwargs)
+    return -r.returns.reshape(len(seeds), G)
 
 
 def rule_costs(group: FieldGroup, seeds, *, backend: str = DEFAULT_BACKEND, workers: int | None = None,

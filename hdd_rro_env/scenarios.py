@@ -30,10 +30,11 @@ from functools import cache
 
 import numpy as np
 
+from . import drives
 from .drives import PlantVariation
 
 __all__ = ["PlantSpread", "ZoneLines", "HeadSwitches", "Scenario", "FieldDraw", "NOMINAL",
-           "register", "get", "names", "plant_pool", "zone_offset"]
+           "register", "get", "names", "plant_pool", "zone_offset", "draw", "with_resonances_scaled"]
 
 NOMINAL = "nominal"
 
@@ -106,8 +107,6 @@ def _rng(seed: int) -> np.random.Generator:
 def plant_pool(drive: str, spread: PlantSpread) -> tuple[PlantVariation, ...]:
     """The population of ``spread`` on ``drive``: the factor combinations whose loop without
     add-on is stable with the required gain margin (computed once per process)."""
-    from . import drives
-
     out = []
     for f, z, g in itertools.product(spread.freq, spread.damping, spread.gain):
         v = PlantVariation(freq=f, damping=z, gain=g)
@@ -128,8 +127,6 @@ def zone_offset(lines: ZoneLines, surface: int, track: int) -> int:
 
 def draw(scenario: Scenario, seed: int, cases: tuple[int, ...]) -> FieldDraw:
     """The hidden draws of the episode of ``seed`` (``cases``: the drive's plant cases)."""
-    from . import drives
-
     g = _rng(seed)
     heads = scenario.head_switches.heads if scenario.head_switches else 1
     plants: tuple = (PlantVariation(),) * heads
