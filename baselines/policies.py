@@ -19,19 +19,21 @@ import numpy as np
 
 from hdd_rro_env.compensators import registry
 
-__all__ = ["ReferencePolicy", "policy_names", "make_policy"]
+__all__ = ["ReferencePolicy", "policy_names", "make_policy", "fixed_rule_policy"]
 
 
 class ReferencePolicy:
     """The rule ``name`` of the env's compensator as an SB3-like ``predict(obs, state=None,
     episode_start=None, deterministic=True)``. ValueError when the compensator has no such rule."""
 
-    def __init__(self, env, name: str) -> None:
+    def __init__(self, env, name: str, rule=None) -> None:
         core = getattr(getattr(env, "unwrapped", env), "core", None) or env.core
         comp = core.compensator
         self.core, self.name = core, name
         self.gain_map = core.gain_map
-        if name == "none":
+        if rule is not None:  # a rule of the compensator's fixed-rule family (fixed_rule_policy)
+            self.rule = rule
+        elif name == "none":
             if comp.off_gains is None:
                 raise ValueError(f"policy 'none' needs a compensator whose gains can switch it off; "
                                  f"compensator={comp.name!r} has none (run the group filter at K = 0 instead)")
@@ -64,6 +66,13 @@ class ReferencePolicy:
         first = (o[:, self.seek_index] == 0) if self.seek_index is not None else None
         a = self.core.compensator.action_for(self.gains(t, first), t + 0.5 * self.dt).astype(np.float32)
         return (a[0] if single else a), state
+
+
+def fixed_rule_policy(env, params) -> ReferencePolicy:
+    """The fixed rule of parameters ``params`` (one row, or one row per member) from the family
+    of ``env``'s compensator (:meth:`~hdd_rro_env.compensators.base.Compensator.fixed_rule`)."""
+    core = getattr(getattr(env, "unwrapped", env), "core", None) or env.core
+    return ReferencePolicy(env, "fixed rule", rule=core.compensator.fixed_rule(params))
 
 
 def policy_names() -> list[str]:

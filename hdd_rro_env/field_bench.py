@@ -63,7 +63,7 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
         factory = load_agent(what, group.env_id)
         kw = {**group.kwargs, **factory.env_kwargs}
     elif kind in ("robust", "oracle"):
-        factory, kw = (lambda env, a=what: ConstantPolicy(a)), group.kwargs
+        factory, kw = group.policy(what), group.kwargs
     else:  # a rule sets physical gains: absolute action mode (residual may not reach them)
         from hdd_rro_env.baselines import make_policy
 
@@ -89,7 +89,7 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
             h = rooms[g.label] = measure(g, episodes, tuning_episodes, backend=backend, workers=workers)
             specs = [("none", "none", "none"), (g.paper, "paper", g.paper),
                      *((rule, "paper", rule) for rule in g.other_rules),
-                     ("robust: a = " + ", ".join(f"{x:+g}" for x in h.robust_action), "robust", h.robust_action),
+                     ("robust: " + g.describe(h.robust_action), "robust", h.robust_action),
                      ("oracle (per episode)", "oracle", h.oracle_actions)]
             specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
             remote = backend != "serial" and workers > 1

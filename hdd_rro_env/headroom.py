@@ -52,6 +52,10 @@ class FieldGroup:
     paper: str
     levels: tuple[tuple[float, ...], ...]
     other_rules: tuple[str, ...] = ()
+    #: what a grid point is: () — a constant action; otherwise the names of the parameters of
+    #: the compensator's fixed-rule family (Compensator.fixed_rule_params), for compensators whose
+    #: decisions are events a constant action cannot time (an RPTC's learning windows)
+    rule_params: tuple[str, ...] = ()
 
     @property
     def scenario(self) -> str:
@@ -62,13 +66,35 @@ class FieldGroup:
         return f"{self.env_id} [{self.label}, {self.scenario}]"
 
     def actions(self) -> np.ndarray:
-        """The grid (G, action dim), component 0 varying slowest."""
+        """The grid (G, d): constant actions or rule parameters, component 0 varying slowest."""
         return np.array(list(itertools.product(*self.levels)), dtype=np.float64)
+
+    def policy(self, points):
+        """A policy factory (env → policy) holding the grid point ``points`` (d,) for every
+        episode, or (episodes, d), one per episode in seed order."""
+        if not self.rule_params:
+            return lambda env: ConstantPolicy(points)
+        from hdd_rro_env.baselines import fixed_rule_policy
+
+        return lambda env: fixed_rule_policy(env, points)
+
+    def describe(self, point) -> str:
+        """A grid point in words: ``a = +0.5, -1`` or ``k_first = 10, weight_first = 1, …``."""
+        if not self.rule_params:
+            return "a = " + ", ".join(f"{x:+g}" for x in point)
+        return ", ".join(f"{n} = {x:.3g}" for n, x in zip(self.rule_params, point))
+
+
+def _paper_kwargs(label: str, **extra) -> dict:
+    """The nominal bench group ``label``'s env keywords (its episodes, its runout) with ``extra``."""
+    from .bench import PAPER_GROUPS
+
+    return {**next(g for g in PAPER_GROUPS if g.label == label).kwargs, **extra}
 
 
 _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
-_NINE = tuple(np.linspace(-1.0, 1.0, 9))
-_WU_DEC = 22 / 21_600 * 1e3  # ms: 22 samples
+_NINE, _THIRTEEN = tuple(np.linspace(-1.0, 1.0, 9)), tuple(np.linspace(-1.0, 1.0, 13))
+_RPTC_RULE = ("k_first", "weight_first", "k_later", "alpha_later")
 _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
 #: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
@@ -84,9 +110,16 @@ FIELD_GROUPS = (
     FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
     FieldGroup("wu2007", "HDDTrackFollow-v0",
-               dict(drive="wu2007", compensator="afc-mfxlms-kalman", scenario="field", rro_lines=(),
-                    episode_ms=100 * _WU_DEC, decision_ms=_WU_DEC, harmonic_window_ms=43 / 21_600 * 1e3), "afc-paper",
-               (_NINE, _FINE)),
+               _paper_kwargs("wu2007", compensator="afc-mfxlms-kalman", scenario="field"), "afc-paper", (_NINE, _FINE)),
+    FieldGroup("perez2008", "HDDTrackFollow-v0",
+               _paper_kwargs("perez2008", compensator="arc-lms128", scenario="field"), "arc-paper", (_THIRTEEN,)),
+    FieldGroup("fujimoto2005", "HDDTrackFollow-v0",
+               _paper_kwargs("fujimoto2005", compensator="rptc-ff", scenario="field"), "rptc-paper",
+               ((1, 2, 3, 5, 7, 10, 15, 20, 30, 50), (0.5, 0.7, 0.85, 1.0), (0,), (0.1,)), rule_params=_RPTC_RULE),
+    FieldGroup("nishina2009", "HDDTrackSeek-v0",
+               _paper_kwargs("nishina2009", compensator="rptc-relearn", scenario="field"), "rptc-paper",
+               ((1, 2, 3, 5), (1.0,), (0, 1, 2, 3, 4), (1 / 6, 0.3, 0.4, 0.5, 0.65, 5 / 6)),
+               ("rptc-no-relearn",), rule_params=_RPTC_RULE),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
                     decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",
@@ -116,21 +149,22 @@ class ConstantPolicy:
 
 
 def _chunk_costs(args: tuple) -> np.ndarray:
-    """J (len(seeds), G) of the constant actions on the episodes of ``seeds``: one batch of
-    len(seeds)·G episodes, episode s·G + g running action g on seed s."""
-    env_id, kwargs, actions, seeds = args
-    G = len(actions)
-    r = evaluate_policy(lambda env: ConstantPolicy(np.tile(actions, (len(seeds), 1))), env_id, len(seeds) * G,
-                        seeds=[int(s) for s in seeds for _ in range(G)], **kwargs)
+    """J (len(seeds), G) of the grid's fixed rules on the episodes of ``seeds``: one batch of
+    len(seeds)·G episodes, episode s·G + g running grid point g on seed s."""
+    group, seeds = args
+    points = group.actions()
+    G = len(points)
+    r = evaluate_policy(group.policy(np.tile(points, (len(seeds), 1))), group.env_id, len(seeds) * G,
+                        seeds=[int(s) for s in seeds for _ in range(G)], **group.kwargs)
     return -r.returns.reshape(len(seeds), G)
 
 
 def rule_costs(group: FieldGroup, seeds, *, backend: str = DEFAULT_BACKEND, workers: int | None = None,
                seeds_per_task: int = 2) -> np.ndarray:
-    """The cost J (len(seeds), G) of every constant action of the group's grid on every episode
-    seed, each episode computed exactly as a single environment of that seed would."""
+    """The cost J (len(seeds), G) of every fixed rule of the group's grid on every episode seed,
+    each episode computed exactly as a single environment of that seed would."""
     seeds = [int(s) for s in seeds]
-    tasks = [(group.env_id, group.kwargs, group.actions(), tuple(seeds[k:k + seeds_per_task]))
+    tasks = [(group, tuple(seeds[k:k + seeds_per_task]))
              for k in range(0, len(seeds), seeds_per_task)]
     return np.concatenate(run_tasks(_chunk_costs, tasks, backend, workers or default_workers()))
 

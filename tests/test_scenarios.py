@@ -150,7 +150,7 @@ def test_nominal_cannot_be_registered_and_names_list_nominal_first():
     with pytest.raises(ValueError, match="nominal"):
         scenarios.register(scenarios.Scenario("nominal", "thum2009", ""))
     assert scenarios.names("thum2009")[:2] == ["nominal", "field"]
-    assert scenarios.names("perez2008") == ["nominal"]
+    assert scenarios.names("ieej2007") == ["nominal"]
 
 
 SMALL = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)))
@@ -274,3 +274,46 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
     results = {(row.env, row.policy): r for row, r in done}
     paths = plots.field_plots(rows, results, tmp_path)
     assert [p.name for p in paths] == ["bench_field_wu2007_vs_robust.png", "bench_field_wu2007_gains.png"]
+
+
+@pytest.mark.parametrize("label, paper, no_relearn", [("fujimoto2005", (10, 1.0, 0, 0.1), None),
+                                                      ("nishina2009", (5, 1.0, 1, 0.4), (5, 1.0, 0, 0.4))])
+def test_the_rptc_rule_family_holds_the_papers_rules_exactly(label, paper, no_relearn):
+    from hdd_rro_env.baselines import make_policy
+
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    g = headroom.field_group(label)
+    for rule, point in (("rptc-paper", paper), ("rptc-no-relearn", no_relearn)):
+        if point is None:
+            continue
+        a = evaluate_policy(lambda e, n=rule: make_policy(n, e), g.env_id, 2, **g.kwargs)
+        b = evaluate_policy(g.policy(np.array(point, dtype=float)), g.env_id, 2, **g.kwargs)
+        assert np.array_equal(a.gains, b.gains) and np.array_equal(a.returns, b.returns)
+    assert paper in {tuple(p) for p in g.actions()}  # the grid holds the paper's rule
+
+
+def test_a_fixed_rule_outside_the_designs_alpha_range_or_on_a_constant_action_family_is_refused():
+    from hdd_rro_env.baselines import fixed_rule_policy
+
+    env = gym.make("HDDTrackSeek-v0", **headroom.field_group("nishina2009").kwargs)
+    with pytest.raises(ValueError, match=r"weight_first / k_first must lie in alpha_range"):
+        fixed_rule_policy(env, [10, 1.0, 1, 0.4])  # 1/10 < 1/6, eq. 17's bound for N0 = 5
+    with pytest.raises(ValueError, match="4 columns"):
+        fixed_rule_policy(env, [5, 1.0])
+    with pytest.raises(ValueError, match="compensator='group-filter' has no parametrized rule family"):
+        fixed_rule_policy(gym.make("HDDTrackFollow-v0"), [1, 1.0, 0, 0.5])
+
+
+def test_a_rule_family_group_tunes_and_names_its_robust_rule_on_the_same_episodes(tmp_path):
+    g = replace(headroom.field_group("fujimoto2005"), levels=((1, 10), (1.0,), (0,), (0.1,)))
+    rows, results, rooms = field_bench.run_field_bench(3, 3, groups=(g,), zoo=tmp_path, progress=False,
+                                                       backend="serial")
+    h = rooms["fujimoto2005"]
+    by_kind = {r.kind: r for r in rows}
+    assert by_kind["robust"].policy.startswith("robust: k_first = ")
+    J = {r.kind: -results[(r.env, r.policy)].returns for r in rows}
+    assert np.array_equal(J["robust"], h.J_robust) and np.array_equal(J["oracle"], h.J_oracle)
+    paper_point = np.flatnonzero(g.actions()[:, 0] == 10)[0]
+    assert np.array_equal(headroom.rule_costs(g, [headroom.EVAL_SEED0 + i for i in range(3)], backend="serial")[
+        :, paper_point], J["paper"])  # the grid's paper point is the paper row, episode for episode

@@ -222,6 +222,18 @@ class Compensator(ABC):
         relative to a paper's rule."""
         return self.action_map.gains(action)
 
+    #: the parameters of :meth:`fixed_rule` (empty: the family's fixed rules are its constant
+    #: actions, as for most compensators)
+    fixed_rule_params: tuple[str, ...] = ()
+
+    def fixed_rule(self, params: np.ndarray) -> Rule:
+        """The fixed rule of parameters ``params`` ((len(fixed_rule_params),) for every member, or
+        (B, len(fixed_rule_params)), one row per member) from the family the paper rules belong
+        to, for compensators whose decisions are events (a learning window) rather than gains a
+        constant action can hold. ValueError for the others."""
+        raise ValueError(f"compensator={self.name!r} has no parametrized rule family: its fixed rules are "
+                         f"constant actions")
+
     def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
         """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s``: the
         inverse a reference policy acts through, in the env's action mode."""

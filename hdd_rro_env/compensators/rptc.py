@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .. import kernel
-from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
+from .base import BuildContext, Compensator, CompensatorSpec, Rule, broadcast_gain
 from .registry import register
 
 __all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps",
@@ -269,6 +269,37 @@ class RPTCCompensator(Compensator):
         self.learn_gain = np.zeros(ctx.num_envs)
         self.rules = {"rptc-paper": lambda t, first, dt: self._paper(t, first, True),
                       "rptc-no-relearn": lambda t, first, dt: self._paper(t, first, False)}
+
+    fixed_rule_params = ("k_first", "weight_first", "k_later", "alpha_later")
+
+    def fixed_rule(self, params: np.ndarray) -> Rule:
+        """Learning windows after settling (``design.settle_revs`` revolutions after arrival), the
+        family of the papers' rules (:func:`paper_learning_gain`): on the first track ``k_first``
+        revolutions at ``weight_first / k_first`` (the average of k_first periods applied with
+        weight_first: Fujimoto's stored period k = 1, the N0-average k = N0, both weight 1); on
+        every later track ``k_later`` revolutions at ``alpha_later`` (Nishina & Fujimoto eq. 16:
+        1 at α). The weights must lie in the design's alpha_range."""
+        P = np.atleast_2d(np.asarray(params, dtype=np.float64))
+        if P.shape[-1] != len(self.fixed_rule_params):
+            raise ValueError(f"fixed_rule params must have {len(self.fixed_rule_params)} columns "
+                             f"{self.fixed_rule_params}, got shape {np.shape(params)}")
+        k1, w1, k2, a2 = P.T
+        if (k1 < 1).any() or (k2 < 0).any():
+            raise ValueError(f"fixed_rule needs k_first >= 1 and k_later >= 0, got {P[:, [0, 2]].tolist()}")
+        lo, hi = self.design.alpha_range
+        for name, a, on in (("weight_first / k_first", w1 / k1, k1 > 0), ("alpha_later", a2, k2 > 0)):
+            if (on & ((a < lo - 1e-12) | (a > hi + 1e-12))).any():
+                raise ValueError(f"fixed_rule {name} must lie in alpha_range {self.design.alpha_range}, got "
+                                 f"{np.unique(a[on]).tolist()}")
+
+        def rule(t_s, first, dt):
+            k = np.floor(np.asarray(t_s) / self.rev_s + 1e-6) - self.design.settle_revs
+            first = np.asarray(first, dtype=bool)
+            learn = (k >= 0) & (k < np.where(first, k1, k2))
+            return np.stack([learn.astype(np.float64), np.where(learn, np.where(first, w1 / k1, a2),
+                                                                  self.design.alpha)], -1)
+
+        return rule
 
     def _paper(self, t_s: np.ndarray, first: np.ndarray, relearn: bool) -> np.ndarray:
         d = self.design
