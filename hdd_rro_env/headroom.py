@@ -103,7 +103,12 @@ _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
 #: field episodes with the robust dampings: K_1 or K_2 ×1/4 or ×4, or K_2 = 0, all cost more, J
 #: 17.2-32.6 against 13.9). ieej2022's fan-line filter (5850 and 6660 Hz; 30 ms episodes of 30
 #: decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of a ×1/2 … ×2
-#: grid, on the fine grid.
+#: grid, on the fine grid. The AFC and adaptive-repetitive groups run their nominal bench episodes
+#: (absolute mode) with their step sizes on grids over the whole log map: wu2007 MFX-LMS + Kalman's
+#: μ and r (9 × 5), perez2008 the LMS μ of the adaptive Q (13). The RPTC groups' grid points are
+#: learning rules (RPTCCompensator.fixed_rule): fujimoto2005 the first track's window length and
+#: weight (no later tracks), nishina2009 the first track's N0-average (weight 1: eq. 17 bounds the
+#: weight per revolution to [1/6, 5/6]) and the re-learning after each seek.
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
