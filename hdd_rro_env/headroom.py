@@ -56,6 +56,9 @@ class FieldGroup:
     #: the compensator's fixed-rule family (Compensator.fixed_rule_params), for compensators whose
     #: decisions are events a constant action cannot time (an RPTC's learning windows)
     rule_params: tuple[str, ...] = ()
+    #: (i, j): component j has no effect where component i is 0 (the weight of a window of length
+    #: 0): there the grid keeps only j's first level, not copies of one rule
+    unused_when_zero: tuple[tuple[int, int], ...] = ()
 
     @property
     def scenario(self) -> str:
@@ -67,7 +70,10 @@ class FieldGroup:
 
     def actions(self) -> np.ndarray:
         """The grid (G, d): constant actions or rule parameters, component 0 varying slowest."""
-        return np.array(list(itertools.product(*self.levels)), dtype=np.float64)
+        first = [lv[0] for lv in self.levels]
+        pts = [p for p in itertools.product(*self.levels)
+               if not any(p[i] == 0 and p[j] != first[j] for i, j in self.unused_when_zero)]
+        return np.array(pts, dtype=np.float64)
 
     def policy(self, points):
         """A policy factory (env → policy) holding the grid point ``points`` (d,) for every
@@ -94,8 +100,10 @@ def _paper_kwargs(label: str, **extra) -> dict:
 
 _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
 _NINE, _THIRTEEN = tuple(np.linspace(-1.0, 1.0, 9)), tuple(np.linspace(-1.0, 1.0, 13))
-_RPTC_RULE = ("k_first", "weight_first", "k_later", "alpha_later")
+_RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
+_RPTC_UNUSED = ((3, 4), (5, 6))  # no alpha_later without a later window, no alpha_repeat without repeats
 _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
+
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
 #: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
 #: dampings, which set how wide a notch is and so whether it covers a line that moved, on the fine
@@ -120,11 +128,12 @@ FIELD_GROUPS = (
                _paper_kwargs("perez2008", compensator="arc-lms128", scenario="field"), "arc-paper", (_THIRTEEN,)),
     FieldGroup("fujimoto2005", "HDDTrackFollow-v0",
                _paper_kwargs("fujimoto2005", compensator="rptc-ff", scenario="field"), "rptc-paper",
-               ((1, 2, 3, 5, 7, 10, 15, 20, 30, 50), (0.5, 0.7, 0.85, 1.0), (0,), (0.1,)), rule_params=_RPTC_RULE),
+               ((0, 2), (1, 3, 5, 10, 15), (0.6, 0.8, 1.0), (0,), (0.4,), (0, 2, 4), (0.02, 0.05, 0.1)),
+               rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
     FieldGroup("nishina2009", "HDDTrackSeek-v0",
                _paper_kwargs("nishina2009", compensator="rptc-relearn", scenario="field"), "rptc-paper",
-               ((1, 2, 3, 5), (1.0,), (0, 1, 2, 3, 4), (1 / 6, 0.3, 0.4, 0.5, 0.65, 5 / 6)),
-               ("rptc-no-relearn",), rule_params=_RPTC_RULE),
+               ((0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6)),
+               ("rptc-no-relearn",), rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
                     decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",

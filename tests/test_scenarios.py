@@ -276,8 +276,9 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
     assert [p.name for p in paths] == ["bench_field_wu2007_vs_robust.png", "bench_field_wu2007_gains.png"]
 
 
-@pytest.mark.parametrize("label, paper, no_relearn", [("fujimoto2005", (10, 1.0, 0, 0.1), None),
-                                                      ("nishina2009", (5, 1.0, 1, 0.4), (5, 1.0, 0, 0.4))])
+@pytest.mark.parametrize("label, paper, no_relearn", [
+    ("fujimoto2005", (2, 10, 1.0, 0, 0.4, 0, 0.02), None),
+    ("nishina2009", (2, 5, 1.0, 1, 0.4, 0, 0.5), (2, 5, 1.0, 0, 0.4, 0, 0.5))])
 def test_the_rptc_rule_family_holds_the_papers_rules_exactly(label, paper, no_relearn):
     from hdd_rro_env.baselines import make_policy
 
@@ -298,22 +299,38 @@ def test_a_fixed_rule_outside_the_designs_alpha_range_or_on_a_constant_action_fa
 
     env = gym.make("HDDTrackSeek-v0", **headroom.field_group("nishina2009").kwargs)
     with pytest.raises(ValueError, match=r"weight_first / k_first must lie in alpha_range"):
-        fixed_rule_policy(env, [10, 1.0, 1, 0.4])  # 1/10 < 1/6, eq. 17's bound for N0 = 5
-    with pytest.raises(ValueError, match="4 columns"):
+        fixed_rule_policy(env, [2, 10, 1.0, 1, 0.4, 0, 0.5])  # 1/10 < 1/6, eq. 17's bound for N0 = 5
+    with pytest.raises(ValueError, match="alpha_repeat must lie in alpha_range"):
+        fixed_rule_policy(env, [2, 5, 1.0, 1, 0.4, 2, 0.9])
+    with pytest.raises(ValueError, match="repeat 0 or >= 2"):
+        fixed_rule_policy(env, [2, 5, 1.0, 1, 0.4, 1, 0.5])
+    with pytest.raises(ValueError, match="7 columns"):
         fixed_rule_policy(env, [5, 1.0])
     with pytest.raises(ValueError, match="compensator='group-filter' has no parametrized rule family"):
-        fixed_rule_policy(gym.make("HDDTrackFollow-v0"), [1, 1.0, 0, 0.5])
+        fixed_rule_policy(gym.make("HDDTrackFollow-v0"), [2, 1, 1.0, 0, 0.5, 0, 0.5])
 
 
 def test_a_rule_family_group_tunes_and_names_its_robust_rule_on_the_same_episodes(tmp_path):
-    g = replace(headroom.field_group("fujimoto2005"), levels=((1, 10), (1.0,), (0,), (0.1,)))
+    g = replace(headroom.field_group("fujimoto2005"), levels=((2,), (1, 10), (1.0,), (0,), (0.4,), (0, 2), (0.05,)))
     rows, results, rooms = field_bench.run_field_bench(3, 3, groups=(g,), zoo=tmp_path, progress=False,
                                                        backend="serial")
     h = rooms["fujimoto2005"]
     by_kind = {r.kind: r for r in rows}
-    assert by_kind["robust"].policy.startswith("robust: k_first = ")
+    assert by_kind["robust"].policy.startswith("robust: settle = 2, k_first = ")
     J = {r.kind: -results[(r.env, r.policy)].returns for r in rows}
     assert np.array_equal(J["robust"], h.J_robust) and np.array_equal(J["oracle"], h.J_oracle)
-    paper_point = np.flatnonzero(g.actions()[:, 0] == 10)[0]
+    paper_point = np.flatnonzero((g.actions()[:, 1] == 10) & (g.actions()[:, 5] == 0))[0]
     assert np.array_equal(headroom.rule_costs(g, [headroom.EVAL_SEED0 + i for i in range(3)], backend="serial")[
         :, paper_point], J["paper"])  # the grid's paper point is the paper row, episode for episode
+
+
+def test_the_rptc_repeat_rule_learns_every_m_revolutions_after_the_first_window():
+    env = gym.make("HDDTrackSeek-v0", **headroom.field_group("nishina2009").kwargs)
+    comp = env.unwrapped.core.compensator
+    rule = comp.fixed_rule([0, 2, 1.0, 1, 0.65, 3, 0.5])
+    revs = np.arange(12.0)
+    first, later = rule(revs * comp.rev_s, np.ones(12, bool), 0.0), rule(revs * comp.rev_s, np.zeros(12, bool), 0.0)
+    assert np.flatnonzero(first[:, 0]).tolist() == [0, 1, 4, 7, 10]  # the 2-period average, then every 3rd
+    assert np.flatnonzero(later[:, 0]).tolist() == [0, 3, 6, 9]
+    np.testing.assert_allclose(first[[0, 1, 4], 1], [0.5, 0.5, 0.5])
+    np.testing.assert_allclose(later[[0, 3], 1], [0.65, 0.5])

@@ -270,34 +270,43 @@ class RPTCCompensator(Compensator):
         self.rules = {"rptc-paper": lambda t, first, dt: self._paper(t, first, True),
                       "rptc-no-relearn": lambda t, first, dt: self._paper(t, first, False)}
 
-    fixed_rule_params = ("k_first", "weight_first", "k_later", "alpha_later")
+    fixed_rule_params = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
 
     def fixed_rule(self, params: np.ndarray) -> Rule:
-        """Learning windows after settling (``design.settle_revs`` revolutions after arrival), the
-        family of the papers' rules (:func:`paper_learning_gain`): on the first track ``k_first``
-        revolutions at ``weight_first / k_first`` (the average of k_first periods applied with
-        weight_first: Fujimoto's stored period k = 1, the N0-average k = N0, both weight 1); on
-        every later track ``k_later`` revolutions at ``alpha_later`` (Nishina & Fujimoto eq. 16:
-        1 at α). The weights must lie in the design's alpha_range."""
+        """The family of fixed learning rules the papers' rules (:func:`paper_learning_gain`)
+        belong to, counted in revolutions r since arrival on a track minus ``settle``: on the
+        first track ``k_first`` revolutions (r = 0 … k_first − 1) at ``weight_first / k_first``
+        (the average of k_first periods applied with weight_first: Fujimoto's stored period
+        k = 1, the N0-average k = N0, both weight 1); on every later track ``k_later``
+        revolutions at ``alpha_later`` (Nishina & Fujimoto eq. 16: 1 at α); then, with
+        ``repeat`` m > 0, one more revolution at ``alpha_repeat`` every m revolutions until the
+        track ends (iterative re-learning: each window's update is applied in the revolution
+        that follows it). The papers' rules: settle 2, repeat 0. Every weight must lie in the
+        design's alpha_range."""
         P = np.atleast_2d(np.asarray(params, dtype=np.float64))
         if P.shape[-1] != len(self.fixed_rule_params):
             raise ValueError(f"fixed_rule params must have {len(self.fixed_rule_params)} columns "
                              f"{self.fixed_rule_params}, got shape {np.shape(params)}")
-        k1, w1, k2, a2 = P.T
-        if (k1 < 1).any() or (k2 < 0).any():
-            raise ValueError(f"fixed_rule needs k_first >= 1 and k_later >= 0, got {P[:, [0, 2]].tolist()}")
+        settle, k1, w1, k2, a2, m, a3 = P.T
+        if (settle < 0).any() or (k1 < 1).any() or (k2 < 0).any() or (m < 0).any() or (m == 1).any():
+            raise ValueError(f"fixed_rule needs settle >= 0, k_first >= 1, k_later >= 0 and repeat 0 or >= 2, got "
+                             f"{P[:, [0, 1, 3, 5]].tolist()}")
         lo, hi = self.design.alpha_range
-        for name, a, on in (("weight_first / k_first", w1 / k1, k1 > 0), ("alpha_later", a2, k2 > 0)):
-            if (on & ((a < lo - 1e-12) | (a > hi + 1e-12))).any():
+        for name, a, on in (("weight_first / k_first", w1 / k1, k1 > 0), ("alpha_later", a2, k2 > 0),
+                            ("alpha_repeat", a3, m > 0)):
+            bad = on & ((a < lo - 1e-12) | (a > hi + 1e-12))
+            if bad.any():
                 raise ValueError(f"fixed_rule {name} must lie in alpha_range {self.design.alpha_range}, got "
-                                 f"{np.unique(a[on]).tolist()}")
+                                 f"{np.unique(a[bad]).tolist()}")
 
         def rule(t_s, first, dt):
-            k = np.floor(np.asarray(t_s) / self.rev_s + 1e-6) - self.design.settle_revs
+            r = np.floor(np.asarray(t_s) / self.rev_s + 1e-6) - settle
             first = np.asarray(first, dtype=bool)
-            learn = (k >= 0) & (k < np.where(first, k1, k2))
-            return np.stack([learn.astype(np.float64), np.where(learn, np.where(first, w1 / k1, a2),
-                                                                  self.design.alpha)], -1)
+            k = np.where(first, k1, k2)
+            window = (r >= 0) & (r < k)
+            again = (m > 0) & (r >= k) & (np.mod(r - k, np.maximum(m, 1)) == m - 1)
+            alpha = np.where(window, np.where(first, w1 / k1, a2), np.where(again, a3, self.design.alpha))
+            return np.stack([(window | again).astype(np.float64), alpha], -1)
 
         return rule
 
