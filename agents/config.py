@@ -56,14 +56,6 @@ for _env in ("HDDTrackFollow-v0", "HDDTrackSeek-v0"):
 HYPERPARAMS[("HDDTrackSeek-v0", "sac")] = HYPERPARAMS[("HDDTrackFollow-v0", "sac")]
 HYPERPARAMS[("HDDTrackSeek-v0", "td3")] = HYPERPARAMS[("HDDTrackFollow-v0", "td3")]
 
-#: algorithm keywords that replace the (env, algo) entry's for one compensator's agents.
-#: FF-RPTC's best fixed rules re-learn at weights of a few per cent (fujimoto2005 field group):
-#: on its linear α map the default action noise (σ = 0.2, Δα = ±0.1) drowns them, so it explores
-#: with σ = 0.1.
-COMPENSATOR_KWARGS: dict[tuple[str, str], dict] = {
-    ("rptc-ff", "recurrentppo"): dict(policy_kwargs=dict(net_arch=[64], lstm_hidden_size=64, log_std_init=-2.3)),
-}
-
 ALGOS = ("ppo", "sac", "td3", "recurrentppo")
 
 
@@ -78,13 +70,10 @@ def algo_class(algo: str):
     return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
 
 
-def hyperparams(env_id: str, algo: str, compensator: str | None = None) -> dict:
-    """The entry for (env_id, algo), with ``compensator``'s :data:`COMPENSATOR_KWARGS` applied;
-    ValueError naming the allowed pairs otherwise."""
+def hyperparams(env_id: str, algo: str) -> dict:
+    """The entry for (env_id, algo); ValueError naming the allowed pairs otherwise."""
     try:
-        hp = HYPERPARAMS[(env_id, algo)]
+        return HYPERPARAMS[(env_id, algo)]
     except KeyError:
         raise ValueError(f"no hyperparameters for ({env_id!r}, {algo!r}); known: "
                          f"{sorted(HYPERPARAMS)}") from None
-    own = COMPENSATOR_KWARGS.get((compensator, algo))
-    return {**hp, "kwargs": {**hp["kwargs"], **own}} if own else hp

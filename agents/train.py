@@ -87,7 +87,7 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     if comp_env is not None and comp_env != env_id:
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
-    hp = dict(hyperparams(env_id, algo, compensator))
+    hp = dict(hyperparams(env_id, algo))
     hp["kwargs"] = {**hp["kwargs"], **(hp_overrides or {})}
     hp_env = dict(hp.get("env_kwargs", {}))
     own = {**comp_kw, **(env_kwargs or {})}
