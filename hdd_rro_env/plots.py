@@ -352,9 +352,13 @@ def _line_offsets(r) -> np.ndarray:
     return np.array(out)
 
 
-def _field_label(r) -> str:
-    """A field row's name with its kind, once (``robust: a = …`` already says it)."""
-    return r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
+def _field_label(r, width: int = 60) -> str:
+    """A field row's name with its kind, once (``robust: a = …`` already says it), wrapped at
+    ``width`` characters (a learning rule's parameters run long)."""
+    import textwrap
+
+    label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
+    return "\n".join(textwrap.wrap(label, width, subsequent_indent="  "))
 
 
 def field_vs_robust_plot(rows, path: Path) -> Path:
@@ -394,7 +398,11 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         refs = [r for r in rs if r.kind in ("paper", "robust")]
         core = results[(env, agents[0].policy)].core  # the compensator's (the none row may run another)
         names = core.gain_names
-        fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.3 * len(names) + 0.6), sharex=True, squeeze=False)
+        # a learn switch and its weight (RPTC) are drawn as one trace: the weight learned with
+        # per decision, learn · α (α means nothing while not learning)
+        switch = names[0] == "learn"
+        panels = ("learn · α",) if switch else names
+        fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels) + 0.6), sharex=True, squeeze=False)
         k = 0
         for r in refs + agents:
             res = results[(env, r.policy)]
@@ -409,15 +417,21 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
                     continue
                 # mean over the episodes still running (an ended episode's gains are zero-filled)
                 w = running[sel][:, :, None]
-                g = (res.gains[sel] * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1)
-                for j in range(len(names)):
+                gains = res.gains[sel][:, :, :1] * res.gains[sel][:, :, 1:2] if switch else res.gains[sel]
+                g = (gains * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1)
+                for j in range(len(panels)):
                     axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label, **series_style(k))
                 k += 1
-        for n, (a,) in zip(names, axes):
-            a.set(ylabel=f"{n} (mean)", yscale="log")
+        for n, (a,) in zip(panels, axes):
+            a.set(ylabel=f"{n} (mean)", yscale="linear" if switch else "log")
             a.grid(True, which="both", alpha=0.3)
         _legend(axes[0, 0], fontsize=7)
-        axes[0, 0].set_title(f"{env}: what the agents schedule")
+        title = f"{env}: what the agents schedule"
+        if switch:  # one decision per revolution: the first 30 show the pattern, which then repeats
+            dt = core.n_interval * core.drive.Ts * 1e3
+            axes[0, 0].set_xlim(-0.5 * dt, 30.5 * dt)
+            title += " (first 30 revolutions)"
+        axes[0, 0].set_title(title, fontsize=10)
         axes[-1, 0].set_xlabel("time in the episode [ms]")
         paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
     return paths
