@@ -318,8 +318,8 @@ def _args_train(t) -> None:
                    help="with --residual: the constant action to act around, one per gain (e.g. the robust rule "
                    "of hdd-rro bench --scenario field); default 0, the paper's schedule")
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
-                   help="train on the field group of --env (with --group ieej2022: the ieej2022 field group): "
-                   "the episodes of hdd-rro bench --scenario field")
+                   help="train on the field group of --env (with --group G: that paper group's field group, e.g. "
+                   "--group nishina2009): the episodes of hdd-rro bench --scenario field")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

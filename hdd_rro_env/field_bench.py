@@ -7,8 +7,9 @@ line and heads from its seed), so every difference is paired:
 
   kind ``none``    no compensation;
   kind ``paper``   the paper's rule as printed (the reference of J − J_paper), then its others;
-  kind ``robust``  the best constant action of the group's grid, tuned on tuning seeds;
-  kind ``oracle``  each episode's best constant action (it knows the hidden draw);
+  kind ``robust``  the best fixed rule of the group's grid (constant actions, or an RPTC's learning
+                   rules), tuned on tuning seeds;
+  kind ``oracle``  each episode's best rule of that grid (it knows the hidden draw);
   kind ``agent``   every shipped agent trained on the group's environment under this scenario.
 
 Each row carries ``headroom_pct`` (the group's (J_robust − J_oracle)/J_robust, measured before any
@@ -119,9 +120,10 @@ FIELD_COLUMNS = (("env", "env", None), ("policy", "policy", None), ("kind", "kin
                  ("diff_vs_paper", "J − J(paper) ↓", 2), ("diff_vs_paper_ci95", "± 95 % CI", 2),
                  ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2))
 FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J; headroom = (J(robust) − "
-                "J(oracle)) / J(robust), measured before training: robust = the best constant action tuned on "
-                "tuning episodes, oracle = each episode's best constant action; J − J(paper), J − J(robust): paired "
-                "per-episode differences with 95 % confidence intervals, negative = better.")
+                "J(oracle)) / J(robust), measured before training: robust = the grid's best fixed rule (a constant "
+                "action; on the RPTC groups a learning rule) tuned on tuning episodes, oracle = each episode's best "
+                "one; J − J(paper), J − J(robust): paired per-episode differences with 95 % confidence intervals, "
+                "negative = better.")
 
 
 def format_field_markdown(rows: list[FieldRow]) -> str:

@@ -367,13 +367,18 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     plt = _plt()
     rs = [r for r in rows if r.kind != "none"]
     none = next((r for r in rows if r.kind == "none"), None)
-    fig, ax = plt.subplots(figsize=(8, 4))
-    ax.errorbar(range(len(rs)), [r.diff_vs_robust for r in rs], yerr=[r.diff_vs_robust_ci95 for r in rs],
-                fmt="o", capsize=4)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    d = np.array([r.diff_vs_robust for r in rs])
+    ax.errorbar(range(len(rs)), d, yerr=[r.diff_vs_robust_ci95 for r in rs], fmt="o", capsize=4)
     ax.axhline(0.0, color="0.5", lw=0.8)
-    ax.set_xticks(range(len(rs)), [_field_label(r) for r in rs], rotation=30, ha="right", fontsize=8)
+    # the robust rule's full parameters are in the table; the axis names it by its kind
+    ax.set_xticks(range(len(rs)), ["robust rule" if r.kind == "robust" else _field_label(r, 32) for r in rs],
+                  rotation=30, ha="right", fontsize=8)
+    oracle = next((abs(r.diff_vs_robust) for r in rs if r.kind == "oracle"), 0.0)
+    if oracle > 0 and np.abs(d).max() > 20 * oracle:  # a printed rule far above: keep the headroom's scale visible
+        ax.set_yscale("symlog", linthresh=2 * oracle)
     off = f"; none: {none.diff_vs_robust:+.2f}, off the axis" if none is not None else ""
-    ax.set(ylabel="J − J(robust) ± paired 95 % CI (lower is better)",
+    ax.set(ylabel="J − J(robust), paired 95 % CI ↓",
            title=f"{rows[0].env}: against the robust rule (headroom {rows[0].headroom_pct:.1f} %{off})")
     ax.title.set_fontsize(10)
     ax.grid(True, alpha=0.3)

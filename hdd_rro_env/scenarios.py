@@ -202,20 +202,17 @@ register(Scenario(
                 "line at 1900/2000/2100 Hz by zone, head switches at seeks (HDDTrackSeek-v0)",
     plant=THUM_SPREAD, nrro_level=FIELD_NRRO, zone_lines=THUM_ZONES,
     head_switches=HeadSwitches(heads=4, probability=0.5)))
-#: wu2007 (Wu & Tomizuka's AFC group): the same population on its drive (Wu & Tomizuka deploy
-#: one estimator design on every production unit; the reproduction's units spread ±10 %), screened
-#: the same way, and the NRRO level ×0.5-2; the RRO has no mid-frequency line to move.
-register(Scenario(
-    name="field", drive="wu2007",
-    description="wu2007 in the field: a plant of the production population, NRRO ×0.5-2",
-    plant=THUM_SPREAD, nrro_level=FIELD_NRRO))
-#: perez2008 (Pérez Arancibia et al.'s adaptive-repetitive group): the same population on its
-#: 3.5-inch drive (all 27 keep ≥ 9 dB: its modes lie above the Nyquist frequency) and the NRRO
-#: level; one U1 and one adaptive-Q design serve every unit, as in the paper's deployment.
-register(Scenario(
-    name="field", drive="perez2008",
-    description="perez2008 in the field: a plant of the production population, NRRO ×0.5-2",
-    plant=THUM_SPREAD, nrro_level=FIELD_NRRO))
+#: The papers' AFC, adaptive-repetitive and re-learning groups: the same population on each
+#: paper's drive, screened the same way, and the NRRO level ×0.5-2. Each paper deploys one design
+#: on every production unit (Wu & Tomizuka's estimator, the reproduction's units spreading ±10 %;
+#: Pérez Arancibia et al.'s U1 and adaptive Q; Nishina & Fujimoto's learning rule). All 27
+#: combinations keep their margins on perez2008 (≥ 9 dB: its modes lie above the Nyquist frequency)
+#: and nishina2009 (≥ 10 dB), 26 on wu2007. No RRO line moves: these drives' RRO has none at mid
+#: frequency.
+for _drive in ("wu2007", "perez2008", "nishina2009"):
+    register(Scenario(name="field", drive=_drive,
+                      description=f"{_drive} in the field: a plant of the production population, NRRO ×0.5-2",
+                      plant=THUM_SPREAD, nrro_level=FIELD_NRRO))
 #: fujimoto2005 (Fujimoto's RPTC group): a double integrator has no resonance to move, so its
 #: population is the loop gain ±10 % (the torque constant and head sensitivity, as above), and the
 #: NRRO level; one learning rule serves every unit.
@@ -223,12 +220,6 @@ register(Scenario(
     name="field", drive="fujimoto2005",
     description="fujimoto2005 in the field: loop gain ×0.9/1/1.1, NRRO ×0.5-2",
     plant=PlantSpread(freq=(1.0,), damping=(1.0,), gain=(0.9, 1.0, 1.1)), nrro_level=FIELD_NRRO))
-#: nishina2009 (Nishina & Fujimoto's re-learning group): the population on its DTR drive (all 27
-#: keep ≥ 10 dB) and the NRRO level.
-register(Scenario(
-    name="field", drive="nishina2009",
-    description="nishina2009 in the field: a plant of the production population, NRRO ×0.5-2",
-    plant=THUM_SPREAD, nrro_level=FIELD_NRRO))
 #: ieej2022: the benchmark's nine cases (low / room / high temperature × PZT gain) drawn per
 #: episode, its fan-induced resonances (5850 and 6660 Hz) moved with the case's temperature like the
 #: drive's own modes (×1.04 cold, ×0.96 hot: the same stiffness change), and the disturbance level

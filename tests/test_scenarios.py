@@ -42,6 +42,14 @@ def test_field_plant_population_keeps_only_plants_with_two_db_of_gain_margin():
                 assert (v in pool) == (gm >= 2.0), (v, gm)
 
 
+@pytest.mark.parametrize("drive, size", [("wu2007", 26), ("perez2008", 27), ("nishina2009", 27), ("fujimoto2005", 3)])
+def test_each_papers_field_population_is_screened_on_its_own_drive(drive, size):
+    spread = scenarios.get("field", drive).plant
+    pool = scenarios.plant_pool(drive, spread)
+    assert len(pool) == size
+    assert all(drives.load(drive, v).margins(None).gm_db >= spread.min_gain_margin_db for v in pool)
+
+
 def test_field_draws_are_seeded_hidden_and_leave_the_nominal_draws_alone():
     nominal = gym.make("HDDTrackFollow-v0", action_mode="residual")
     field = gym.make("HDDTrackFollow-v0", **FIELD)
@@ -139,7 +147,7 @@ def test_ieej2022_field_moves_the_fan_resonances_with_the_case_temperature():
     (dict(scenario="field", plant_variation=0.1), "plant_variation"),
     (dict(scenario="field", nrro_level_range=(1.0, 1.0)), "nrro_level_range"),
     (dict(scenario="field", rro_lines=((700.0, 0.15),)), "rro_lines"),
-    (dict(drive="perez2008", scenario="field"), "scenario"),
+    (dict(drive="ieej2007", scenario="field"), "scenario"),
 ])
 def test_bad_scenario_keywords_name_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
