@@ -64,7 +64,7 @@ class ReferencePolicy:
         # t_since is measured at the start of the interval the action will act on
         t = o[:, self.t_index] * self.period_s
         first = (o[:, self.seek_index] == 0) if self.seek_index is not None else None
-        a = self.core.compensator.action_for(self.gains(t, first), t + 0.5 * self.dt).astype(np.float32)
+        a = self.core.compensator.action_for(self.gains(t, first), t + 0.5 * self.dt, first).astype(np.float32)
         return (a[0] if single else a), state
 
 

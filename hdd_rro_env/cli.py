@@ -313,10 +313,12 @@ def _args_train(t) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
     t.add_argument("--residual", action="store_true",
-                   help="act as log-scale factors on Thum's schedule (action 0 = the paper's schedule)")
+                   help="act relative to a rule (action 0 = the rule): log-scale factors on Thum's schedule, or "
+                   "an RPTC's learning rule (see --residual-base)")
     t.add_argument("--residual-base", type=float, nargs="+", default=None, metavar="A",
-                   help="with --residual: the constant action to act around, one per gain (e.g. the robust rule "
-                   "of hdd-rro bench --scenario field); default 0, the paper's schedule")
+                   help="with --residual: the rule to act around (e.g. the robust rule of hdd-rro bench --scenario "
+                   "field): the group filter's constant action, one per gain; an RPTC's seven fixed-rule "
+                   "parameters; default: the paper's rule")
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="train on the field group of --env (with --group G: that paper group's field group, e.g. "
                    "--group nishina2009): the episodes of hdd-rro bench --scenario field")

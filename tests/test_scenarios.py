@@ -254,6 +254,10 @@ def test_residual_base_moves_the_origin_of_residual_actions():
         gym.make("HDDTrackFollow-v0", residual_base=base)  # absolute mode
     with pytest.raises(ValueError, match="residual_base must have 4 entries"):
         gym.make("HDDTrackFollow-v0", action_mode="residual", residual_base=(0.5,))
+    with pytest.raises(ValueError, match=r"residual_base must be a tuple of actions in \[-1, 1\]"):
+        gym.make("HDDTrackFollow-v0", action_mode="residual", residual_base=(0.5, 0.5, 2.0, 0.0))
+    with pytest.raises(TypeError, match="residual_base must be a tuple of finite real numbers"):
+        gym.make("HDDTrackFollow-v0", action_mode="residual", residual_base=(0.5, 0.5, float("nan"), 0.0))
 
 
 def test_the_wu2007_field_group_scores_its_paper_rule_and_no_compensation_on_the_same_episodes():
@@ -342,3 +346,48 @@ def test_the_rptc_repeat_rule_learns_every_m_revolutions_after_the_first_window(
     assert np.flatnonzero(later[:, 0]).tolist() == [0, 3, 6, 9]
     np.testing.assert_allclose(first[[0, 1, 4], 1], [0.5, 0.5, 0.5])
     np.testing.assert_allclose(later[[0, 3], 1], [0.65, 0.5])
+
+
+def test_rptc_residual_mode_acts_around_its_rule_on_first_and_later_tracks():
+    from hdd_rro_env.baselines import make_policy
+
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    zero = lambda e: field_bench.ConstantPolicy([0.0, 0.0])  # noqa: E731
+    for label, rule in (("fujimoto2005", (0, 5, 0.6, 0, 0.4, 2, 0.05)), ("nishina2009", (2, 5, 1.0, 1, 0.4, 0, 0.5))):
+        g = headroom.field_group(label)
+        kw = {**g.kwargs, "action_mode": "residual", "residual_base": rule}
+        a = evaluate_policy(g.policy(np.array(rule)), g.env_id, 2, **g.kwargs)
+        b = evaluate_policy(zero, g.env_id, 2, **kw)  # a = 0: the rule itself
+        assert np.array_equal(a.gains[..., 0], b.gains[..., 0])
+        # the absolute mode carries α through a float32 action, the residual mode's a = 0 does not
+        np.testing.assert_allclose(a.gains[..., 1], b.gains[..., 1], rtol=1e-6)
+        np.testing.assert_allclose(a.returns, b.returns, rtol=1e-6)
+        # a paper rule acts through the inverse in residual mode as in absolute mode
+        c = evaluate_policy(lambda e: make_policy("rptc-paper", e), g.env_id, 2, **g.kwargs)
+        d = evaluate_policy(lambda e: make_policy("rptc-paper", e), g.env_id, 2, **kw)
+        assert np.array_equal(c.gains[..., 0], d.gains[..., 0])
+        np.testing.assert_allclose(c.returns, d.returns, rtol=1e-6)
+    # nishina's paper rule is the residual rule above: on every track, first and later, a = 0
+    env = gym.make("HDDTrackSeek-v0", **kw)
+    pol = make_policy("rptc-paper", env)
+    obs, _ = env.reset(seed=5)
+    for _ in range(30):
+        a, _ = pol.predict(obs)
+        assert np.all(a == 0.0)
+        obs, *_ = env.step(a)
+
+
+def test_rptc_residual_mode_refuses_a_bad_rule_and_rules_outside_its_box():
+    from hdd_rro_env.baselines import make_policy
+
+    g = headroom.field_group("nishina2009")
+    with pytest.raises(ValueError, match=r"residual_base \(the rule acted around"):
+        gym.make("HDDTrackSeek-v0", **{**g.kwargs, "action_mode": "residual", "residual_base": (0.5, 0.5)})
+    env = gym.make("HDDTrackSeek-v0", **{**g.kwargs, "action_mode": "residual",
+                                        "residual_base": (0, 2, 1.0, 1, 5 / 6, 2, 5 / 6)})
+    pol = make_policy("rptc-paper", env)  # its 5-period average weighs 0.2 < (5/6)/4
+    obs, _ = env.reset(seed=1)
+    with pytest.raises(ValueError, match="outside the residual box"):
+        for _ in range(10):
+            obs, *_ = env.step(pol.predict(obs)[0])

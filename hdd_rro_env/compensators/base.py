@@ -216,10 +216,11 @@ class Compensator(ABC):
     def gain_names(self) -> tuple[str, ...]:
         return self.action_map.names
 
-    def decide(self, action: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+    def decide(self, action: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Physical gains (B, n) for ``action`` (B, n); ``t_mid_s`` is each member's time since
-        arrival (or the last seek) at the middle of the interval, for schedules that act
-        relative to a paper's rule."""
+        arrival (or the last seek) at the middle of the interval and ``first`` whether it is on
+        its episode's first track (None: all are), for actions relative to a rule (residual
+        mode)."""
         return self.action_map.gains(action)
 
     #: the parameters of :meth:`fixed_rule` (empty: the family's fixed rules are its constant
@@ -234,9 +235,9 @@ class Compensator(ABC):
         raise ValueError(f"compensator={self.name!r} has no parametrized rule family: its fixed rules are "
                          f"constant actions")
 
-    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
-        """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s``: the
-        inverse a reference policy acts through, in the env's action mode."""
+    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
+        """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s`` (and
+        ``first``): the inverse a reference policy acts through, in the env's action mode."""
         return self.action_map.action(gains)
 
     @abstractmethod

@@ -334,6 +334,8 @@ class GroupFilterCompensator(Compensator):
         if base.shape != (self.action_map.n,):
             raise ValueError(f"residual_base must have {self.action_map.n} entries (one per gain "
                              f"{list(self.action_map.names)}), got {len(base)}")
+        if np.any(np.abs(base) > 1.0):
+            raise ValueError(f"residual_base must be a tuple of actions in [-1, 1], got {tuple(base.tolist())}")
         self.residual_base = base
         self.rules = {"thum-ltv": lambda t, first, dt: self._schedule(t + 0.5 * dt),
                       "thum-lti1": lambda t, first, dt: self._schedule(np.zeros(len(t))),
@@ -342,7 +344,7 @@ class GroupFilterCompensator(Compensator):
     def _schedule(self, t: np.ndarray) -> np.ndarray:
         return np.concatenate(self.design.gains_at(t), axis=-1)
 
-    def decide(self, action: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+    def decide(self, action: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Absolute mode: the :class:`GainMap`. Residual mode: the design's schedule at
         ``t_mid_s`` times residual_range^a, in the box."""
         if not self.residual:
@@ -352,7 +354,7 @@ class GroupFilterCompensator(Compensator):
         scale = self.residual_range ** np.clip(self.residual_base + np.clip(action, -1.0, 1.0), -1.0, 1.0)
         return self.action_map.clip(np.concatenate([Kr * scale[:, :n], Zr * scale[:, n:]], axis=-1))
 
-    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Residual mode: a = log(gains / schedule(t_mid)) / log(residual_range) (ValueError
         where the gains lie outside the residual box, which no action reaches)."""
         if not self.residual:

@@ -269,6 +269,62 @@ class RPTCCompensator(Compensator):
         self.learn_gain = np.zeros(ctx.num_envs)
         self.rules = {"rptc-paper": lambda t, first, dt: self._paper(t, first, True),
                       "rptc-no-relearn": lambda t, first, dt: self._paper(t, first, False)}
+        c = ctx.config
+        self.residual = c.action_mode == "residual"
+        self.residual_range = c.residual_range
+        self.decision_s = c.samples_per_decision * ctx.drive.Ts
+        self.residual_rule = self.rules["rptc-paper"]
+        if c.residual_base is not None:
+            try:
+                self.residual_rule = self.fixed_rule(np.asarray(c.residual_base, dtype=np.float64))
+            except ValueError as exc:
+                raise ValueError(f"residual_base (the rule acted around, {self.fixed_rule_params}): {exc}") from None
+
+    def _reference(self, t_mid_s, first) -> np.ndarray:
+        """The residual mode's rule: its gains (B, 2) for the intervals whose middle is ``t_mid_s``."""
+        t = np.asarray(t_mid_s, dtype=np.float64)
+        first = np.ones(len(t), dtype=bool) if first is None else np.asarray(first, dtype=bool)
+        return self.residual_rule(t - 0.5 * self.decision_s, first, self.decision_s)
+
+    def decide(self, action, t_mid_s, first=None):
+        """Absolute mode: the :class:`LearnMap`. Residual mode, around the rule ``residual_base``
+        (fixed-rule parameters; None: ``rptc-paper``): a_learn in (-0.5, 0.5) keeps the rule's
+        learn switch, beyond ±0.5 forces it on or off; α = the rule's α × residual_range^a_alpha,
+        within alpha_range."""
+        if not self.residual:
+            return self.action_map.gains(action)
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        ref = self._reference(t_mid_s, first)
+        learn = np.where(ref[:, 0] > 0.5, a[:, 0] > -0.5, a[:, 0] > 0.5)
+        return self.action_map.clip(np.stack([learn.astype(np.float64), ref[:, 1] * self.residual_range ** a[:, 1]],
+                                             -1))
+
+    def action_for(self, gains, t_mid_s, first=None):
+        """Residual mode: a_learn = 0 where the gains learn as the rule does, ±1 where they do not;
+        a_alpha = log(α / the rule's α) / log(residual_range) on learning intervals (0 elsewhere;
+        ValueError beyond ±1, which no action reaches)."""
+        if not self.residual:
+            return self.action_map.action(gains)
+        g = np.atleast_2d(np.asarray(gains, dtype=np.float64))
+        ref = self._reference(t_mid_s, first)
+        learn = g[:, 0] > 0.5
+        a_learn = np.where(learn == (ref[:, 0] > 0.5), 0.0, np.where(learn, 1.0, -1.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a_alpha = np.where(learn, np.log(g[:, 1] / ref[:, 1]) / math.log(self.residual_range), 0.0)
+        bad = ~np.isfinite(a_alpha) | (np.abs(a_alpha) > 1.0 + 1e-9)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"learning weight {g[i, 1]:.6g} at t = {1e3 * np.ravel(t_mid_s)[i]:.3g} ms is outside "
+                             f"the residual box (the rule's {ref[i, 1]:.6g} ×{self.residual_range:g}^[-1, 1]): run "
+                             "this rule with action_mode='absolute'")
+        return np.stack([a_learn, np.clip(a_alpha, -1.0, 1.0)], -1)
+
+    def _revolution(self, t_s) -> np.ndarray:
+        """The revolution (0, 1, …) since arrival an interval starting at ``t_s`` (s) lies in.
+        A policy reads t from the float32 observation (t_since · episode length), which puts an
+        interval that starts on a revolution up to ~1e-5 revolutions before it on long episodes:
+        the 1e-3 revolutions of slack count it in the revolution it starts."""
+        return np.floor(np.asarray(t_s, dtype=np.float64) / self.rev_s + 1e-3)
 
     fixed_rule_params = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
 
@@ -300,7 +356,7 @@ class RPTCCompensator(Compensator):
                                  f"{np.unique(a[bad]).tolist()}")
 
         def rule(t_s, first, dt):
-            r = np.floor(np.asarray(t_s) / self.rev_s + 1e-6) - settle
+            r = self._revolution(t_s) - settle
             first = np.asarray(first, dtype=bool)
             k = np.where(first, k1, k2)
             window = (r >= 0) & (r < k)
@@ -312,8 +368,8 @@ class RPTCCompensator(Compensator):
 
     def _paper(self, t_s: np.ndarray, first: np.ndarray, relearn: bool) -> np.ndarray:
         d = self.design
-        g = np.array([paper_learning_gain(d, int(np.floor(t / self.rev_s + 1e-6)), bool(f))
-                      if (f or relearn) else 0.0 for t, f in zip(t_s, first)])
+        g = np.array([paper_learning_gain(d, int(k), bool(f))
+                      if (f or relearn) else 0.0 for k, f in zip(self._revolution(t_s), first)])
         return np.stack([(g > 0).astype(np.float64), np.where(g > 0, g, d.alpha)], -1)
 
     def reset(self, members) -> None:
@@ -344,7 +400,7 @@ def _rptc_spec(name: str, design: str, summary: str, bench: dict) -> Compensator
         return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
 
     return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,
-                           rules=("rptc-paper", "rptc-no-relearn"), bench=bench)
+                           rules=("rptc-paper", "rptc-no-relearn"), bench=bench, action_modes=("absolute", "residual"))
 
 
 # with NRRO in the loop, the experiments' versions: FB-RPTC with its Q filter, FF-RPTC storing an average

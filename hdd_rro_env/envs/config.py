@@ -128,10 +128,11 @@ class TrackFollowConfig:
     # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop; None: 'continuous' where the
     # drive's controller has a continuous model, else 'discrete' (ieej2022)
     phase: str | None = None
-    action_mode: str = "absolute"  # 'absolute': a sets K, ζ; 'residual': a scales the design's schedule
-    residual_range: float = 4.0  # residual mode: K, ζ = schedule(t) · residual_range^a (then the box)
-    # residual mode: the constant action the agent's acts around, a_total = clip(base + a, -1, 1)
-    # (e.g. a robust rule found before training); None: 0, the paper's schedule itself
+    action_mode: str = "absolute"  # 'absolute': a sets the gains; 'residual': a acts relative to a rule
+    residual_range: float = 4.0  # residual mode: gains = rule(t) · residual_range^a (then the box)
+    # residual mode: the rule acted around. The group filter: the constant action added to the
+    # agent's, a_total = clip(base + a, -1, 1) (e.g. a robust rule found before training); an RPTC:
+    # the parameters of its fixed rule (Compensator.fixed_rule_params). None: the paper's rule
     residual_base: tuple[float, ...] | None = None
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
 
@@ -198,7 +199,6 @@ class TrackFollowConfig:
         base = self.residual_base
         if base is not None:
             _check("residual_base", self.action_mode == "residual", "None unless action_mode='residual'", base)
-            _check("residual_base", all(-1.0 <= x <= 1.0 for x in base), "a tuple of actions in [-1, 1]", base)
         if self.action_mode not in spec.action_modes:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
                              f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "

@@ -468,11 +468,16 @@ class BatchedCore:
 
     def gains_for(self, action: np.ndarray) -> np.ndarray:
         """Physical gains (B, n) of every member for ``action`` (B, act_dim) this interval, from
-        the compensator (residual mode: relative to its paper's schedule at the middle of the
-        interval, restarted at arrival and at each seek)."""
+        the compensator (residual mode: relative to its rule at the middle of the interval,
+        restarted at arrival and at each seek, on the first track or a later one)."""
         dt = self.n_interval * self.drive.Ts
         t_mid = self.since * self.drive.Ts + 0.5 * dt
-        return self.compensator.decide(action, t_mid)
+        return self.compensator.decide(action, t_mid, self.first_track())
+
+    def first_track(self) -> np.ndarray:
+        """Whether each member is on its episode's first track (no seek yet; the observation's
+        seek_dist is 0 there)."""
+        return self.last_seek == 0 if self.seek else np.ones(self.B, dtype=bool)
 
     def _start_due_seeks(self, sel: np.ndarray) -> None:
         """Start the seeks planned for the next interval: the runout becomes the new track's and
