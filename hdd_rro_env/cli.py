@@ -8,7 +8,6 @@ a missing optional extra) prints one line ``hdd-rro: error: …`` and exits with
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 import sys
@@ -86,15 +85,24 @@ def _drives(args) -> int:
 
 
 def _reproduce(args) -> int:
-    from .reproduce import format_table, to_json
+    from .reproduce import PAPERS, format_table, run, run_many, to_json
 
     if args.out:
         writable_dir(args.out, "--out")
-    mod = importlib.import_module(f".reproduce.{args.paper}", __package__)
-    rows = mod.rows()
-    print(to_json(rows) if args.format == "json" else format_table(rows))
-    if args.out:
-        for p in mod.figures(Path(args.out)):
+    papers = list(PAPERS) if "all" in args.paper else list(dict.fromkeys(args.paper))
+    if len(papers) == 1 and args.backend is None:  # one paper: one task, in this process
+        done = {papers[0]: run(papers[0], args.out)}
+    else:
+        done = run_many(papers, args.out, args.backend, args.workers)
+    if len(done) == 1:
+        (rows, paths), = done.values()
+        print(to_json(rows) if args.format == "json" else format_table(rows))
+    elif args.format == "json":
+        print(json.dumps({p: json.loads(to_json(rows)) for p, (rows, _) in done.items()}, indent=2))
+    else:
+        print("\n\n".join(f"## {p}\n\n{format_table(rows)}" for p, (rows, _) in done.items()))
+    for _, paths in done.values():
+        for p in paths:
             print(f"wrote {p}", file=sys.stderr)
     return 0
 
@@ -263,9 +271,11 @@ def _args_drives(d) -> None:
 def _args_reproduce(r) -> None:
     from .reproduce import PAPERS
 
-    r.add_argument("paper", choices=PAPERS)
+    r.add_argument("paper", nargs="+", choices=PAPERS + ("all",),
+                   help="one or more papers, or all; several run as one task each on --backend")
     r.add_argument("--format", choices=("table", "json"), default="table")
     r.add_argument("--out", help="directory for the figures")
+    _backend_args(r)
 
 
 def _args_perf(f) -> None:

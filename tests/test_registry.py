@@ -177,3 +177,12 @@ def test_a_users_compensator_runs_through_gym_make_evaluate_and_a_bench_group(us
     assert set(by) == {"none", "test-peak-nominal: test-peak"}
     row = by["test-peak-nominal: test-peak"]
     assert row.benefit > 0 and math.isfinite(row.gm_db)  # an LTI add-on has loop margins
+
+
+def test_several_reproductions_run_as_tasks_and_give_the_stored_numbers(capsys):
+    papers = ["thum2009", "nishina2009"]
+    assert main(["reproduce", *papers, "--format", "json", "--backend", "process", "--workers", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out) == papers
+    for paper in papers:
+        _assert_same(out[paper], json.loads((FIXTURES / f"reproduce_{paper}.json").read_text()))
