@@ -22,12 +22,18 @@ from hdd_rro_env.compensators import registry
 __all__ = ["ReferencePolicy", "policy_names", "make_policy", "fixed_rule_policy"]
 
 
+def _core(env):
+    """The batched core behind a single env, a vector env or the SB3 adapter."""
+    return getattr(getattr(env, "unwrapped", env), "core", None) or env.core
+
+
 class ReferencePolicy:
-    """The rule ``name`` of the env's compensator as an SB3-like ``predict(obs, state=None,
+    """The rule ``name`` of the env's compensator (or the given ``rule``, a
+    :data:`~hdd_rro_env.compensators.base.Rule`) as an SB3-like ``predict(obs, state=None,
     episode_start=None, deterministic=True)``. ValueError when the compensator has no such rule."""
 
     def __init__(self, env, name: str, rule=None) -> None:
-        core = getattr(getattr(env, "unwrapped", env), "core", None) or env.core
+        core = _core(env)
         comp = core.compensator
         self.core, self.name = core, name
         self.gain_map = core.gain_map
@@ -71,8 +77,7 @@ class ReferencePolicy:
 def fixed_rule_policy(env, params) -> ReferencePolicy:
     """The fixed rule of parameters ``params`` (one row, or one row per member) from the family
     of ``env``'s compensator (:meth:`~hdd_rro_env.compensators.base.Compensator.fixed_rule`)."""
-    core = getattr(getattr(env, "unwrapped", env), "core", None) or env.core
-    return ReferencePolicy(env, "fixed rule", rule=core.compensator.fixed_rule(params))
+    return ReferencePolicy(env, "fixed rule", rule=_core(env).compensator.fixed_rule(params))
 
 
 def policy_names() -> list[str]:

@@ -2,13 +2,15 @@
 scheduler do on a scenario set?
 
 For a field group (:class:`FieldGroup`: an environment, its keywords with ``scenario=`` and a
-grid of constant actions) three fixed rules are scored on the same held-out episodes:
+grid of fixed rules — constant actions, or for compensators whose decisions are events, such as an
+RPTC's learning windows, the parameters of its fixed-rule family, ``Compensator.fixed_rule``)
+three fixed rules are scored on the same held-out episodes:
 
 * the paper's rule as printed (a reference policy, e.g. ``thum-ltv``);
-* the robust rule: the constant action of the grid with the lowest mean cost J over the
+* the robust rule: the rule of the grid with the lowest mean cost J over the
   scenario's distribution on *tuning* episodes (seeds disjoint from the scored ones) — the best
   fixed setting one can choose without knowing the episode's hidden draw;
-* the per-episode oracle: for each scored episode, the grid's best constant action for that very
+* the per-episode oracle: for each scored episode, the grid's best rule for that very
   episode (it knows the hidden draw, and its noise realization: an optimistic bound on what any
   fixed setting chosen per episode reaches).
 
@@ -42,9 +44,10 @@ TUNING_SEED0 = 3_000_000
 @dataclass(frozen=True)
 class FieldGroup:
     """One bench group under a scenario set: the environment and its keywords (with
-    ``scenario``), the paper's rule (a reference policy), the grid of constant actions
-    (``levels[i]``: the values of action component i) and the paper's other rules, scored beside
-    it (reference policies run in absolute action mode: a rule sets physical gains)."""
+    ``scenario``), the paper's rule (a reference policy), the grid (``levels[i]``: the values of
+    component i of a constant action, or of the ``rule_params``) and the paper's other rules,
+    scored beside it (reference policies run in absolute action mode: a rule sets physical
+    gains)."""
 
     label: str
     env_id: str
@@ -114,9 +117,11 @@ _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
 #: grid, on the fine grid. The AFC and adaptive-repetitive groups run their nominal bench episodes
 #: (absolute mode) with their step sizes on grids over the whole log map: wu2007 MFX-LMS + Kalman's
 #: μ and r (9 × 5), perez2008 the LMS μ of the adaptive Q (13). The RPTC groups' grid points are
-#: learning rules (RPTCCompensator.fixed_rule): fujimoto2005 the first track's window length and
-#: weight (no later tracks), nishina2009 the first track's N0-average (weight 1: eq. 17 bounds the
-#: weight per revolution to [1/6, 5/6]) and the re-learning after each seek.
+#: learning rules (RPTCCompensator.fixed_rule): settling (the papers' 2 revolutions, or none),
+#: the first track's average (fujimoto2005: its length and weight; nishina2009: weight 1, as eq. 17
+#: bounds the weight per revolution to [1/6, 5/6]), each later track's window (nishina2009) and
+#: re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules
+#: on 48 tuning episodes: re-learning every other revolution).
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),

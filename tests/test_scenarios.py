@@ -391,3 +391,15 @@ def test_rptc_residual_mode_refuses_a_bad_rule_and_rules_outside_its_box():
     with pytest.raises(ValueError, match="outside the residual box"):
         for _ in range(10):
             obs, *_ = env.step(pol.predict(obs)[0])
+
+
+def test_a_rule_read_from_the_float32_observation_counts_every_revolution_as_it_starts():
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    g = headroom.field_group("fujimoto2005")  # 100 revolutions: float32 t_since falls short of 20 of them
+    point = np.array([0, 5, 0.6, 0, 0.4, 2, 0.05])
+    r = evaluate_policy(g.policy(point), g.env_id, 1, **g.kwargs)
+    comp = gym.make(g.env_id, **g.kwargs).unwrapped.core.compensator
+    exact = comp.fixed_rule(point)(np.arange(100) * comp.rev_s, np.ones(100, bool), comp.rev_s)
+    assert np.array_equal(r.gains[0, :, 0], exact[:, 0])
+    assert r.gains[0, 6::2, 0].all() and not r.gains[0, 5::2, 0].any()  # every other revolution to the end

@@ -254,7 +254,9 @@ class RPTCCompensator(Compensator):
     learns every revolution after settling, FF-RPTC stores the period once after settling, with
     re-learning the first track's N0-average and then one revolution at α after each seek
     (Nishina & Fujimoto eq. 16); ``rptc-no-relearn`` — the same without re-learning (the
-    paper's comparison: the first track's signal is kept for every later track)."""
+    paper's comparison: the first track's signal is kept for every later track). Their family of
+    fixed rules is :meth:`fixed_rule`; in ``residual`` action mode the action acts around one of
+    them (:meth:`decide`)."""
 
     def __init__(self, spec: CompensatorSpec, ctx: BuildContext, design: RPTCDesign) -> None:
         super().__init__(spec, ctx)
@@ -280,13 +282,13 @@ class RPTCCompensator(Compensator):
             except ValueError as exc:
                 raise ValueError(f"residual_base (the rule acted around, {self.fixed_rule_params}): {exc}") from None
 
-    def _reference(self, t_mid_s, first) -> np.ndarray:
+    def _reference(self, t_mid_s: np.ndarray, first: np.ndarray | None) -> np.ndarray:
         """The residual mode's rule: its gains (B, 2) for the intervals whose middle is ``t_mid_s``."""
         t = np.asarray(t_mid_s, dtype=np.float64)
         first = np.ones(len(t), dtype=bool) if first is None else np.asarray(first, dtype=bool)
         return self.residual_rule(t - 0.5 * self.decision_s, first, self.decision_s)
 
-    def decide(self, action, t_mid_s, first=None):
+    def decide(self, action: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Absolute mode: the :class:`LearnMap`. Residual mode, around the rule ``residual_base``
         (fixed-rule parameters; None: ``rptc-paper``): a_learn in (-0.5, 0.5) keeps the rule's
         learn switch, beyond ±0.5 forces it on or off; α = the rule's α × residual_range^a_alpha,
@@ -299,7 +301,7 @@ class RPTCCompensator(Compensator):
         return self.action_map.clip(np.stack([learn.astype(np.float64), ref[:, 1] * self.residual_range ** a[:, 1]],
                                              -1))
 
-    def action_for(self, gains, t_mid_s, first=None):
+    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Residual mode: a_learn = 0 where the gains learn as the rule does, ±1 where they do not;
         a_alpha = log(α / the rule's α) / log(residual_range) on learning intervals (0 elsewhere;
         ValueError beyond ±1, which no action reaches)."""
