@@ -34,7 +34,7 @@ from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 
 __all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "ConstantPolicy", "rule_costs", "measure",
-           "field_group"]
+           "field_group", "identifiability"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
@@ -219,3 +219,34 @@ def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: 
     best = int(np.argmin(m))
     per = np.argmin(J, axis=1)
     return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[per], J[np.arange(len(J)), per], m)
+
+
+def identifiability(group: FieldGroup, point, label, episodes: int = 768, samples: int | None = None,
+                    seed0: int = TUNING_SEED0 + 20_000, ridge: float = 1.0) -> float:
+    """How well the PES tells an episode's hidden condition: the held-out accuracy of a linear
+    discriminant (pooled covariance + ``ridge`` · I on standardized features) that predicts
+    ``label(draw)`` (a :class:`~hdd_rro_env.scenarios.FieldDraw` → class) from the log Welch
+    spectrum of the first ``samples`` PES samples (None: the whole episode) under the fixed rule
+    ``point``; fitted on the first half of ``episodes`` (seeds ``seed0`` + i), scored on the
+    other half. Chance is 1 / (number of classes)."""
+    from scipy import signal
+
+    from . import drives, scenarios
+
+    seeds = [seed0 + i for i in range(episodes)]
+    r = evaluate_policy(group.policy(np.asarray(point, dtype=np.float64)), group.env_id, episodes, seeds=seeds,
+                        **group.kwargs)
+    drive = group.kwargs.get("drive", "thum2009")
+    field = scenarios.get(group.scenario, drive)
+    y = np.array([label(scenarios.draw(field, s, drives.plant_cases(drive))) for s in seeds])
+    pes = r.pes_nm[:, :samples]
+    _, P = signal.welch(pes, fs=1.0 / drives.spec(drive).Ts, nperseg=min(256, pes.shape[1]), axis=-1)
+    X = np.log(P[:, 1:] + 1e-300)
+    train, test = np.arange(episodes) < episodes // 2, np.arange(episodes) >= episodes // 2
+    Z = (X - X[train].mean(0)) / (X[train].std(0) + 1e-12)
+    classes = np.unique(y[train])
+    M = np.stack([Z[train & (y == c)].mean(0) for c in classes])
+    R = Z[train] - M[np.searchsorted(classes, y[train])]
+    W = np.linalg.solve(R.T @ R / train.sum() + ridge * np.eye(Z.shape[1]), M.T)
+    pred = classes[np.argmax(Z @ W - 0.5 * np.sum(M.T * W, axis=0), axis=1)]
+    return float(np.mean(pred[test] == y[test]))

@@ -403,3 +403,12 @@ def test_a_rule_read_from_the_float32_observation_counts_every_revolution_as_it_
     exact = comp.fixed_rule(point)(np.arange(100) * comp.rev_s, np.ones(100, bool), comp.rev_s)
     assert np.array_equal(r.gains[0, :, 0], exact[:, 0])
     assert r.gains[0, 6::2, 0].all() and not r.gains[0, 5::2, 0].any()  # every other revolution to the end
+
+
+def test_the_pes_spectrum_tells_the_ieej2022_temperature_and_not_a_label_it_does_not_carry():
+    g = headroom.field_group("ieej2022")
+    robust = [0.5, 0.5, 1.0, 0.5]
+    # 5 ms of PES: the fan resonances move ±4 % with the temperature
+    assert headroom.identifiability(g, robust, lambda d: (d.case - 1) % 3, episodes=96, samples=250) > 0.9
+    # a label drawn independently of the PES (a far digit of the NRRO level): chance, 1/2
+    assert headroom.identifiability(g, robust, lambda d: int(d.nrro_level * 1e9) % 2, episodes=96) < 0.75
