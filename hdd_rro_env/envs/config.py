@@ -201,8 +201,8 @@ class TrackFollowConfig:
             _check("residual_base", self.action_mode == "residual", "None unless action_mode='residual'", base)
         if self.action_mode not in spec.action_modes:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
-                             f"(its action modes: {list(spec.action_modes)}; 'residual' scales a reference schedule, "
-                             "which only compensators with a time-varying paper schedule have)")
+                             f"(its action modes: {list(spec.action_modes)}; 'residual' acts around a rule that varies "
+                             "in time, which only the group filter's schedule and an RPTC's learning rules are)")
 
     def _check_scenario(self) -> None:
         """The scenario exists on the drive, and no keyword it replaces is set as well."""
