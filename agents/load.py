@@ -7,6 +7,9 @@ from pathlib import Path
 
 __all__ = ["load_agent", "LearnedPolicy", "ZOO", "resolve", "shipped"]
 
+#: the keywords that shape the observation, with their defaults: an agent sees what it was trained on
+OBSERVATION_KEYS = {"pes_bands_hz": (), "observe_case": False}
+
 #: the shipped agents (installed as package data)
 ZOO = Path(__file__).resolve().parent / "zoo"
 
@@ -125,8 +128,10 @@ def load_agent(path: str | Path, env_id: str | None = None):
 
     factory.compensator = meta.get("compensator", "group-filter")
     factory.env_id = meta["env_id"]
-    # the action semantics the agent was trained with; evaluation must use them too
+    # the action semantics and the observation the agent was trained with; evaluation must use
+    # them too (on the evaluation's own episodes)
     factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
                           if k in ("action_mode", "residual_range", "residual_base")}
+    factory.env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
     factory.scenario = meta["env_kwargs"].get("scenario", "nominal")
     return factory

@@ -88,7 +88,14 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
         raise ValueError(f"compensator {compensator!r} trains on {comp_env} (its paper's episodes), got env {env_id!r}")
     torch.set_num_threads(1)  # two threads made SAC 4-15x slower on a 2-core machine
     hp = dict(hyperparams(env_id, algo))
-    hp["kwargs"] = {**hp["kwargs"], **(hp_overrides or {})}
+    over = dict(hp_overrides or {})
+    known = set(hp["kwargs"]) | {"policy_kwargs"}
+    if set(over) - known:
+        raise ValueError(f"unknown hyperparameter(s) {sorted(set(over) - known)} for {algo} on {env_id}; "
+                         f"allowed: {sorted(known)}")
+    if "policy_kwargs" in over:  # merged: an override of one policy keyword keeps the others
+        over["policy_kwargs"] = {**hp["kwargs"].get("policy_kwargs", {}), **over["policy_kwargs"]}
+    hp["kwargs"] = {**hp["kwargs"], **over}
     hp_env = dict(hp.get("env_kwargs", {}))
     own = {**comp_kw, **(env_kwargs or {})}
     if own.get("scenario", "nominal") != "nominal":  # the scenario draws the plant: not the default ±10 %
@@ -112,13 +119,15 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
           eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
-          group: str | None = None, scenario: str = "nominal") -> Path:
-    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``."""
+          group: str | None = None, scenario: str = "nominal", hp_overrides: dict | None = None) -> Path:
+    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``.
+    ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (``policy_kwargs``
+    merged key by key)."""
     from stable_baselines3.common.callbacks import EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     out = Path(out)
-    model, venv, eval_env, hp, kw = build_training(algo, env_id, seed, compensator, group, env_kwargs,
+    model, venv, eval_env, hp, kw = build_training(algo, env_id, seed, compensator, group, env_kwargs, hp_overrides,
                                                    tb_dir=str(out / "tb"), verbose=verbose, scenario=scenario)
     steps = int(hp["timesteps"] if timesteps is None else timesteps)
     if steps < 1:

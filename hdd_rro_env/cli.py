@@ -48,6 +48,20 @@ def _duration(text: str) -> float:
     return v
 
 
+def _hyperparam(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` with a JSON value (``gamma=0.9``, ``policy_kwargs.log_std_init=-1.2``)."""
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"must be KEY=VALUE (e.g. gamma=0.9), got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        raise argparse.ArgumentTypeError(f"{key}: the value must be a JSON number, string or list, got {value!r}") \
+            from None
+
+
 def writable_dir(path: str | Path, flag: str) -> Path:
     """``path`` created if needed and checked writable before a long run (ValueError naming
     ``flag`` otherwise), so a run never fails at its end for want of a place to write."""
@@ -227,6 +241,20 @@ def _zoo(args) -> int:
     return 0
 
 
+def _overrides(pairs) -> dict | None:
+    """``--hyperparam`` pairs as algorithm keywords (``policy_kwargs.X`` into policy_kwargs)."""
+    if not pairs:
+        return None
+    out: dict = {}
+    for key, value in pairs:
+        head, _, sub = key.partition(".")
+        if sub:
+            out.setdefault(head, {})[sub] = value
+        else:
+            out[key] = value
+    return out
+
+
 def _train(args) -> int:
     from hdd_rro_env.agents.train import train
 
@@ -238,7 +266,7 @@ def _train(args) -> int:
                 env_kwargs=({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
                                                             if args.residual_base else {})) if args.residual else None,
                 group=args.group,
-                scenario=args.scenario)
+                scenario=args.scenario, hp_overrides=_overrides(args.hyperparam))
     print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
     return 0
 
@@ -332,6 +360,9 @@ def _args_train(t) -> None:
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="train on the field group of --env (with --group G: that paper group's field group, e.g. "
                    "--group nishina2009): the episodes of hdd-rro bench --scenario field")
+    t.add_argument("--hyperparam", type=_hyperparam, action="append", default=None, metavar="KEY=VALUE",
+                   help="replace one of the (env, algo) entry's algorithm keywords (agents/config.py), e.g. gamma=0.9 "
+                   "or policy_kwargs.log_std_init=-1.2; repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -32,9 +32,10 @@ import numpy as np
 
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+from .pes import third_octave_bands
 
 __all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "ConstantPolicy", "rule_costs", "measure",
-           "field_group", "identifiability"]
+           "field_group", "hidden_draws", "condition_value", "identifiability"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
@@ -112,9 +113,12 @@ _IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
 #: dampings, which set how wide a notch is and so whether it covers a line that moved, on the fine
 #: grid ×1/4 … ×4 (the whole action box); the gains on ×1/2, ×1, ×2 (measured on the 96 scored
 #: field episodes with the robust dampings: K_1 or K_2 ×1/4 or ×4, or K_2 = 0, all cost more, J
-#: 17.2-32.6 against 13.9). ieej2022's fan-line filter (5850 and 6660 Hz; 30 ms episodes of 30
-#: decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of a ×1/2 … ×2
-#: grid, on the fine grid. The AFC and adaptive-repetitive groups run their nominal bench episodes
+#: 17.2-32.6 against 13.9). ieej2022's fan-line filter (5850 and 6660 Hz; the nominal group's 100 ms
+#: episodes of 100 decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of
+#: a ×1/2 … ×2 grid, on the fine grid; its observation adds the PES's one-third-octave band powers
+#: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
+#: moves the 11-14 kHz hump and the 2-4 kHz crossover region, the temperature the modes and the fan
+#: lines; docs/results.md). The AFC and adaptive-repetitive groups run their nominal bench episodes
 #: (absolute mode) with their step sizes on grids over the whole log map: wu2007 MFX-LMS + Kalman's
 #: μ and r (9 × 5), perez2008 the LMS μ of the adaptive Q (13). The RPTC groups' grid points are
 #: learning rules (RPTCCompensator.fixed_rule): settling (the papers' 2 revolutions, or none),
@@ -140,8 +144,9 @@ FIELD_GROUPS = (
                ((0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6)),
                ("rptc-no-relearn",), rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
-               dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=30 * _IEEJ22_DEC,
-                    decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC), "thum-ltv",
+               dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=100 * _IEEJ22_DEC,
+                    decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC,
+                    pes_bands_hz=third_octave_bands(2000.0, 25_200.0)), "thum-ltv",
                (_FINE, _COARSE, _FINE, _COARSE)),
 )
 
@@ -200,12 +205,43 @@ class Headroom:
     J_robust: np.ndarray  # per scored episode
     oracle_actions: np.ndarray  # (episodes, d)
     J_oracle: np.ndarray
-    J_tuning_mean: np.ndarray  # (G,) mean cost of each grid point on the tuning episodes
+    J_tuning: np.ndarray  # (tuning episodes, G): every grid point on every tuning episode
+    J_grid: np.ndarray  # (episodes, G): every grid point on every scored episode
+
+    @property
+    def J_tuning_mean(self) -> np.ndarray:
+        """(G,) mean cost of each grid point on the tuning episodes."""
+        return self.J_tuning.mean(axis=0)
 
     @property
     def headroom_pct(self) -> float:
         jr = float(np.mean(self.J_robust))
         return 100.0 * (jr - float(np.mean(self.J_oracle))) / jr
+
+    def condition_costs(self, tuning_labels, labels) -> np.ndarray:
+        """J per scored episode of the *condition rule*: for each class of ``labels`` (one per
+        scored episode, e.g. its plant case), the grid point with the lowest mean cost on the
+        tuning episodes of that class (``tuning_labels``, one per tuning episode; the robust rule
+        for a class no tuning episode has). What a scheduler that knew only the hidden condition,
+        not the episode's noise, could reach with fixed rules: the part of the headroom that
+        inferring the condition can take."""
+        tl, sl = np.asarray(tuning_labels), np.asarray(labels)
+        if len(tl) != len(self.J_tuning) or len(sl) != len(self.J_grid):
+            raise ValueError(f"tuning_labels and labels must hold one label per tuning and scored episode "
+                             f"({len(self.J_tuning)} and {len(self.J_grid)}), got {len(tl)} and {len(sl)}")
+        robust = int(np.argmin(self.J_tuning_mean))
+        out = np.empty(len(sl))
+        for c in np.unique(sl):
+            m = tl == c
+            best = int(np.argmin(self.J_tuning[m].mean(axis=0))) if m.any() else robust
+            out[sl == c] = self.J_grid[sl == c, best]
+        return out
+
+    def condition_pct(self, tuning_labels, labels) -> float:
+        """(J_robust − J_condition) / J_robust in %: the headroom's part that knowing the
+        condition ``labels`` is worth (:meth:`condition_costs`)."""
+        jr = float(np.mean(self.J_robust))
+        return 100.0 * (jr - float(np.mean(self.condition_costs(tuning_labels, labels)))) / jr
 
 
 def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: str = DEFAULT_BACKEND,
@@ -215,10 +251,27 @@ def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: 
     tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)], backend=backend, workers=workers)
     J = rule_costs(group, [EVAL_SEED0 + i for i in range(episodes)], backend=backend, workers=workers)
     A = group.actions()
-    m = tune.mean(axis=0)
-    best = int(np.argmin(m))
+    best = int(np.argmin(tune.mean(axis=0)))
     per = np.argmin(J, axis=1)
-    return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[per], J[np.arange(len(J)), per], m)
+    return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[per], J[np.arange(len(J)), per], tune, J)
+
+
+def hidden_draws(group: FieldGroup, seeds) -> list:
+    """The hidden draws (:class:`~hdd_rro_env.scenarios.FieldDraw`) of the group's episodes of
+    ``seeds``, as its environment draws them."""
+    from . import drives, scenarios
+
+    drive = group.kwargs.get("drive", "thum2009")
+    field = scenarios.get(group.scenario, drive)
+    return [scenarios.draw(field, int(s), drives.plant_cases(drive)) for s in seeds]
+
+
+def condition_value(group: FieldGroup, h: Headroom, label) -> float:
+    """:meth:`Headroom.condition_pct` of ``h`` (measured by :func:`measure` on ``group``) for the
+    condition ``label(draw)`` of each episode's hidden draw, e.g. ``lambda d: d.case``."""
+    tuning = [label(d) for d in hidden_draws(group, [TUNING_SEED0 + i for i in range(len(h.J_tuning))])]
+    scored = [label(d) for d in hidden_draws(group, [EVAL_SEED0 + i for i in range(len(h.J_grid))])]
+    return h.condition_pct(tuning, scored)
 
 
 def identifiability(group: FieldGroup, point, label, episodes: int = 768, samples: int | None = None,
@@ -231,14 +284,13 @@ def identifiability(group: FieldGroup, point, label, episodes: int = 768, sample
     other half. Chance is 1 / (number of classes)."""
     from scipy import signal
 
-    from . import drives, scenarios
+    from . import drives
 
     seeds = [seed0 + i for i in range(episodes)]
     r = evaluate_policy(group.policy(np.asarray(point, dtype=np.float64)), group.env_id, episodes, seeds=seeds,
                         **group.kwargs)
+    y = np.array([label(d) for d in hidden_draws(group, seeds)])
     drive = group.kwargs.get("drive", "thum2009")
-    field = scenarios.get(group.scenario, drive)
-    y = np.array([label(scenarios.draw(field, s, drives.plant_cases(drive))) for s in seeds])
     pes = r.pes_nm[:, :samples]
     _, P = signal.welch(pes, fs=1.0 / drives.spec(drive).Ts, nperseg=min(256, pes.shape[1]), axis=-1)
     X = np.log(P[:, 1:] + 1e-300)

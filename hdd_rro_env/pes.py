@@ -3,12 +3,13 @@ units of the trace, nm unless noted)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["PESStats", "split_repeatable", "pes_stats", "amplitude_spectrum", "settling_time",
-           "harmonic_phasors"]
+           "harmonic_phasors", "third_octave_bands"]
 
 
 def split_repeatable(pes: np.ndarray, sectors: int) -> tuple[np.ndarray, np.ndarray]:
@@ -93,3 +94,19 @@ def settling_time(z: np.ndarray, fs_hz: float, period_s: float, initial: float,
     if not len(above):
         return 0.0
     return (above[-1] + w) / fs_hz  # end of the first window that stays inside
+
+
+def third_octave_bands(lo_hz: float, hi_hz: float) -> tuple[tuple[float, float], ...]:
+    """The one-third-octave bands (IEC 61260-1, base ten: centres 1000 · 10^(k/10) Hz, edges at
+    the centre × 10^(±1/20)) whose centres lie in [lo_hz, hi_hz] within 1 % (the nominal centres
+    round the exact ones: 1995 Hz is the 2 kHz band), as (lo, hi) Hz pairs rounded to 0.1 Hz, the
+    last cut at ``hi_hz`` where its upper edge lies beyond (e.g. a Nyquist frequency)."""
+    if not 0.0 < lo_hz <= hi_hz:
+        raise ValueError(f"third_octave_bands needs 0 < lo_hz <= hi_hz, got {lo_hz!r}, {hi_hz!r}")
+    k0 = math.ceil(10 * math.log10(0.99 * lo_hz / 1000))
+    k1 = math.floor(10 * math.log10(1.01 * hi_hz / 1000))
+    out = []
+    for k in range(k0, k1 + 1):
+        fc = 1000.0 * 10 ** (k / 10)
+        out.append((round(fc * 10 ** -0.05, 1), round(min(fc * 10 ** 0.05, hi_hz), 1)))
+    return tuple(out)

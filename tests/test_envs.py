@@ -133,10 +133,57 @@ def test_gain_map_round_trips_and_documents_ranges():
     ("plant_variation", 0.5, r"plant_variation must be in \[0, 0.3\]"),
     ("zeta_range", (0.2, 0.1), "zeta_range must be"),
     ("offtrack_limit_tracks", -1, "offtrack_limit_tracks must be in"),
+    ("pes_bands_hz", ((3000.0, 2000.0),), r"pes_bands_hz must be \(lo, hi\) Hz bands with 0 <= lo < hi <= 20000"),
+    ("pes_bands_hz", ((1010.0, 1100.0),), "holds no frequency bin of the harmonic window .* every 500 Hz"),
 ])
 def test_bad_config_names_the_field_and_range(field, value, msg):
     with pytest.raises(ValueError, match=msg):
         gym.make("HDDTrackFollow-v0", **{field: value})
+
+
+def test_pes_band_features_are_the_running_mean_of_hann_periodograms_since_arrival():
+    from scipy import signal
+
+    from hdd_rro_env.pes import third_octave_bands
+
+    bands = ((500.0, 1000.0), *third_octave_bands(2000.0, 8000.0))
+    # JSON gives the bands as lists (a saved agent's env_kwargs): the same environment
+    env = gym.make("HDDTrackFollow-v0", pes_bands_hz=[list(b) for b in bands])
+    core = env.unwrapped.core
+    assert core.cfg.pes_bands_hz == bands
+    names = env.unwrapped.obs_names
+    cols = [names.index(f"pes_band_{lo:g}_{hi:g}") for lo, hi in bands]
+    obs, _ = env.reset(seed=5)
+    assert np.all(obs[cols] == -6.0)  # no window of this track yet
+    fs, W, n, scale = 1 / core.drive.Ts, core.n_window, core.n_interval, 0.05 * core.pitch
+    pes, seen = [], []
+    for _ in range(12):
+        obs, *_, info = env.step(env.action_space.sample())
+        pes.append(info["pes_nm"])
+        seen.append(obs[cols])
+    y = np.concatenate(pes)
+    acc = []
+    for k in range(12):  # scipy's Hann periodogram of each full window, band by band (an oracle)
+        end = (k + 1) * n
+        if end >= W:
+            f, P = signal.periodogram(y[end - W:end], fs, window="hann", scaling="density")
+            acc.append([P[(f >= lo) & (f < hi)].sum() * fs / W for lo, hi in bands])
+        want = 0.5 * np.log10(np.mean(acc, axis=0) / scale**2) if acc else np.full(len(bands), -6.0)
+        np.testing.assert_allclose(seen[k], want, rtol=1e-5, atol=1e-5)
+
+
+def test_pes_band_features_start_again_at_each_seek():
+    env = gym.make("HDDTrackSeek-v0", pes_bands_hz=((1500.0, 2500.0),), revs_per_track=1)
+    col = env.unwrapped.obs_names.index("pes_band_1500_2500")
+    obs, info = env.reset(seed=2)
+    track, seen = info["track"], []
+    for _ in range(45):
+        obs, *_, info = env.step(np.zeros(4, dtype=np.float32))
+        seen.append((info["track"] != track, obs[col]))
+        track = info["track"]
+    after_seek = [v for moved, v in seen if moved]
+    assert after_seek and all(v == -6.0 for v in after_seek)
+    assert sum(v > -6.0 for _, v in seen) >= 30  # all but the first window of each track
 
 
 def test_unknown_keyword_is_rejected():

@@ -89,7 +89,7 @@ def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_
         assert json.dumps([r.as_dict() for r in on_ray]) == json.dumps([r.as_dict() for r in serial])
     finally:
         ray.shutdown()
-    for _ in range(100):  # the workers exit asynchronously after the shutdown
+    for _ in range(300):  # the workers exit asynchronously after the shutdown (slowly on a busy machine)
         if not _ray_processes():
             break
         time.sleep(0.1)

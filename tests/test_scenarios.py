@@ -196,6 +196,23 @@ def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
     assert any(p.name.endswith("_vs_robust.png") for p in paths)
 
 
+def test_the_condition_rule_lies_between_the_robust_rule_and_the_oracle_and_is_robust_for_one_class():
+    h = headroom.measure(SMALL, 6, 6, backend="serial")
+    assert np.array_equal(h.J_grid[:, np.argmin(h.J_tuning_mean)], h.J_robust)
+    one = h.condition_costs([0] * 6, [0] * 6)  # one class: its tuning episodes are all of them
+    assert np.array_equal(one, h.J_robust) and h.condition_pct([0] * 6, [0] * 6) == 0.0
+    # a class per scored episode that no tuning episode has: the robust rule again
+    assert np.array_equal(h.condition_costs([9] * 6, list(range(6))), h.J_robust)
+    line = headroom.condition_value(SMALL, h, lambda d: d.plants[0].freq)  # the head's resonance factor
+    freq = [[d.plants[0].freq for d in headroom.hidden_draws(SMALL, s0 + np.arange(6))]
+            for s0 in (headroom.TUNING_SEED0, headroom.EVAL_SEED0)]
+    J = h.condition_costs(*freq)
+    assert line == pytest.approx(100 * (h.J_robust.mean() - J.mean()) / h.J_robust.mean())
+    assert np.all(J >= h.J_oracle)
+    with pytest.raises(ValueError, match="one label per tuning and scored episode"):
+        h.condition_costs([0] * 5, [0] * 6)
+
+
 def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train
@@ -203,10 +220,12 @@ def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     from hdd_rro_env.evaluation import evaluate_policy
 
     out = train("recurrentppo", "HDDTrackFollow-v0", timesteps=16 * 80, out=tmp_path / "r", progress_bar=False,
-                env_kwargs={"action_mode": "residual"}, scenario="field", eval_freq=10_000)
+                env_kwargs={"action_mode": "residual", "pes_bands_hz": ((1500.0, 2500.0),)}, scenario="field",
+                eval_freq=10_000)
     meta = json.loads((out / "train.json").read_text())
     assert meta["algo"] == "recurrentppo" and meta["env_kwargs"]["scenario"] == "field"
     factory = load_agent(out, "HDDTrackFollow-v0")
+    assert factory.env_kwargs["pes_bands_hz"] == [[1500.0, 2500.0]]  # it sees the bands it was trained with
     kw = {**SMALL.kwargs, **factory.env_kwargs}
     a = evaluate_policy(factory, "HDDTrackFollow-v0", 3, **kw)
     b = evaluate_policy(factory, "HDDTrackFollow-v0", 3, **kw)

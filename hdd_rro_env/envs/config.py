@@ -125,6 +125,10 @@ class TrackFollowConfig:
     # (at least one decision interval)
     harmonic_window_ms: float | None = None
     pes_obs_scale_tracks: float = 0.05  # PES features are divided by this (tracks)
+    # PES band powers in the observation, (lo, hi) Hz per band (lo <= f < hi): the PES's RMS in the
+    # band, averaged over the harmonic windows since arrival (or the last seek), as log10 of
+    # RMS / pes_obs_scale. Each band must hold a frequency bin of the window (spacing 1 / window)
+    pes_bands_hz: tuple[tuple[float, float], ...] = ()
     # φ_i = arg T0(jω_i) from the 'continuous' or 'discrete' loop; None: 'continuous' where the
     # drive's controller has a continuous model, else 'discrete' (ieej2022)
     phase: str | None = None
@@ -189,6 +193,7 @@ class TrackFollowConfig:
         _check("zeta_range", 0.0 < zl < zh <= 1.0, "(lo, hi) with 0 < lo < hi <= 1", self.zeta_range)
         _check("pes_obs_scale_tracks", 1e-4 <= self.pes_obs_scale_tracks <= 10.0, "in [1e-4, 10] tracks",
                self.pes_obs_scale_tracks)
+        self._check_bands()
         _check("phase", self.phase in ("continuous", "discrete"), "'continuous' or 'discrete'", self.phase)
         if self.phase == "continuous" and (dspec.controller.discrete is not None or dspec.secondary):
             raise ValueError(f"phase='continuous' needs a continuous controller model; {self.drive}'s is published "
@@ -223,6 +228,20 @@ class TrackFollowConfig:
         if zl is not None and not any(abs(f - zl.line_hz) < 1e-9 for f, _ in self.rro_lines):
             raise ValueError(f"scenario={self.scenario!r} moves the {zl.line_hz:g} Hz RRO line by zone, but rro_lines "
                              f"{self.rro_lines!r} has no line at {zl.line_hz:g} Hz")
+
+    def _check_bands(self) -> None:
+        """Every PES band within [0, Nyquist], lo < hi, holding at least one bin of the window's
+        spectrum; at most 32 bands."""
+        ts = drives.spec(self.drive).Ts
+        nyq, df = 0.5 / ts, 1.0 / (self.samples_per_window * ts)
+        _check("pes_bands_hz", len(self.pes_bands_hz) <= 32, "at most 32 (lo, hi) bands", self.pes_bands_hz)
+        for lo, hi in self.pes_bands_hz:
+            _check("pes_bands_hz", 0.0 <= lo < hi <= nyq, f"(lo, hi) Hz bands with 0 <= lo < hi <= {nyq:g} Hz "
+                   f"(the {self.drive} Nyquist frequency)", (lo, hi))
+            if math.ceil(lo / df - 1e-9) * df >= hi - 1e-9:
+                raise ValueError(f"pes_bands_hz band {(lo, hi)!r} holds no frequency bin of the harmonic window "
+                                 f"({self.samples_per_window} samples: bins every {df:.6g} Hz); widen the band or "
+                                 "lengthen harmonic_window_ms")
 
     def _resolve_times(self) -> None:
         """Fill the derived times and check every time against the period it is counted in: the
@@ -276,7 +295,8 @@ class TrackFollowConfig:
         def as_tuple(k, v):  # JSON gives lists; tuples of pairs stay tuples of tuples
             if not isinstance(v, list | tuple):
                 return v
-            return tuple(tuple(x) if isinstance(x, list | tuple) else x for x in v) if k == "rro_lines" else tuple(v)
+            pairs = k in ("rro_lines", "pes_bands_hz")
+            return tuple(tuple(x) if isinstance(x, list | tuple) else x for x in v) if pairs else tuple(v)
 
         return cls(**{k: as_tuple(k, v) for k, v in kwargs.items()})
 

@@ -20,6 +20,11 @@ Observation (float32, ``obs_names`` lists them in order):
   h{f}_amp, h{f}_cos, h{f}_sin  per compensated harmonic f: amplitude of the PES at f over the
                  harmonic window / pes_obs_scale (clipped to [0, 50]) and its phase against the
                  disk's angular position (servo sector 0 = phase 0)
+  pes_band_<lo>_<hi>  (pes_bands_hz only) per band, log10 of the PES's RMS in [lo, hi) Hz /
+                 pes_obs_scale, averaged over the harmonic windows since arrival (or the last
+                 seek; Hann-windowed periodograms of the window less its mean, one per
+                 interval once the window is full;
+                 before that -6), clipped to [-6, 2]
   a_<gain>       the last action in [-1, 1], one per schedulable gain in the compensator's order
                  (group filter a_K{i}, a_zeta{i} — absolute mode: the gains in force; residual
                  mode: their log-scale factors on the design's schedule; AFC a_mu, a_kalman_r;
@@ -55,6 +60,7 @@ from dataclasses import replace
 
 import numpy as np
 from gymnasium.error import ResetNeeded
+from scipy import signal as sg
 
 from .. import drives, scenarios
 from ..compensators import registry
@@ -67,6 +73,10 @@ from ..substep_disturbance import model as substep_model
 from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real
 
 __all__ = ["BatchedCore"]
+
+
+#: the range of a band-power feature, log10(RMS / pes_obs_scale)
+_BAND_LOG_RANGE = (-6.0, 2.0)
 
 
 def _episode_rng(seed: int) -> np.random.Generator:
@@ -117,6 +127,7 @@ class BatchedCore:
         names = ["pes_rms", "pes_peak", "pes_rms_window"]
         for f in self.harmonics_hz:
             names += [f"h{f:g}_amp", f"h{f:g}_cos", f"h{f:g}_sin"]
+        names += [f"pes_band_{lo:g}_{hi:g}" for lo, hi in c.pes_bands_hz]
         names += [f"a_{g}" for g in self.gain_map.names]
         self.act_dim = self.gain_map.n
         names += ["t_since"] + (["seek_dist"] if self.seek else []) + (["plant_case"] if c.observe_case else [])
@@ -127,12 +138,19 @@ class BatchedCore:
         for i, nme in enumerate(names):
             lo[i], hi[i] = ((-1.0, 1.0) if nme.endswith(("_cos", "_sin")) or nme.startswith(("a_", "seek_dist"))
                             else (0.0, 2.0) if nme == "pes_peak" else (0.0, 1.0) if nme in ("t_since", "plant_case")
-                            else (0.0, 50.0))
+                            else _BAND_LOG_RANGE if nme.startswith("pes_band_") else (0.0, 50.0))
         self.obs_low, self.obs_high = lo, hi
         # harmonic estimator: complex exponentials against the disk angle (sector index)
         S = self.drive.spec.sectors
         self._harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * self.drive.Ts  # rad per sample
         self._S = S
+        # band powers: a band's mean square = Σ over its bins of 2|X_k|² / (W Σ w²) (Hann window w)
+        self._hann = sg.get_window("hann", self.n_window)
+        f_bins = np.fft.rfftfreq(self.n_window, self.drive.Ts)
+        self._band_bins = np.array([(f_bins >= lo - 1e-9) & (f_bins < hi - 1e-9) for lo, hi in c.pes_bands_hz],
+                                   dtype=np.float64).reshape(len(c.pes_bands_hz), len(f_bins))
+        self._band_bins *= np.where((f_bins > 0) & (f_bins < 0.5 / self.drive.Ts), 2.0, 1.0) / (
+            self.n_window * np.sum(self._hann**2))
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
         self._alloc()
@@ -168,6 +186,8 @@ class BatchedCore:
         self.head = np.zeros(B, dtype=np.int64)  # the head in use (field scenarios with head switches)
         self.head_plants: list[tuple] = [(PlantVariation(),)] * B  # the episode's plant of each head
         self.line_offset = np.zeros(B, dtype=np.int64)  # the zone's RRO line offset (harmonics)
+        self.band_sum = np.zeros((B, len(self.cfg.pes_bands_hz)))  # Σ band mean squares since arrival (nm²)
+        self.band_count = np.zeros(B, dtype=np.int64)  # windows summed in band_sum
 
     def _initial_gains(self) -> np.ndarray:
         comp = self.compensator
@@ -271,6 +291,8 @@ class BatchedCore:
         self.step_count[i] = 0
         self.since[i] = 0
         self.window[i] = 0.0
+        self.band_sum[i] = 0.0
+        self.band_count[i] = 0
         self.action[i] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
         self.gains_applied[i] = self._initial_gains()
         self.sum_y[i] = self.sum_y2[i] = 0.0
@@ -457,6 +479,12 @@ class BatchedCore:
             self.window[sel] = y[sel, -W:]
         else:
             self.window[sel] = np.concatenate([self.window[sel, n:], y[sel]], axis=1)
+        if len(self._band_bins):  # once the window holds only this track's PES
+            full = sel[self.since[sel] >= W]
+            x = self.window[full]
+            X = np.fft.rfft((x - x.mean(axis=1, keepdims=True)) * self._hann, axis=1)  # as Welch: mean removed
+            self.band_sum[full] += (X.real**2 + X.imag**2) @ self._band_bins.T
+            self.band_count[full] += 1
         truncated = (self.step_count >= self.n_steps) & ~terminated
         self.needs_reset[sel] |= (terminated | truncated)[sel]
         if self.seek:
@@ -497,6 +525,8 @@ class BatchedCore:
                 self.streams[i].rro = self._surface(i, int(self.head[i]), new)
             self.streams[i].set_track(new)
             self.since[i] = 0
+            self.band_sum[i] = 0.0
+            self.band_count[i] = 0
             self.last_seek[i] = dist
             if self.cfg.seek_mode == "move":
                 dr, u = self._seek_profile(dist * self.pitch)
@@ -545,6 +575,13 @@ class BatchedCore:
             o[:, j + 1] = np.where(amp > 0, cc / safe, 1.0)
             o[:, j + 2] = np.where(amp > 0, ss / safe, 0.0)
             j += 3
+        nb = len(self._band_bins)
+        if nb:
+            cnt = self.band_count[rows]
+            ms = self.band_sum[rows] / np.maximum(cnt, 1)[:, None]
+            with np.errstate(divide="ignore"):
+                o[:, j: j + nb] = np.where(cnt[:, None] > 0, 0.5 * np.log10(ms / scale**2), _BAND_LOG_RANGE[0])
+            j += nb
         o[:, j: j + self.act_dim] = self.action[rows]
         j += self.act_dim
         o[:, j] = self.since[rows] * self.drive.Ts / self.reset_period_s

@@ -1,5 +1,6 @@
 """The batched core on every core: B members split into contiguous shards, each a
-:class:`~hdd_rro_env.envs.core.BatchedCore` in a worker process of its own.
+:class:`~hdd_rro_env.envs.core.BatchedCore`, the first in the calling process and each other one
+in a worker process of its own.
 
 A member's episode depends only on its own seed and actions (the members of a batch never mix), so
 a member in a shard runs exactly as in one serial core, bit for bit. The shards step in parallel;
@@ -26,27 +27,52 @@ def _snapshot(core: BatchedCore, names) -> dict:
     return {k: getattr(core, k).copy() for k in names}
 
 
+def _answer(core: BatchedCore, cmd: str, args):
+    """A shard's answer to ``reset`` (several members: [(local index, episode seed)], one options)
+    or ``step`` (actions, members)."""
+    if cmd == "reset":
+        pairs, options = args
+        obs = [core.reset_member(i, seed, options) for i, seed in pairs]
+        return obs, _snapshot(core, STATE)
+    actions, members = args
+    obs, r, te, tr, blk = core.step(actions, members)
+    return obs, r, te, tr, core.error_signal(blk), _snapshot(core, STATE + AFTER_STEP)
+
+
 def _serve(conn, config, n: int) -> None:
     core = BatchedCore(config, n)
     while True:
         cmd, args = conn.recv()
-        if cmd == "reset":  # several members: [(local index, episode seed)], one options
-            pairs, options = args
-            try:
-                obs = [core.reset_member(i, seed, options) for i, seed in pairs]
-                conn.send(("ok", (obs, _snapshot(core, STATE))))
-            except Exception as exc:  # noqa: BLE001 - sent back and raised in the parent
-                conn.send(("error", exc))
-        elif cmd == "step":
-            actions, members = args
-            try:
-                obs, r, te, tr, blk = core.step(actions, members)
-                conn.send(("ok", (obs, r, te, tr, core.error_signal(blk), _snapshot(core, STATE + AFTER_STEP))))
-            except Exception as exc:  # noqa: BLE001
-                conn.send(("error", exc))
-        else:
+        if cmd == "close":
             conn.close()
             return
+        try:
+            conn.send(("ok", _answer(core, cmd, args)))
+        except Exception as exc:  # noqa: BLE001 - sent back and raised in the parent
+            conn.send(("error", exc))
+
+
+class _InProcess:
+    """The first shard, run by the parent itself while the worker processes run theirs: a
+    connection whose ``send`` computes the answer that ``recv`` then returns (so it is sent to
+    last, after the workers have their commands)."""
+
+    def __init__(self, config, n: int) -> None:
+        self.core = BatchedCore(config, n)
+        self._answer = None
+
+    def send(self, msg) -> None:
+        cmd, args = msg
+        if cmd == "close":
+            return
+        try:
+            self._answer = ("ok", _answer(self.core, cmd, args))
+        except Exception as exc:  # noqa: BLE001 - raised by recv, after the workers have answered
+            self._answer = ("error", exc)
+
+    def recv(self):
+        out, self._answer = self._answer, None
+        return out
 
 
 class _Block:
@@ -70,7 +96,10 @@ class ShardedCore:
         self.shards = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         self.conns, self.procs = [], []
         with forkserver() as ctx:
-            for a, b in self.shards:
+            for k, (a, b) in enumerate(self.shards):
+                if k == 0:  # the parent's own share: it would otherwise wait idle for the workers
+                    self.conns.append(_InProcess(config, b - a))
+                    continue
                 parent, child = ctx.Pipe()
                 p = ctx.Process(target=_serve, args=(child, config, b - a), daemon=True)
                 p.start()
@@ -116,8 +145,8 @@ class ShardedCore:
         for j, (i, s) in enumerate(zip(members, seeds)):
             k, _ = self._shard(i)
             where.setdefault(k, []).append((j, i - self.shards[k][0], s))
-        for k, items in where.items():
-            self.conns[k].send(("reset", ([(loc, s) for _, loc, s in items], options)))
+        for k in sorted(where, reverse=True):  # the parent's own shard (0) last
+            self.conns[k].send(("reset", ([(loc, s) for _, loc, s in where[k]], options)))
         obs = np.zeros((len(members), self.obs_dim), dtype=np.float32)
         errors = []
         for k, items in where.items():
@@ -139,7 +168,8 @@ class ShardedCore:
         sel = np.arange(self.B) if members is None else np.asarray(members)
         BatchedCore.check_ready(self, sel)  # refused before any shard moves
         busy = []
-        for k, (lo, hi) in enumerate(self.shards):
+        for k in reversed(range(len(self.shards))):  # the parent's own shard (0) last
+            lo, hi = self.shards[k]
             mine = sel[(sel >= lo) & (sel < hi)] - lo
             if len(mine):
                 self.conns[k].send(("step", (a[lo:hi], mine)))
