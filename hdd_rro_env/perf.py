@@ -129,11 +129,12 @@ def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
             "vector_speedup_vs_sync": batched / sync}
 
 
-def vector_parallel_speedup(num_envs: int = 256, steps: int = 30, workers: int | None = None) -> dict:
+def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int | None = None) -> dict:
     """Env-steps/s of the batched HDDTrackFollow-v0 vector env at ``num_envs`` members in one
-    process against the same members in ``workers`` shards (worker processes; default: every
-    core), same seeds and actions (autoresets included), and whether they gave the same
-    observations and rewards bit for bit."""
+    process against the same members in ``workers`` shards (the calling process and worker
+    processes; default: every core), same seeds and actions, and whether they gave the same
+    observations and rewards bit for bit. The default 160 steps are four 40-decision episodes:
+    every member's next-step autoreset is timed three times, as in training."""
     from .envs.vector import HDDTrackFollowVectorEnv
     from .parallel import default_workers
 

@@ -22,9 +22,8 @@ Observation (float32, ``obs_names`` lists them in order):
                  disk's angular position (servo sector 0 = phase 0)
   pes_band_<lo>_<hi>  (pes_bands_hz only) per band, log10 of the PES's RMS in [lo, hi) Hz /
                  pes_obs_scale, averaged over the harmonic windows since arrival (or the last
-                 seek; Hann-windowed periodograms of the window less its mean, one per
-                 interval once the window is full;
-                 before that -6), clipped to [-6, 2]
+                 seek): Hann-windowed periodograms of the window less its mean, one per interval
+                 once the window is full (-6 before that), clipped to [-6, 2]
   a_<gain>       the last action in [-1, 1], one per schedulable gain in the compensator's order
                  (group filter a_K{i}, a_zeta{i} — absolute mode: the gains in force; residual
                  mode: their log-scale factors on the design's schedule; AFC a_mu, a_kalman_r;

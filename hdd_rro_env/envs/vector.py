@@ -23,7 +23,7 @@ class BatchedEpisodes:
     def __init__(self, config: TrackFollowConfig, num_envs: int, workers: int = 1) -> None:
         if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
-        if workers > 1:  # shards of the members in worker processes, each as a serial core
+        if workers > 1:  # shards of the members (this process and workers), each as a serial core
             from .sharded import ShardedCore
 
             self.core = ShardedCore(config, num_envs, int(workers))

@@ -3,7 +3,8 @@ for 8 revolutions each, with each method; score the estimate as a feedforward ta
 Δσ(RPES) (eq. 32) and Δσ(RTPE) (eq. 38) over the tracks (mean and spread), Table I and Figs.
 7, 10, 13, 14, 17-19.
 
-Scenario choices (the paper's data are recorded and not published), all here:
+Scenario choices (the paper's results are simulations whose plant, runout and noise it does not
+publish), all here:
   * drive ``wu2007`` (7200 rpm, 180 sectors), its NRRO model; the RRO is the written-in part only
     (no spindle eccentricity: it is the drive's, not the servo writer's, and the inverse-sensitivity
     design that leaves f1-f3 out presumes as much);
