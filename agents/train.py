@@ -116,6 +116,16 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     return model, venv, eval_env, hp, kw
 
 
+def _hyperparam_flags(overrides: dict | None) -> str:
+    """``overrides`` as the ``--hyperparam KEY=VALUE`` flags that give them."""
+    out = ""
+    for k, v in (overrides or {}).items():
+        items = v.items() if k == "policy_kwargs" else [(None, v)]
+        for sub, x in items:
+            out += f" --hyperparam {k if sub is None else f'{k}.{sub}'}={json.dumps(x)}"
+    return out
+
+
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
           eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
@@ -158,7 +168,10 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
                    f"--timesteps {steps} --seed {seed} --out {out}" + (f" --group {group}" if group else "")
                    + (" --residual" if kw.get("action_mode") == "residual" else "")
-                   + (f" --scenario {scenario}" if scenario != "nominal" else ""),
+                   + (" --residual-base " + " ".join(f"{x:g}" for x in kw["residual_base"])
+                      if kw.get("residual_base") is not None else "")
+                   + (f" --scenario {scenario}" if scenario != "nominal" else "")
+                   + _hyperparam_flags(hp_overrides),
     }
     (out / "train.json").write_text(json.dumps(record, indent=2))
     return out

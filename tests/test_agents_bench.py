@@ -55,8 +55,11 @@ def test_hyperparameter_overrides_replace_the_entry_and_merge_policy_keywords(tm
 
     out = train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=tmp_path / "g", progress_bar=False,
                 hp_overrides={"gamma": 0.9, "policy_kwargs": {"log_std_init": -1.0}})
-    kw = json.loads((out / "train.json").read_text())["hyperparams"]["kwargs"]
+    meta = json.loads((out / "train.json").read_text())
+    kw = meta["hyperparams"]["kwargs"]
     assert kw["gamma"] == 0.9 and kw["policy_kwargs"] == {"net_arch": [64, 64], "log_std_init": -1.0}
+    # the recorded command gives the same run from the command line
+    assert meta["command"].endswith("--hyperparam gamma=0.9 --hyperparam policy_kwargs.log_std_init=-1.0")
     assert main(["train", "--algo", "ppo", "--hyperparam", "gama=0.9", "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown hyperparameter(s) ['gama']" in err and "'gamma'" in err
