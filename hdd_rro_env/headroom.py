@@ -106,7 +106,8 @@ _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
 _NINE, _THIRTEEN = tuple(np.linspace(-1.0, 1.0, 9)), tuple(np.linspace(-1.0, 1.0, 13))
 _RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
 _RPTC_UNUSED = ((3, 4), (5, 6))  # no alpha_later without a later window, no alpha_repeat without repeats
-_IEEJ22_DEC = 50 / 50_400 * 1e3  # ms: 50 samples
+_IEEJ22_FS = 50_400.0  # Hz: ieej2022's servo sample rate
+_IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
 #: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
@@ -146,7 +147,7 @@ FIELD_GROUPS = (
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=100 * _IEEJ22_DEC,
                     decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC,
-                    pes_bands_hz=third_octave_bands(2000.0, 25_200.0)), "thum-ltv",
+                    pes_bands_hz=third_octave_bands(2000.0, _IEEJ22_FS / 2)), "thum-ltv",
                (_FINE, _COARSE, _FINE, _COARSE)),
 )
 
