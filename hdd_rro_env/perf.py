@@ -129,35 +129,78 @@ def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
             "vector_speedup_vs_sync": batched / sync}
 
 
-def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int | None = None) -> dict:
+def _vector_rate(num_envs: int, acts: np.ndarray, workers: int = 1, barrier=None) -> tuple[float, list]:
+    """Env-steps/s of a batched HDDTrackFollow-v0 vector env of ``num_envs`` members in ``workers``
+    shards over the steps of ``acts`` (the first step and the set-up untimed; ``barrier``: waited on
+    before the clock starts), and each step's observations and rewards."""
+    from .envs.vector import HDDTrackFollowVectorEnv
+
+    env = HDDTrackFollowVectorEnv(num_envs=num_envs, workers=workers)
+    try:
+        env.reset(seed=0)
+        env.step(acts[0])
+        if barrier is not None:
+            barrier.wait()
+        t0 = time.perf_counter()
+        out = [env.step(a)[:2] for a in acts[1:]]
+        return (len(acts) - 1) * num_envs / (time.perf_counter() - t0), out
+    finally:
+        env.close()
+
+
+def _independent(num_envs: int, acts: np.ndarray, barrier, results) -> None:
+    results.put(_vector_rate(num_envs, acts, barrier=barrier)[0] / num_envs)
+
+
+def _independent_rate(num_envs: int, acts: np.ndarray, workers: int) -> float:
+    """Env-steps/s of ``workers`` processes that each step their own share of the members in a
+    one-process env, started together, never talking to each other: what this machine's cores give
+    this work without any communication (the ceiling of a sharded env)."""
+    from .parallel import forkserver
+
+    shares = np.diff(np.linspace(0, num_envs, workers + 1).round().astype(int))
+    with forkserver() as ctx:
+        barrier, results = ctx.Barrier(workers), ctx.Queue()
+        procs = [ctx.Process(target=_independent, args=(int(n), acts[:, :n], barrier, results)) for n in shares]
+        for p in procs:
+            p.start()
+        per_member = [results.get() for _ in procs]  # each share's steps/s per member
+        for p in procs:
+            p.join()
+    return (len(acts) - 1) * num_envs / max((len(acts) - 1) / r for r in per_member)
+
+
+def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int | None = None,
+                            repeat: int = 3) -> dict:
     """Env-steps/s of the batched HDDTrackFollow-v0 vector env at ``num_envs`` members in one
     process against the same members in ``workers`` shards (the calling process and worker
     processes; default: every core), same seeds and actions, and whether they gave the same
     observations and rewards bit for bit. The default 160 steps are four 40-decision episodes:
-    every member's next-step autoreset is timed three times, as in training."""
-    from .envs.vector import HDDTrackFollowVectorEnv
+    every member's next-step autoreset is timed three times, as in training.
+
+    ``repeat`` times in turn: one process, the sharded env, and ``workers`` independent processes
+    with a share of the members each (no communication: the machine's ceiling for this work); the
+    speedups are the medians of each turn's ratios to its one-process figure, so that a slow moment
+    of the machine weighs on both sides of a ratio."""
     from .parallel import default_workers
 
     workers = workers or default_workers()
     rng = np.random.default_rng(1)
     acts = rng.uniform(-1, 1, (steps, num_envs, 4)).astype(np.float32)
-
-    def run(w):
-        env = HDDTrackFollowVectorEnv(num_envs=num_envs, workers=w)
-        try:
-            env.reset(seed=0)
-            env.step(acts[0])
-            t0 = time.perf_counter()
-            out = [env.step(a)[:2] for a in acts[1:]]
-            return (steps - 1) * num_envs / (time.perf_counter() - t0), out
-        finally:
-            env.close()
-
-    one, a = run(1)
-    many, b = run(workers)
-    same = all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
-    return {"vector_env_256_steps_per_s_one_core": one, f"vector_env_256_steps_per_s_{workers}_workers": many,
-            "vector_env_parallel_speedup": many / one, "vector_env_parallel_identical": float(same)}
+    ones, manys, ceilings, same = [], [], [], True
+    for _ in range(repeat):
+        one, a = _vector_rate(num_envs, acts)
+        many, b = _vector_rate(num_envs, acts, workers)
+        same &= all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
+        ones.append(one)
+        manys.append(many)
+        ceilings.append(_independent_rate(num_envs, acts, workers))
+    ones = np.array(ones)
+    return {f"vector_env_{num_envs}_steps_per_s_one_core": float(np.median(ones)),
+            f"vector_env_{num_envs}_steps_per_s_{workers}_workers": float(np.median(manys)),
+            "vector_env_parallel_speedup": float(np.median(np.array(manys) / ones)),
+            "vector_env_parallel_ceiling": float(np.median(np.array(ceilings) / ones)),
+            "vector_env_parallel_identical": float(same)}
 
 
 def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:

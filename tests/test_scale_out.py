@@ -120,3 +120,23 @@ def test_a_sharded_vector_env_steps_every_member_as_the_serial_one():
     assert any(t.any() for _, _, _, t, _ in s1)  # the episodes ended and restarted
     with pytest.raises(ValueError, match="workers must be an integer >= 1"):
         gym.make_vec("HDDTrackFollow-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=0)
+
+
+def test_a_failed_reset_in_a_worker_shard_is_raised_and_leaves_its_member_needing_a_reset():
+    from hdd_rro_env.envs.config import TrackFollowConfig
+    from hdd_rro_env.envs.core import ResetNeeded
+    from hdd_rro_env.envs.sharded import ShardedCore
+
+    core = ShardedCore(TrackFollowConfig.from_kwargs(), 4, 2)
+    try:
+        core.reset_members(range(4), [0, 1, 2, 3])
+        assert not core.needs_reset.any()
+        with pytest.raises(ValueError, match="unknown reset option"):
+            core.reset_member(3, 7, {"trak": 5})  # member 3 lives in the worker process
+        assert core.needs_reset.tolist() == [False, False, False, True]
+        with pytest.raises(ResetNeeded, match="env 3 needs a reset"):
+            core.step(np.zeros((4, core.act_dim), np.float32))
+        obs, *_ = core.step(np.zeros((4, core.act_dim), np.float32), np.array([0, 1, 2]))
+        assert np.isfinite(obs[:3]).all()
+    finally:
+        core.close()

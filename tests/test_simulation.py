@@ -237,6 +237,8 @@ def test_perf_cli_reports_the_ratios_as_json(capsys):
     for k in ("ieej2022_samples_per_s", "ieej2022_kernel_samples_per_s", "ieej2022_speedup_vs_numpy_loop"):
         assert r[k] > 0
     assert r["ieej2022_max_abs_diff_vs_numpy_nm"] < 1e-9  # the compiled loop computes what the numpy loop does
+    assert r["vector_env_parallel_identical"] == 1.0  # the sharded env stepped every member as one process did
+    assert r["vector_env_parallel_speedup"] > 0 and r["vector_env_parallel_ceiling"] > 0
 
 
 def test_reproduce_writes_the_time_domain_figures(tmp_path, capsys):

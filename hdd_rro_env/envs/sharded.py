@@ -3,13 +3,16 @@
 in a worker process of its own.
 
 A member's episode depends only on its own seed and actions (the members of a batch never mix), so
-a member in a shard runs exactly as in one serial core, bit for bit. The shards step in parallel;
-the parent keeps the per-member state the vector envs read (tracks, running PES sums, flags,
-gains) and merges the shards' rows in member order. Workers come from the package's fork server
+a member in a shard runs exactly as in one serial core, bit for bit. The shards step in parallel
+and write their rows of the outputs and of the per-member state the vector envs read (tracks,
+running PES sums, flags, gains) into arrays shared with the parent, in member order; only the
+commands and a one-word answer go through the pipes. Workers come from the package's fork server
 (:mod:`hdd_rro_env.parallel`: single-threaded, the compiled loop preloaded).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -23,31 +26,85 @@ STATE = ("tracks", "sum_y", "sum_y2", "count", "step_count", "gains_applied", "c
 AFTER_STEP = ("last_unstable", "last_offtrack")
 
 
-def _snapshot(core: BatchedCore, names) -> dict:
-    return {k: getattr(core, k).copy() for k in names}
+def _layout(core: BatchedCore, n: int) -> dict:
+    """Name -> (shape, dtype) of the per-member arrays the shards share with the parent, for ``n``
+    members: a step's outputs and the state the vector envs read."""
+    out = {"obs": ((n, core.obs_dim), np.float32), "reward": ((n,), np.float64), "terminated": ((n,), np.bool_),
+           "truncated": ((n,), np.bool_), "pes": ((n, core.n_interval), np.float64)}
+    for k in STATE:
+        a = getattr(core, k)
+        out[k] = ((n,) + a.shape[1:], a.dtype)
+    out.update({k: ((n,), np.bool_) for k in AFTER_STEP})  # set by a core's first step
+    return out
 
 
-def _answer(core: BatchedCore, cmd: str, args):
+class _Shared:
+    """The per-member arrays of all B members in memory shared with the worker processes: each
+    shard writes its rows in place, so a step sends the parent no arrays through a pipe (pickling
+    and piping ~44 kB per step cost the worker ~0.4 ms of a ~4 ms step)."""
+
+    def __init__(self, ctx, layout: dict) -> None:
+        self.layout = layout
+        self.raw = {k: ctx.RawArray("b", max(int(np.prod(shape)) * np.dtype(dt).itemsize, 1))
+                    for k, (shape, dt) in layout.items()}
+
+    def arrays(self, lo: int = 0, hi: int | None = None) -> dict:
+        """Numpy views of the shared arrays, rows ``lo:hi``."""
+        out = {}
+        for k, (shape, dt) in self.layout.items():
+            a = np.frombuffer(self.raw[k], dtype=dt, count=int(np.prod(shape))).reshape(shape)
+            out[k] = a[lo:hi]
+        return out
+
+
+def _answer(core: BatchedCore, rows: dict, cmd: str, args) -> None:
     """A shard's answer to ``reset`` (several members: [(local index, episode seed)], one options)
-    or ``step`` (actions, members)."""
-    if cmd == "reset":
-        pairs, options = args
-        obs = [core.reset_member(i, seed, options) for i, seed in pairs]
-        return obs, _snapshot(core, STATE)
-    actions, members = args
-    obs, r, te, tr, blk = core.step(actions, members)
-    return obs, r, te, tr, core.error_signal(blk), _snapshot(core, STATE + AFTER_STEP)
+    or ``step`` (actions, members), written into its ``rows`` of the shared arrays once all of it
+    is computed; a call that raises writes only the members' state (a failed reset leaves its
+    member needing one)."""
+    names = STATE
+    try:
+        if cmd == "reset":
+            pairs, options = args
+            obs = [core.reset_member(i, seed, options) for i, seed in pairs]
+            for (i, _), o in zip(pairs, obs):
+                rows["obs"][i] = o
+        else:
+            actions, members = args
+            obs, r, te, tr, blk = core.step(actions, members)
+            rows["obs"][:], rows["reward"][:], rows["terminated"][:], rows["truncated"][:] = obs, r, te, tr
+            rows["pes"][:] = core.error_signal(blk)
+            names = STATE + AFTER_STEP
+    finally:
+        for k in names:
+            rows[k][:] = getattr(core, k)
 
 
-def _serve(conn, config, n: int) -> None:
-    core = BatchedCore(config, n)
+#: how long a process polls its pipe before it blocks (s): a process that blocks lets its core
+#: idle, and on a virtual machine waking an idle core costs ~0.1-0.2 ms a message (a pipe round
+#: trip after 2 ms of idling: 171 µs blocking, 72 µs polling, measured on the 2-core machine);
+#: polling is bounded so that workers left idle between rollouts give their cores back
+POLL_S = 0.005
+
+
+def _recv_soon(conn, poll_s: float = POLL_S):
+    """``conn.recv()``, polling for up to ``poll_s`` first."""
+    end = time.perf_counter() + poll_s
+    while not conn.poll(0) and time.perf_counter() < end:
+        pass
+    return conn.recv()
+
+
+def _serve(conn, config, lo: int, hi: int, shared: _Shared) -> None:
+    core, rows = BatchedCore(config, hi - lo), shared.arrays(lo, hi)
     while True:
-        cmd, args = conn.recv()
+        cmd, args = _recv_soon(conn)
         if cmd == "close":
             conn.close()
             return
         try:
-            conn.send(("ok", _answer(core, cmd, args)))
+            _answer(core, rows, cmd, args)
+            conn.send(("ok", None))
         except Exception as exc:  # noqa: BLE001 - sent back and raised in the parent
             conn.send(("error", exc))
 
@@ -57,8 +114,8 @@ class _InProcess:
     connection whose ``send`` computes the answer that ``recv`` then returns (so it is sent to
     last, after the workers have their commands)."""
 
-    def __init__(self, config, n: int) -> None:
-        self.core = BatchedCore(config, n)
+    def __init__(self, config, lo: int, hi: int, shared: _Shared) -> None:
+        self.core, self.rows = BatchedCore(config, hi - lo), shared.arrays(lo, hi)
         self._answer = None
 
     def send(self, msg) -> None:
@@ -66,9 +123,13 @@ class _InProcess:
         if cmd == "close":
             return
         try:
-            self._answer = ("ok", _answer(self.core, cmd, args))
+            _answer(self.core, self.rows, cmd, args)
+            self._answer = ("ok", None)
         except Exception as exc:  # noqa: BLE001 - raised by recv, after the workers have answered
             self._answer = ("error", exc)
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        return True
 
     def recv(self):
         out, self._answer = self._answer, None
@@ -96,12 +157,13 @@ class ShardedCore:
         self.shards = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         self.conns, self.procs = [], []
         with forkserver() as ctx:
+            self._shared = _Shared(ctx, _layout(self.template, num_envs))
             for k, (a, b) in enumerate(self.shards):
                 if k == 0:  # the parent's own share: it would otherwise wait idle for the workers
-                    self.conns.append(_InProcess(config, b - a))
+                    self.conns.append(_InProcess(config, a, b, self._shared))
                     continue
                 parent, child = ctx.Pipe()
-                p = ctx.Process(target=_serve, args=(child, config, b - a), daemon=True)
+                p = ctx.Process(target=_serve, args=(child, config, a, b, self._shared), daemon=True)
                 p.start()
                 child.close()
                 self.conns.append(parent)
@@ -110,29 +172,23 @@ class ShardedCore:
         for k in ("obs_dim", "act_dim", "obs_low", "obs_high", "obs_names", "drive", "pitch", "n_interval", "n_steps",
                   "n_cases", "dual", "gain_map", "seek"):
             setattr(self, k, getattr(t, k))
-        for k in STATE:
-            a = getattr(t, k)
-            setattr(self, k, np.zeros((num_envs,) + a.shape[1:], dtype=a.dtype))
-        for k in AFTER_STEP:
-            setattr(self, k, np.zeros(num_envs, dtype=bool))
+        self._rows = self._shared.arrays()
+        for k in STATE + AFTER_STEP:  # the members' state, as the shards last wrote it
+            setattr(self, k, self._rows[k])
         self.needs_reset[:] = True
 
     def check_actions(self, actions) -> np.ndarray:
         return BatchedCore.check_actions(self, actions)
 
-    def _shard(self, i: int) -> tuple[int, int]:
-        return next(k for k, (a, b) in enumerate(self.shards) if a <= i < b), i
+    def _shard(self, i: int) -> int:
+        return next(k for k, (a, b) in enumerate(self.shards) if a <= i < b)
 
     @staticmethod
     def _recv(conn):
-        status, value = conn.recv()
+        status, value = _recv_soon(conn)
         if status == "error":
             raise value
         return value
-
-    def _store(self, a: int, b: int, state: dict) -> None:
-        for k, v in state.items():
-            getattr(self, k)[a:b] = v
 
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         return self.reset_members([i], [seed], options)[0]
@@ -142,25 +198,15 @@ class ShardedCore:
         parallel; the observations in the order given."""
         members = [int(i) for i in members]
         where = {}
-        for j, (i, s) in enumerate(zip(members, seeds)):
-            k, _ = self._shard(i)
-            where.setdefault(k, []).append((j, i - self.shards[k][0], s))
+        for i, s in zip(members, seeds):
+            k = self._shard(i)
+            where.setdefault(k, []).append((i - self.shards[k][0], s))
         for k in sorted(where, reverse=True):  # the parent's own shard (0) last
-            self.conns[k].send(("reset", ([(loc, s) for _, loc, s in where[k]], options)))
-        obs = np.zeros((len(members), self.obs_dim), dtype=np.float32)
-        errors = []
-        for k, items in where.items():
-            try:
-                o, state = self._recv(self.conns[k])
-            except Exception as exc:  # every shard answers before the first error is raised
-                errors.append(exc)
-                continue
-            for (j, _, _), oj in zip(items, o):
-                obs[j] = oj
-            self._store(*self.shards[k], state)
+            self.conns[k].send(("reset", (where[k], options)))
+        errors = self._collect(where)
         if errors:
             raise errors[0]
-        return obs
+        return self._rows["obs"][members]
 
     def step(self, actions: np.ndarray, members: np.ndarray | None = None):
         """As :meth:`BatchedCore.step`, every shard at once."""
@@ -174,23 +220,22 @@ class ShardedCore:
             if len(mine):
                 self.conns[k].send(("step", (a[lo:hi], mine)))
                 busy.append(k)
-        obs = np.zeros((self.B, self.obs_dim), dtype=np.float32)
-        r = np.zeros(self.B)
-        te, tr = np.zeros(self.B, dtype=bool), np.zeros(self.B, dtype=bool)
-        pes = np.zeros((self.B, self.n_interval))
-        errors = []
-        for k in busy:
-            lo, hi = self.shards[k]
-            try:
-                o, rr, t1, t2, p, state = self._recv(self.conns[k])
-            except Exception as exc:  # every shard answers before the first error is raised
-                errors.append(exc)
-                continue
-            obs[lo:hi], r[lo:hi], te[lo:hi], tr[lo:hi], pes[lo:hi] = o, rr, t1, t2, p
-            self._store(lo, hi, state)
+        errors = self._collect(busy)
         if errors:
             raise errors[0]
-        return obs, r, te, tr, _Block(pes)
+        rows = self._rows
+        return (rows["obs"].copy(), rows["reward"].copy(), rows["terminated"].copy(), rows["truncated"].copy(),
+                _Block(rows["pes"].copy()))
+
+    def _collect(self, shards) -> list:
+        """Every shard's answer (each answers before the first error is raised): its errors."""
+        errors = []
+        for k in shards:
+            try:
+                self._recv(self.conns[k])
+            except Exception as exc:  # noqa: BLE001 - raised by the caller
+                errors.append(exc)
+        return errors
 
     def error_signal(self, blk: _Block) -> np.ndarray:
         return blk.pes
