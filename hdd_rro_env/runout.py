@@ -21,6 +21,7 @@ output disturbances, by default the IEEJ benchmark's, scaled by one factor per d
 from __future__ import annotations
 
 import math
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -360,7 +361,9 @@ def load_recorded(path: str | Path, sectors: int, pitch_nm: float) -> RecordedRu
             raise ValueError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
     elif path.suffix == ".csv":
         try:
-            data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+            with warnings.catch_warnings():  # an empty file is refused below, in our words
+                warnings.filterwarnings("ignore", message="loadtxt: input contained no data")
+                data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"{path}: not a numeric CSV ({e})") from None
         if data.size == 0:
