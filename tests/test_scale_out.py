@@ -140,3 +140,23 @@ def test_a_failed_reset_in_a_worker_shard_is_raised_and_leaves_its_member_needin
         assert np.isfinite(obs[:3]).all()
     finally:
         core.close()
+
+
+@pytest.mark.parametrize("env_id, kwargs", [("HDDTrackSeek-v0", {}), ("HDDTrackFollow-v0", {"drive": "ieej2022"})])
+def test_a_sharded_seek_or_dual_stage_vector_env_gives_the_serial_steps_and_infos(env_id, kwargs):
+    import gymnasium as gym
+
+    def run(workers):
+        env = gym.make_vec(env_id, num_envs=5, vectorization_mode="vector_entry_point", workers=workers, **kwargs)
+        rng = np.random.default_rng(0)
+        try:
+            first, _ = env.reset(seed=3)
+            return first, [env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)) for _ in range(12)]
+        finally:
+            env.close()
+
+    (o1, s1), (o2, s2) = run(1), run(2)
+    assert np.array_equal(o1, o2)
+    for a, b in zip(s1, s2):
+        assert all(np.array_equal(x, y) for x, y in zip(a[:4], b[:4]))
+        assert a[4].keys() == b[4].keys() and all(np.array_equal(a[4][k], b[4][k]) for k in a[4])
