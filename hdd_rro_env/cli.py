@@ -355,8 +355,8 @@ def _args_train(t) -> None:
                    "an RPTC's learning rule (see --residual-base)")
     t.add_argument("--residual-base", type=float, nargs="+", default=None, metavar="A",
                    help="with --residual: the rule to act around (e.g. the robust rule of hdd-rro bench --scenario "
-                   "field): the group filter's constant action, one per gain; an RPTC's seven fixed-rule "
-                   "parameters; default: the paper's rule")
+                   "field): the group filter's constant action, one per gain; an RPTC's eight fixed-rule "
+                   "parameters (or the first seven: no decay); default: the paper's rule")
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="train on the field group of --env (with --group G: that paper group's field group, e.g. "
                    "--group nishina2009): the episodes of hdd-rro bench --scenario field")

@@ -104,8 +104,10 @@ def _paper_kwargs(label: str, **extra) -> dict:
 
 _FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
 _NINE, _THIRTEEN = tuple(np.linspace(-1.0, 1.0, 9)), tuple(np.linspace(-1.0, 1.0, 13))
-_RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
-_RPTC_UNUSED = ((3, 4), (5, 6))  # no alpha_later without a later window, no alpha_repeat without repeats
+_RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat",
+              "decay_repeat")
+# no alpha_later without a later window, no alpha_repeat or decay_repeat without repeats
+_RPTC_UNUSED = ((3, 4), (5, 6), (5, 7))
 _IEEJ22_FS = 50_400.0  # Hz: ieej2022's servo sample rate
 _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 
@@ -138,11 +140,11 @@ FIELD_GROUPS = (
                _paper_kwargs("perez2008", compensator="arc-lms128", scenario="field"), "arc-paper", (_THIRTEEN,)),
     FieldGroup("fujimoto2005", "HDDTrackFollow-v0",
                _paper_kwargs("fujimoto2005", compensator="rptc-ff", scenario="field"), "rptc-paper",
-               ((0, 2), (1, 3, 5, 10, 15), (0.6, 0.8, 1.0), (0,), (0.4,), (0, 2, 4), (0.02, 0.05, 0.1)),
+               ((0, 2), (1, 3, 5, 10, 15), (0.6, 0.8, 1.0), (0,), (0.4,), (0, 2, 4), (0.02, 0.05, 0.1), (0, 1)),
                rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
     FieldGroup("nishina2009", "HDDTrackSeek-v0",
                _paper_kwargs("nishina2009", compensator="rptc-relearn", scenario="field"), "rptc-paper",
-               ((0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6)),
+               ((0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6), (0,)),
                ("rptc-no-relearn",), rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
     FieldGroup("ieej2022", "HDDTrackFollow-v0",
                dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=100 * _IEEJ22_DEC,

@@ -308,8 +308,8 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
 
 
 @pytest.mark.parametrize("label, paper, no_relearn", [
-    ("fujimoto2005", (2, 10, 1.0, 0, 0.4, 0, 0.02), None),
-    ("nishina2009", (2, 5, 1.0, 1, 0.4, 0, 0.5), (2, 5, 1.0, 0, 0.4, 0, 0.5))])
+    ("fujimoto2005", (2, 10, 1.0, 0, 0.4, 0, 0.02, 0), None),
+    ("nishina2009", (2, 5, 1.0, 1, 0.4, 0, 0.5, 0), (2, 5, 1.0, 0, 0.4, 0, 0.5, 0))])
 def test_the_rptc_rule_family_holds_the_papers_rules_exactly(label, paper, no_relearn):
     from hdd_rro_env.baselines import make_policy
 
@@ -335,14 +335,15 @@ def test_a_fixed_rule_outside_the_designs_alpha_range_or_on_a_constant_action_fa
         fixed_rule_policy(env, [2, 5, 1.0, 1, 0.4, 2, 0.9])
     with pytest.raises(ValueError, match="repeat 0 or >= 2"):
         fixed_rule_policy(env, [2, 5, 1.0, 1, 0.4, 1, 0.5])
-    with pytest.raises(ValueError, match="7 columns"):
+    with pytest.raises(ValueError, match="8 columns"):
         fixed_rule_policy(env, [5, 1.0])
     with pytest.raises(ValueError, match="compensator='group-filter' has no parametrized rule family"):
         fixed_rule_policy(gym.make("HDDTrackFollow-v0"), [2, 1, 1.0, 0, 0.5, 0, 0.5])
 
 
 def test_a_rule_family_group_tunes_and_names_its_robust_rule_on_the_same_episodes(tmp_path):
-    g = replace(headroom.field_group("fujimoto2005"), levels=((2,), (1, 10), (1.0,), (0,), (0.4,), (0, 2), (0.05,)))
+    g = replace(headroom.field_group("fujimoto2005"),
+                levels=((2,), (1, 10), (1.0,), (0,), (0.4,), (0, 2), (0.05,), (0,)))
     rows, results, rooms = field_bench.run_field_bench(3, 3, groups=(g,), zoo=tmp_path, progress=False,
                                                        backend="serial")
     h = rooms["fujimoto2005"]
@@ -365,6 +366,21 @@ def test_the_rptc_repeat_rule_learns_every_m_revolutions_after_the_first_window(
     assert np.flatnonzero(later[:, 0]).tolist() == [0, 3, 6, 9]
     np.testing.assert_allclose(first[[0, 1, 4], 1], [0.5, 0.5, 0.5])
     np.testing.assert_allclose(later[[0, 3], 1], [0.65, 0.5])
+
+
+def test_a_decaying_rptc_repeat_rule_continues_a_running_mean_down_to_the_designs_lowest_weight():
+    env = gym.make("HDDTrackSeek-v0", **headroom.field_group("nishina2009").kwargs)
+    comp = env.unwrapped.core.compensator
+    t, first = np.arange(20.0) * comp.rev_s, np.ones(20, bool)
+    kept = comp.fixed_rule([0, 2, 1.0, 1, 0.65, 3, 0.5])(t, first, 0.0)
+    assert np.array_equal(kept, comp.fixed_rule([0, 2, 1.0, 1, 0.65, 3, 0.5, 0])(t, first, 0.0))  # 7 = decay 0
+    g = comp.fixed_rule([0, 2, 1.0, 1, 0.65, 3, 0.5, 1])(t, first, 0.0)
+    assert np.array_equal(g[:, 0], kept[:, 0])  # the same revolutions learn
+    # α_n = 1 / (1/α + n − 1): 1/2, 1/3, 1/4, 1/5, then eq. 17's floor 1/6 of this design
+    np.testing.assert_allclose(g[[4, 7, 10, 13, 16, 19], 1], [1 / 2, 1 / 3, 1 / 4, 1 / 5, 1 / 6, 1 / 6])
+    np.testing.assert_allclose(g[[0, 1], 1], [0.5, 0.5])  # the first window is not decayed
+    with pytest.raises(ValueError, match="decay_repeat >= 0"):
+        comp.fixed_rule([0, 2, 1.0, 1, 0.65, 3, 0.5, -1])
 
 
 def test_rptc_residual_mode_acts_around_its_rule_on_first_and_later_tracks():

@@ -328,7 +328,8 @@ class RPTCCompensator(Compensator):
         the 1e-3 revolutions of slack count it in the revolution it starts."""
         return np.floor(np.asarray(t_s, dtype=np.float64) / self.rev_s + 1e-3)
 
-    fixed_rule_params = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat")
+    fixed_rule_params = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat",
+                         "decay_repeat")
 
     def fixed_rule(self, params: np.ndarray) -> Rule:
         """The family of fixed learning rules the papers' rules (:func:`paper_learning_gain`)
@@ -337,18 +338,28 @@ class RPTCCompensator(Compensator):
         (the average of k_first periods applied with weight_first: Fujimoto's stored period
         k = 1, the N0-average k = N0, both weight 1); on every later track ``k_later``
         revolutions at ``alpha_later`` (Nishina & Fujimoto eq. 16: 1 at α); then, with
-        ``repeat`` m > 0, one more revolution at ``alpha_repeat`` every m revolutions until the
-        track ends (iterative re-learning: each window's update is applied in the revolution
-        that follows it). The papers' rules: settle 2, repeat 0. Every weight must lie in the
-        design's alpha_range."""
+        ``repeat`` m > 0, one more revolution every m revolutions until the track ends
+        (iterative re-learning: each window's update is applied in the revolution that follows
+        it), the n-th (n = 1, 2, …) at α_n = max(α_lo, alpha_repeat / (1 + decay_repeat ·
+        alpha_repeat · (n − 1))), α_lo the design's lowest weight. ``decay_repeat`` 0 keeps the
+        weight (an exponentially weighted average of the periods); 1 makes each re-learning the
+        next step of a running mean that counts the table so far as 1/alpha_repeat periods (the
+        recursive least-squares estimate of a periodic signal in white noise, the gain 1/(l + r)
+        of Wu & Tomizuka's Kalman filter over revolutions, eq. 13, with P(0) = 1). Seven
+        parameters (no ``decay_repeat``) mean decay_repeat = 0. The papers' rules: settle 2,
+        repeat 0. Every starting weight must lie in the design's alpha_range."""
         P = np.atleast_2d(np.asarray(params, dtype=np.float64))
-        if P.shape[-1] != len(self.fixed_rule_params):
-            raise ValueError(f"fixed_rule params must have {len(self.fixed_rule_params)} columns "
-                             f"{self.fixed_rule_params}, got shape {np.shape(params)}")
-        settle, k1, w1, k2, a2, m, a3 = P.T
-        if (settle < 0).any() or (k1 < 1).any() or (k2 < 0).any() or (m < 0).any() or (m == 1).any():
-            raise ValueError(f"fixed_rule needs settle >= 0, k_first >= 1, k_later >= 0 and repeat 0 or >= 2, got "
-                             f"{P[:, [0, 1, 3, 5]].tolist()}")
+        names = self.fixed_rule_params
+        if P.shape[-1] == len(names) - 1:
+            P = np.concatenate([P, np.zeros(P.shape[:-1] + (1,))], -1)
+        if P.shape[-1] != len(names):
+            raise ValueError(f"fixed_rule params must have {len(names)} columns {names} (or the first "
+                             f"{len(names) - 1}: decay_repeat 0), got shape {np.shape(params)}")
+        settle, k1, w1, k2, a2, m, a3, dec = P.T
+        if ((settle < 0).any() or (k1 < 1).any() or (k2 < 0).any() or (m < 0).any() or (m == 1).any()
+                or (dec < 0).any()):
+            raise ValueError(f"fixed_rule needs settle >= 0, k_first >= 1, k_later >= 0, repeat 0 or >= 2 and "
+                             f"decay_repeat >= 0, got {P[:, [0, 1, 3, 5, 7]].tolist()}")
         lo, hi = self.design.alpha_range
         for name, a, on in (("weight_first / k_first", w1 / k1, k1 > 0), ("alpha_later", a2, k2 > 0),
                             ("alpha_repeat", a3, m > 0)):
@@ -362,8 +373,11 @@ class RPTCCompensator(Compensator):
             first = np.asarray(first, dtype=bool)
             k = np.where(first, k1, k2)
             window = (r >= 0) & (r < k)
-            again = (m > 0) & (r >= k) & (np.mod(r - k, np.maximum(m, 1)) == m - 1)
-            alpha = np.where(window, np.where(first, w1 / k1, a2), np.where(again, a3, self.design.alpha))
+            mm = np.maximum(m, 1)
+            again = (m > 0) & (r >= k) & (np.mod(r - k, mm) == m - 1)
+            n = np.floor_divide(r - k, mm) + 1  # the number of a re-learning revolution: 1, 2, …
+            a_n = np.maximum(lo, a3 / (1.0 + dec * a3 * np.maximum(n - 1, 0)))
+            alpha = np.where(window, np.where(first, w1 / k1, a2), np.where(again, a_n, self.design.alpha))
             return np.stack([(window | again).astype(np.float64), alpha], -1)
 
         return rule
