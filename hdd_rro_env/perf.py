@@ -149,7 +149,8 @@ def _vector_rate(num_envs: int, acts: np.ndarray, workers: int = 1, barrier=None
 
 
 def _independent(num_envs: int, acts: np.ndarray, barrier, results) -> None:
-    results.put(_vector_rate(num_envs, acts, barrier=barrier)[0] / num_envs)
+    """Put the seconds a one-process env of ``num_envs`` members took over ``acts``."""
+    results.put((len(acts) - 1) * num_envs / _vector_rate(num_envs, acts, barrier=barrier)[0])
 
 
 def _independent_rate(num_envs: int, acts: np.ndarray, workers: int) -> float:
@@ -164,10 +165,10 @@ def _independent_rate(num_envs: int, acts: np.ndarray, workers: int) -> float:
         procs = [ctx.Process(target=_independent, args=(int(n), acts[:, :n], barrier, results)) for n in shares]
         for p in procs:
             p.start()
-        per_member = [results.get() for _ in procs]  # each share's steps/s per member
+        seconds = [results.get() for _ in procs]
         for p in procs:
             p.join()
-    return (len(acts) - 1) * num_envs / max((len(acts) - 1) / r for r in per_member)
+    return (len(acts) - 1) * num_envs / max(seconds)  # done when the slowest share is
 
 
 def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int | None = None,
