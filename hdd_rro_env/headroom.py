@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import drives
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 from .pes import third_octave_bands
@@ -108,7 +109,7 @@ _RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "re
               "decay_repeat")
 # no alpha_later without a later window, no alpha_repeat or decay_repeat without repeats
 _RPTC_UNUSED = ((3, 4), (5, 6), (5, 7))
-_IEEJ22_FS = 50_400.0  # Hz: ieej2022's servo sample rate
+_IEEJ22_FS = 1.0 / drives.spec("ieej2022").Ts  # Hz: its servo sample rate
 _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
@@ -128,7 +129,10 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: the first track's average (fujimoto2005: its length and weight; nishina2009: weight 1, as eq. 17
 #: bounds the weight per revolution to [1/6, 5/6]), each later track's window (nishina2009) and
 #: re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules
-#: on 48 tuning episodes: re-learning every other revolution).
+#: on 48 tuning episodes: re-learning every other revolution); on fujimoto2005 the re-learning
+#: weight also fixed or decaying as a running mean (decay_repeat 0 or 1: the running mean is the
+#: robust rule there; on nishina2009 it changed neither the robust rule nor, but for 2 of 96
+#: episodes, the oracle's, so that grid keeps the fixed weight).
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
@@ -262,7 +266,7 @@ def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: 
 def hidden_draws(group: FieldGroup, seeds) -> list:
     """The hidden draws (:class:`~hdd_rro_env.scenarios.FieldDraw`) of the group's episodes of
     ``seeds``, as its environment draws them."""
-    from . import drives, scenarios
+    from . import scenarios
 
     drive = group.kwargs.get("drive", "thum2009")
     field = scenarios.get(group.scenario, drive)
@@ -286,8 +290,6 @@ def identifiability(group: FieldGroup, point, label, episodes: int = 768, sample
     ``point``; fitted on the first half of ``episodes`` (seeds ``seed0`` + i), scored on the
     other half. Chance is 1 / (number of classes)."""
     from scipy import signal
-
-    from . import drives
 
     seeds = [seed0 + i for i in range(episodes)]
     r = evaluate_policy(group.policy(np.asarray(point, dtype=np.float64)), group.env_id, episodes, seeds=seeds,
