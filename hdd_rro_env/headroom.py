@@ -131,8 +131,8 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules
 #: on 48 tuning episodes: re-learning every other revolution); on fujimoto2005 the re-learning
 #: weight also fixed or decaying as a running mean (decay_repeat 0 or 1: the running mean is the
-#: robust rule there; on nishina2009 it changed neither the robust rule nor, but for 2 of 96
-#: episodes, the oracle's, so that grid keeps the fixed weight).
+#: robust rule there; on nishina2009 the robust rule stayed the same and the oracle took it on 2
+#: of 96 episodes, so that grid keeps the fixed weight).
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
                (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
