@@ -14,6 +14,13 @@ three fixed rules are scored on the same held-out episodes:
   episode (it knows the hidden draw, and its noise realization: an optimistic bound on what any
   fixed setting chosen per episode reaches).
 
+How much of the headroom is the hidden condition's, and how much the noise realization's, two
+measurements tell apart: the condition rule (:meth:`Headroom.condition_costs`: the best rule per
+class of a label of the draw, tuned on the tuning episodes of that class) and the draw oracle
+(:func:`draw_oracle_costs`: for each scored episode the rule best on replays of its own hidden
+draw with fresh noise, :func:`replay_options`), which knows everything a fixed rule could be
+tuned for but the noise the episode will meet.
+
 headroom = (J_robust − J_oracle) / J_robust, J = −(episode return), lower is better. In residual
 action mode a constant action a scales the paper's schedule by residual_range^a, so the grid holds
 the paper's rule (a = 0) and the rules around it.
@@ -35,12 +42,16 @@ from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 from .pes import third_octave_bands
 
-__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "Headroom", "ConstantPolicy", "rule_costs", "measure",
-           "field_group", "hidden_draws", "condition_value", "identifiability"]
+__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "REPLAY_SEED0", "Headroom", "ConstantPolicy", "rule_costs",
+           "measure", "field_group", "hidden_draws", "condition_value", "replay_options", "draw_oracle_costs",
+           "identifiability"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
 TUNING_SEED0 = 3_000_000
+#: replays of scored episodes' hidden draws with fresh noise (:func:`draw_oracle_costs`): seeds
+#: REPLAY_SEED0 + i, disjoint from the tuning, scored and training seeds
+REPLAY_SEED0 = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -180,22 +191,27 @@ class ConstantPolicy:
 
 
 def _chunk_costs(args: tuple) -> np.ndarray:
-    """J (len(seeds), G) of the grid's fixed rules on the episodes of ``seeds``: one batch of
-    len(seeds)·G episodes, episode s·G + g running grid point g on seed s."""
-    group, seeds = args
+    """J (len(seeds), G) of the grid's fixed rules on the episodes of ``seeds`` (with their reset
+    ``options``, or None): one batch of len(seeds)·G episodes, episode s·G + g running grid point g
+    on seed s."""
+    group, seeds, options = args
     points = group.actions()
     G = len(points)
     r = evaluate_policy(group.policy(np.tile(points, (len(seeds), 1))), group.env_id, len(seeds) * G,
-                        seeds=[int(s) for s in seeds for _ in range(G)], **group.kwargs)
+                        seeds=[int(s) for s in seeds for _ in range(G)],
+                        options=None if options is None else [o for o in options for _ in range(G)], **group.kwargs)
     return -r.returns.reshape(len(seeds), G)
 
 
-def rule_costs(group: FieldGroup, seeds, *, backend: str = DEFAULT_BACKEND, workers: int | None = None,
-               seeds_per_task: int = 2) -> np.ndarray:
+def rule_costs(group: FieldGroup, seeds, *, options: list[dict] | None = None, backend: str = DEFAULT_BACKEND,
+               workers: int | None = None, seeds_per_task: int = 2) -> np.ndarray:
     """The cost J (len(seeds), G) of every fixed rule of the group's grid on every episode seed,
-    each episode computed exactly as a single environment of that seed would."""
+    each episode computed exactly as a single environment of that seed (reset with its
+    ``options``, one dict per seed, if given) would."""
     seeds = [int(s) for s in seeds]
-    tasks = [(group, tuple(seeds[k:k + seeds_per_task]))
+    if options is not None and len(options) != len(seeds):
+        raise ValueError(f"options must hold one dict per seed ({len(seeds)}), got {len(options)}")
+    tasks = [(group, tuple(seeds[k:k + seeds_per_task]), None if options is None else options[k:k + seeds_per_task])
              for k in range(0, len(seeds), seeds_per_task)]
     return np.concatenate(run_tasks(_chunk_costs, tasks, backend, workers or default_workers()))
 
@@ -222,8 +238,12 @@ class Headroom:
 
     @property
     def headroom_pct(self) -> float:
+        return self.gain_pct(self.J_oracle)
+
+    def gain_pct(self, J) -> float:
+        """(J_robust − J) / J_robust in %, J and J_robust averaged over the scored episodes."""
         jr = float(np.mean(self.J_robust))
-        return 100.0 * (jr - float(np.mean(self.J_oracle))) / jr
+        return 100.0 * (jr - float(np.mean(J))) / jr
 
     def condition_costs(self, tuning_labels, labels) -> np.ndarray:
         """J per scored episode of the *condition rule*: for each class of ``labels`` (one per
@@ -247,8 +267,7 @@ class Headroom:
     def condition_pct(self, tuning_labels, labels) -> float:
         """(J_robust − J_condition) / J_robust in %: the headroom's part that knowing the
         condition ``labels`` is worth (:meth:`condition_costs`)."""
-        jr = float(np.mean(self.J_robust))
-        return 100.0 * (jr - float(np.mean(self.condition_costs(tuning_labels, labels)))) / jr
+        return self.gain_pct(self.condition_costs(tuning_labels, labels))
 
 
 def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: str = DEFAULT_BACKEND,
@@ -279,6 +298,50 @@ def condition_value(group: FieldGroup, h: Headroom, label) -> float:
     tuning = [label(d) for d in hidden_draws(group, [TUNING_SEED0 + i for i in range(len(h.J_tuning))])]
     scored = [label(d) for d in hidden_draws(group, [EVAL_SEED0 + i for i in range(len(h.J_grid))])]
     return h.condition_pct(tuning, scored)
+
+
+def replay_options(group: FieldGroup, seeds) -> list[dict]:
+    """Reset options that replay the hidden draw of each episode of ``seeds`` under another seed:
+    its track (and so its RRO: the disk surface's table there, a zone's line offset), its plant
+    (``variation``, or ``case`` on a drive with plant cases) and its NRRO level, read from the
+    group's environment after a reset with that seed. The other seed then gives the same
+    condition with fresh noise. Track-follow groups only: a seek episode's seeks and head
+    switches come from its seed and no option replays them (ValueError)."""
+    from .envs import ENV_CONFIGS, TrackSeekConfig
+
+    if issubclass(ENV_CONFIGS[group.env_id], TrackSeekConfig):
+        raise ValueError(f"replay_options needs a track-follow group; {group.label!r} runs {group.env_id}, whose "
+                         "seeks and head switches come from the episode seed")
+    seeds = [int(s) for s in seeds]
+    from .evaluation import make_eval_env
+
+    ep = make_eval_env(group.env_id, len(seeds), **group.kwargs)
+    core = ep.core
+    out = []
+    for i, s in enumerate(seeds):
+        ep.reset_member(i, s)
+        plant = {"case": int(core.case[i])} if core.case[i] else {"variation": core.head_plants[i][0]}
+        out.append({"track": int(core.tracks[i]), "nrro_level": float(core.nrro_level[i]), **plant})
+    return out
+
+
+def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, backend: str = DEFAULT_BACKEND,
+                      workers: int | None = None) -> np.ndarray:
+    """J per scored episode of the *draw oracle*: the grid point with the lowest mean cost over
+    ``replicas`` replays of the episode's hidden draw with fresh noise (:func:`replay_options`,
+    seeds REPLAY_SEED0 + replicas·i + k), scored on the episode itself. A fixed rule chosen knowing
+    all of the episode's condition — plant, NRRO level, RRO — but not the noise it will meet:
+    (J_robust − J_draw) / J_robust (:meth:`Headroom.gain_pct`) is the part of the headroom that
+    any knowledge of the condition is worth to a fixed rule, the rest up to the oracle's is its
+    knowledge of the noise realization. ``h`` from :func:`measure` on ``group``."""
+    if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
+        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
+    n, G = h.J_grid.shape
+    opts = replay_options(group, [EVAL_SEED0 + i for i in range(n)])
+    J = rule_costs(group, [REPLAY_SEED0 + replicas * i + k for i in range(n) for k in range(replicas)],
+                   options=[o for o in opts for _ in range(replicas)], backend=backend, workers=workers)
+    best = np.argmin(J.reshape(n, replicas, G).mean(axis=1), axis=1)
+    return h.J_grid[np.arange(n), best]
 
 
 def identifiability(group: FieldGroup, point, label, episodes: int = 768, samples: int | None = None,

@@ -213,6 +213,39 @@ def test_the_condition_rule_lies_between_the_robust_rule_and_the_oracle_and_is_r
         h.condition_costs([0] * 5, [0] * 6)
 
 
+def test_replay_options_reproduce_an_episode_and_hold_its_draw_under_other_seeds():
+    seeds = [11, 12, 13]
+    opts = headroom.replay_options(SMALL, seeds)
+    assert np.array_equal(headroom.rule_costs(SMALL, seeds, options=opts, backend="serial"),
+                          headroom.rule_costs(SMALL, seeds, backend="serial"))  # the options are the seed's own draw
+    ep = make_eval_env(SMALL.env_id, 3, **SMALL.kwargs)
+    for i, o in enumerate(opts):
+        ep.reset_member(i, 500 + i, o)
+    c = ep.core
+    assert [{"track": int(c.tracks[i]), "nrro_level": float(c.nrro_level[i]), "variation": c.head_plants[i][0]}
+            for i in range(3)] == opts
+    again = headroom.rule_costs(SMALL, [500, 501, 502], options=opts, backend="serial")
+    assert not np.array_equal(again, headroom.rule_costs(SMALL, seeds, backend="serial"))  # fresh noise
+    cases = headroom.replay_options(headroom.field_group("ieej2022"), [1, 2, 3])
+    assert all(set(o) == {"track", "nrro_level", "case"} and o["case"] > 0 for o in cases)
+    with pytest.raises(ValueError, match="track-follow group"):
+        headroom.replay_options(headroom.field_group("nishina2009"), seeds)
+    with pytest.raises(ValueError, match="one dict per seed"):
+        headroom.rule_costs(SMALL, seeds, options=opts[:2], backend="serial")
+
+
+def test_the_draw_oracle_takes_the_rule_best_on_replays_of_each_episodes_draw():
+    h = headroom.measure(SMALL, 3, 3, backend="serial")
+    J = headroom.draw_oracle_costs(SMALL, h, 1, backend="serial")
+    assert np.all(J >= h.J_oracle)  # the oracle is the best on the episode itself
+    opts = headroom.replay_options(SMALL, [headroom.EVAL_SEED0 + i for i in range(3)])
+    replay = headroom.rule_costs(SMALL, [headroom.REPLAY_SEED0 + i for i in range(3)], options=opts, backend="serial")
+    assert np.array_equal(J, h.J_grid[np.arange(3), np.argmin(replay, axis=1)])
+    assert h.gain_pct(J) == pytest.approx(100 * (h.J_robust.mean() - J.mean()) / h.J_robust.mean())
+    with pytest.raises(ValueError, match="replicas"):
+        headroom.draw_oracle_costs(SMALL, h, 0)
+
+
 def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train
