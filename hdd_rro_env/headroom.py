@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import drives
-from .evaluation import EVAL_SEED0, evaluate_policy
+from .envs import ENV_CONFIGS, TrackSeekConfig
+from .evaluation import EVAL_SEED0, evaluate_policy, make_eval_env
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 from .pes import third_octave_bands
 
@@ -307,14 +308,10 @@ def replay_options(group: FieldGroup, seeds) -> list[dict]:
     group's environment after a reset with that seed. The other seed then gives the same
     condition with fresh noise. Track-follow groups only: a seek episode's seeks and head
     switches come from its seed and no option replays them (ValueError)."""
-    from .envs import ENV_CONFIGS, TrackSeekConfig
-
     if issubclass(ENV_CONFIGS[group.env_id], TrackSeekConfig):
         raise ValueError(f"replay_options needs a track-follow group; {group.label!r} runs {group.env_id}, whose "
                          "seeks and head switches come from the episode seed")
     seeds = [int(s) for s in seeds]
-    from .evaluation import make_eval_env
-
     ep = make_eval_env(group.env_id, len(seeds), **group.kwargs)
     core = ep.core
     out = []
@@ -333,7 +330,9 @@ def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, back
     all of the episode's condition — plant, NRRO level, RRO — but not the noise it will meet:
     (J_robust − J_draw) / J_robust (:meth:`Headroom.gain_pct`) is the part of the headroom that
     any knowledge of the condition is worth to a fixed rule, the rest up to the oracle's is its
-    knowledge of the noise realization. ``h`` from :func:`measure` on ``group``."""
+    knowledge of the noise realization. ``h`` from :func:`measure` on ``group``. One replay
+    chooses on its noise as much as on the draw; on fujimoto2005 four and eight replays gave the
+    same value (0.19 % and 0.16 %, docs/results.md)."""
     if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
         raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
     n, G = h.J_grid.shape
