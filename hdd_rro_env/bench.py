@@ -466,8 +466,8 @@ def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = 
 class _Bar:
     """A tqdm bar advanced to the number of finished tasks."""
 
-    def __init__(self, tqdm, total: int) -> None:
-        self.bar = tqdm(total=total, desc="bench", unit="task")
+    def __init__(self, tqdm, total: int, desc: str = "bench") -> None:
+        self.bar = tqdm(total=total, desc=desc, unit="task")
 
     def update(self, done: int) -> None:
         self.bar.update(done - self.bar.n)
@@ -476,11 +476,11 @@ class _Bar:
         self.bar.close()
 
 
-def _progress_bar(enabled: bool, total: int) -> _Bar | None:
+def _progress_bar(enabled: bool, total: int, desc: str = "bench") -> _Bar | None:
     if not enabled:
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return _Bar(tqdm, total)
+    return _Bar(tqdm, total, desc)

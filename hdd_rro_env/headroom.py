@@ -205,16 +205,25 @@ def _chunk_costs(args: tuple) -> np.ndarray:
 
 
 def rule_costs(group: FieldGroup, seeds, *, options: list[dict] | None = None, backend: str = DEFAULT_BACKEND,
-               workers: int | None = None, seeds_per_task: int = 2) -> np.ndarray:
+               workers: int | None = None, seeds_per_task: int = 2, progress: str | None = None) -> np.ndarray:
     """The cost J (len(seeds), G) of every fixed rule of the group's grid on every episode seed,
     each episode computed exactly as a single environment of that seed (reset with its
-    ``options``, one dict per seed, if given) would."""
+    ``options``, one dict per seed, if given) would. ``progress``: the label of a progress bar
+    (None: no bar)."""
+    from .bench import _progress_bar
+
     seeds = [int(s) for s in seeds]
     if options is not None and len(options) != len(seeds):
         raise ValueError(f"options must hold one dict per seed ({len(seeds)}), got {len(options)}")
     tasks = [(group, tuple(seeds[k:k + seeds_per_task]), None if options is None else options[k:k + seeds_per_task])
              for k in range(0, len(seeds), seeds_per_task)]
-    return np.concatenate(run_tasks(_chunk_costs, tasks, backend, workers or default_workers()))
+    bar = _progress_bar(progress is not None, len(tasks), progress or "")
+    try:
+        out = run_tasks(_chunk_costs, tasks, backend, workers or default_workers(), progress=bar and bar.update)
+    finally:
+        if bar:
+            bar.close()
+    return np.concatenate(out)
 
 
 @dataclass
@@ -272,11 +281,13 @@ class Headroom:
 
 
 def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: str = DEFAULT_BACKEND,
-            workers: int | None = None) -> Headroom:
+            workers: int | None = None, progress: bool = False) -> Headroom:
     """Tune the robust rule on ``tuning_episodes`` tuning seeds, then score it and the per-episode
-    oracle on ``episodes`` held-out seeds (EVAL_SEED0 + i, the bench's)."""
-    tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)], backend=backend, workers=workers)
-    J = rule_costs(group, [EVAL_SEED0 + i for i in range(episodes)], backend=backend, workers=workers)
+    oracle on ``episodes`` held-out seeds (EVAL_SEED0 + i, the bench's); ``progress``: a bar for each."""
+    tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)], backend=backend, workers=workers,
+                      progress="tuning" if progress else None)
+    J = rule_costs(group, [EVAL_SEED0 + i for i in range(episodes)], backend=backend, workers=workers,
+                   progress="scored" if progress else None)
     A = group.actions()
     best = int(np.argmin(tune.mean(axis=0)))
     per = np.argmin(J, axis=1)
@@ -323,7 +334,7 @@ def replay_options(group: FieldGroup, seeds) -> list[dict]:
 
 
 def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, backend: str = DEFAULT_BACKEND,
-                      workers: int | None = None) -> np.ndarray:
+                      workers: int | None = None, progress: bool = False) -> np.ndarray:
     """J per scored episode of the *draw oracle*: the grid point with the lowest mean cost over
     ``replicas`` replays of the episode's hidden draw with fresh noise (:func:`replay_options`,
     seeds REPLAY_SEED0 + replicas·i + k), scored on the episode itself. A fixed rule chosen knowing
@@ -338,7 +349,8 @@ def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, back
     n, G = h.J_grid.shape
     opts = replay_options(group, [EVAL_SEED0 + i for i in range(n)])
     J = rule_costs(group, [REPLAY_SEED0 + replicas * i + k for i in range(n) for k in range(replicas)],
-                   options=[o for o in opts for _ in range(replicas)], backend=backend, workers=workers)
+                   options=[o for o in opts for _ in range(replicas)], backend=backend, workers=workers,
+                   progress="replays" if progress else None)
     best = np.argmin(J.reshape(n, replicas, G).mean(axis=1), axis=1)
     return h.J_grid[np.arange(n), best]
 

@@ -266,6 +266,29 @@ def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     assert factory.scenario == "field"
 
 
+def test_cli_headroom_prints_the_robust_rule_the_oracle_and_the_draw_oracle(capsys):
+    assert main(["headroom", "perez2008", "--episodes", "2", "--replays", "1", "--format", "json",
+                 "--backend", "serial"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["group"] == "perez2008" and out["rules"] == 13 and out["episodes"] == 2
+    assert out["J_oracle"] <= out["J_draw_oracle"]  # the oracle is the best on each episode itself
+    assert out["draw_oracle_pct"] <= out["headroom_pct"]
+    assert out["draw_minus_robust"] == pytest.approx(out["J_draw_oracle"] - out["J_robust"])
+
+
+@pytest.mark.parametrize("argv, field", [(["headroom", "windy"], "field group"),
+                                         (["headroom", "nishina2009", "--replays", "2"], "track-follow group"),
+                                         (["headroom", "perez2008", "--replays", "0"], "--replays")])
+def test_cli_headroom_refuses_bad_input_in_one_line(capsys, argv, field):
+    try:
+        status = main(argv)
+    except SystemExit as e:  # argparse's refusals
+        status = e.code
+    assert status == 2
+    err = capsys.readouterr().err
+    assert field in err and err.count("\n") == 1
+
+
 def test_cli_bench_field_rejects_a_bad_scenario_in_one_line(capsys):
     with pytest.raises(SystemExit) as e:
         main(["bench", "--scenario", "windy"])
