@@ -466,8 +466,11 @@ def _headroom(args) -> int:
 
 
 def _args_headroom(h) -> None:
-    h.add_argument("group", help="a field group: trackfollow, trackseek, wu2007, perez2008, fujimoto2005, "
-                   "nishina2009, ieej2022 (docs/scenarios.md)")
+    from .headroom import FIELD_GROUPS
+
+    labels = [g.label for g in FIELD_GROUPS]
+    h.add_argument("group", choices=labels, metavar="GROUP",
+                   help="a field group (docs/scenarios.md): " + ", ".join(labels))
     h.add_argument("--quick", action="store_true", help="16 scored and 16 tuning episodes instead of 96")
     h.add_argument("--episodes", type=_count, default=None, help="scored and tuning episodes (overrides --quick)")
     h.add_argument("--replays", type=_count, default=None,

@@ -276,7 +276,7 @@ def test_cli_headroom_prints_the_robust_rule_the_oracle_and_the_draw_oracle(caps
     assert out["draw_minus_robust"] == pytest.approx(out["J_draw_oracle"] - out["J_robust"])
 
 
-@pytest.mark.parametrize("argv, field", [(["headroom", "windy"], "field group"),
+@pytest.mark.parametrize("argv, field", [(["headroom", "windy"], "GROUP"),
                                          (["headroom", "nishina2009", "--replays", "2"], "track-follow group"),
                                          (["headroom", "perez2008", "--replays", "0"], "--replays")])
 def test_cli_headroom_refuses_bad_input_in_one_line(capsys, argv, field):
