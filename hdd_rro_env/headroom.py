@@ -342,8 +342,8 @@ def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, back
     (J_robust − J_draw) / J_robust (:meth:`Headroom.gain_pct`) is the part of the headroom that
     any knowledge of the condition is worth to a fixed rule, the rest up to the oracle's is its
     knowledge of the noise realization. ``h`` from :func:`measure` on ``group``. One replay
-    chooses on its noise as much as on the draw; on fujimoto2005 four and eight replays gave the
-    same value (0.19 % and 0.16 %, docs/results.md)."""
+    chooses on its noise as much as on the draw; on fujimoto2005 four and eight replays gave
+    about the same value (0.18 % and 0.16 % of J_robust, docs/results.md)."""
     if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
         raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
     n, G = h.J_grid.shape
