@@ -422,7 +422,7 @@ def _field_bench(args) -> int:
 
     n = args.episodes or (16 if args.quick else 96)
     rows, results, _ = run_field_bench(n, n, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
-                                       workers=args.workers)
+                                       workers=args.workers, replicas=args.replays)
     print(json.dumps([r.as_dict() for r in rows], indent=2) if args.format == "json" else format_field_markdown(rows))
     if args.out:
         for p in write_field_outputs(rows, results, Path(args.out), plots=not args.no_plots):
@@ -433,35 +433,28 @@ def _field_bench(args) -> int:
 def _headroom(args) -> int:
     from . import headroom
     from .bench import ci95
-    from .evaluation import EVAL_SEED0
     from .parallel import DEFAULT_BACKEND
 
     g = headroom.field_group(args.group)
-    if args.replays:
-        headroom.replay_options(g, [EVAL_SEED0])  # a seek group is refused before the search
     n = args.episodes or (16 if args.quick else 96)
-    kw = dict(backend=args.backend or DEFAULT_BACKEND, workers=args.workers, progress=not args.no_progress)
-    h = headroom.measure(g, n, n, **kw)
+    h = headroom.measure(g, n, n, replicas=args.replays, backend=args.backend or DEFAULT_BACKEND, workers=args.workers,
+                         progress=not args.no_progress)
+    d = h.J_oracle - h.J_robust
     out = {"group": g.label, "env": g.env_id, "scenario": g.scenario, "rules": len(h.actions), "episodes": n,
-           "tuning_episodes": n, "robust_rule": g.describe(h.robust_action), "J_robust": float(h.J_robust.mean()),
-           "J_oracle": float(h.J_oracle.mean()), "headroom_pct": h.headroom_pct}
-    if args.replays:
-        Jd = headroom.draw_oracle_costs(g, h, args.replays, **kw)
-        out.update(replays=args.replays, J_draw_oracle=float(Jd.mean()), draw_oracle_pct=h.gain_pct(Jd),
-                   draw_minus_robust=float((Jd - h.J_robust).mean()), draw_minus_robust_ci95=ci95(Jd - h.J_robust),
-                   noise_share_pct=100.0 * (1.0 - h.gain_pct(Jd) / h.headroom_pct) if h.headroom_pct else math.nan)
+           "tuning_episodes": n, "replays": h.replicas, "robust_rule": g.describe(h.robust_action),
+           "J_robust": float(h.J_robust.mean()), "J_oracle": float(h.J_oracle.mean()), "headroom_pct": h.headroom_pct,
+           "oracle_minus_robust": float(d.mean()), "oracle_minus_robust_ci95": ci95(d),
+           "J_hindsight": float(h.J_hindsight.mean()), "hindsight_pct": h.hindsight_pct}
     if args.format == "json":
         print(json.dumps(out, indent=2))
         return 0
     print(f"{g.env_label}: {len(h.actions)} fixed rules, tuned on {n} tuning episodes, scored on {n} others\n"
-          f"  robust rule         {out['robust_rule']}\n"
-          f"  J robust            {out['J_robust']:.4f}\n"
-          f"  J oracle            {out['J_oracle']:.4f}   headroom {h.headroom_pct:.2f} % of J robust")
-    if args.replays:
-        print(f"  J draw oracle       {out['J_draw_oracle']:.4f}   {out['draw_oracle_pct']:.2f} % of J robust "
-              f"(J − J robust {out['draw_minus_robust']:+.4f} ± {out['draw_minus_robust_ci95']:.4f}; "
-              f"{args.replays} replays per episode): the noise realization's part of the headroom "
-              f"{out['noise_share_pct']:.0f} %")
+          f"  robust rule    {out['robust_rule']}\n"
+          f"  J robust       {out['J_robust']:.4f}\n"
+          f"  J oracle       {out['J_oracle']:.4f}   headroom {h.headroom_pct:.2f} % of J robust "
+          f"(J − J robust {out['oracle_minus_robust']:+.4f} ± {out['oracle_minus_robust_ci95']:.4f}; "
+          f"{h.replicas} replays of each episode's draw)\n"
+          f"  J hindsight    {out['J_hindsight']:.4f}   {h.hindsight_pct:.2f} % of J robust (knows the noise too)")
     return 0
 
 
@@ -473,12 +466,16 @@ def _args_headroom(h) -> None:
                    help="a field group (docs/scenarios.md): " + ", ".join(labels))
     h.add_argument("--quick", action="store_true", help="16 scored and 16 tuning episodes instead of 96")
     h.add_argument("--episodes", type=_count, default=None, help="scored and tuning episodes (overrides --quick)")
-    h.add_argument("--replays", type=_count, default=None,
-                   help="also the draw oracle: the rule best on this many replays of each scored episode's hidden "
-                   "draw with fresh noise (track-follow groups; docs/scenarios.md)")
+    _replays_arg(h)
     h.add_argument("--format", choices=("table", "json"), default="table")
     _backend_args(h)
     h.add_argument("--no-progress", action="store_true")
+
+
+def _replays_arg(p) -> None:
+    p.add_argument("--replays", type=_count, default=4,
+                   help="the oracle's replays of each scored episode's hidden draw with fresh noise (default 4; "
+                   "docs/scenarios.md)")
 
 
 def _args_zoo(z) -> None:
@@ -493,7 +490,8 @@ def _args_bench(b) -> None:
                    "--scenario field: scored and tuning episodes per group, default 96, --quick 16)")
     b.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="nominal: the papers' conditions (every paper group); field: the field groups with the "
-                   "none / paper / robust / oracle / agent rows and the headroom (docs/scenarios.md)")
+                   "none / paper / robust / oracle / hindsight / agent rows and the headroom (docs/scenarios.md)")
+    _replays_arg(b)
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     b.add_argument("--format", choices=("table", "json"), default="table")
@@ -513,7 +511,7 @@ COMMANDS = {
     "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
     "zoo": ("list the shipped agents", _args_zoo, _zoo),
     "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
-    "headroom": ("a field group's headroom, measured before training: robust rule, oracle, draw oracle",
+    "headroom": ("a field group's headroom, measured before training: robust rule, oracle, hindsight bound",
                  _args_headroom, _headroom),
     "sweep": ("Ray Tune over training configurations (the [ray] extra)", _args_sweep, _sweep),
 }

@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
+from .blas_threads import one_thread
+
 if TYPE_CHECKING:
     from .loop import Drive
 
@@ -447,6 +449,7 @@ def spec(name: str) -> DriveSpec:
         raise ValueError(f"unknown drive preset {name!r}; presets: {', '.join(PRESETS)}") from None
 
 
+@one_thread()  # the same rounding in every process (hdd_rro_env.blas_threads)
 def load(name: str = "thum2009", variation: PlantVariation | tuple[PlantVariation, ...] | None = None,
          variant: str | None = None) -> Drive:
     """Build the discrete loop of preset ``name``, optionally with a plant ``variation`` or one of

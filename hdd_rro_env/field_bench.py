@@ -9,12 +9,16 @@ line and heads from its seed), so every difference is paired:
   kind ``paper``   the paper's rule as printed (the reference of J − J_paper), then its others;
   kind ``robust``  the best fixed rule of the group's grid (constant actions, or an RPTC's learning
                    rules), tuned on tuning seeds;
-  kind ``oracle``  each episode's best rule of that grid (it knows the hidden draw);
+  kind ``oracle``  per episode the rule of that grid best on replays of its hidden draw with fresh
+                   noise (it knows the draw, not the noise: :func:`hdd_rro_env.headroom.measure`);
+  kind ``hindsight`` each episode's best rule of that grid on the episode itself (it also knows the
+                   noise before it comes: a bound no causal scheduler can reach);
   kind ``agent``   every shipped agent trained on the group's environment under this scenario.
 
 Each row carries ``headroom_pct`` (the group's (J_robust − J_oracle)/J_robust, measured before any
-training) and the paired differences J − J_paper and J − J_robust with their 95 % CIs (negative:
-better). The robust and oracle rows are re-run as policies and give exactly the grid's costs.
+training), ``hindsight_pct`` (the same with J_hindsight) and the paired differences J − J_paper
+and J − J_robust with their 95 % CIs (negative: better). The robust, oracle and hindsight rows are
+re-run as policies and give exactly the grid's costs.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ class FieldRow(BenchRow):
     group: str = ""
     kind: str = ""
     headroom_pct: float = float("nan")
+    hindsight_pct: float = float("nan")
     diff_vs_paper: float = float("nan")
     diff_vs_paper_ci95: float = float("nan")
     diff_vs_robust: float = float("nan")
@@ -63,7 +68,7 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
 
         factory = load_agent(what, group.env_id)
         kw = {**group.kwargs, **factory.env_kwargs}
-    elif kind in ("robust", "oracle"):
+    elif kind in ("robust", "oracle", "hindsight"):
         factory, kw = group.policy(what), group.kwargs
     else:  # a rule sets physical gains: absolute action mode (residual may not reach them)
         from hdd_rro_env.baselines import make_policy
@@ -79,19 +84,23 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
 
 
 def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_GROUPS, zoo: Path | None = None,
-                    progress: bool = True, backend: str = DEFAULT_BACKEND, workers: int | None = None):
-    """Headroom and rows of every field group; returns (rows, results, headrooms) with results
-    keyed by (env label, policy) like :func:`hdd_rro_env.bench.run_bench`'s."""
+                    progress: bool = True, backend: str = DEFAULT_BACKEND, workers: int | None = None,
+                    replicas: int = 4):
+    """Headroom (the oracle from ``replicas`` replays per episode) and rows of every field group;
+    returns (rows, results, headrooms) with results keyed by (env label, policy) like
+    :func:`hdd_rro_env.bench.run_bench`'s."""
     workers = max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
     bar = _progress_bar(progress, len(groups))
     try:
         for g in groups:
-            h = rooms[g.label] = measure(g, episodes, tuning_episodes, backend=backend, workers=workers)
+            h = rooms[g.label] = measure(g, episodes, tuning_episodes, replicas=replicas, backend=backend,
+                                         workers=workers)
             specs = [("none", "none", "none"), (g.paper, "paper", g.paper),
                      *((rule, "paper", rule) for rule in g.other_rules),
                      ("robust: " + g.describe(h.robust_action), "robust", h.robust_action),
-                     ("oracle (per episode)", "oracle", h.oracle_actions)]
+                     (f"oracle (knows the draw; {h.replicas} replays)", "oracle", h.oracle_actions),
+                     ("hindsight (knows the noise too)", "hindsight", h.hindsight_actions)]
             specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
             remote = backend != "serial" and workers > 1
             done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
@@ -101,7 +110,7 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
             for row, r in done:
                 j = J[row.policy]
                 row.benefit = float(np.mean(none - j))
-                row.headroom_pct = h.headroom_pct
+                row.headroom_pct, row.hindsight_pct = h.headroom_pct, h.hindsight_pct
                 row.diff_vs_paper, row.diff_vs_paper_ci95 = float(np.mean(j - paper)), ci95(j - paper)
                 row.diff_vs_robust, row.diff_vs_robust_ci95 = float(np.mean(j - robust)), ci95(j - robust)
                 rows.append(row)
@@ -116,14 +125,15 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
 
 FIELD_COLUMNS = (("env", "env", None), ("policy", "policy", None), ("kind", "kind", None),
                  ("sigma3_pct_pitch", "3σ PES [% pitch] ↓", 1), ("mean_return", "return", 2),
-                 ("benefit", "B ↑", 2), ("headroom_pct", "headroom [%]", 1),
+                 ("benefit", "B ↑", 2), ("headroom_pct", "headroom [%]", 1), ("hindsight_pct", "hindsight [%]", 1),
                  ("diff_vs_paper", "J − J(paper) ↓", 2), ("diff_vs_paper_ci95", "± 95 % CI", 2),
                  ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2))
 FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J; headroom = (J(robust) − "
                 "J(oracle)) / J(robust), measured before training: robust = the grid's best fixed rule (a constant "
-                "action; on the RPTC groups a learning rule) tuned on tuning episodes, oracle = each episode's best "
-                "one; J − J(paper), J − J(robust): paired per-episode differences with 95 % confidence intervals, "
-                "negative = better.")
+                "action; on the RPTC groups a learning rule) tuned on tuning episodes, oracle = per episode the "
+                "grid's rule best on replays of its hidden draw with fresh noise; hindsight = the same with each "
+                "episode's best rule on the episode itself (it knows the noise in advance: a bound); J − J(paper), "
+                "J − J(robust): paired per-episode differences with 95 % confidence intervals, negative = better.")
 
 
 def format_field_markdown(rows: list[FieldRow]) -> str:

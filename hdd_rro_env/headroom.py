@@ -10,16 +10,17 @@ three fixed rules are scored on the same held-out episodes:
 * the robust rule: the rule of the grid with the lowest mean cost J over the
   scenario's distribution on *tuning* episodes (seeds disjoint from the scored ones) — the best
   fixed setting one can choose without knowing the episode's hidden draw;
-* the per-episode oracle: for each scored episode, the grid's best rule for that very
-  episode (it knows the hidden draw, and its noise realization: an optimistic bound on what any
-  fixed setting chosen per episode reaches).
+* the per-episode oracle: for each scored episode, the grid's rule best on ``replicas`` replays of
+  that episode's hidden draw with fresh noise (reset option ``draw_seed``: the same track and RRO,
+  plant or case, NRRO level, seeks and head switches), scored on the episode itself — the best
+  fixed setting for the episode, tuned knowing its whole hidden draw and nothing of the noise it
+  will meet.
 
-How much of the headroom is the hidden condition's, and how much the noise realization's, two
-measurements tell apart: the condition rule (:meth:`Headroom.condition_costs`: the best rule per
-class of a label of the draw, tuned on the tuning episodes of that class) and the draw oracle
-(:func:`draw_oracle_costs`: for each scored episode the rule best on replays of its own hidden
-draw with fresh noise, :func:`replay_options`), which knows everything a fixed rule could be
-tuned for but the noise the episode will meet.
+Beside them the *hindsight* rule: each episode's best rule of the grid on the episode itself. It
+also knows the episode's noise realization before it comes, which no causal scheduler has: an
+optimistic bound, (J_robust − J_hindsight) / J_robust ≥ the headroom. Which part of the condition
+the headroom comes from, the condition rule tells (:meth:`Headroom.condition_costs`: the best rule
+per class of a label of the draw, tuned on the tuning episodes of that class).
 
 headroom = (J_robust − J_oracle) / J_robust, J = −(episode return), lower is better. In residual
 action mode a constant action a scales the paper's schedule by residual_range^a, so the grid holds
@@ -38,19 +39,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import drives
-from .envs import ENV_CONFIGS, TrackSeekConfig
-from .evaluation import EVAL_SEED0, evaluate_policy, make_eval_env
+from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
 from .pes import third_octave_bands
 
 __all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "REPLAY_SEED0", "Headroom", "ConstantPolicy", "rule_costs",
-           "measure", "field_group", "hidden_draws", "condition_value", "replay_options", "draw_oracle_costs",
-           "identifiability"]
+           "measure", "field_group", "hidden_draws", "condition_value", "identifiability"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
 TUNING_SEED0 = 3_000_000
-#: replays of scored episodes' hidden draws with fresh noise (:func:`draw_oracle_costs`): seeds
+#: replays of scored episodes' hidden draws with fresh noise (the oracle, :func:`measure`): seeds
 #: REPLAY_SEED0 + i, disjoint from the tuning, scored and training seeds
 REPLAY_SEED0 = 4_000_000
 
@@ -143,7 +142,7 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules
 #: on 48 tuning episodes: re-learning every other revolution); on fujimoto2005 the re-learning
 #: weight also fixed or decaying as a running mean (decay_repeat 0 or 1: the running mean is the
-#: robust rule there; on nishina2009 the robust rule stayed the same and the oracle took it on 2
+#: robust rule there; on nishina2009 the robust rule stayed the same and the hindsight rule took it on 2
 #: of 96 episodes, so that grid keeps the fixed weight).
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
@@ -229,17 +228,21 @@ def rule_costs(group: FieldGroup, seeds, *, options: list[dict] | None = None, b
 @dataclass
 class Headroom:
     """A group's fixed rules on the scored episodes: the robust action (tuned on tuning seeds)
-    and its per-episode costs, the oracle's per-episode actions and costs, and the headroom."""
+    and its per-episode costs, the oracle's and the hindsight rule's per-episode actions and costs
+    (module docstring), and the headroom."""
 
     group: str
     scenario: str
     actions: np.ndarray  # the grid (G, d)
     robust_action: np.ndarray  # (d,)
     J_robust: np.ndarray  # per scored episode
-    oracle_actions: np.ndarray  # (episodes, d)
+    oracle_actions: np.ndarray  # (episodes, d): best on replays of each episode's draw
     J_oracle: np.ndarray
+    hindsight_actions: np.ndarray  # (episodes, d): best on each episode itself
+    J_hindsight: np.ndarray
     J_tuning: np.ndarray  # (tuning episodes, G): every grid point on every tuning episode
     J_grid: np.ndarray  # (episodes, G): every grid point on every scored episode
+    replicas: int  # replays per scored episode behind the oracle
 
     @property
     def J_tuning_mean(self) -> np.ndarray:
@@ -248,7 +251,13 @@ class Headroom:
 
     @property
     def headroom_pct(self) -> float:
+        """(J_robust − J_oracle) / J_robust in %."""
         return self.gain_pct(self.J_oracle)
+
+    @property
+    def hindsight_pct(self) -> float:
+        """(J_robust − J_hindsight) / J_robust in %: the bound with the noise known in advance."""
+        return self.gain_pct(self.J_hindsight)
 
     def gain_pct(self, J) -> float:
         """(J_robust − J) / J_robust in %, J and J_robust averaged over the scored episodes."""
@@ -280,18 +289,30 @@ class Headroom:
         return self.gain_pct(self.condition_costs(tuning_labels, labels))
 
 
-def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, backend: str = DEFAULT_BACKEND,
-            workers: int | None = None, progress: bool = False) -> Headroom:
-    """Tune the robust rule on ``tuning_episodes`` tuning seeds, then score it and the per-episode
-    oracle on ``episodes`` held-out seeds (EVAL_SEED0 + i, the bench's); ``progress``: a bar for each."""
-    tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)], backend=backend, workers=workers,
-                      progress="tuning" if progress else None)
-    J = rule_costs(group, [EVAL_SEED0 + i for i in range(episodes)], backend=backend, workers=workers,
-                   progress="scored" if progress else None)
-    A = group.actions()
+def measure(group: FieldGroup, episodes: int, tuning_episodes: int, *, replicas: int = 4,
+            backend: str = DEFAULT_BACKEND, workers: int | None = None, progress: bool = False) -> Headroom:
+    """Tune the robust rule on ``tuning_episodes`` tuning seeds, then score it, the per-episode
+    oracle (the rule best on ``replicas`` replays of each scored episode's hidden draw, seeds
+    REPLAY_SEED0 + replicas·i + k with reset option ``draw_seed`` = the episode's seed) and the
+    hindsight rule on ``episodes`` held-out seeds (EVAL_SEED0 + i, the bench's); ``progress``: a
+    bar for each. One replay chooses on its noise as much as on the draw; on fujimoto2005 four and
+    eight replays gave about the same oracle (docs/results.md)."""
+    if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
+        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
+    kw = dict(backend=backend, workers=workers)
+    tune = rule_costs(group, [TUNING_SEED0 + i for i in range(tuning_episodes)],
+                      progress="tuning" if progress else None, **kw)
+    scored = [EVAL_SEED0 + i for i in range(episodes)]
+    J = rule_costs(group, scored, progress="scored" if progress else None, **kw)
+    replays = rule_costs(group, [REPLAY_SEED0 + replicas * i + k for i in range(episodes) for k in range(replicas)],
+                         options=[{"draw_seed": s} for s in scored for _ in range(replicas)],
+                         progress="replays" if progress else None, **kw)
+    A, rows = group.actions(), np.arange(episodes)
     best = int(np.argmin(tune.mean(axis=0)))
+    draw = np.argmin(replays.reshape(episodes, replicas, -1).mean(axis=1), axis=1)
     per = np.argmin(J, axis=1)
-    return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[per], J[np.arange(len(J)), per], tune, J)
+    return Headroom(group.label, group.scenario, A, A[best], J[:, best], A[draw], J[rows, draw], A[per], J[rows, per],
+                    tune, J, replicas)
 
 
 def hidden_draws(group: FieldGroup, seeds) -> list:
@@ -310,49 +331,6 @@ def condition_value(group: FieldGroup, h: Headroom, label) -> float:
     tuning = [label(d) for d in hidden_draws(group, [TUNING_SEED0 + i for i in range(len(h.J_tuning))])]
     scored = [label(d) for d in hidden_draws(group, [EVAL_SEED0 + i for i in range(len(h.J_grid))])]
     return h.condition_pct(tuning, scored)
-
-
-def replay_options(group: FieldGroup, seeds) -> list[dict]:
-    """Reset options that replay the hidden draw of each episode of ``seeds`` under another seed:
-    its track (and so its RRO: the disk surface's table there, a zone's line offset), its plant
-    (``variation``, or ``case`` on a drive with plant cases) and its NRRO level, read from the
-    group's environment after a reset with that seed. The other seed then gives the same
-    condition with fresh noise. Track-follow groups only: a seek episode's seeks and head
-    switches come from its seed and no option replays them (ValueError)."""
-    if issubclass(ENV_CONFIGS[group.env_id], TrackSeekConfig):
-        raise ValueError(f"replay_options needs a track-follow group; {group.label!r} runs {group.env_id}, whose "
-                         "seeks and head switches come from the episode seed")
-    seeds = [int(s) for s in seeds]
-    ep = make_eval_env(group.env_id, len(seeds), **group.kwargs)
-    core = ep.core
-    out = []
-    for i, s in enumerate(seeds):
-        ep.reset_member(i, s)
-        plant = {"case": int(core.case[i])} if core.case[i] else {"variation": core.head_plants[i][0]}
-        out.append({"track": int(core.tracks[i]), "nrro_level": float(core.nrro_level[i]), **plant})
-    return out
-
-
-def draw_oracle_costs(group: FieldGroup, h: Headroom, replicas: int = 4, *, backend: str = DEFAULT_BACKEND,
-                      workers: int | None = None, progress: bool = False) -> np.ndarray:
-    """J per scored episode of the *draw oracle*: the grid point with the lowest mean cost over
-    ``replicas`` replays of the episode's hidden draw with fresh noise (:func:`replay_options`,
-    seeds REPLAY_SEED0 + replicas·i + k), scored on the episode itself. A fixed rule chosen knowing
-    all of the episode's condition — plant, NRRO level, RRO — but not the noise it will meet:
-    (J_robust − J_draw) / J_robust (:meth:`Headroom.gain_pct`) is the part of the headroom that
-    any knowledge of the condition is worth to a fixed rule, the rest up to the oracle's is its
-    knowledge of the noise realization. ``h`` from :func:`measure` on ``group``. One replay
-    chooses on its noise as much as on the draw; on fujimoto2005 four and eight replays gave
-    about the same value (0.18 % and 0.16 % of J_robust, docs/results.md)."""
-    if isinstance(replicas, bool) or not isinstance(replicas, int) or replicas < 1:
-        raise ValueError(f"replicas must be an integer >= 1, got {replicas!r}")
-    n, G = h.J_grid.shape
-    opts = replay_options(group, [EVAL_SEED0 + i for i in range(n)])
-    J = rule_costs(group, [REPLAY_SEED0 + replicas * i + k for i in range(n) for k in range(replicas)],
-                   options=[o for o in opts for _ in range(replicas)], backend=backend, workers=workers,
-                   progress="replays" if progress else None)
-    best = np.argmin(J.reshape(n, replicas, G).mean(axis=1), axis=1)
-    return h.J_grid[np.arange(n), best]
 
 
 def identifiability(group: FieldGroup, point, label, episodes: int = 768, samples: int | None = None,

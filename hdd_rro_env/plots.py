@@ -374,12 +374,17 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     # the robust rule's full parameters are in the table; the axis names it by its kind
     ax.set_xticks(range(len(rs)), ["robust rule" if r.kind == "robust" else _field_label(r, 32) for r in rs],
                   rotation=30, ha="right", fontsize=8)
-    oracle = next((abs(r.diff_vs_robust) for r in rs if r.kind == "oracle"), 0.0)
-    if oracle > 0 and np.abs(d).max() > 20 * oracle:  # a printed rule far above: keep the headroom's scale visible
-        ax.set_yscale("symlog", linthresh=2 * oracle)
+    oracle = next((r.diff_vs_robust for r in rs if r.kind == "oracle"), 0.0)
+    scale = max([abs(r.diff_vs_robust) for r in rs if r.kind in ("oracle", "hindsight")], default=0.0)
+    if oracle < 0:  # what an agent must reach to take half of the headroom
+        ax.axhline(0.5 * oracle, color="tab:green", lw=0.8, ls=":", label="half of the oracle's gain")
+        ax.legend(loc="upper left", fontsize=8)
+    if scale > 0 and np.abs(d).max() > 20 * scale:  # a printed rule far above: keep the headroom's scale visible
+        ax.set_yscale("symlog", linthresh=2 * scale)
     off = f"; none: {none.diff_vs_robust:+.2f}, off the axis" if none is not None else ""
     ax.set(ylabel="J − J(robust), paired 95 % CI ↓",
-           title=f"{rows[0].env}: against the robust rule (headroom {rows[0].headroom_pct:.1f} %{off})")
+           title=f"{rows[0].env}: against the robust rule (headroom {rows[0].headroom_pct:.1f} %, "
+                 f"hindsight {rows[0].hindsight_pct:.1f} %{off})")
     ax.title.set_fontsize(10)
     ax.grid(True, alpha=0.3)
     return _save(fig, path)
@@ -387,9 +392,9 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
 
 def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
-    headroom), and the agents' gain schedules against the paper's and the robust rule (means
-    over the episodes still running), the agents' split by whether the episode's RRO line starts
-    on the filter (offset 0) or a spindle harmonic away (±1)."""
+    headroom, the hindsight rule's its bound), and the agents' gain schedules against the paper's
+    and the robust rule (means over the episodes still running), the agents' split by whether the
+    episode's RRO line starts on the filter (offset 0) or a spindle harmonic away (±1)."""
     plt = _plt()
     out_dir = Path(out_dir)
     paths = []

@@ -69,13 +69,14 @@ def test_frequency_response_equals_scipy_on_exported_dlti(thum):
     assert isinstance(dl, sg.StateSpace) and dl.dt == pytest.approx(1 / 40e3)
     # scipy converts ss -> tf internally, which loses digits where the polynomial form is badly
     # conditioned: below ~300 Hz (poles crowd z = 1 at 40 kHz) and at the controller notch
-    # (4.35 kHz zeros near the unit circle). Elsewhere it is a 1e-9 oracle; a direct dense solve
-    # on the exported matrices checks the whole band.
+    # (4.35 kHz zeros near the unit circle). Elsewhere it is a 1e-8 oracle (how many digits the
+    # conversion keeps depends on the BLAS kernels: 1.3e-9 at worst on an AMD EPYC guest, less on
+    # others); a direct dense solve on the exported matrices checks the whole band to 1e-10.
     f = np.geomspace(300, 19_900, 600)
     f = f[(f < 3500) | (f > 4800)]
     _, H = sg.dfreqresp(dl, 2 * np.pi * f * thum.Ts)
     ours = thum.open_loop_response(f)
-    assert np.max(np.abs(H - ours) / np.abs(ours)) < 1e-9
+    assert np.max(np.abs(H - ours) / np.abs(ours)) < 1e-8
     f = np.geomspace(1, 19_990, 300)
     z = np.exp(2j * np.pi * f * thum.Ts)
     direct = np.array([(dl.C @ np.linalg.solve(zz * np.eye(dl.A.shape[0]) - dl.A, dl.B) + dl.D)[0, 0]

@@ -28,11 +28,15 @@ ENV_IDS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
 
 
 def _assert_same(ours, stored, path="") -> None:
-    """Equal structure; numbers within 1e-9 relative or 1e-9 absolute. Measured: the registry's
+    """Equal structure; numbers within 1e-4 relative or 1e-9 absolute. Measured: the registry's
     wiring left every number bit-identical (same machine, same compiled loop). A fresh numba
     compile of the loop (a new clone) moves the last bits of the adaptive-repetitive F_o tuning
     (observed: 1e-11 relative on a 1e-3 difference, and a Bézout residual that is zero up to
-    round-off, 6e-14 instead of 1.2e-13), hence the tolerance."""
+    round-off, 6e-14 instead of 1.2e-13), and another CPU's BLAS kernels round the drives'
+    realizations differently, which the loops carry on: the stored numbers, computed on another
+    machine, came back on a 2-vCPU AMD EPYC guest with mean returns within 5e-8 and the
+    confidence intervals of the few-episode seek rows within 1.0e-5 relative, hence the tolerance
+    (a change of a model or a wiring moves them by far more)."""
     if isinstance(stored, dict):
         assert ours.keys() == stored.keys(), path
         for k in stored:
@@ -42,7 +46,7 @@ def _assert_same(ours, stored, path="") -> None:
         for i, (a, b) in enumerate(zip(ours, stored)):
             _assert_same(a, b, f"{path}[{i}]")
     elif isinstance(stored, float) and not isinstance(ours, bool):
-        assert isinstance(ours, int | float) and math.isclose(ours, stored, rel_tol=1e-9, abs_tol=1e-9), \
+        assert isinstance(ours, int | float) and math.isclose(ours, stored, rel_tol=1e-4, abs_tol=1e-9), \
             f"{path}: {ours!r} != {stored!r}"
     else:
         assert ours == stored, f"{path}: {ours!r} != {stored!r}"

@@ -179,25 +179,27 @@ def test_rule_costs_are_the_single_env_returns_on_every_backend():
 def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
     rows, results, rooms = field_bench.run_field_bench(4, 4, groups=(SMALL,), progress=False, backend="serial")
     kinds = [r.kind for r in rows]
-    assert kinds[:6] == ["none", "paper", "paper", "paper", "robust", "oracle"]
+    assert kinds[:7] == ["none", "paper", "paper", "paper", "robust", "oracle", "hindsight"]
     h = rooms["trackfollow"]
     J = {r.kind: -results[(r.env, r.policy)].returns for r in rows if r.policy not in ("thum-lti1", "thum-lti2")}
     assert np.array_equal(J["robust"], h.J_robust) and np.array_equal(J["oracle"], h.J_oracle)
-    assert np.all(h.J_oracle <= h.J_robust)
+    assert np.array_equal(J["hindsight"], h.J_hindsight)
+    assert np.all(h.J_hindsight <= h.J_robust) and np.all(h.J_hindsight <= h.J_oracle)
     for r in rows:
         assert r.scenario == "field" and r.group == "trackfollow" and r.headroom_pct == pytest.approx(h.headroom_pct)
+        assert r.hindsight_pct == pytest.approx(h.hindsight_pct)
         j = -results[(r.env, r.policy)].returns
         assert r.diff_vs_robust == pytest.approx(float(np.mean(j - J["robust"])))
         assert r.diff_vs_paper == pytest.approx(float(np.mean(j - J["paper"])))
     paths = field_bench.write_field_outputs(rows, results, tmp_path, plots=True)
     data = json.loads((tmp_path / "bench_field.json").read_text())
-    assert {"scenario", "group", "kind", "headroom_pct", "diff_vs_paper", "diff_vs_paper_ci95", "diff_vs_robust",
-            "diff_vs_robust_ci95"} <= set(data[0])
+    assert {"scenario", "group", "kind", "headroom_pct", "hindsight_pct", "diff_vs_paper", "diff_vs_paper_ci95",
+            "diff_vs_robust", "diff_vs_robust_ci95"} <= set(data[0])
     assert any(p.name.endswith("_vs_robust.png") for p in paths)
 
 
 def test_the_condition_rule_lies_between_the_robust_rule_and_the_oracle_and_is_robust_for_one_class():
-    h = headroom.measure(SMALL, 6, 6, backend="serial")
+    h = headroom.measure(SMALL, 6, 6, replicas=1, backend="serial")
     assert np.array_equal(h.J_grid[:, np.argmin(h.J_tuning_mean)], h.J_robust)
     one = h.condition_costs([0] * 6, [0] * 6)  # one class: its tuning episodes are all of them
     assert np.array_equal(one, h.J_robust) and h.condition_pct([0] * 6, [0] * 6) == 0.0
@@ -208,42 +210,60 @@ def test_the_condition_rule_lies_between_the_robust_rule_and_the_oracle_and_is_r
             for s0 in (headroom.TUNING_SEED0, headroom.EVAL_SEED0)]
     J = h.condition_costs(*freq)
     assert line == pytest.approx(100 * (h.J_robust.mean() - J.mean()) / h.J_robust.mean())
-    assert np.all(J >= h.J_oracle)
+    assert np.all(J >= h.J_hindsight)
     with pytest.raises(ValueError, match="one label per tuning and scored episode"):
         h.condition_costs([0] * 5, [0] * 6)
 
 
-def test_replay_options_reproduce_an_episode_and_hold_its_draw_under_other_seeds():
+def _draw_of(core, i: int) -> tuple:
+    """What a reset drew for member ``i`` but its noise."""
+    return (int(core.tracks[i]), float(core.nrro_level[i]), core.head_plants[i], int(core.case[i]),
+            core.seek_plan[i])
+
+
+@pytest.mark.parametrize("label", ["trackfollow", "nishina2009", "trackseek", "ieej2022"])
+def test_the_draw_seed_option_replays_an_episodes_condition_with_fresh_noise(label):
+    g = SMALL if label == "trackfollow" else headroom.field_group(label)
     seeds = [11, 12, 13]
-    opts = headroom.replay_options(SMALL, seeds)
-    assert np.array_equal(headroom.rule_costs(SMALL, seeds, options=opts, backend="serial"),
-                          headroom.rule_costs(SMALL, seeds, backend="serial"))  # the options are the seed's own draw
-    ep = make_eval_env(SMALL.env_id, 3, **SMALL.kwargs)
-    for i, o in enumerate(opts):
-        ep.reset_member(i, 500 + i, o)
-    c = ep.core
-    assert [{"track": int(c.tracks[i]), "nrro_level": float(c.nrro_level[i]), "variation": c.head_plants[i][0]}
-            for i in range(3)] == opts
-    again = headroom.rule_costs(SMALL, [500, 501, 502], options=opts, backend="serial")
-    assert not np.array_equal(again, headroom.rule_costs(SMALL, seeds, backend="serial"))  # fresh noise
-    cases = headroom.replay_options(headroom.field_group("ieej2022"), [1, 2, 3])
-    assert all(set(o) == {"track", "nrro_level", "case"} and o["case"] > 0 for o in cases)
-    with pytest.raises(ValueError, match="track-follow group"):
-        headroom.replay_options(headroom.field_group("nishina2009"), seeds)
+    plain, same, other = (make_eval_env(g.env_id, 3, **g.kwargs) for _ in range(3))
+    for i, s in enumerate(seeds):
+        plain.reset_member(i, s)
+        same.reset_member(i, s, {"draw_seed": s})
+        other.reset_member(i, 500 + i, {"draw_seed": s})
+    for i in range(3):
+        assert _draw_of(plain.core, i) == _draw_of(same.core, i) == _draw_of(other.core, i)
+    if label != "trackfollow":
+        return
+    J = headroom.rule_costs(SMALL, seeds, backend="serial")
+    assert np.array_equal(headroom.rule_costs(SMALL, seeds, options=[{"draw_seed": s} for s in seeds],
+                                              backend="serial"), J)  # its own seed: the plain reset, bit for bit
+    again = headroom.rule_costs(SMALL, [500, 501, 502], options=[{"draw_seed": s} for s in seeds], backend="serial")
+    assert not np.array_equal(again, J)  # fresh noise
     with pytest.raises(ValueError, match="one dict per seed"):
-        headroom.rule_costs(SMALL, seeds, options=opts[:2], backend="serial")
+        headroom.rule_costs(SMALL, seeds, options=[{}], backend="serial")
 
 
-def test_the_draw_oracle_takes_the_rule_best_on_replays_of_each_episodes_draw():
-    h = headroom.measure(SMALL, 3, 3, backend="serial")
-    J = headroom.draw_oracle_costs(SMALL, h, 1, backend="serial")
-    assert np.all(J >= h.J_oracle)  # the oracle is the best on the episode itself
-    opts = headroom.replay_options(SMALL, [headroom.EVAL_SEED0 + i for i in range(3)])
-    replay = headroom.rule_costs(SMALL, [headroom.REPLAY_SEED0 + i for i in range(3)], options=opts, backend="serial")
-    assert np.array_equal(J, h.J_grid[np.arange(3), np.argmin(replay, axis=1)])
-    assert h.gain_pct(J) == pytest.approx(100 * (h.J_robust.mean() - J.mean()) / h.J_robust.mean())
+@pytest.mark.parametrize("bad", [-1, 1.5, "7", True, 2**63])
+def test_a_bad_draw_seed_is_refused_naming_the_option(bad):
+    env = gym.make("HDDTrackFollow-v0")
+    with pytest.raises(ValueError, match=r"option draw_seed must be an integer in \[0, 2\*\*63\)"):
+        env.reset(seed=1, options={"draw_seed": bad})
+
+
+def test_the_oracle_takes_the_rule_best_on_replays_of_each_episodes_draw():
+    h = headroom.measure(SMALL, 3, 3, replicas=2, backend="serial")
+    assert h.replicas == 2
+    scored = [headroom.EVAL_SEED0 + i for i in range(3)]
+    replay = headroom.rule_costs(SMALL, [headroom.REPLAY_SEED0 + 2 * i + k for i in range(3) for k in range(2)],
+                                 options=[{"draw_seed": s} for s in scored for _ in range(2)], backend="serial")
+    best = np.argmin(replay.reshape(3, 2, -1).mean(axis=1), axis=1)
+    assert np.array_equal(h.J_oracle, h.J_grid[np.arange(3), best])
+    assert np.array_equal(h.oracle_actions, h.actions[best])
+    assert np.array_equal(h.J_hindsight, h.J_grid.min(axis=1))  # the best on the episode itself
+    assert h.hindsight_pct >= h.headroom_pct
+    assert h.headroom_pct == pytest.approx(100 * (h.J_robust.mean() - h.J_oracle.mean()) / h.J_robust.mean())
     with pytest.raises(ValueError, match="replicas"):
-        headroom.draw_oracle_costs(SMALL, h, 0)
+        headroom.measure(SMALL, 3, 3, replicas=0)
 
 
 def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
@@ -266,19 +286,19 @@ def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     assert factory.scenario == "field"
 
 
-def test_cli_headroom_prints_the_robust_rule_the_oracle_and_the_draw_oracle(capsys):
+def test_cli_headroom_prints_the_robust_rule_the_oracle_and_the_hindsight_bound(capsys):
     assert main(["headroom", "perez2008", "--episodes", "2", "--replays", "1", "--format", "json",
                  "--backend", "serial"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["group"] == "perez2008" and out["rules"] == 13 and out["episodes"] == 2
-    assert out["J_oracle"] <= out["J_draw_oracle"]  # the oracle is the best on each episode itself
-    assert out["draw_oracle_pct"] <= out["headroom_pct"]
-    assert out["draw_minus_robust"] == pytest.approx(out["J_draw_oracle"] - out["J_robust"])
+    assert out["group"] == "perez2008" and out["rules"] == 13 and out["episodes"] == 2 and out["replays"] == 1
+    assert out["J_hindsight"] <= out["J_oracle"]  # the hindsight rule is the best on each episode itself
+    assert out["headroom_pct"] <= out["hindsight_pct"]
+    assert out["oracle_minus_robust"] == pytest.approx(out["J_oracle"] - out["J_robust"])
 
 
 @pytest.mark.parametrize("argv, field", [(["headroom", "windy"], "GROUP"),
-                                         (["headroom", "nishina2009", "--replays", "2"], "track-follow group"),
-                                         (["headroom", "perez2008", "--replays", "0"], "--replays")])
+                                         (["headroom", "perez2008", "--replays", "0"], "--replays"),
+                                         (["bench", "--scenario", "field", "--replays", "-1"], "--replays")])
 def test_cli_headroom_refuses_bad_input_in_one_line(capsys, argv, field):
     try:
         status = main(argv)
@@ -357,7 +377,7 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
             (("none", "none", "none"), ("afc-paper", "paper", "afc-paper"), (agent.name, "agent", str(agent)))]
     rows = [row for row, _ in done]
     for row in rows:
-        row.diff_vs_robust, row.diff_vs_robust_ci95, row.headroom_pct = 0.0, 0.0, 0.0
+        row.diff_vs_robust, row.diff_vs_robust_ci95, row.headroom_pct, row.hindsight_pct = 0.0, 0.0, 0.0, 0.0
     results = {(row.env, row.policy): r for row, r in done}
     paths = plots.field_plots(rows, results, tmp_path)
     assert [p.name for p in paths] == ["bench_field_wu2007_vs_robust.png", "bench_field_wu2007_gains.png"]

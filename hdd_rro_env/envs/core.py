@@ -62,6 +62,7 @@ from gymnasium.error import ResetNeeded
 from scipy import signal as sg
 
 from .. import drives, scenarios
+from ..blas_threads import one_thread
 from ..compensators import registry
 from ..compensators.base import BuildContext
 from ..drives import PlantVariation
@@ -85,6 +86,7 @@ def _episode_rng(seed: int) -> np.random.Generator:
 class BatchedCore:
     """B episodes of HDDTrackFollow (or HDDTrackSeek when ``config`` is a TrackSeekConfig)."""
 
+    @one_thread()  # the drive, runout and compensator builds: the same rounding in every process
     def __init__(self, config: TrackFollowConfig, num_envs: int = 1) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -197,30 +199,34 @@ class BatchedCore:
         at the reference)."""
         return self.compensator.error_signal(blk)
 
+    @one_thread()  # a new plant, disk surface or disturbance realization is built here
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
-        (× calibrated NRRO), ``variation`` (a PlantVariation or dict), ``track_sequence`` (seek)."""
+        (× calibrated NRRO), ``variation`` (a PlantVariation or dict), ``track_sequence`` (seek),
+        or ``draw_seed``: every draw of the episode but its noise (track, NRRO level, plant or
+        case, seeks, the scenario's hidden draws and head switches) from that seed, the NRRO and
+        sensor noise from ``seed`` — the same condition with fresh noise (common random numbers;
+        ``draw_seed`` = ``seed`` is the plain reset, bit for bit)."""
         c = self.cfg
         self.needs_reset[i] = True  # until this reset has succeeded
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
         opts = dict(options or {})
-        unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence", "case"}
+        unknown = set(opts) - {"track", "nrro_level", "variation", "track_sequence", "case", "draw_seed"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: track, nrro_level, "
-                             "variation, track_sequence, case")
-        g = _episode_rng(seed)
-        track = int(g.integers(0, c.n_tracks))
-        level = float(g.uniform(*c.nrro_level_range))
-        pv = c.plant_variation
-        var = (PlantVariation(*(1.0 + g.uniform(-pv, pv, 3))) if pv > 0 else PlantVariation())
-        stream_seed = int(g.integers(0, 2**62))
-        case = 0
-        if c.plant_cases is not None:  # drawn after the draws above, so they stay as without cases
-            case = int(c.plant_cases[int(g.integers(0, len(c.plant_cases)))])
+                             "variation, track_sequence, case, draw_seed")
+        draw_seed = opts.get("draw_seed", seed)
+        if not (_is_int(draw_seed) and 0 <= draw_seed < 2**63):
+            raise ValueError(f"option draw_seed must be an integer in [0, 2**63), got {draw_seed!r}")
+        draw_seed = int(draw_seed)
+        g = _episode_rng(draw_seed)
+        track, level, var, stream_seed, case = self._episode_draws(g)
+        if draw_seed != seed:  # the noise from the episode's own seed, drawn as it is without the option
+            stream_seed = self._episode_draws(_episode_rng(seed))[3]
         heads: tuple = (var,)
         if self.field is not None:  # the scenario's hidden draws, from their own stream of the seed
-            fd = scenarios.draw(self.field, seed, drives.plant_cases(c.drive))
+            fd = scenarios.draw(self.field, draw_seed, drives.plant_cases(c.drive))
             if self.field.plant is not None or self.field.plant_cases:
                 var, case, heads = fd.plants[0], fd.case, fd.plants
             if fd.nrro_level is not None:
@@ -267,7 +273,7 @@ class BatchedCore:
                     t = t + dist if t + dist >= 0 else t - dist
                     targets.append(t)
             steps_per_track = max(1, int(round(self.reset_period_s / (self.n_interval * self.drive.Ts))))
-            on = self._head_plan(seed, len(targets))
+            on = self._head_plan(draw_seed, len(targets))
             plan = [((k + 1) * steps_per_track, tr, h) for k, (tr, h) in enumerate(zip(targets, on))]
         self.seek_plan[i] = plan
         self._use_plant(i, var)
@@ -306,6 +312,19 @@ class BatchedCore:
         self.compensator.reset(np.array([i]))
         self.needs_reset[i] = False
         return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
+
+    def _episode_draws(self, g: np.random.Generator) -> tuple:
+        """An episode's first draws from its stream ``g``, in this order: track, NRRO level, plant
+        variation (if ``plant_variation`` > 0), the noise streams' seed, the plant case (if
+        ``plant_cases``; drawn last, so the others stay as without cases). The seeks follow."""
+        c = self.cfg
+        track = int(g.integers(0, c.n_tracks))
+        level = float(g.uniform(*c.nrro_level_range))
+        pv = c.plant_variation
+        var = (PlantVariation(*(1.0 + g.uniform(-pv, pv, 3))) if pv > 0 else PlantVariation())
+        stream_seed = int(g.integers(0, 2**62))
+        case = int(c.plant_cases[int(g.integers(0, len(c.plant_cases)))]) if c.plant_cases is not None else 0
+        return track, level, var, stream_seed, case
 
     def _use_plant(self, i: int, var, switch: bool = False) -> None:
         """Give member ``i`` the drive of plant variation ``var`` (built once, the last 32 kept);
