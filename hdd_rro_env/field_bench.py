@@ -99,7 +99,8 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
             specs = [("none", "none", "none"), (g.paper, "paper", g.paper),
                      *((rule, "paper", rule) for rule in g.other_rules),
                      ("robust: " + g.describe(h.robust_action), "robust", h.robust_action),
-                     (f"oracle (knows the draw; {h.replicas} replays)", "oracle", h.oracle_actions),
+                     (f"oracle (knows the draw; {h.replicas} replay{'s' * (h.replicas != 1)})", "oracle",
+                      h.oracle_actions),
                      ("hindsight (knows the noise too)", "hindsight", h.hindsight_actions)]
             specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
             remote = backend != "serial" and workers > 1
