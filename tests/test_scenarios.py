@@ -198,7 +198,7 @@ def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
     assert any(p.name.endswith("_vs_robust.png") for p in paths)
 
 
-def test_the_condition_rule_lies_between_the_robust_rule_and_the_oracle_and_is_robust_for_one_class():
+def test_the_condition_rule_lies_between_the_robust_rule_and_the_hindsight_bound_and_is_robust_for_one_class():
     h = headroom.measure(SMALL, 6, 6, replicas=1, backend="serial")
     assert np.array_equal(h.J_grid[:, np.argmin(h.J_tuning_mean)], h.J_robust)
     one = h.condition_costs([0] * 6, [0] * 6)  # one class: its tuning episodes are all of them
