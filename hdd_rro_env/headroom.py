@@ -124,11 +124,13 @@ _IEEJ22_FS = 1.0 / drives.spec("ieej2022").Ts  # Hz: its servo sample rate
 _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 
 #: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
-#: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): the
-#: dampings, which set how wide a notch is and so whether it covers a line that moved, on the fine
-#: grid ×1/4 … ×4 (the whole action box); the gains on ×1/2, ×1, ×2 (measured on the 96 scored
-#: field episodes with the robust dampings: K_1 or K_2 ×1/4 or ×4, or K_2 = 0, all cost more, J
-#: 17.2-32.6 against 13.9). ieej2022's fan-line filter (5850 and 6660 Hz; the nominal group's 100 ms
+#: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): every gain
+#: and damping on the fine grid ×1/4 … ×4, the whole action box (625 points). As a rule for every
+#: episode a gain ×1/4 or ×4 costs more (J 17.2-32.6 against 13.9 on the track-follow group's 96
+#: scored episodes, with the robust dampings), but for single episodes it is the best fixed setting:
+#: on 32 trackseek episodes the oracle chose K_2 ×4 (a strong, wide notch for a line one harmonic
+#: off, on a plant with the margin for it) for 7 of them, and the oracle over the gains' ×1/2 … ×2
+#: alone fell 2.4 points of J_robust short (8.6 % against 11.0 %). ieej2022's fan-line filter (5850 and 6660 Hz; the nominal group's 100 ms
 #: episodes of 100 decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of
 #: a ×1/2 … ×2 grid, on the fine grid; its observation adds the PES's one-third-octave band powers
 #: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
@@ -146,9 +148,9 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: of 96 episodes, so that grid keeps the fixed weight).
 FIELD_GROUPS = (
     FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
+               (_FINE,) * 4, ("thum-lti1", "thum-lti2")),
     FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_COARSE, _COARSE, _FINE, _FINE), ("thum-lti1", "thum-lti2")),
+               (_FINE,) * 4, ("thum-lti1", "thum-lti2")),
     FieldGroup("wu2007", "HDDTrackFollow-v0",
                _paper_kwargs("wu2007", compensator="afc-mfxlms-kalman", scenario="field"), "afc-paper", (_NINE, _FINE)),
     FieldGroup("perez2008", "HDDTrackFollow-v0",
