@@ -130,9 +130,11 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: scored episodes, with the robust dampings), but for single episodes it is the best fixed setting:
 #: on 32 trackseek episodes the oracle chose K_2 ×4 (a strong, wide notch for a line one harmonic
 #: off, on a plant with the margin for it) for 7 of them, and the oracle over the gains' ×1/2 … ×2
-#: alone fell 2.4 points of J_robust short (8.6 % against 11.0 %). ieej2022's fan-line filter (5850 and 6660 Hz; the nominal group's 100 ms
-#: episodes of 100 decisions) likewise, its 5850 Hz line, where the robust rule sits at the edge of
-#: a ×1/2 … ×2 grid, on the fine grid; its observation adds the PES's one-third-octave band powers
+#: alone fell 2.4 points of J_robust short (8.6 % against 11.0 %). ieej2022's fan-line filter
+#: (5850 and 6660 Hz; the nominal group's 100 ms episodes of 100 decisions): the 5850 Hz line's gain
+#: and damping, where the robust rule sits at the edge of a ×1/2 … ×2 grid, on the fine grid, the
+#: 6660 Hz line's on ×1/2 … ×2 (225 points; the whole box would nearly triple the group's 35 min,
+#: the longest of the bench); its observation adds the PES's one-third-octave band powers
 #: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
 #: moves the 11-14 kHz hump and the 2-4 kHz crossover region, the temperature the modes and the fan
 #: lines; docs/results.md). The AFC and adaptive-repetitive groups run their nominal bench episodes

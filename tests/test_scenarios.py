@@ -324,6 +324,19 @@ def test_field_group_lookup_names_the_groups():
     assert isinstance(ep.core._surface(0, 0, 0), TrackRunout)
 
 
+@pytest.mark.parametrize("label", ["trackfollow", "trackseek"])
+def test_the_thum_field_grids_span_the_whole_action_box_and_hold_the_paper_rule(label):
+    # the oracle is the best fixed setting of an episode: its grid must reach every corner of the
+    # box an agent acts in, not only the region where the robust rule lies
+    g = headroom.field_group(label)
+    env = gym.make(g.env_id, **g.kwargs)
+    A = g.actions()
+    assert np.array_equal(A.min(axis=0), env.action_space.low)
+    assert np.array_equal(A.max(axis=0), env.action_space.high)
+    assert len(np.unique(A, axis=0)) == len(A) and (A == 0).all(axis=1).any()
+    env.close()
+
+
 def test_a_paper_rule_in_residual_mode_sets_the_same_gains_as_in_absolute_mode():
     from hdd_rro_env.evaluation import evaluate
 
