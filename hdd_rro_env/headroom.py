@@ -127,13 +127,13 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): every gain
 #: and damping on the fine grid ×1/4 … ×4, the whole action box (625 points). As a rule for every
 #: episode a gain ×1/4 or ×4 costs more (J 17.2-32.6 against 13.9 on the track-follow group's 96
-#: scored episodes, with the robust dampings), but for single episodes it is the best fixed setting:
-#: on 32 trackseek episodes the oracle chose K_2 ×4 (a strong, wide notch for a line one harmonic
-#: off, on a plant with the margin for it) for 7 of them, and the oracle over the gains' ×1/2 … ×2
-#: alone fell 2.4 points of J_robust short (8.6 % against 11.0 %). ieej2022's fan-line filter
+#: scored episodes, with the robust dampings), but for one episode it can be the best fixed setting
+#: (K_2 ×4: a strong, wide notch for a line one harmonic off, on a plant with the margin for it):
+#: with the gains on ×1/2 … ×2 only, the oracle's headroom on the 96 scored episodes was 14.6 % and
+#: 9.0 % instead of 20.1 % and 12.4 %, the robust rules the same. ieej2022's fan-line filter
 #: (5850 and 6660 Hz; the nominal group's 100 ms episodes of 100 decisions): the 5850 Hz line's gain
 #: and damping, where the robust rule sits at the edge of a ×1/2 … ×2 grid, on the fine grid, the
-#: 6660 Hz line's on ×1/2 … ×2 (225 points; the whole box would nearly triple the group's 35 min,
+#: 6660 Hz line's on ×1/2 … ×2 (225 points; the whole box would nearly triple the group's 37 min,
 #: the longest of the bench); its observation adds the PES's one-third-octave band powers
 #: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
 #: moves the 11-14 kHz hump and the 2-4 kHz crossover region, the temperature the modes and the fan
