@@ -134,7 +134,8 @@ _IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
 #: (5850 and 6660 Hz; the nominal group's 100 ms episodes of 100 decisions): the 5850 Hz line's gain
 #: and damping, where the robust rule sits at the edge of a ×1/2 … ×2 grid, on the fine grid, the
 #: 6660 Hz line's on ×1/2 … ×2 (225 points; the whole box would nearly triple the group's 37 min,
-#: the longest of the bench); its observation adds the PES's one-third-octave band powers
+#: the longest of the bench, and raised the oracle's headroom on 8 episodes, robust rule tuned on
+#: 8 others, from 1.89 % to 1.91 % only); its observation adds the PES's one-third-octave band powers
 #: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
 #: moves the 11-14 kHz hump and the 2-4 kHz crossover region, the temperature the modes and the fan
 #: lines; docs/results.md). The AFC and adaptive-repetitive groups run their nominal bench episodes
