@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 __all__ = ["load_agent", "LearnedPolicy", "ZOO", "resolve", "shipped"]
@@ -15,16 +16,28 @@ ZOO = Path(__file__).resolve().parent / "zoo"
 
 
 def resolve(name_or_path: str | Path) -> Path:
-    """A run directory: ``name_or_path`` itself when it exists, else the shipped agent of that
-    name (``hdd-rro zoo`` lists them); FileNotFoundError naming both otherwise."""
-    p = Path(name_or_path)
-    if p.exists():
-        return p
-    if (ZOO / str(name_or_path) / "train.json").exists():
-        return ZOO / str(name_or_path)
-    names = ", ".join(sorted(d.name for d in ZOO.iterdir() if (d / "train.json").exists()))
-    raise FileNotFoundError(f"{p}: no such agent (give a run directory saved by hdd-rro train, its model.zip, "
-                            f"or a shipped agent: {names})")
+    """An agent folder. A bare name (no folder separator, not starting with ``.`` or ``~``, not
+    ending in ``.zip``) is a shipped agent (``hdd-rro zoo`` lists them), never a folder of that
+    name in the working directory (write ``./NAME`` for that); anything else is a path, to an
+    agent folder or its ``model.zip``. FileNotFoundError naming what was looked for otherwise."""
+    text = str(name_or_path)
+    bare = isinstance(name_or_path, str) and "/" not in text and os.sep not in text \
+        and not text.startswith((".", "~")) and not text.endswith(".zip")
+    if bare:
+        if text and (ZOO / text / "train.json").is_file():
+            return ZOO / text
+        names = ", ".join(sorted(d.name for d in ZOO.iterdir() if (d / "train.json").exists()))
+        raise FileNotFoundError(f"{text!r}: no shipped agent of that name (shipped: {names}); a folder of yours is "
+                                f"given as a path, e.g. ./{text}")
+    p = Path(name_or_path).expanduser()
+    run = p.parent if p.name == "model.zip" else p
+    if not run.is_dir():
+        raise FileNotFoundError(f"{p}: no such agent folder (give a folder saved by hdd-rro train, its model.zip, "
+                                "or a shipped agent's name: hdd-rro zoo)")
+    if not (run / "train.json").is_file() or not (run / "model.zip").is_file():
+        raise FileNotFoundError(f"{run}: not an agent folder (it needs train.json and model.zip, as hdd-rro train "
+                                "saves them)")
+    return run
 
 
 def _steps_trained(run: Path) -> int:
@@ -59,79 +72,156 @@ def shipped() -> list[dict]:
 
 
 class LearnedPolicy:
-    """An SB3 model with its saved observation normalization, behind ``predict``."""
+    """An SB3 policy with its saved observation normalization, behind ``predict``.
 
-    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8, name: str = "agent"):
-        self.model, self.obs_rms, self.clip_obs, self.epsilon, self.name = model, obs_rms, clip_obs, epsilon, name
-        self.recurrent = hasattr(model.policy, "lstm_actor")
+    Each observation row goes through the network on its own (a batch of one): a batched matmul
+    rounds differently with the batch size (actions moved by ~1e-8 between 1 and 64 rows), and an
+    episode's actions must not depend on how the episodes are batched, on any backend."""
+
+    def __init__(self, policy, normalization: dict | None = None, name: str = "agent"):
+        self.policy, self.normalization, self.name = policy, normalization, name
+        self.recurrent = hasattr(policy, "lstm_actor")
         self._state = None  # a recurrent policy's LSTM state, carried from call to call
 
-    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's predict on the normalized ``obs``. A recurrent policy carries its own state when
-        none is given: the first call after construction (or :meth:`reset`) starts every episode
-        of the batch, later calls continue them (the evaluation harness steps its episodes in
-        lockstep from their resets); pass ``state``/``episode_start`` to manage it yourself."""
+    def normalize(self, obs):
+        """``obs`` as the network saw it in training (VecNormalize's clipped z-score), float32."""
         import numpy as np
 
         o = np.asarray(obs, dtype=np.float32)
-        if self.obs_rms is not None:
-            o = np.clip((o - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
-                        -self.clip_obs, self.clip_obs).astype(np.float32)
-        if not self.recurrent or state is not None or episode_start is not None:
-            return self.model.predict(o, state=state, episode_start=episode_start, deterministic=deterministic)
-        n = 1 if o.ndim == 1 else len(o)
-        start = np.full(n, self._state is None)
-        act, self._state = self.model.predict(o, state=self._state, episode_start=start, deterministic=deterministic)
-        return act, None
+        n = self.normalization
+        if n is None:
+            return o
+        return np.clip((o - n["obs_mean"]) / np.sqrt(n["obs_var"] + n["epsilon"]),
+                       -n["clip_obs"], n["clip_obs"]).astype(np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        """SB3's predict on the normalized ``obs``, one row at a time. A recurrent policy carries
+        its own state when none is given: the first call after construction (or :meth:`reset`)
+        starts every episode of the batch, later calls continue them (the evaluation harness steps
+        its episodes in lockstep from their resets); pass ``state``/``episode_start`` to manage it
+        yourself."""
+        import numpy as np
+
+        o = self.normalize(obs)
+        single = o.ndim == 1
+        rows = o[None] if single else o
+        n = len(rows)
+        if not self.recurrent:
+            act = np.concatenate([self.policy.predict(rows[i:i + 1], deterministic=deterministic)[0]
+                                  for i in range(n)]) if n else np.zeros((0, *self.policy.action_space.shape))
+            return (act[0] if single else act), state
+        own = state is None and episode_start is None
+        if own:
+            state, episode_start = self._state, np.full(n, self._state is None)
+        if state is None:
+            zero = np.zeros((self.policy.lstm_actor.num_layers, n, self.policy.lstm_actor.hidden_size), np.float32)
+            state = (zero, zero)
+        if episode_start is None:
+            episode_start = np.zeros(n, dtype=bool)
+        start = np.asarray(episode_start, dtype=bool).reshape(n)
+        acts, hs, cs = [], [], []
+        for i in range(n):
+            a, (h, c) = self.policy.predict(rows[i:i + 1], state=(state[0][:, i:i + 1], state[1][:, i:i + 1]),
+                                            episode_start=start[i:i + 1], deterministic=deterministic)
+            acts.append(a)
+            hs.append(h)
+            cs.append(c)
+        new = (np.concatenate(hs, axis=1), np.concatenate(cs, axis=1))
+        act = np.concatenate(acts)
+        act = act[0] if single else act
+        if own:
+            self._state = new
+            return act, None
+        return act, new
 
     def reset(self) -> None:
         """Forget a recurrent policy's state: the next call starts new episodes."""
         self._state = None
 
 
+def _policy_class(algo: str):
+    """The policy class ``hdd-rro train`` builds for ``algo`` (from the package's own imports,
+    never from the agent's files)."""
+    from .config import algo_class
+
+    return algo_class(algo).policy_aliases["MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy"]
+
+
+def build_policy(files, observation_space, action_space):
+    """The policy network of the agent ``files`` (:class:`~hdd_rro_env.agents.agent_files.AgentFiles`)
+    for the env spaces given, its weights loaded; ValueError naming the folder when the weights do
+    not fit the spaces or keywords."""
+    run = files.run
+    if files.obs_shape and tuple(observation_space.shape) != files.obs_shape:
+        raise ValueError(f"{run}: the agent observes {files.obs_shape[0]} values, the env gives "
+                         f"{observation_space.shape[0]}; evaluate it with the keywords of its train.json")
+    if files.act_shape and tuple(action_space.shape) != files.act_shape:
+        raise ValueError(f"{run}: the agent acts on {files.act_shape[0]} gains, the env takes {action_space.shape[0]}")
+    kw = dict(files.policy_kwargs)
+    if files.meta["algo"] in ("ppo", "recurrentppo"):
+        kw.setdefault("use_sde", files.use_sde)
+    try:
+        policy = _policy_class(files.meta["algo"])(observation_space, action_space, lambda _: 0.0, **kw)
+    except TypeError as e:
+        raise ValueError(f"{run / 'model.zip'}: policy_kwargs {files.policy_kwargs} do not build a "
+                         f"{files.meta['algo']} policy ({e})") from None
+    try:
+        policy.load_state_dict(files.state_dict, strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"{run / 'model.zip'}: the weights do not fit a {files.meta['algo']} policy with "
+                         f"{files.policy_kwargs} ({str(e).splitlines()[0]})") from None
+    policy.set_training_mode(False)
+    policy.requires_grad_(False)
+    return policy
+
+
 def load_agent(path: str | Path, env_id: str | None = None):
     """A policy factory (env -> LearnedPolicy) for the agent saved in ``path`` (a run directory,
     its ``model.zip`` or a shipped agent's name). Checks that the agent was trained on ``env_id``
-    when given; ``factory.env_id`` and ``factory.compensator`` say what it was trained on."""
-    import pickle
+    when given; ``factory.env_id`` and ``factory.compensator`` say what it was trained on.
 
+    Nothing from the agent's files is executed (:mod:`hdd_rro_env.agents.agent_files`): the policy
+    is rebuilt from the package's classes and the env's spaces, and only its weights are read."""
     import torch
 
-    from .config import algo_class
+    from hdd_rro_env.compensators import registry
+    from hdd_rro_env.envs import ENV_CONFIGS
+
+    from .agent_files import read_agent
 
     # one thread: a multi-threaded matmul rounds differently with the thread count, and actions
     # must be the same bit for bit in every process and backend (and small MLPs run faster so)
     torch.set_num_threads(1)
 
-    p = resolve(path)
-    run = p if p.is_dir() else p.parent
-    meta_file = run / "train.json"
-    if not meta_file.exists():
-        raise FileNotFoundError(f"{run}: no train.json (was it saved by hdd-rro train?)")
-    meta = json.loads(meta_file.read_text())
+    run = resolve(path)
+    files = read_agent(run)
+    meta = files.meta
+    if meta["env_id"] not in ENV_CONFIGS:
+        raise ValueError(f"{run / 'train.json'}: env_id must be one of {list(ENV_CONFIGS)}, got {meta['env_id']!r}")
     if env_id is not None and meta["env_id"] != env_id:
         raise ValueError(f"agent {run} was trained on {meta['env_id']}, not {env_id}")
-    model = algo_class(meta["algo"]).load(run / "model.zip", device="cpu")
-    obs_rms = clip = None
-    norm = run / "vecnormalize.pkl"
-    if meta.get("hyperparams", {}).get("normalize", False) and not norm.exists():
-        raise FileNotFoundError(f"{run}: train.json says the agent was trained with normalized observations, but "
-                                f"{norm.name} is missing; without it the agent would see unnormalized inputs")
-    if norm.exists():
-        with open(norm, "rb") as f:
-            vn = pickle.load(f)
-        obs_rms, clip = vn.obs_rms, vn.clip_obs
+    compensator = meta.get("compensator", "group-filter")
+    if compensator not in registry.names():
+        raise ValueError(f"{run / 'train.json'}: compensator must be one of {registry.names()}, got {compensator!r}")
+    env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range", "residual_base")}
+    env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
+    mode = env_kwargs.get("action_mode", "absolute")
+    if mode not in ("absolute", "residual"):
+        raise ValueError(f"{run / 'train.json'}: env_kwargs.action_mode must be 'absolute' or 'residual', got {mode!r}")
     name = f"{meta['algo']}-seed{meta['seed']}"
+    built: dict = {}
 
     def factory(env):
-        return LearnedPolicy(model, obs_rms, clip or 10.0, name=name)
+        key = (env.single_observation_space.shape, env.single_action_space.shape)
+        if key not in built:  # one network per pair of spaces, shared by the factory's policies
+            built[key] = build_policy(files, env.single_observation_space, env.single_action_space)
+        return LearnedPolicy(built[key], files.normalization, name=name)
 
-    factory.compensator = meta.get("compensator", "group-filter")
+    factory.compensator = compensator
     factory.env_id = meta["env_id"]
     # the action semantics and the observation the agent was trained with; evaluation must use
     # them too (on the evaluation's own episodes)
-    factory.env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
-                          if k in ("action_mode", "residual_range", "residual_base")}
-    factory.env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
+    factory.env_kwargs = env_kwargs
     factory.scenario = meta["env_kwargs"].get("scenario", "nominal")
+    factory.files = files
     return factory

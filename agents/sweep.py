@@ -4,7 +4,7 @@ Ray Tune runs one trial per point of the grid (algorithm, seeds, compensator, be
 algorithm's hyperparameters); each trial trains Stable-Baselines3 inside a function trainable
 (:func:`trainable`), and every ``report_every`` environment steps evaluates the deterministic
 policy on the fixed validation episodes (the same as ``hdd-rro train``'s EvalCallback) and reports
-``val_return`` with a checkpoint (model, VecNormalize statistics, steps). ASHA stops the trials
+``val_return`` with a checkpoint (model, normalization statistics as plain arrays, steps). ASHA stops the trials
 that trail at each rung; population-based training copies the best trials' checkpoints into the
 worst and perturbs their learning rate. A sweep resumes from its folder (``--resume``: unfinished
 trials restart from their last checkpoint), and writes its results table (``results.md``,
@@ -42,7 +42,8 @@ def trainable(config: dict) -> None:
     from ray import tune
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from .train import build_training
+    from .agent_files import NORMALIZATION, restore_normalization
+    from .train import build_training, save_agent
 
     model, venv, eval_env, hp, _ = build_training(
         config["algo"], config["env_id"], int(config["seed"]), config["compensator"], config.get("group"),
@@ -53,8 +54,7 @@ def trainable(config: dict) -> None:
             model.set_parameters(str(Path(d) / "model.zip"), device="cpu")
             model.num_timesteps = json.loads((Path(d) / "state.json").read_text())["timesteps"]
             if isinstance(venv, VecNormalize):
-                stats = VecNormalize.load(str(Path(d) / "vecnormalize.pkl"), venv.venv)
-                venv.obs_rms, venv.ret_rms = stats.obs_rms, stats.ret_rms
+                restore_normalization(Path(d) / NORMALIZATION, venv)
     unit = hp["kwargs"].get("n_steps", 1) * hp["n_envs"]
     every = max(unit, -(-int(config["report_every"]) // unit) * unit)  # whole rollouts
     while model.num_timesteps < int(config["timesteps"]):
@@ -63,9 +63,7 @@ def trainable(config: dict) -> None:
             eval_env.obs_rms = venv.obs_rms
         score = _validation_return(model, eval_env)
         with tempfile.TemporaryDirectory() as d:
-            model.save(Path(d) / "model.zip")
-            if isinstance(venv, VecNormalize):
-                venv.save(str(Path(d) / "vecnormalize.pkl"))
+            save_agent(Path(d), model, venv)
             (Path(d) / "state.json").write_text(json.dumps({"timesteps": int(model.num_timesteps)}))
             tune.report({METRIC: score, "timesteps": int(model.num_timesteps)},
                         checkpoint=tune.Checkpoint.from_directory(d))

@@ -1,20 +1,23 @@
 """Train an SB3 agent that schedules the compensator gains (``hdd-rro train``).
 
 Runs on the batched core through the SB3 VecEnv adapter, normalizes observations and rewards
-(VecNormalize, saved with the model), evaluates on a fixed validation set (EvalCallback), logs
+(VecNormalize, its statistics saved with the model as plain arrays), evaluates on a fixed validation set (EvalCallback), logs
 to TensorBoard, shows a progress bar, and is reproducible by seed (torch single-threaded).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from hdd_rro_env.bench import PAPER_GROUPS, group_for
 from hdd_rro_env.compensators import registry
 from hdd_rro_env.evaluation import TRAIN_SEED0
+from hdd_rro_env.results_io import dumps, write_atomic
 
 from .config import ALGOS, algo_class, hyperparams
 
@@ -130,11 +133,10 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
           eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
           group: str | None = None, scenario: str = "nominal", hp_overrides: dict | None = None) -> Path:
-    """Train and save ``out/model.zip`` (+ ``vecnormalize.pkl``, ``train.json``); returns ``out``.
+    """Train and save ``out/model.zip`` (+ ``normalization.npz``, ``train.json``); returns ``out``.
     ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (``policy_kwargs``
     merged key by key)."""
     from stable_baselines3.common.callbacks import EvalCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
     out = Path(out)
     model, venv, eval_env, hp, kw = build_training(algo, env_id, seed, compensator, group, env_kwargs, hp_overrides,
@@ -154,9 +156,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     t0 = time.time()
     model.learn(total_timesteps=total, callback=cb, progress_bar=progress_bar)
     wall = time.time() - t0
-    model.save(out / "model.zip")
-    if isinstance(venv, VecNormalize):
-        venv.save(str(out / "vecnormalize.pkl"))
+    save_agent(out, model, venv)
     record = {
         "algo": algo, "env_id": env_id, "compensator": compensator, "seed": seed,
         "timesteps": int(model.num_timesteps), "timesteps_requested": steps,
@@ -173,5 +173,19 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
                    + (f" --scenario {scenario}" if scenario != "nominal" else "")
                    + _hyperparam_flags(hp_overrides),
     }
-    (out / "train.json").write_text(json.dumps(record, indent=2))
+    write_atomic(out / "train.json", dumps(record))
     return out
+
+
+def save_agent(out: Path, model, venv) -> None:
+    """``out/model.zip`` and, under VecNormalize, ``out/normalization.npz`` (plain arrays), each
+    written atomically: an agent folder that loads without executing anything from its files."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .agent_files import NORMALIZATION, save_normalization
+
+    with tempfile.TemporaryDirectory(dir=out) as tmp:  # SB3 writes the zip in place: move it in whole
+        model.save(Path(tmp) / "model.zip")
+        os.replace(Path(tmp) / "model.zip", out / "model.zip")
+    if isinstance(venv, VecNormalize):
+        save_normalization(out / NORMALIZATION, venv.obs_rms, venv.clip_obs, venv.epsilon, venv.ret_rms)

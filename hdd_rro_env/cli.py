@@ -214,6 +214,12 @@ def _bench_results(path: str | None) -> tuple[Path | None, dict]:
 def _zoo(args) -> int:
     from hdd_rro_env.agents.load import shipped
 
+    if args.convert:
+        from hdd_rro_env.agents.agent_files import convert
+
+        for run in args.convert:
+            print(f"wrote {convert(Path(run))}", file=sys.stderr)
+        return 0
     rows = shipped()
     source, scored = _bench_results(args.bench)
     for r in rows:
@@ -480,6 +486,10 @@ def _replays_arg(p) -> None:
 
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table")
+    z.add_argument("--convert", nargs="+", default=None, metavar="DIR",
+                   help="convert agent folders saved in the earlier format (vecnormalize.pkl, a pickle) to the one "
+                   "that loads without executing anything (normalization.npz); the pickle is read by an unpickler "
+                   "that builds only arrays and plain records")
     z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from "
                    "(default: bench_out/bench.json, else the repository's docs/bench.json)")
 

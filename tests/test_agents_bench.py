@@ -23,7 +23,8 @@ def trained(tmp_path_factory):
 
 
 def test_short_training_saves_model_normalizer_and_record(trained):
-    assert (trained / "model.zip").exists() and (trained / "vecnormalize.pkl").exists()
+    assert (trained / "model.zip").exists() and (trained / "normalization.npz").exists()
+    assert not list(trained.glob("*.pkl"))  # nothing a loader would have to unpickle
     meta = json.loads((trained / "train.json").read_text())
     assert meta["algo"] == "ppo" and meta["env_kwargs"]["plant_variation"] == 0.1
     assert meta["timesteps_requested"] == 2048 and meta["timesteps"] == 8192  # one whole rollout: 512 steps x 16 envs

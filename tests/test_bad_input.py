@@ -311,10 +311,10 @@ def test_a_missing_extra_is_named(monkeypatch, capsys):
 def test_an_agent_folder_without_its_normalization_is_refused(tmp_path, capsys):
     run = tmp_path / "agent"
     shutil.copytree(ZOO / "follow-ppo-seed0", run)
-    (run / "vecnormalize.pkl").unlink()
+    (run / "normalization.npz").unlink()
     assert json.loads((run / "train.json").read_text())["hyperparams"]["normalize"] is True
     assert main(["evaluate", "--model", str(run), "--episodes", "1"]) == 2
-    assert "vecnormalize.pkl is missing" in capsys.readouterr().err
+    assert "normalization.npz is missing" in capsys.readouterr().err
 
 
 def test_pickle_is_never_loaded_from_a_recording(tmp_path):

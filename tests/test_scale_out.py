@@ -56,6 +56,7 @@ def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from hdd_rro_env.agents.agent_files import restore_normalization
     from hdd_rro_env.envs.vector import SB3VecEnv
 
     groups = [g for g in PAPER_GROUPS if g.label == "wu2007"]
@@ -75,7 +76,8 @@ def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_
         ck = tmp_path / "sweep" / best["trial"]
         last = sorted(ck.glob("checkpoint_*"))[-1]
         env = SB3VecEnv("HDDTrackFollow-v0", 2, seed=7)
-        norm = VecNormalize.load(str(last / "vecnormalize.pkl"), env)
+        norm = VecNormalize(env, training=False)
+        restore_normalization(last / "normalization.npz", norm)
         model = PPO.load(last / "model.zip", device="cpu")
         act, _ = model.predict(norm.normalize_obs(env.reset()), deterministic=True)
         assert act.shape == (2, 4) and np.all(np.isfinite(act))
