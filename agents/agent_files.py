@@ -87,8 +87,8 @@ def _read_meta(run: Path) -> dict:
     command = meta.get("command")
     if isinstance(command, str) and command.startswith("hdd-rro train") and \
             (("--residual" in command.split()) != (mode == "residual")):
-        raise _fail(f, f"env_kwargs.action_mode is {mode!r} but the recorded command "
-                       f"was run {'without' if mode == 'residual' else 'with'} --residual; train.json was edited or is not this agent's")
+        raise _fail(f, f"env_kwargs.action_mode is {mode!r} but the recorded command was run "
+                       f"{'without' if mode == 'residual' else 'with'} --residual (an edited train.json?)")
     return meta
 
 

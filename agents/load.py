@@ -203,7 +203,8 @@ def load_agent(path: str | Path, env_id: str | None = None):
     compensator = meta.get("compensator", "group-filter")
     if compensator not in registry.names():
         raise ValueError(f"{run / 'train.json'}: compensator must be one of {registry.names()}, got {compensator!r}")
-    env_kwargs = {k: v for k, v in meta["env_kwargs"].items() if k in ("action_mode", "residual_range", "residual_base")}
+    env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
+                  if k in ("action_mode", "residual_range", "residual_base")}
     env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
     mode = env_kwargs.get("action_mode", "absolute")
     if mode not in ("absolute", "residual"):

@@ -16,11 +16,14 @@ trials restart from their last checkpoint), and writes its results table (``resu
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
 import tempfile
 from pathlib import Path
+
+from hdd_rro_env.results_io import dumps, write_atomic
 
 __all__ = ["sweep", "trainable", "SCHEDULERS"]
 
@@ -155,15 +158,16 @@ def _write(out: Path, rows: list[dict]) -> None:
     keys = list(dict.fromkeys(k for r in rows for k in r))
     ok = [r for r in rows if r["error"] is None and r["best_val_return"] is not None
           and math.isfinite(r["best_val_return"])]
-    (out / "results.json").write_text(json.dumps(rows, indent=2, default=str))
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+    write_atomic(out / "results.json", dumps(rows, default=str))
+    table = io.StringIO(newline="")
+    w = csv.DictWriter(table, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    write_atomic(out / "results.csv", table.getvalue())
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join("" if r.get(k) is None else (f"{r[k]:.4g}" if isinstance(r.get(k), float)
                                                            else str(r[k])) for k in keys) + " |" for r in rows]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
+    write_atomic(out / "results.md", "\n".join(lines) + "\n")
     if ok:
         best = max(ok, key=lambda r: r["best_val_return"])
-        (out / "best.json").write_text(json.dumps(best, indent=2, default=str))
+        write_atomic(out / "best.json", dumps(best, default=str))

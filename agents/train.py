@@ -1,8 +1,9 @@
 """Train an SB3 agent that schedules the compensator gains (``hdd-rro train``).
 
 Runs on the batched core through the SB3 VecEnv adapter, normalizes observations and rewards
-(VecNormalize, its statistics saved with the model as plain arrays), evaluates on a fixed validation set (EvalCallback), logs
-to TensorBoard, shows a progress bar, and is reproducible by seed (torch single-threaded).
+(VecNormalize; its statistics saved beside the model as plain arrays), evaluates on a fixed
+validation set (EvalCallback), logs to TensorBoard, shows a progress bar, and is reproducible by
+seed (torch single-threaded).
 """
 
 from __future__ import annotations

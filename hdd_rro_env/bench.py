@@ -13,6 +13,7 @@ benchmark's headline, the worst of its nine cases).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from collections.abc import Sequence
@@ -27,6 +28,7 @@ from .compensators import registry
 from .drives import sample_ms as _ms
 from .evaluation import EVAL_SEED0, EvalResult, episode_substeps, evaluate_policy, merge_results
 from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, default_workers, run_tasks
+from .results_io import dumps, write_atomic
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
            "PaperGroup", "PAPER_GROUPS", "group_for", "references"]
@@ -448,14 +450,15 @@ def format_markdown(rows: list[BenchRow], wide: bool = False) -> str:
 def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "bench.md", out / "bench.csv", out / "bench.json"]
-    paths[0].write_text(format_markdown(rows, wide=True) + "\n")
-    with open(paths[1], "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].as_dict()))
-        w.writeheader()
-        for r in rows:
-            w.writerow(r.as_dict())
-    paths[2].write_text(json.dumps([r.as_dict() for r in rows], indent=2))
+    paths = [out / f"bench.{ext}" for ext in ("md", "csv", "json")]
+    write_atomic(paths[0], format_markdown(rows, wide=True) + "\n")
+    table = io.StringIO(newline="")
+    w = csv.DictWriter(table, fieldnames=list(rows[0].as_dict()))
+    w.writeheader()
+    for r in rows:
+        w.writerow(r.as_dict())
+    write_atomic(paths[1], table.getvalue())
+    write_atomic(paths[2], dumps([r.as_dict() for r in rows]))
     if plots:
         from . import plots as P
 

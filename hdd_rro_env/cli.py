@@ -11,8 +11,9 @@ import argparse
 import json
 import math
 import sys
-import tempfile
 from pathlib import Path
+
+from .results_io import dumps
 
 #: which extra installs a module the optional commands import
 EXTRAS = {"torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train", "rich": "train",
@@ -62,17 +63,21 @@ def _hyperparam(text: str) -> tuple[str, object]:
             from None
 
 
-def writable_dir(path: str | Path, flag: str) -> Path:
-    """``path`` created if needed and checked writable before a long run (ValueError naming
-    ``flag`` otherwise), so a run never fails at its end for want of a place to write."""
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=p, prefix=".hdd-rro-write-check-"):
-            pass
-    except OSError as e:
-        raise ValueError(f"{flag} {p}: not a writable folder ({e.strerror or e})") from None
-    return p
+#: the files each writing command leaves in its --out folder (a folder holding one is refused
+#: without --overwrite)
+RESULTS = {"bench": ("bench.md", "bench.csv", "bench.json", "bench_track*.png"),
+           "bench-field": ("bench_field.md", "bench_field.json", "bench_field_*.png"),
+           "train": ("model.zip", "train.json", "normalization.npz", "vecnormalize.pkl", "eval"),
+           "sweep": ("sweep", "results.md", "results.csv", "results.json", "best.json")}
+
+
+def writable_dir(path: str | Path, flag: str, results=(), overwrite: bool = False) -> Path:
+    """``path`` created if needed and checked writable before a long run, so a run never fails
+    at its end for want of a place to write, and refused when it holds earlier ``results``
+    (file names or patterns) unless ``overwrite`` (ValueError naming ``flag`` either way)."""
+    from .results_io import claim_output
+
+    return claim_output(path, flag, results, overwrite)
 
 
 def _drives(args) -> int:
@@ -88,7 +93,7 @@ def _drives(args) -> int:
                      "cases": len(drives.plant_cases(name)), "track_pitch_nm": s.track_pitch_nm,
                      "crossover_hz": m.crossover_hz, "gm_db": m.gm_db, "pm_deg": m.pm_deg})
     if args.format == "json":
-        print(json.dumps(rows, indent=2))
+        print(dumps(rows))
         return 0
     print("| name | fs [Hz] | rpm | sectors | N | pitch [nm] | crossover [Hz] | GM [dB] | PM [deg] |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -101,9 +106,9 @@ def _drives(args) -> int:
 def _reproduce(args) -> int:
     from .reproduce import PAPERS, format_table, run, run_many, to_json
 
-    if args.out:
-        writable_dir(args.out, "--out")
     papers = list(PAPERS) if "all" in args.paper else list(dict.fromkeys(args.paper))
+    if args.out:
+        writable_dir(args.out, "--out", [f"{p}_*.png" for p in papers], args.overwrite)
     if len(papers) == 1 and args.backend is None:  # one paper: one task, in this process
         done = {papers[0]: run(papers[0], args.out)}
     else:
@@ -112,7 +117,7 @@ def _reproduce(args) -> int:
         (rows, paths), = done.values()
         print(to_json(rows) if args.format == "json" else format_table(rows))
     elif args.format == "json":
-        print(json.dumps({p: json.loads(to_json(rows)) for p, (rows, _) in done.items()}, indent=2))
+        print(dumps({p: json.loads(to_json(rows)) for p, (rows, _) in done.items()}))
     else:
         print("\n\n".join(f"## {p}\n\n{format_table(rows)}" for p, (rows, _) in done.items()))
     for _, paths in done.values():
@@ -126,7 +131,7 @@ def _perf(args) -> int:
 
     r = benchmark(args.seconds)
     if args.format == "json":
-        print(json.dumps(r, indent=2))
+        print(dumps(r))
         return 0
     print(f"thum2009 + 2-sub-filter LTV group filter + full runout, {r['drive_seconds']:g} s drive time "
           f"({r['samples']} samples at 40 kHz)")
@@ -183,7 +188,7 @@ def _evaluate(args) -> int:
 
     out["return_ci95"] = ci95(r.returns)
     if args.format == "json":
-        print(json.dumps(out, indent=2))
+        print(dumps(out))
     else:
         print(f"{name} on {args.env}, {out['episodes']} held-out episodes:")
         print(f"  return      {out['mean_return']:.3f} ± {out['return_ci95']:.3f} (mean ± 95 % CI over episodes; "
@@ -228,7 +233,7 @@ def _zoo(args) -> int:
         r["bench_diff_vs_ref"] = b["diff_vs_ref"] if b else None
         r["bench_diff_vs_ref_ci95"] = b["diff_vs_ref_ci95"] if b else None
     if args.format == "json":
-        print(json.dumps(rows, indent=2))
+        print(dumps(rows))
         return 0
     print("| name | env | scenario | compensator | algo | action mode | steps | train [min] | validation return ↑ "
           "| J − J(ref) ↓ | ref |")
@@ -264,7 +269,7 @@ def _overrides(pairs) -> dict | None:
 def _train(args) -> int:
     from hdd_rro_env.agents.train import train
 
-    writable_dir(args.out, "--out")
+    writable_dir(args.out, "--out", RESULTS["train"], args.overwrite)
     if args.residual_base and not args.residual:
         raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
     out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
@@ -282,14 +287,15 @@ def _bench(args) -> int:
     from .parallel import DEFAULT_BACKEND
 
     if args.out:
-        writable_dir(args.out, "--out")
+        writable_dir(args.out, "--out", RESULTS["bench" if args.scenario == "nominal" else "bench-field"],
+                     args.overwrite)
     if args.scenario != "nominal":
         return _field_bench(args)
     per_case = args.episodes or (4 if args.quick else 50)
     rows, results = run_bench(per_case, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
                               workers=args.workers)
     if args.format == "json":
-        print(json.dumps([r.as_dict() for r in rows], indent=2))
+        print(dumps([r.as_dict() for r in rows]))
     else:
         print(format_markdown(rows, wide=args.wide))
     if args.out:
@@ -309,6 +315,7 @@ def _args_reproduce(r) -> None:
                    help="one or more papers, or all; several run as one task each on --backend")
     r.add_argument("--format", choices=("table", "json"), default="table")
     r.add_argument("--out", help="directory for the figures")
+    _overwrite_arg(r)
     _backend_args(r)
 
 
@@ -356,6 +363,7 @@ def _args_train(t) -> None:
                    help="env steps (rounded up to whole rollouts; default: the per-env/per-algo budget)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
+    _overwrite_arg(t)
     t.add_argument("--residual", action="store_true",
                    help="act relative to a rule (action 0 = the rule): log-scale factors on Thum's schedule, or "
                    "an RPTC's learning rule (see --residual-base)")
@@ -370,6 +378,11 @@ def _args_train(t) -> None:
                    help="replace one of the (env, algo) entry's algorithm keywords (agents/config.py), e.g. gamma=0.9 "
                    "or policy_kwargs.log_std_init=-1.2; repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _overwrite_arg(p) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in --out (without it, such a folder is refused)")
 
 
 def _backend_args(p) -> None:
@@ -402,6 +415,7 @@ def _args_sweep(w) -> None:
     w.add_argument("--scheduler", choices=("asha", "pbt", "fifo"), default="asha")
     w.add_argument("--residual", action="store_true", help="residual action mode")
     w.add_argument("--resume", action="store_true", help="continue the sweep in --out")
+    _overwrite_arg(w)
     w.add_argument("--cpus", type=_count, default=None, help="a local cluster's CPUs (default: every core; "
                    "ignored with RAY_ADDRESS)")
 
@@ -409,7 +423,7 @@ def _args_sweep(w) -> None:
 def _sweep(args) -> int:
     from hdd_rro_env.agents.sweep import sweep
 
-    writable_dir(args.out, "--out")
+    writable_dir(args.out, "--out", RESULTS["sweep"], args.overwrite or args.resume)
     grid = {k: v for k, v in (("learning_rate", args.learning_rate), ("n_steps", args.n_steps),
                               ("batch_size", args.batch_size)) if v}
     rows = sweep(args.out, algo=args.algo, env_id=args.env, seeds=args.seeds, compensators=args.compensator,
@@ -429,7 +443,7 @@ def _field_bench(args) -> int:
     n = args.episodes or (16 if args.quick else 96)
     rows, results, _ = run_field_bench(n, n, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
                                        workers=args.workers, replicas=args.replays)
-    print(json.dumps([r.as_dict() for r in rows], indent=2) if args.format == "json" else format_field_markdown(rows))
+    print(dumps([r.as_dict() for r in rows]) if args.format == "json" else format_field_markdown(rows))
     if args.out:
         for p in write_field_outputs(rows, results, Path(args.out), plots=not args.no_plots):
             print(f"wrote {p}", file=sys.stderr)
@@ -452,7 +466,7 @@ def _headroom(args) -> int:
            "oracle_minus_robust": float(d.mean()), "oracle_minus_robust_ci95": ci95(d),
            "J_hindsight": float(h.J_hindsight.mean()), "hindsight_pct": h.hindsight_pct}
     if args.format == "json":
-        print(json.dumps(out, indent=2))
+        print(dumps(out))
         return 0
     print(f"{g.env_label}: {len(h.actions)} fixed rules, tuned on {n} tuning episodes, scored on {n} others\n"
           f"  robust rule    {out['robust_rule']}\n"
@@ -504,6 +518,7 @@ def _args_bench(b) -> None:
     _replays_arg(b)
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
+    _overwrite_arg(b)
     b.add_argument("--format", choices=("table", "json"), default="table")
     _backend_args(b)
     b.add_argument("--wide", action="store_true",

@@ -23,7 +23,6 @@ re-run as policies and give exactly the grid's costs.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from .bench import BenchRow, _cell, _progress_bar, _row, ci95, shipped_agents
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents"]
 
@@ -150,8 +150,8 @@ def write_field_outputs(rows: list[FieldRow], results: dict, out: Path, plots: b
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "bench_field.md", out / "bench_field.json"]
-    paths[0].write_text(format_field_markdown(rows) + "\n")
-    paths[1].write_text(json.dumps([r.as_dict() for r in rows], indent=2))
+    write_atomic(paths[0], format_field_markdown(rows) + "\n")
+    write_atomic(paths[1], dumps([r.as_dict() for r in rows]))
     if plots:
         from . import plots as P
 

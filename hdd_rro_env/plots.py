@@ -9,9 +9,12 @@ reproductions name the paper and the figure they reproduce.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
+
+from .results_io import write_atomic
 
 #: Okabe & Ito (2008), the colour-blind-safe qualitative palette
 OKABE_ITO = ("#000000", "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7")
@@ -49,9 +52,10 @@ def _save(fig, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
     _plt().close(fig)
-    return path
+    return write_atomic(path, buf.getvalue())
 
 
 def sensitivity_plot(curves: dict[str, np.ndarray], f_hz: np.ndarray, path: Path, title: str) -> Path:

@@ -52,11 +52,11 @@ def _ray_processes() -> list[str]:
 
 def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_bench(tmp_path):
     import ray  # the [ray] extra (the test command installs it)
+    from hdd_rro_env.agents.agent_files import restore_normalization
     from hdd_rro_env.agents.sweep import sweep
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from hdd_rro_env.agents.agent_files import restore_normalization
     from hdd_rro_env.envs.vector import SB3VecEnv
 
     groups = [g for g in PAPER_GROUPS if g.label == "wu2007"]

@@ -7,10 +7,11 @@ Each module exposes ``rows() -> list[Row]`` (computed by the package's public AP
 from __future__ import annotations
 
 import importlib
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+
+from ..results_io import dumps
 
 __all__ = ["Row", "format_table", "to_json", "PAPERS", "run", "run_many"]
 
@@ -42,7 +43,7 @@ def format_table(rows: list[Row]) -> str:
 
 
 def to_json(rows: list[Row]) -> str:
-    return json.dumps([r.as_dict() for r in rows], indent=2)
+    return dumps([r.as_dict() for r in rows])
 
 
 PAPERS = ("thum2009", "wu2007", "perez2008", "fujimoto2005", "nishina2009", "ieej2022")
