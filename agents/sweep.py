@@ -117,6 +117,9 @@ def sweep(out: str | Path, *, algo: str = "ppo", env_id: str = "HDDTrackFollow-v
     if started:
         env = {"env_vars": {k: v for k, v in os.environ.items() if k in ("NUMBA_CACHE_DIR", "PYTHONPATH")}}
         if os.environ.get("RAY_ADDRESS"):
+            from hdd_rro_env.parallel import check_ray_address
+
+            check_ray_address(os.environ["RAY_ADDRESS"])
             ray.init(address=os.environ["RAY_ADDRESS"], runtime_env=env, log_to_driver=False)
         else:
             ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env, log_to_driver=False)

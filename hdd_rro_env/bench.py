@@ -27,7 +27,7 @@ from . import pes
 from .compensators import registry
 from .drives import sample_ms as _ms
 from .evaluation import EVAL_SEED0, EvalResult, episode_substeps, evaluate_policy, merge_results
-from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, default_workers, run_tasks
+from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
@@ -315,7 +315,7 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
         for c in dict.fromkeys(c for c, _ in g.entries):
             jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
                      for run in shipped_agents(g.env_id, zoo, c, g.kwargs.get("drive", "thum2009"))]
-    workers = max(1, workers or default_workers())
+    workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     backend = backend_for(backend, {(j[5] or {}).get("compensator", "group-filter") for j in jobs})
     remote = backend != "serial" and workers > 1
     tasks, costs, owner = [], [], []

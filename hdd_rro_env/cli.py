@@ -10,7 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 from .results_io import dumps
@@ -558,12 +561,30 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return p
 
 
+@contextmanager
+def _stop_on_sigterm():
+    """SIGTERM stops a command as Ctrl-C does (exit status 143): its workers are ended and
+    nothing half-written is left (the default action would skip every cleanup)."""
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), "")
     args = build_parser(command if command in COMMANDS else "").parse_args(argv)
     try:
-        return args.func(args)
+        with _stop_on_sigterm():
+            return args.func(args)
     except ModuleNotFoundError as e:
         root = (e.name or "").split(".")[0]
         if args.debug or root not in EXTRAS:
@@ -573,11 +594,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # the reader went away (e.g. | head): nothing left to say
         return 0
+    except KeyboardInterrupt:  # Ctrl-C: the workers are ended and nothing half-written is left
+        if args.debug:
+            raise
+        print(f"hdd-rro: {args.command} stopped (Ctrl-C); nothing written after the stop", file=sys.stderr)
+        return 130
     except (ValueError, TypeError, OSError) as e:
         if args.debug:
             raise
         print(f"hdd-rro: error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # a worker that died: exit status 1, not a user error
+        from .parallel import WorkerDied
+
+        if args.debug or not isinstance(e, WorkerDied):
+            raise
+        print(f"hdd-rro: error: {args.command}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -174,7 +174,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     enough to pay the workers' start (a few seconds: more than ``AUTO_PROCESS_SUBSTEPS`` plant
     substeps in all), else this process. From a script, a run on processes needs the
     ``if __name__ == "__main__":`` guard (as any multiprocessing code)."""
-    from .parallel import DEFAULT_BACKEND, backend_for, default_workers, run_tasks
+    from .parallel import DEFAULT_BACKEND, backend_for, cap_workers, default_workers, run_tasks
 
     if (policy is None) == (model is None):
         raise ValueError("give either policy or model")
@@ -182,7 +182,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
         work = episodes * episode_substeps(env_id, env_kwargs)
         backend = DEFAULT_BACKEND if work > AUTO_PROCESS_SUBSTEPS else "serial"
     backend = backend_for(backend, [env_kwargs.get("compensator", "group-filter")])
-    workers = max(1, min(episodes, workers or default_workers()))
+    workers = max(1, min(episodes, cap_workers(workers) if backend != "ray" else workers or default_workers()))
     seeds = [seed0 + i for i in range(episodes)]
     remote = backend != "serial" and workers > 1
     n_chunks = 2 * workers if remote else 1

@@ -31,7 +31,7 @@ import numpy as np
 from .bench import BenchRow, _cell, _progress_bar, _row, ci95, shipped_agents
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
-from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
+from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents"]
@@ -89,7 +89,7 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
     """Headroom (the oracle from ``replicas`` replays per episode) and rows of every field group;
     returns (rows, results, headrooms) with results keyed by (env label, policy) like
     :func:`hdd_rro_env.bench.run_bench`'s."""
-    workers = max(1, workers or default_workers())
+    workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
     bar = _progress_bar(progress, len(groups))
     try:

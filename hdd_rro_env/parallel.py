@@ -14,6 +14,11 @@ single-threaded).
 A compensator registered at run time in this process (a user's, not one of the package's
 families) is unknown to other processes: work that uses one runs here (:func:`backend_for`).
 
+Workers never outlive the command: each ends itself as soon as this process ends, by any
+signal, SIGKILL included (:func:`die_with_parent`), and the fork server ends with its last
+worker; a stopped run (Ctrl-C, SIGTERM) kills its workers at once instead of waiting for their
+tasks. A worker that dies raises :class:`WorkerDied` naming it and its signal.
+
 - ``ray``: long-lived Ray actors (each pays the compiled loop's and torch's start once) on the
   cluster at ``RAY_ADDRESS``, or on a local one started here with ``workers`` CPUs and shut down
   afterwards; ``NUMBA_CACHE_DIR`` goes along in the runtime environment so every worker reads the
@@ -24,11 +29,19 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import select
+import signal
+import socket
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for", "WorkerDied",
+           "cap_workers", "die_with_parent", "check_ray_address"]
 
 BACKENDS = ("serial", "process", "ray")
 DEFAULT_BACKEND = "process"
@@ -48,10 +61,75 @@ def default_workers() -> int:
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+class WorkerDied(RuntimeError):
+    """A worker process ended while it had work (killed by a signal, or out of memory)."""
+
+
 def _single_threaded() -> None:
     """A worker uses one thread (the pool supplies the parallelism)."""
     for var in THREAD_VARS:
         os.environ[var] = "1"
+
+
+def die_with_parent() -> None:
+    """End this worker (``os._exit``) as soon as the process that started it ends, by any signal,
+    SIGKILL included. A fork-server child's parent is the fork server, and the fork server waits
+    for its children, so neither notices the command's end by itself: a daemon thread waits on a
+    pidfd of the starting process (Linux 5.3; elsewhere it polls every 0.5 s)."""
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+    pid = parent.pid
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:  # it ended before this worker got here
+        os._exit(1)
+    except (AttributeError, OSError):  # pragma: no cover - not on Linux >= 5.3
+        fd = None
+
+    def watch() -> None:
+        if fd is not None:
+            select.select([fd], [], [])
+        else:  # pragma: no cover
+            while True:
+                time.sleep(0.5)
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    break
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hdd-rro-parent-watch", daemon=True).start()
+
+
+def _worker_start() -> None:
+    """A process-backend worker: one thread, ends with its parent, and leaves Ctrl-C to the
+    parent (which ends the workers itself)."""
+    _single_threaded()
+    die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def cap_workers(workers: int | None, flag: str = "--workers") -> int:
+    """``workers`` (default: every core), at most the cores this process may use: more only
+    time-slice the same cores and each holds its own copy of the loop and torch (a note on
+    stderr says so)."""
+    cores = default_workers()
+    if workers is None:
+        return cores
+    if workers > cores:
+        print(f"hdd-rro: note: {flag} {workers} capped at the {cores} cores this process may use", file=sys.stderr)
+        return cores
+    return workers
+
+
+def _describe_exit(code: int | None) -> str:
+    if code is not None and code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with status {code}" if code is not None else "ended"
 
 
 @contextmanager
@@ -90,7 +168,7 @@ def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, wor
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     n = len(tasks)
-    workers = max(1, min(n or 1, workers or default_workers()))
+    workers = max(1, min(n or 1, workers if backend == "ray" and workers else cap_workers(workers)))
     order = sorted(range(n), key=lambda i: -(costs[i] if costs is not None else 0.0))
     out: list = [None] * n
     if backend == "serial" or (backend == "process" and workers == 1) or n == 0:
@@ -108,18 +186,50 @@ def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int
     """``workers`` processes from the fork server; tasks submitted longest first, each taken by
     the next free worker."""
     out: list = [None] * len(tasks)
-    with forkserver() as ctx, ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                                  initializer=_single_threaded) as pool:
-        futures = {pool.submit(fn, tasks[i]): i for i in order}
+    with forkserver() as ctx:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_start)
         try:
+            futures = {pool.submit(fn, tasks[i]): i for i in order}
+            procs = dict(pool._processes)  # started by the submissions; kept to name a dead one
             for k, f in enumerate(as_completed(futures)):
                 out[futures[f]] = f.result()
                 if progress:
                     progress(k + 1)
+        except BrokenProcessPool:
+            dead = [(pid, p.exitcode) for pid, p in procs.items() if p.exitcode not in (None, 0)]
+            _kill(pool)
+            pid, code = dead[0] if dead else ("?", None)
+            raise WorkerDied(f"worker process {pid} {_describe_exit(code)}; the run was stopped, nothing written") \
+                from None
         except BaseException:
-            pool.shutdown(cancel_futures=True)
+            _kill(pool)  # a stopped run (Ctrl-C, SIGTERM, an error) does not wait for the tasks in flight
             raise
+        pool.shutdown()
     return out
+
+
+def _kill(pool: ProcessPoolExecutor) -> None:
+    """End ``pool``'s workers now (SIGKILL) and the pool without waiting."""
+    for p in list((pool._processes or {}).values()):
+        if p.is_alive():
+            p.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """Fail within ``timeout_s`` (ValueError naming RAY_ADDRESS) when nothing listens at the
+    ``host:port`` of ``address`` (``ray://host:port`` too): Ray itself retries for minutes."""
+    if address == "auto" or address.startswith("local"):
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"RAY_ADDRESS must be host:port, ray://host:port or auto, got {address!r}")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ValueError(f"RAY_ADDRESS={address}: no Ray cluster answers there ({e.strerror or e}); start one with "
+                         "ray start --head, or unset RAY_ADDRESS for a local one") from None
 
 
 def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
@@ -134,6 +244,7 @@ def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, prog
         env = {"env_vars": {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}}
         address = os.environ.get("RAY_ADDRESS")
         if address:
+            check_ray_address(address)
             ray.init(address=address, runtime_env=env, log_to_driver=False)
         else:
             ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)

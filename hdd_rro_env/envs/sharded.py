@@ -96,9 +96,18 @@ def _recv_soon(conn, poll_s: float = POLL_S):
 
 
 def _serve(conn, config, lo: int, hi: int, shared: _Shared) -> None:
+    import signal
+
+    from ..parallel import die_with_parent
+
+    die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     core, rows = BatchedCore(config, hi - lo), shared.arrays(lo, hi)
     while True:
-        cmd, args = _recv_soon(conn)
+        try:
+            cmd, args = _recv_soon(conn)
+        except (EOFError, OSError):  # the parent is gone
+            return
         if cmd == "close":
             conn.close()
             return
@@ -183,12 +192,32 @@ class ShardedCore:
     def _shard(self, i: int) -> int:
         return next(k for k, (a, b) in enumerate(self.shards) if a <= i < b)
 
-    @staticmethod
-    def _recv(conn):
-        status, value = _recv_soon(conn)
+    def _send(self, k: int, msg) -> None:
+        try:
+            self.conns[k].send(msg)
+        except OSError:
+            self._died(k)
+
+    def _recv(self, k: int):
+        try:
+            status, value = _recv_soon(self.conns[k])
+        except (EOFError, OSError):
+            self._died(k)
         if status == "error":
             raise value
         return value
+
+    def _died(self, k: int):
+        from ..parallel import WorkerDied, _describe_exit
+
+        p = self.procs[k - 1]  # shard 0 is this process's own
+        p.join(timeout=1.0)
+        raise WorkerDied(f"the vector env's worker process {p.pid} (members {self.shards[k][0]}-"
+                         f"{self.shards[k][1] - 1}) {_describe_exit(p.exitcode)}") from None
+
+    def _check_open(self) -> None:
+        if not self.conns:
+            raise RuntimeError("the vector env is closed; make a new one")
 
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         return self.reset_members([i], [seed], options)[0]
@@ -196,13 +225,14 @@ class ShardedCore:
     def reset_members(self, members, seeds, options: dict | None = None) -> np.ndarray:
         """Reset ``members`` with their episode ``seeds``: each shard its own at once, the shards in
         parallel; the observations in the order given."""
+        self._check_open()
         members = [int(i) for i in members]
         where = {}
         for i, s in zip(members, seeds):
             k = self._shard(i)
             where.setdefault(k, []).append((i - self.shards[k][0], s))
         for k in sorted(where, reverse=True):  # the parent's own shard (0) last
-            self.conns[k].send(("reset", (where[k], options)))
+            self._send(k, ("reset", (where[k], options)))
         errors = self._collect(where)
         if errors:
             raise errors[0]
@@ -210,6 +240,7 @@ class ShardedCore:
 
     def step(self, actions: np.ndarray, members: np.ndarray | None = None):
         """As :meth:`BatchedCore.step`, every shard at once."""
+        self._check_open()
         a = np.clip(self.check_actions(actions), -1.0, 1.0)
         sel = np.arange(self.B) if members is None else np.asarray(members)
         BatchedCore.check_ready(self, sel)  # refused before any shard moves
@@ -218,7 +249,7 @@ class ShardedCore:
             lo, hi = self.shards[k]
             mine = sel[(sel >= lo) & (sel < hi)] - lo
             if len(mine):
-                self.conns[k].send(("step", (a[lo:hi], mine)))
+                self._send(k, ("step", (a[lo:hi], mine)))
                 busy.append(k)
         errors = self._collect(busy)
         if errors:
@@ -232,7 +263,7 @@ class ShardedCore:
         errors = []
         for k in shards:
             try:
-                self._recv(self.conns[k])
+                self._recv(k)
             except Exception as exc:  # noqa: BLE001 - raised by the caller
                 errors.append(exc)
         return errors
