@@ -100,6 +100,7 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     if "policy_kwargs" in over:  # merged: an override of one policy keyword keeps the others
         over["policy_kwargs"] = {**hp["kwargs"].get("policy_kwargs", {}), **over["policy_kwargs"]}
     hp["kwargs"] = {**hp["kwargs"], **over}
+    _check_hyperparams(hp["kwargs"], set(over))
     hp_env = dict(hp.get("env_kwargs", {}))
     own = {**comp_kw, **(env_kwargs or {})}
     if own.get("scenario", "nominal") != "nominal":  # the scenario draws the plant: not the default ±10 %
@@ -118,6 +119,30 @@ def build_training(algo: str, env_id: str, seed: int, compensator: str, group: s
     policy = "MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy"
     model = cls(policy, venv, seed=seed, verbose=verbose, tensorboard_log=tb_dir, device="cpu", **hp["kwargs"], **extra)
     return model, venv, eval_env, hp, kw
+
+
+#: hyperparameter -> (test, allowed values): checked before SB3 sees them (it asserts, or fails late)
+_HP_RULES = {
+    **{k: (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer >= 1")
+       for k in ("n_steps", "batch_size", "n_epochs", "buffer_size", "gradient_steps", "train_freq")},
+    "learning_starts": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "an integer >= 0"),
+    **{k: (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and 0 < v <= 1, "a number in (0, 1]")
+       for k in ("gamma", "gae_lambda", "tau")},
+    **{k: (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < float("inf"),
+           "a finite number > 0") for k in ("learning_rate", "clip_range", "max_grad_norm")},
+    **{k: (lambda v: isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < float("inf"),
+           "a finite number >= 0") for k in ("vf_coef",)},
+}
+
+
+def _check_hyperparams(kwargs: dict, given: set) -> None:
+    """ValueError naming the first hyperparameter outside its allowed values (those overridden
+    by ``--hyperparam`` named as such)."""
+    for k, v in kwargs.items():
+        rule = _HP_RULES.get(k)
+        if rule is not None and not rule[0](v):
+            where = "--hyperparam " if k in given else ""
+            raise ValueError(f"{where}{k} must be {rule[1]}, got {v!r}")
 
 
 def _hyperparam_flags(overrides: dict | None) -> str:

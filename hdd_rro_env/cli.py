@@ -200,19 +200,37 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _bench_rows(path: Path, keys: tuple[str, ...]) -> list[dict]:
+    """The rows of a bench JSON file, checked: a list of objects with ``keys`` (ValueError naming
+    the file and what is missing otherwise). Plain JSON: nothing in it is executed."""
+    try:
+        rows = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+        raise ValueError(f"{path}: must be a list of rows (JSON objects) as hdd-rro bench writes it")
+    for i, r in enumerate(rows):
+        missing = [k for k in keys if k not in r]
+        if missing:
+            raise ValueError(f"{path}: row {i} lacks {', '.join(missing)} (not a bench.json of hdd-rro bench?)")
+    return rows
+
+
 def _bench_results(path: str | None) -> tuple[Path | None, dict]:
     """The agents' rows of a bench.json written by ``hdd-rro bench`` (``path``, else bench_out/
     or a checkout's docs/), by agent name, with those of the bench_field.json beside it (``hdd-rro
     bench --scenario field``; their reference: the robust rule)."""
     here = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
     for p in ([Path(path)] if path else [Path("bench_out") / "bench.json", here]):
-        if p.exists():
-            rows = {r["policy"]: r for r in json.loads(p.read_text()) if r.get("learned")}
+        if p.is_file():
+            rows = {r["policy"]: r for r in _bench_rows(p, ("policy", "reference", "diff_vs_ref", "diff_vs_ref_ci95"))
+                    if r.get("learned")}
             field = p.with_name("bench_field.json")
-            if field.exists():
+            if field.is_file():
                 rows |= {r["policy"]: {**r, "reference": "robust (field)", "diff_vs_ref": r["diff_vs_robust"],
                                        "diff_vs_ref_ci95": r["diff_vs_robust_ci95"]}
-                         for r in json.loads(field.read_text()) if r.get("kind") == "agent"}
+                         for r in _bench_rows(field, ("policy", "kind", "diff_vs_robust", "diff_vs_robust_ci95"))
+                         if r.get("kind") == "agent"}
             return p, rows
     if path:
         raise FileNotFoundError(f"--bench {path}: no such file (write one with hdd-rro bench --out DIR)")
@@ -323,7 +341,7 @@ def _args_reproduce(r) -> None:
 
 
 def _args_perf(f) -> None:
-    f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, > 0; default 2)")
+    f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, in [0.1, 60]; default 2)")
     f.add_argument("--format", choices=("table", "json"), default="table")
 
 

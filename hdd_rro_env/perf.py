@@ -204,10 +204,14 @@ def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int 
             "vector_env_parallel_identical": float(same)}
 
 
+#: the longest drive time benchmarked (s): each timed run is repeated, so an hour would take hours
+MAX_SECONDS = 60.0
+
+
 def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:
     """Run the benchmark; returns the ``hdd-rro perf --format json`` object."""
-    if seconds < 0.1:
-        raise ValueError(f"seconds must be >= 0.1, got {seconds}")
+    if not (0.1 <= seconds <= MAX_SECONDS):
+        raise ValueError(f"seconds must be in [0.1, {MAX_SECONDS:g}] s of drive time, got {seconds}")
     drive = drives.load("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = int(round(seconds / drive.Ts))

@@ -341,6 +341,10 @@ def load_recorded(path: str | Path, sectors: int, pitch_nm: float) -> RecordedRu
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"recorded runout file not found: {path}")
+    if path.is_dir():
+        raise ValueError(f"{path}: a folder; recorded runout is one .npz or .csv file")
+    if not (isinstance(pitch_nm, int | float | np.floating) and math.isfinite(pitch_nm) and pitch_nm > 0):
+        raise ValueError(f"{path}: pitch_nm (the drive's track pitch) must be a finite number > 0, got {pitch_nm!r}")
     nrro = None
     if path.suffix == ".npz":
         try:

@@ -33,6 +33,29 @@ def _is_int(v) -> bool:
     return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
 
 
+#: episode seeds are integers in [0, SEED_LIMIT) (numpy's SeedSequence takes them as given)
+SEED_LIMIT = 2**63
+#: the most members one batched core holds (each holds its loop state, runout table and blocks)
+MAX_NUM_ENVS = 65_536
+#: track indices are below this (a drive's tracks: ~10^6 per surface)
+TRACK_LIMIT = 10**8
+
+
+def check_seed(seed, field: str = "seed") -> int:
+    """``seed`` as an int; ValueError naming ``field`` unless it is an integer (not a float or a
+    bool) in [0, 2**63)."""
+    if not (_is_int(seed) and 0 <= seed < SEED_LIMIT):
+        raise ValueError(f"{field} must be an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
+
+
+def check_num_envs(num_envs, field: str = "num_envs") -> int:
+    """``num_envs`` as an int, checked before anything is allocated."""
+    if not (_is_int(num_envs) and 1 <= num_envs <= MAX_NUM_ENVS):
+        raise ValueError(f"{field} must be an integer in [1, {MAX_NUM_ENVS}], got {num_envs!r}")
+    return int(num_envs)
+
+
 def _check_types(cfg) -> None:
     """TypeError naming the field for a value of the wrong kind (the annotation says which)."""
     for f in fields(cfg):
@@ -322,8 +345,8 @@ class TrackSeekConfig(TrackFollowConfig):
         _check("revs_per_track", 1 <= self.revs_per_track <= 1000, "in [1, 1000]", self.revs_per_track)
         seq = self.track_sequence
         if seq is not None:
-            _check("track_sequence", len(seq) >= 2 and all(int(t) == t and t >= 0 for t in seq),
-                   "at least two track indices >= 0", seq)
+            _check("track_sequence", len(seq) >= 2 and all(int(t) == t and 0 <= t < TRACK_LIMIT for t in seq),
+                   "at least two track indices in [0, 1e8)", seq)
         n_seeks = len(seq) - 1 if seq is not None else self.n_seeks
         _check("n_seeks", 0 <= n_seeks <= 1000, "in [0, 1000]", n_seeks)
         lo, hi = self.seek_tracks

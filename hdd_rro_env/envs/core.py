@@ -70,7 +70,7 @@ from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
 from ..substep_disturbance import SubstepStream
 from ..substep_disturbance import model as substep_model
-from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real
+from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real, check_seed
 
 __all__ = ["BatchedCore"]
 
@@ -209,6 +209,7 @@ class BatchedCore:
         ``draw_seed`` = ``seed`` is the plain reset, bit for bit)."""
         c = self.cfg
         self.needs_reset[i] = True  # until this reset has succeeded
+        seed = check_seed(seed)
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
         opts = dict(options or {})

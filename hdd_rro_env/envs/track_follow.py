@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .config import TrackFollowConfig, TrackSeekConfig
+from .config import TrackFollowConfig, TrackSeekConfig, check_seed
 from .core import BatchedCore
 
 __all__ = ["HDDTrackFollowEnv", "HDDTrackSeekEnv"]
@@ -38,6 +38,8 @@ class HDDTrackFollowEnv(gym.Env):
         self._episode_seed = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            check_seed(seed)
         super().reset(seed=seed)
         # the episode's draws come from one integer taken from the seeded np_random
         ep_seed = int(self.np_random.integers(2**32, 2**62)) if seed is None else int(seed)

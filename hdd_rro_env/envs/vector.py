@@ -12,7 +12,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .config import TrackFollowConfig, TrackSeekConfig
+from .config import TrackFollowConfig, TrackSeekConfig, check_num_envs, check_seed
 from .core import BatchedCore
 
 __all__ = ["BatchedEpisodes", "HDDTrackFollowVectorEnv", "HDDTrackSeekVectorEnv", "SB3VecEnv"]
@@ -21,6 +21,7 @@ class BatchedEpisodes:
     """Per-member seeding and resets around a core (shared by both vector front ends)."""
 
     def __init__(self, config: TrackFollowConfig, num_envs: int, workers: int = 1) -> None:
+        num_envs = check_num_envs(num_envs)
         if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         if workers > 1:  # shards of the members (this process and workers), each as a serial core
@@ -37,8 +38,9 @@ class BatchedEpisodes:
 
     def _episode_seed(self, i: int, seed: int | None) -> int:
         if seed is not None:
-            self.rngs[i], _ = seeding.np_random(int(seed))
-            return int(seed)
+            seed = check_seed(seed)
+            self.rngs[i], _ = seeding.np_random(seed)
+            return seed
         return int(self.rngs[i].integers(2**32, 2**62))
 
     def reset_member(self, i: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
@@ -58,9 +60,13 @@ class BatchedEpisodes:
     def seeds_for(self, seed) -> list[int | None]:
         if seed is None:
             return [None] * self.B
-        if isinstance(seed, int | np.integer):
-            return [int(seed) + i for i in range(self.B)]
-        seeds = list(seed)
+        if isinstance(seed, int | np.integer) and not isinstance(seed, bool | np.bool_):
+            check_seed(seed)
+            return [check_seed(int(seed) + i, f"seed + i (member {i})") for i in range(self.B)]
+        if not isinstance(seed, list | tuple | np.ndarray):
+            raise ValueError(f"seed must be an integer in [0, 2**63), a list of num_envs={self.B} of them, or None, "
+                             f"got {seed!r}")
+        seeds = [check_seed(s, f"seed[{i}]") for i, s in enumerate(seed)]
         if len(seeds) != self.B:
             raise ValueError(f"seed list must have num_envs={self.B} entries, got {len(seeds)}")
         return seeds
@@ -99,6 +105,9 @@ class _HDDVectorEnv(VectorEnv):
     config_class = TrackFollowConfig
 
     def __init__(self, num_envs: int = 1, render_mode: str | None = None, workers: int = 1, **kwargs) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None for the vector "
+                             f"env, got {render_mode!r}")
         self.config = self.config_class.from_kwargs(**kwargs)
         self.episodes = BatchedEpisodes(self.config, num_envs, workers)
         self.core = self.episodes.core
@@ -114,8 +123,8 @@ class _HDDVectorEnv(VectorEnv):
 
     def reset(self, *, seed=None, options: dict | None = None):
         """``seed``: an int (member i gets seed + i), a list of num_envs ints, or None."""
+        seeds = self.episodes.seeds_for(seed)  # checked first: a bad seed is named as this env names it
         super().reset(seed=seed if isinstance(seed, int | np.integer) else None)
-        seeds = self.episodes.seeds_for(seed)
         self._was_reset = False
         self._obs[:] = self.episodes.reset_members(range(self.num_envs), seeds, options)
         self._needs_reset[:] = False
