@@ -56,6 +56,7 @@ def test_a_normalization_pickle_with_a_payload_is_refused_and_never_run(tmp_path
 
 def test_a_model_zip_whose_serialized_entries_carry_a_payload_loads_safely(tmp_path):
     from hdd_rro_env.agents.load import load_agent
+
     from hdd_rro_env.evaluation import evaluate_policy
 
     run = _agent_copy(tmp_path)
@@ -69,7 +70,7 @@ def test_a_model_zip_whose_serialized_entries_carry_a_payload_loads_safely(tmp_p
     with zipfile.ZipFile(src) as z:
         members = {n: z.read(n) for n in z.namelist()}
     data = json.loads(members["data"])
-    for key, value in data.items():  # every pickled entry SB3's load would unpickle
+    for value in data.values():  # every pickled entry SB3's load would unpickle
         if isinstance(value, dict) and ":serialized:" in value:
             value[":serialized:"] = blob
     members["data"] = json.dumps(data).encode()
@@ -101,9 +102,9 @@ def test_weights_that_are_not_plain_tensors_are_refused(tmp_path):
 
 
 def test_the_converter_turns_an_earlier_format_agent_into_the_same_agent(tmp_path):
+    from hdd_rro_env.agents.agent_files import read_normalization
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from hdd_rro_env.agents.agent_files import read_normalization
     from hdd_rro_env.envs.vector import SB3VecEnv
 
     run = _agent_copy(tmp_path)
@@ -304,6 +305,7 @@ def test_an_agent_scores_byte_identical_json_on_the_serial_and_the_process_backe
 
 def test_an_agents_actions_do_not_depend_on_the_batch():
     from hdd_rro_env.agents.load import load_agent
+
     from hdd_rro_env.evaluation import make_eval_env
 
     for name in ("follow-ppo-seed0", "follow-sac-seed0", "follow-field-rppo-residual-seed0"):
