@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["AgentFiles", "read_agent", "save_normalization", "read_normalization", "convert", "NORMALIZATION",
+__all__ = ["AgentFiles", "read_agent", "save_normalization", "read_normalization", "restore_normalization", "convert",
+           "NORMALIZATION",
            "LEGACY_NORMALIZATION"]
 
 #: the normalization statistics of an agent folder (plain arrays)
