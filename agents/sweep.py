@@ -19,10 +19,10 @@ import csv
 import io
 import json
 import math
-import os
 import tempfile
 from pathlib import Path
 
+from hdd_rro_env.parallel import ray_session
 from hdd_rro_env.results_io import dumps, write_atomic
 
 __all__ = ["sweep", "trainable", "SCHEDULERS"]
@@ -105,7 +105,6 @@ def sweep(out: str | Path, *, algo: str = "ppo", env_id: str = "HDDTrackFollow-v
     cluster at ``RAY_ADDRESS`` or a local one with ``cpus`` CPUs (default: every core); each
     trial takes one CPU."""
     try:
-        import ray
         from ray import tune
     except ImportError:
         raise ValueError("hdd-rro sweep needs Ray Tune: pip install 'hdd-rro-env[ray]'") from None
@@ -113,17 +112,7 @@ def sweep(out: str | Path, *, algo: str = "ppo", env_id: str = "HDDTrackFollow-v
         raise ValueError(f"timesteps and report_every must be >= 1, got {timesteps} and {report_every}")
     _scheduler(scheduler, timesteps, report_every, hyper_grid or {})  # refuse a bad name before Ray starts
     out = Path(out).resolve()
-    started = not ray.is_initialized()
-    if started:
-        env = {"env_vars": {k: v for k, v in os.environ.items() if k in ("NUMBA_CACHE_DIR", "PYTHONPATH")}}
-        if os.environ.get("RAY_ADDRESS"):
-            from hdd_rro_env.parallel import check_ray_address
-
-            check_ray_address(os.environ["RAY_ADDRESS"])
-            ray.init(address=os.environ["RAY_ADDRESS"], runtime_env=env, log_to_driver=False)
-        else:
-            ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=env, log_to_driver=False)
-    try:
+    with ray_session(cpus, ("NUMBA_CACHE_DIR", "PYTHONPATH")):
         fn = tune.with_resources(trainable, {"cpu": 1})
         if resume:
             if not (out / "sweep").exists():
@@ -139,9 +128,6 @@ def sweep(out: str | Path, *, algo: str = "ppo", env_id: str = "HDDTrackFollow-v
                 run_config=tune.RunConfig(name="sweep", storage_path=str(out), verbose=0,
                                           checkpoint_config=tune.CheckpointConfig(num_to_keep=2)))
         grid = tuner.fit()
-    finally:
-        if started:
-            ray.shutdown()
     rows = []
     for r in grid:
         cfg = r.config or {}

@@ -20,9 +20,9 @@ worker; a stopped run (Ctrl-C, SIGTERM) kills its workers at once instead of wai
 tasks. A worker that dies raises :class:`WorkerDied` naming it and its signal.
 
 - ``ray``: long-lived Ray actors (each pays the compiled loop's and torch's start once) on the
-  cluster at ``RAY_ADDRESS``, or on a local one started here with ``workers`` CPUs and shut down
-  afterwards; ``NUMBA_CACHE_DIR`` goes along in the runtime environment so every worker reads the
-  compiled loop from the same cache.
+  cluster at ``RAY_ADDRESS``, or on a local one started here with ``workers`` CPUs that ends with
+  this process, however it ends (:func:`ray_session`); ``NUMBA_CACHE_DIR`` goes along in the
+  runtime environment so every worker reads the compiled loop from the same cache.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ import os
 import select
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -41,7 +42,7 @@ from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 
 __all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for", "WorkerDied",
-           "cap_workers", "die_with_parent", "check_ray_address"]
+           "cap_workers", "die_with_parent", "check_ray_address", "ray_session"]
 
 BACKENDS = ("serial", "process", "ray")
 DEFAULT_BACKEND = "process"
@@ -232,23 +233,99 @@ def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
                          "ray start --head, or unset RAY_ADDRESS for a local one") from None
 
 
-def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _end_with_this_process() -> None:
+    """In a child, before exec: SIGTERM when the process that started it ends (PR_SET_PDEATHSIG;
+    the child is this process's own, unlike a fork server's workers)."""
+    import ctypes
+
+    parent = os.getppid()
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    if os.getppid() != parent:  # it ended before the prctl took hold
+        os._exit(1)
+
+
+@contextmanager
+def ray_session(cpus: int | None, env_vars: Sequence[str] = ("NUMBA_CACHE_DIR",), start_timeout_s: float = 60.0):
+    """Ray connected for the duration of the block: to the cluster at ``RAY_ADDRESS`` (checked
+    first, :func:`check_ray_address`), to the one this process already uses, or to a local one
+    started here with ``cpus`` CPUs and ended afterwards. The local cluster is ``ray start --head
+    --block`` under a keeper (:mod:`hdd_rro_env.ray_head`) in a session of its own, a child that
+    gets SIGTERM when this process ends however it ends (SIGKILL included) and then ends every
+    process of the cluster: a cluster that ``ray.init`` starts itself leaves two of its helpers
+    running for a minute when the driver is killed. ``env_vars`` go to the workers in the runtime
+    environment."""
     try:
         import ray
     except ImportError:
         raise ValueError("the ray backend needs Ray: pip install 'hdd-rro-env[ray]'") from None
-    from ray.util import ActorPool
-
-    started = not ray.is_initialized()
-    if started:
-        env = {"env_vars": {k: os.environ[k] for k in ("NUMBA_CACHE_DIR",) if k in os.environ}}
-        address = os.environ.get("RAY_ADDRESS")
-        if address:
-            check_ray_address(address)
-            ray.init(address=address, runtime_env=env, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, runtime_env=env, log_to_driver=False)
+    if ray.is_initialized():
+        yield ray
+        return
+    runtime_env = {"env_vars": {k: os.environ[k] for k in env_vars if k in os.environ}}
+    address, head = os.environ.get("RAY_ADDRESS"), None
+    if address:
+        check_ray_address(address)
+    else:
+        port = _free_port()
+        exe = os.path.join(os.path.dirname(sys.executable), "ray")
+        keeper = os.path.join(os.path.dirname(__file__), "ray_head.py")
+        cmd = [sys.executable, "-I", keeper, exe if os.path.exists(exe) else "ray",
+               "--port", str(port), "--include-dashboard=false", "--disable-usage-stats"]
+        if cpus:
+            cmd += ["--num-cpus", str(cpus)]
+        head = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_end_with_this_process,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        address = f"127.0.0.1:{port}"
     try:
+        if head is not None:
+            _wait_for_head(head, port, start_timeout_s)
+        handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+        ray.init(address=address, runtime_env=runtime_env, log_to_driver=False)
+        for sig, handler in handlers.items():  # Ray's own SIGTERM handler aborts the process, skipping every cleanup
+            if handler is not None and threading.current_thread() is threading.main_thread():
+                signal.signal(sig, handler)
+        try:
+            yield ray
+        finally:
+            ray.shutdown()
+    finally:
+        if head is not None:
+            head.terminate()
+            try:
+                head.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # pragma: no cover - the head did not stop
+                os.killpg(head.pid, signal.SIGKILL)
+                head.wait()
+            head.stderr.close()
+
+
+def _wait_for_head(head: subprocess.Popen, port: int, timeout_s: float) -> None:
+    """Until the local head's GCS port answers; a head that ends first is reported with its last
+    line of output."""
+    t0 = time.monotonic()
+    while True:
+        if head.poll() is not None:
+            last = (head.stderr.read().decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"the local Ray cluster did not start (ray start exited {head.returncode}: {last})")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return
+        except OSError:
+            if time.monotonic() - t0 > timeout_s:
+                raise RuntimeError(f"the local Ray cluster did not start within {timeout_s:.0f} s") from None
+            time.sleep(0.1)
+
+
+def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, progress) -> list:
+    with ray_session(workers) as ray:
+        from ray.util import ActorPool
+
         @ray.remote(num_cpus=1)
         class _Worker:
             def __init__(self) -> None:
@@ -270,6 +347,3 @@ def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, prog
             for a in actors:  # on a cluster that outlives this call, too
                 ray.kill(a)
         return out
-    finally:
-        if started:
-            ray.shutdown()

@@ -223,27 +223,44 @@ def _session_processes(sid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("backend,started", [("process", 4), ("ray", 8)])
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
-def test_a_bench_stopped_by_a_signal_leaves_no_process_of_its_own(tmp_path, sig):
-    cmd = [sys.executable, "-m", "hdd_rro_env.cli", "bench", "--quick", "--backend", "process", "--workers", "2",
+def test_a_bench_stopped_by_a_signal_leaves_no_process_of_its_own(tmp_path, sig, backend, started, monkeypatch):
+    """``started``: the processes to wait for before the signal (the command, its fork server and
+    two workers; or the command, the local Ray head's processes and two Ray workers)."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    cmd = [sys.executable, "-m", "hdd_rro_env.cli", "bench", "--quick", "--backend", backend, "--workers", "2",
            "--no-plots", "--no-progress", "--out", str(tmp_path)]
     p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    heads = []  # the local Ray head runs in a session of its own: its processes are this command's too
     try:
-        t0 = time.monotonic()  # the command, its fork server and two workers
-        while len(_session_processes(p.pid)) < 4 and time.monotonic() - t0 < 120 and p.poll() is None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 120 and p.poll() is None:
+            heads = [pid for pid in _children(p.pid) if os.getsid(pid) == pid] if backend == "ray" else []
+            if len(_session_processes(p.pid)) + sum(len(_session_processes(h)) for h in heads) >= started:
+                break
             time.sleep(0.2)
-        assert len(_session_processes(p.pid)) >= 4, "the workers did not start"
+        mine = _session_processes(p.pid) + [q for h in heads for q in _session_processes(h)]
+        assert len(mine) >= started, "the workers did not start"
         os.kill(p.pid, sig)
         p.wait(timeout=10)
         t1 = time.monotonic()
-        while _session_processes(p.pid) and time.monotonic() - t1 < 10:
+        left = lambda: _session_processes(p.pid) + [q for h in heads for q in _session_processes(h)]  # noqa: E731
+        while left() and time.monotonic() - t1 < 10:
             time.sleep(0.2)
-        assert _session_processes(p.pid) == []
+        assert [Path(f"/proc/{q}/cmdline").read_text()[:80] for q in left()] == []
         assert not (tmp_path / "bench.json").exists()
     finally:
-        for pid in _session_processes(p.pid):
+        for pid in _session_processes(p.pid) + [q for h in heads for q in _session_processes(h)]:
             os.kill(pid, signal.SIGKILL)
         p.stderr.close()
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
 
 
 def test_a_worker_killed_mid_run_is_named_with_its_signal():
