@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -229,6 +230,8 @@ def test_a_bench_stopped_by_a_signal_leaves_no_process_of_its_own(tmp_path, sig,
     """``started``: the processes to wait for before the signal (the command, its fork server and
     two workers; or the command, the local Ray head's processes and two Ray workers)."""
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    ray_dirs = lambda: set(Path(tempfile.gettempdir()).glob("hdd-rro-ray-*"))  # noqa: E731 - the keeper's
+    before = ray_dirs()
     cmd = [sys.executable, "-m", "hdd_rro_env.cli", "bench", "--quick", "--backend", backend, "--workers", "2",
            "--no-plots", "--no-progress", "--out", str(tmp_path)]
     p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -250,6 +253,7 @@ def test_a_bench_stopped_by_a_signal_leaves_no_process_of_its_own(tmp_path, sig,
             time.sleep(0.2)
         assert [Path(f"/proc/{q}/cmdline").read_text()[:80] for q in left()] == []
         assert not (tmp_path / "bench.json").exists()
+        assert ray_dirs() <= before
     finally:
         for pid in _session_processes(p.pid) + [q for h in heads for q in _session_processes(h)]:
             os.kill(pid, signal.SIGKILL)
