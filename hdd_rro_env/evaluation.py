@@ -93,7 +93,7 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
     seeds = list(seeds) if seeds is not None else [seed0 + i for i in range(episodes)]
     if len(seeds) != episodes:
         raise ValueError(f"seeds must have {episodes} entries, got {len(seeds)}")
-    obs = np.stack([ep.reset_member(i, seeds[i], (options or [None] * episodes)[i]) for i in range(episodes)])
+    obs = ep.reset_members(range(episodes), seeds, list(options) if options is not None else None)
     n, T = core.n_interval, core.n_steps
     pes = np.zeros((episodes, n * T))
     gains = np.zeros((episodes, T, core.act_dim))

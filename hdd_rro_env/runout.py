@@ -118,6 +118,25 @@ def accel_constant(drive, f_hz: float = 300.0) -> float:
 
 
 # ---- RRO --------------------------------------------------------------------------------------
+#: RRO tables kept per disk surface (a table is sectors × 8 bytes: 1024 of thum2009's are 3.3 MB)
+TABLE_CACHE = 1024
+
+
+_SURFACES: dict[tuple, TrackRunout] = {}
+
+
+def surface(drive, spec: RROSpec = RROSpec(), seed: int = 0) -> TrackRunout:
+    """The :class:`TrackRunout` of ``drive``'s disk surface ``seed``, shared by every caller in this
+    process that asks for the same drive spec, RRO spec and seed (with its table cache; the last
+    32 surfaces kept): a surface depends on nothing else of the drive."""
+    key = (drive.spec, spec, int(seed))
+    if key not in _SURFACES:
+        if len(_SURFACES) >= 32:
+            del _SURFACES[next(iter(_SURFACES))]
+        _SURFACES[key] = TrackRunout(drive, spec, seed)
+    return _SURFACES[key]
+
+
 class TrackRunout:
     """Per-track RRO of one disk surface: ``table(track)`` gives one revolution (nm per sector)."""
 
@@ -156,6 +175,7 @@ class TrackRunout:
         k = np.arange(S)
         ang = 2 * np.pi * np.outer(k, np.arange(1, H + 1)) / S
         self._basis = np.hstack([np.cos(ang), np.sin(ang)])  # (S, 2H)
+        self._tables: dict[int, np.ndarray] = {}
 
     @staticmethod
     def _features(g: np.random.Generator, n: int, ell: float):
@@ -182,8 +202,18 @@ class TrackRunout:
         return np.concatenate([self.written_in_std, self.written_in_std]) * self._gp(self._wi_feat, track)
 
     def table(self, track: int) -> np.ndarray:
-        """One revolution of RRO at the servo sectors of ``track`` (nm), sector 0 first."""
-        return self._basis @ self.coefficients(track)
+        """One revolution of RRO at the servo sectors of ``track`` (nm), sector 0 first (read-only:
+        the last ``TABLE_CACHE`` tracks' tables are kept, since episodes that replay a seed, or
+        score several policies on the same seeds, come back to the same tracks)."""
+        track = int(track)
+        t = self._tables.pop(track, None)
+        if t is None:
+            t = self._basis @ self.coefficients(track)
+            t.setflags(write=False)
+            if len(self._tables) >= TABLE_CACHE:
+                del self._tables[next(iter(self._tables))]
+        self._tables[track] = t  # the most recently used last
+        return t
 
     def harmonic_variance(self, lines: bool = True) -> np.ndarray:
         """Expected per-harmonic variance (nm²) of the RRO, averaged over tracks: (H,); without

@@ -10,6 +10,7 @@ lookup and the NRRO mode filters run inside the compiled per-sample loop.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -73,7 +74,24 @@ class RunoutStream:
         self.modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C),
                       se * self.nrro_level)
         self.version = 0
+        self.family, self.drawn = object(), 0  # twins share the family; equal drawn: equal next draws
         self.set_track(track)
+
+    def twin(self) -> RunoutStream:
+        """An independent copy whose draws from now on equal this stream's (the same episode
+        replayed): the same table and models, generators in the same state."""
+        t = copy.copy(self)
+        t._g_sensor, t._g_force, t._g_modes = (_generator_copy(g)
+                                               for g in (self._g_sensor, self._g_force, self._g_modes))
+        return t
+
+    def follow(self, other: RunoutStream, n: int) -> None:
+        """Advance by ``n`` samples as ``other``, a twin at this stream's position, just did: its
+        generators' states (so a twin's draws are computed once)."""
+        for mine, theirs in ((self._g_sensor, other._g_sensor), (self._g_force, other._g_force),
+                             (self._g_modes, other._g_modes)):
+            mine.bit_generator.state = theirs.bit_generator.state
+        self.drawn += n
 
     def set_track(self, track: int, table: np.ndarray | None = None) -> None:
         """Move to ``track`` (its RRO from the disk's :class:`TrackRunout`, or ``table`` in nm)."""
@@ -89,6 +107,7 @@ class RunoutStream:
         sensor noise (nm), torque noise (input unit, one per input change and plant substep, n·N·R
         samples) and no substep output
         disturbance (None; a stream of a substep-rate benchmark gives one, n·N·R samples)."""
+        self.drawn += n
         e = self._g_modes.standard_normal(n)
         sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * self._g_sensor.standard_normal(n)
         force = (self.nrro_level * self.nrro.force_sigma) * self._g_force.standard_normal(n * self.N)
@@ -174,6 +193,12 @@ class ServoLoop:
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
         self._versions = [-1] * B
+        #: samples drawn ahead from each stream at a time (None: as many as a run needs); the
+        #: env draws a whole episode at its first step, so a step gathers every member's inputs at
+        #: once. Drawing ahead changes no number: each stream's draws are the same sequence
+        #: whatever the chunks.
+        self.prefetch: int | None = None
+        self._ahead = _DrawnAhead(B, self.N * self.R)
         self.reset()
 
     def stage(self, slot: str):
@@ -308,6 +333,26 @@ class ServoLoop:
         """Give ``member`` a new runout stream (e.g. at an environment reset)."""
         self.streams[member] = stream
         self._versions[member] = -1
+        self._ahead.drop(member)
+
+    def _draw_inputs(self, n: int) -> tuple[np.ndarray, ...]:
+        """The next ``n`` samples of every member's random inputs (mode innovations, sensor noise,
+        force per substep, substep output disturbance or (B, 0)); every stream advances by ``n``,
+        a member's that is not stepped too, as if each had drawn ``n`` itself."""
+        ahead, done = self._ahead, {}
+        for b in np.flatnonzero(ahead.left() < n):
+            st = self.streams[b]
+            if st is None:
+                continue
+            k = max(self.prefetch or 0, n - int(ahead.left()[b]))
+            key = (id(st.family), st.drawn, k)
+            if key in done:  # a twin at the same position drew these already
+                st.follow(done[key][0], k)
+                ahead.refill(b, done[key][1])
+            else:
+                done[key] = (st, st.draw(k))
+                ahead.refill(b, done[key][1])
+        return ahead.take(n, np.array([st is not None for st in self.streams]))
 
     def _sync(self) -> None:
         for b, st in enumerate(self.streams):
@@ -374,19 +419,7 @@ class ServoLoop:
         rows = -(-n_steps // hold)
         bundles = self._stage_bundles(gains, B, rows, n_steps)
         self._sync()
-        em = np.zeros((B, n_steps))
-        sen = np.zeros((B, n_steps))
-        frc = np.zeros((B, n_steps * N))
-        dfine = None
-        for b, st in enumerate(self.streams):
-            if st is not None:
-                em[b], sen[b], frc[b], df = st.draw(n_steps)
-                if df is not None:
-                    if dfine is None:
-                        dfine = np.zeros((B, n_steps * N))
-                    dfine[b] = df
-        if dfine is None:
-            dfine = np.zeros((B, 0))
+        em, sen, frc, dfine = self._draw_inputs(n_steps)
         dd = np.zeros((B, n_steps)) if d is None else np.ascontiguousarray(d, dtype=np.float64).reshape(B, n_steps)
         ww = frc if w is None else frc + np.asarray(w, dtype=np.float64).reshape(B, n_steps * N)
         if sensor is not None:
@@ -415,6 +448,74 @@ class ServoLoop:
         else:
             out.fine = None
         return out
+
+
+class _DrawnAhead:
+    """Every member's random inputs drawn ahead of the loop, (B, width) rows read from ``pos`` to
+    ``fill``: mode innovations, sensor noise (per sample), force and substep output disturbance
+    (``per`` per sample; the disturbance only once a stream gives one)."""
+
+    def __init__(self, B: int, per: int) -> None:
+        self.per = per
+        self.pos = np.zeros(B, dtype=np.int64)
+        self.fill = np.zeros(B, dtype=np.int64)
+        self.rows = [np.zeros((B, 0)) for _ in range(3)]  # em, sen, frc (frc per substep)
+        self.dfine: np.ndarray | None = None
+
+    def left(self) -> np.ndarray:
+        return self.fill - self.pos
+
+    def drop(self, b: int) -> None:
+        self.pos[b] = self.fill[b] = 0
+
+    def _widen(self, width: int) -> None:
+        em, sen, frc = self.rows
+        if width > em.shape[1]:
+            grow = width - em.shape[1]
+            self.rows = [np.pad(em, ((0, 0), (0, grow))), np.pad(sen, ((0, 0), (0, grow))),
+                         np.pad(frc, ((0, 0), (0, grow * self.per)))]
+            if self.dfine is not None:
+                self.dfine = np.pad(self.dfine, ((0, 0), (0, grow * self.per)))
+
+    def refill(self, b: int, drawn: tuple) -> None:
+        """Member ``b``'s rows: what is left of them, then ``drawn`` (a stream's draw)."""
+        p, f, q = int(self.pos[b]), int(self.fill[b]), self.per
+        e, sen, frc, df = drawn
+        r, k = f - p, len(e)
+        self._widen(r + k)
+        if df is not None and self.dfine is None:
+            self.dfine = np.zeros_like(self.rows[2])
+        for row, new, m in zip(self.rows + ([self.dfine] if self.dfine is not None else []),
+                               (e, sen, frc, df), (1, 1, q, q)):
+            row[b, : r * m] = row[b, p * m: f * m]
+            row[b, r * m: (r + k) * m] = 0.0 if new is None else new
+        self.pos[b], self.fill[b] = 0, r + k
+
+    def take(self, n: int, drawn: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The next ``n`` samples of the members ``drawn`` (a mask; the others' are zeros), each
+        advanced by ``n``."""
+        q = self.per
+        self._widen(n)
+        pos = np.where(drawn, self.pos, 0)
+        rows = self.rows + ([self.dfine] if self.dfine is not None else [])
+        if pos.min() == pos.max():  # all members in step: plain slices
+            p = int(pos[0])
+            out = [r[:, p * m:(p + n) * m].copy() for r, m in zip(rows, (1, 1, q, q))]
+        else:
+            idx = pos[:, None] + np.arange(n)
+            idq = (pos * q)[:, None] + np.arange(n * q)
+            out = [np.take_along_axis(r, i, axis=1) for r, i in zip(rows, (idx, idx, idq, idq))]
+        for o in out:
+            o[~drawn] = 0.0
+        self.pos += np.where(drawn, n, 0)
+        return (*out[:3], out[3] if len(out) > 3 else np.zeros((len(pos), 0)))
+
+
+def _generator_copy(g: np.random.Generator) -> np.random.Generator:
+    """A generator of the same bit generator type in the same state."""
+    bg = type(g.bit_generator)()
+    bg.state = g.bit_generator.state
+    return np.random.Generator(bg)
 
 
 _EMPTY = {"group_filter": kernel.empty_group_filter, "linear": kernel.empty_linear, "afc": kernel.empty_afc,

@@ -21,6 +21,7 @@ slowest filter, the rotational vibration's 3 Hz pole, would otherwise take about
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from functools import cache
 from typing import Literal
@@ -162,7 +163,26 @@ class SubstepStream:
             self._X = self.level * np.einsum("kij,kj->ki", L, np.random.default_rng(init).standard_normal((K, m)))
         self.modes = (np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2)), 0.0)
         self.version = 0
+        self.family, self.drawn = object(), 0  # twins share the family; equal drawn: equal next draws
         self.set_track(track)
+
+    def twin(self) -> SubstepStream:
+        """An independent copy whose draws from now on equal this stream's (the same episode
+        replayed): generators and filter states as they are now."""
+        t = copy.copy(self)
+        t._rngs = [copy.deepcopy(r) for r in self._rngs]
+        t._X = self._X.copy()
+        return t
+
+    def follow(self, other: SubstepStream, n: int) -> None:
+        """Advance by ``n`` samples as ``other``, a twin at this stream's position, just did."""
+        for k, r in enumerate(other._rngs):
+            if self._legacy:
+                self._rngs[k].set_state(r.get_state())
+            else:
+                self._rngs[k].bit_generator.state = r.bit_generator.state
+        self._X[...] = other._X
+        self.drawn += n
 
     def set_track(self, track: int, table: np.ndarray | None = None) -> None:
         """Move to ``track``: the benchmark's RRO revolution, or ``table`` (nm per sector)."""
@@ -176,6 +196,7 @@ class SubstepStream:
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The next ``n`` PES samples: no mode innovations or sensor noise (zeros), the plant-input
         force and the output disturbance (nm), n·N·R substeps each."""
+        self.drawn += n
         m = n * self.per_sample
         U = np.empty((len(self._rngs), m))
         for k, r in enumerate(self._rngs):

@@ -54,6 +54,7 @@ level.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
@@ -61,7 +62,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 from scipy import signal as sg
 
-from .. import drives, scenarios
+from .. import drives, runout, scenarios
 from ..blas_threads import one_thread
 from ..compensators import registry
 from ..compensators.base import BuildContext
@@ -77,6 +78,22 @@ __all__ = ["BatchedCore"]
 
 #: the range of a band-power feature, log10(RMS / pes_obs_scale)
 _BAND_LOG_RANGE = (-6.0, 2.0)
+
+
+def _options_key(options: dict | None):
+    """A hashable key of reset ``options`` (equal keys: equal episodes), or None when they hold
+    something without a faithful text form (such a member computes its own episode)."""
+    if not options:
+        return ""
+    try:
+        return json.dumps(options, sort_keys=True, default=lambda o: repr(o) if isinstance(o, PlantVariation) else
+                          _no_key())
+    except (TypeError, ValueError):
+        return None
+
+
+def _no_key():
+    raise TypeError("no key")
 
 
 def _episode_rng(seed: int) -> np.random.Generator:
@@ -96,7 +113,7 @@ class BatchedCore:
         self.drive = drives.load(c.drive)
         rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks, written_in_rms_tracks=c.written_in_rms_tracks,
                            lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
-        self.rro = TrackRunout(self.drive, rro_spec, c.disk_seed)
+        self.rro = runout.surface(self.drive, rro_spec, c.disk_seed)
         self._rro_spec = rro_spec
         self.field = scenarios.get(c.scenario, c.drive)
         self._surfaces = {(c.disk_seed, 0): self.rro}  # (surface seed, line offset) → its TrackRunout
@@ -121,6 +138,7 @@ class BatchedCore:
             limits = {a.name: c.stroke_limit_nm / abs(a.dc_gain_nm) for a in d.actuators[1:]}
         self.loop = ServoLoop([d] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
                               streams=[None] * self.B, command_limits=limits)
+        self.loop.prefetch = self.n_interval * self.n_steps  # a whole episode's draws at its first step
         self._drives = {PlantVariation(): d}  # built drives by plant variation (a reset reuses the last 32)
         self.n_cases = c.plant_case_count
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
@@ -143,7 +161,9 @@ class BatchedCore:
         self.obs_low, self.obs_high = lo, hi
         # harmonic estimator: complex exponentials against the disk angle (sector index)
         S = self.drive.spec.sectors
-        self._harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * self.drive.Ts  # rad per sample
+        harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * self.drive.Ts  # rad per sample
+        sector = np.arange(S)
+        self._harm_tables = [(np.cos(wk * sector), np.sin(wk * sector)) for wk in harm_w]  # per sector
         self._S = S
         # band powers: a band's mean square = Σ over its bins of 2|X_k|² / (W Σ w²) (Hann window w)
         self._hann = sg.get_window("hann", self.n_window)
@@ -199,7 +219,6 @@ class BatchedCore:
         at the reference)."""
         return self.compensator.error_signal(blk)
 
-    @one_thread()  # a new plant, disk surface or disturbance realization is built here
     def reset_member(self, i: int, seed: int, options: dict | None = None) -> np.ndarray:
         """Start episode ``i`` from ``seed``; ``options`` may fix ``track``, ``nrro_level``
         (× calibrated NRRO), ``variation`` (a PlantVariation or dict), ``track_sequence`` (seek),
@@ -207,9 +226,44 @@ class BatchedCore:
         case, seeks, the scenario's hidden draws and head switches) from that seed, the NRRO and
         sensor noise from ``seed`` — the same condition with fresh noise (common random numbers;
         ``draw_seed`` = ``seed`` is the plain reset, bit for bit)."""
+        return self.reset_members([i], [seed], options)[0]
+
+    @one_thread()  # a new plant, disk surface or disturbance realization is built here
+    def reset_members(self, members, seeds, options: dict | list | None = None) -> np.ndarray:
+        """Start episodes ``members`` from ``seeds`` (one each) with reset ``options`` (one dict
+        for all, or one per member; :meth:`reset_member`) and return their observations in order.
+        Members that replay the same seed with the same options (the grid points of a headroom
+        batch, replays) share the episode's draws: its plan, runout table and plant are computed
+        once, and their noise streams are twins, drawn once (``ServoLoop`` reuses a twin's draws);
+        each member's episode is the one a single reset of it would give, bit for bit."""
+        members = [int(i) for i in members]
+        seeds = list(seeds)
+        if len(seeds) != len(members):
+            raise ValueError(f"give one seed per member: {len(members)} members, {len(seeds)} seeds")
+        opts_list = list(options) if isinstance(options, list | tuple) else [options] * len(members)
+        if len(opts_list) != len(members):
+            raise ValueError(f"give one options dict per member: {len(members)} members, {len(opts_list)} dicts")
+        rows = np.asarray(members, dtype=np.int64)
+        self.needs_reset[rows] = True  # until their reset has succeeded
+        first: dict = {}  # (seed, options) → the member that computed that episode
+        for i, seed, opts in zip(members, seeds, opts_list):
+            seed = check_seed(seed)
+            key = (seed, _options_key(opts))
+            if key[1] is not None and key in first:
+                self._replay_episode(first[key], i)
+            else:
+                self._plan_episode(i, seed, opts)
+                first[key] = i
+        self.loop.reset(rows)
+        self._restart(rows)
+        self.compensator.reset(rows)
+        self.needs_reset[rows] = False
+        return self._obs(rows, np.zeros((len(rows), self.n_interval)))
+
+    def _plan_episode(self, i: int, seed: int, options: dict | None) -> None:
+        """Member ``i``'s episode from ``seed`` and ``options``: its draws, plant, plan of seeks
+        and runout stream (the rest of its state is restarted by :meth:`_restart`)."""
         c = self.cfg
-        self.needs_reset[i] = True  # until this reset has succeeded
-        seed = check_seed(seed)
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
         opts = dict(options or {})
@@ -292,27 +346,30 @@ class BatchedCore:
                               nrro_level=level)
         self.streams[i] = st
         self.loop.set_stream(i, st)
-        self.loop.reset([i])
         self.tracks[i] = track
-        self.step_count[i] = 0
-        self.since[i] = 0
-        self.window[i] = 0.0
-        self.band_sum[i] = 0.0
-        self.band_count[i] = 0
-        self.action[i] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
-        self.gains_applied[i] = self._initial_gains()
-        self.sum_y[i] = self.sum_y2[i] = 0.0
-        self.count[i] = 0
-        self.stroke_nm[i] = 0.0
-        self.head_sum[i] = self.head_sum2[i] = 0.0
-        self.head_count[i] = 0
-        self.last_seek[i] = 0.0
-        self.offset_nm[i] = 0.0
-        self.bias[i] = 0.0
-        self.profile[i] = None
-        self.compensator.reset(np.array([i]))
-        self.needs_reset[i] = False
-        return self._obs(np.array([i]), np.zeros((1, self.n_interval)))[0]
+
+    def _restart(self, rows: np.ndarray) -> None:
+        """Restart the per-episode records of ``rows`` (every field that lives for one episode;
+        the plan, plant and stream are :meth:`_plan_episode`'s)."""
+        for a in (self.step_count, self.since, self.window, self.band_sum, self.band_count, self.sum_y, self.sum_y2,
+                  self.count, self.stroke_nm, self.head_sum, self.head_sum2, self.head_count, self.last_seek,
+                  self.offset_nm, self.bias):
+            a[rows] = 0
+        self.action[rows] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
+        self.gains_applied[rows] = self._initial_gains()
+        for i in rows:
+            self.profile[i] = None
+
+    def _replay_episode(self, src: int, i: int) -> None:
+        """Member ``i`` replays member ``src``'s freshly planned episode (same seed and options):
+        the same plant, plan and runout, and a twin of its noise stream."""
+        self.seek_plan[i] = list(self.seek_plan[src])
+        self._use_plant(i, self.variation[src])
+        self.head_plants[i] = self.head_plants[src]
+        for a in (self.head, self.case, self.nrro_level, self.line_offset, self.tracks):
+            a[i] = a[src]
+        self.streams[i] = self.streams[src].twin()
+        self.loop.set_stream(i, self.streams[i])
 
     def _episode_draws(self, g: np.random.Generator) -> tuple:
         """An episode's first draws from its stream ``g``, in this order: track, NRRO level, plant
@@ -352,7 +409,7 @@ class BatchedCore:
             fr = self.drive.spec.spindle_hz
             lines = tuple((f + off * fr, a) if zl is not None and abs(f - zl.line_hz) < 1e-9 else (f, a)
                           for f, a in self._rro_spec.lines)
-            self._surfaces[key] = TrackRunout(self.drive, replace(self._rro_spec, lines=lines), surface)
+            self._surfaces[key] = runout.surface(self.drive, replace(self._rro_spec, lines=lines), surface)
         return self._surfaces[key]
 
     def _head_plan(self, seed: int, n_seeks: int) -> list[int]:
@@ -584,10 +641,9 @@ class BatchedCore:
         W = self.n_window
         k = (sec_end[:, None] - W + np.arange(W)[None, :]) % self._S
         j = 3
-        for wk in self._harm_w:
-            ph = wk * k
-            cc = 2.0 / W * (win * np.cos(ph)).sum(axis=1)
-            ss = 2.0 / W * (win * np.sin(ph)).sum(axis=1)
+        for cos_k, sin_k in self._harm_tables:
+            cc = 2.0 / W * (win * cos_k[k]).sum(axis=1)
+            ss = 2.0 / W * (win * sin_k[k]).sum(axis=1)
             amp = np.hypot(cc, ss)
             o[:, j] = amp / scale
             safe = np.where(amp > 0, amp, 1.0)

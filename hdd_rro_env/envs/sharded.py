@@ -66,7 +66,7 @@ def _answer(core: BatchedCore, rows: dict, cmd: str, args) -> None:
     try:
         if cmd == "reset":
             pairs, options = args
-            obs = [core.reset_member(i, seed, options) for i, seed in pairs]
+            obs = core.reset_members([i for i, _ in pairs], [seed for _, seed in pairs], options)
             for (i, _), o in zip(pairs, obs):
                 rows["obs"][i] = o
         else:

@@ -46,16 +46,16 @@ class BatchedEpisodes:
     def reset_member(self, i: int, seed: int | None = None, options: dict | None = None) -> np.ndarray:
         return self.core.reset_member(i, self._episode_seed(i, seed), options)
 
-    def reset_members(self, members, seeds=None, options: dict | None = None) -> np.ndarray:
-        """Reset several members (their observations, in order); a sharded core resets each
-        shard's members in one go, the shards in parallel."""
+    def reset_members(self, members, seeds=None, options: dict | list | None = None) -> np.ndarray:
+        """Reset several members in one go (their observations, in order): ``options`` one dict
+        for all or (a serial core) one per member; a sharded core resets each shard's members at
+        once, the shards in parallel."""
         members = list(members)
         seeds = [None] * len(members) if seeds is None else list(seeds)
         eps = [self._episode_seed(i, s) for i, s in zip(members, seeds)]
-        if hasattr(self.core, "reset_members"):
-            return self.core.reset_members(members, eps, options)
-        return np.stack([self.core.reset_member(i, e, options) for i, e in zip(members, eps)]) if members else \
-            np.zeros((0, self.core.obs_dim), dtype=np.float32)
+        if not members:
+            return np.zeros((0, self.core.obs_dim), dtype=np.float32)
+        return self.core.reset_members(members, eps, options)
 
     def seeds_for(self, seed) -> list[int | None]:
         if seed is None:
