@@ -193,6 +193,7 @@ class ServoLoop:
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
         self._versions = [-1] * B
+        self._observabilities: dict[tuple, tuple] = {}
         #: samples drawn ahead from each stream at a time (None: as many as a run needs); the
         #: env draws a whole episode at its first step, so a step gathers every member's inputs at
         #: once. Drawing ahead changes no number: each stream's draws are the same sequence
@@ -250,14 +251,7 @@ class ServoLoop:
         new = drive.fast_system()
         m = 4 * max(old.order, new.order)
 
-        def observability(sys):  # stacked C A^k, k = 0..m-1
-            out, Ak = [], np.eye(sys.order)
-            for _ in range(m):
-                out.append(sys.C @ Ak)
-                Ak = sys.A @ Ak
-            return np.vstack(out)
-
-        obs_old, obs_new = observability(old), observability(new)
+        obs_old, obs_new = self._observability(old, m), self._observability(new, m)
         p = old.C.shape[0]
         rms = np.sqrt(np.mean(obs_old.reshape(m, p, -1) ** 2, axis=(0, 2)))  # per output
         rows = np.tile(1.0 / np.maximum(rms, 1e-300), m)
@@ -266,6 +260,21 @@ class ServoLoop:
         z, *_ = np.linalg.lstsq(obs_new / cols, y, rcond=None)
         self.xf[member] = 0.0
         self.xf[member, :new.order] = z / cols
+
+    def _observability(self, sys, m: int) -> np.ndarray:
+        """Stacked C A^k, k = 0..m-1, of a drive's fast system (kept per system: head switches
+        return to the same few plants)."""
+        key = (id(sys), m)
+        hit = self._observabilities.get(key)
+        if hit is None or hit[0] is not sys:
+            out, Ak = [], np.eye(sys.order)
+            for _ in range(m):
+                out.append(sys.C @ Ak)
+                Ak = sys.A @ Ak
+            if len(self._observabilities) >= 64:
+                self._observabilities.clear()
+            hit = self._observabilities[key] = (sys, np.vstack(out))
+        return hit[1]
 
     def _alloc_layout(self) -> None:
         B, nf, nq, nh = self.Af.shape[0], self.Af.shape[1], self.Cq.shape[1], self.Ah.shape[1]

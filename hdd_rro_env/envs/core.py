@@ -195,6 +195,8 @@ class BatchedCore:
         self.offset_nm = np.zeros(B)  # accumulated target move since the episode's first track
         self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
         self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
+        self.playing = np.zeros(B, dtype=bool)  # profile is not None
+        self.next_seek = np.full(B, -1, dtype=np.int64)  # the step of the next planned seek (-1: none)
         self.variation: list = [PlantVariation()] * B  # a PlantVariation, or one per actuator path
         self.case = np.zeros(B, dtype=np.int64)  # the episode's plant case (0: none)
         self.stroke_nm = np.zeros(B)  # max |secondary actuator output| over the last interval
@@ -331,6 +333,7 @@ class BatchedCore:
             on = self._head_plan(draw_seed, len(targets))
             plan = [((k + 1) * steps_per_track, tr, h) for k, (tr, h) in enumerate(zip(targets, on))]
         self.seek_plan[i] = plan
+        self.next_seek[i] = plan[0][0] if plan else -1
         self._use_plant(i, var)
         self.head_plants[i] = heads
         self.head[i] = 0
@@ -357,6 +360,7 @@ class BatchedCore:
             a[rows] = 0
         self.action[rows] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
         self.gains_applied[rows] = self._initial_gains()
+        self.playing[rows] = False
         for i in rows:
             self.profile[i] = None
 
@@ -364,6 +368,7 @@ class BatchedCore:
         """Member ``i`` replays member ``src``'s freshly planned episode (same seed and options):
         the same plant, plan and runout, and a twin of its noise stream."""
         self.seek_plan[i] = list(self.seek_plan[src])
+        self.next_seek[i] = self.next_seek[src]
         self._use_plant(i, self.variation[src])
         self.head_plants[i] = self.head_plants[src]
         for a in (self.head, self.case, self.nrro_level, self.line_offset, self.tracks):
@@ -525,10 +530,7 @@ class BatchedCore:
         active = self.loop.active.copy()
         self.loop.active[:] = False
         self.loop.active[sel] = active[sel]
-        moving = np.zeros(self.B, dtype=bool)  # a seek move plays during this interval
-        if self.seek:
-            for i in sel:
-                moving[i] = self._seek_inputs(i, d, w)
+        moving = self._seek_inputs(sel, d, w) if self.seek else np.zeros(self.B, dtype=bool)
         blk = self.loop.run(n, hold=n, d=d, w=w, fine=self.dual, **self.compensator.kernel_gains(G, sel, n))
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = self.error_signal(blk)
@@ -587,11 +589,10 @@ class BatchedCore:
         """Start the seeks planned for the next interval: the runout becomes the new track's and
         the move (if any) begins there, so the observation returned now already shows the seek
         (t_since = 0, its distance) and the next action is chosen for the first interval after it."""
-        for i in sel:
+        for i in sel[self.next_seek[sel] == self.step_count[sel]]:
             plan = self.seek_plan[i]
-            if not plan or plan[0][0] != self.step_count[i]:
-                continue
             _, new, head = plan.pop(0)
+            self.next_seek[i] = plan[0][0] if plan else -1
             dist = new - int(self.tracks[i])
             self.tracks[i] = new
             if head != self.head[i]:  # a head switch: that head's plant and disk surface
@@ -607,25 +608,27 @@ class BatchedCore:
             if self.cfg.seek_mode == "move":
                 dr, u = self._seek_profile(dist * self.pitch)
                 self.profile[i] = (dr - self.offset_nm[i], u + self.bias[i])
+                self.playing[i] = True
                 self.offset_nm[i] += dist * self.pitch
                 g, _, a0 = self._rigid_body()
                 self.bias[i] = a0 * self.offset_nm[i] / g
 
-    def _seek_inputs(self, i: int, d: np.ndarray, w: np.ndarray) -> bool:
-        """Fill member i's extra output disturbance (the moved target) and feedforward for this
-        interval; True while a seek move plays."""
+    def _seek_inputs(self, sel: np.ndarray, d: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Fill the extra output disturbance (the moved target) and feedforward of members ``sel``
+        for this interval; True for those whose seek move plays now."""
         n, N = self.n_interval, self.drive.N * self.drive.R
-        d[i] = -self.offset_nm[i]
-        w[i] = self.bias[i]
-        prof = self.profile[i]
-        if prof is None:
-            return False
-        dr, u = prof
-        m = min(n, len(dr))
-        d[i, :m] = dr[:m]
-        w[i, : m * N] = u[: m * N]
-        self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
-        return True
+        d[sel] = -self.offset_nm[sel, None]
+        w[sel] = self.bias[sel, None]
+        moving = np.zeros(self.B, dtype=bool)
+        for i in sel[self.playing[sel]]:
+            dr, u = self.profile[i]
+            m = min(n, len(dr))
+            d[i, :m] = dr[:m]
+            w[i, : m * N] = u[: m * N]
+            self.profile[i] = (dr[m:], u[m * N:]) if len(dr) > m else None
+            self.playing[i] = self.profile[i] is not None
+            moving[i] = True
+        return moving
 
     def _obs(self, rows: np.ndarray, yr: np.ndarray) -> np.ndarray:
         """Observations of ``rows`` given their last interval's PES ``yr`` (len(rows), n)."""
