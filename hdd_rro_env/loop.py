@@ -7,6 +7,8 @@ parallel (so L = C·P·(1 + F), S = S0/(1 + T0·F), Thum et al. eqs. 5-8). Posit
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import scipy.linalg as sla
 import scipy.signal as sg
@@ -58,6 +60,22 @@ def _section_response(secs: tuple[Section, ...], s: np.ndarray, modal: bool) -> 
     return np.sum(parts, axis=0) if modal else np.prod(parts, axis=0)
 
 
+@lru_cache(maxsize=64)
+def _controller_parts(c: ControllerModel, Ts: float, N: int) -> tuple[StateSpace, StateSpace]:
+    """A path's fast controller part at Tu = Ts/N and its controller at Ts: they do not depend on
+    the plant variation, so a drive of another variation reuses them (shared, never modified)."""
+    Tu = Ts / N
+    if c.fast_discrete is not None:
+        fast_d = _published(c.fast_discrete, Tu)
+    else:
+        fast_d = _discrete_chain(c.fast_sections, Tu, 1.0)
+    if c.discrete is not None:  # published as u = +C(r - y): the same loop as u = -C·PES
+        controller_d = _published(c.discrete, Ts, 1.0 / c.input_nm)
+    else:
+        controller_d = _discrete_chain(c.sections, Ts, c.gain / c.input_nm)
+    return fast_d, controller_d
+
+
 class Actuator:
     """One actuator path of a built drive: ``plant_model`` (varied), ``plant_c`` (continuous,
     input unit → nm), ``plant_d`` (ZOH with dead time at the plant period Tc), ``fast_d``
@@ -72,14 +90,7 @@ class Actuator:
         c: ControllerModel = path.controller
         self.plant_c = _continuous_plant(self.plant_model)
         self.plant_d = lti.zoh(self.plant_c, Tu / R, self.plant_model.dead_time_s)
-        if c.fast_discrete is not None:
-            self.fast_d = _published(c.fast_discrete, Tu)
-        else:
-            self.fast_d = _discrete_chain(c.fast_sections, Tu, 1.0)
-        if c.discrete is not None:  # published as u = +C(r - y): the same loop as u = -C·PES
-            self.controller_d = _published(c.discrete, Ts, 1.0 / c.input_nm)
-        else:
-            self.controller_d = _discrete_chain(c.sections, Ts, c.gain / c.input_nm)
+        self.fast_d, self.controller_d = _controller_parts(c, Ts, N)
         self.R, self.N = R, N
         self._lifted: StateSpace | None = None
 

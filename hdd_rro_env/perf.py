@@ -12,6 +12,7 @@ numpy loop (timed on a shorter stretch and scaled per sample, since it is slow).
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import scipy.signal as sg
@@ -21,7 +22,8 @@ from .compensators.group_filter import GroupFilter
 from .designs import THUM2009
 from .simulate import RunoutStream, ServoLoop
 
-__all__ = ["benchmark", "vector_speedup", "vector_parallel_speedup", "dual_stage_speed"]
+__all__ = ["benchmark", "vector_speedup", "vector_parallel_speedup", "dual_stage_speed", "env_throughput",
+           "training_throughput", "ENV_WORKLOADS"]
 
 
 def _best(f, repeat: int) -> float:
@@ -204,12 +206,112 @@ def vector_parallel_speedup(num_envs: int = 256, steps: int = 160, workers: int 
             "vector_env_parallel_identical": float(same)}
 
 
+#: the workloads of :func:`env_throughput`: (env id, env keywords)
+ENV_WORKLOADS = {
+    "thum2009_nominal": ("HDDTrackFollow-v0", {}),
+    "thum2009_field": ("HDDTrackFollow-v0", {"scenario": "field"}),
+    "trackseek_field": ("HDDTrackSeek-v0", {"scenario": "field"}),
+    "ieej2022": ("HDDTrackFollow-v0", {"drive": "ieej2022", "scenario": "field"}),
+}
+
+
+class _ZeroPolicy:
+    """The zero action every interval (absolute mode: every gain at its lower bound), for timing."""
+
+    def __init__(self, env) -> None:
+        self.shape = env.single_action_space.shape
+
+    def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
+        return np.zeros((len(obs), *self.shape), np.float32), state
+
+
+@contextmanager
+def _clocked(parts: dict[str, float], targets):
+    """Add the seconds spent in each (owner, attribute, part) of ``targets`` to ``parts[part]``
+    while the block runs (the attributes wrapped, then restored)."""
+    saved = []
+    for owner, name, part in targets:
+        f = getattr(owner, name)
+        saved.append((owner, name, f))
+
+        def timed(*a, _f=f, _part=part, **k):
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                parts[_part] += time.perf_counter() - t0
+
+        setattr(owner, name, timed)
+    try:
+        yield parts
+    finally:
+        for owner, name, f in saved:
+            setattr(owner, name, f)
+
+
+def env_throughput(batches=(32, 256), repeat: int = 3, workloads=None) -> dict:
+    """PES samples/s of ``evaluate_policy`` (a constant policy, fresh held-out seeds each run) for
+    each of ``ENV_WORKLOADS`` and batch size, against the compiled loop's own samples/s inside the
+    same run (its time in ``kernel.run_loop``), and the shares of the time in episode resets, noise
+    draws, the loop and the rest (Python: stepping, observations, rewards, seeks). Each figure is
+    the run with the shortest total of ``repeat``."""
+    from . import kernel
+    from .envs.core import BatchedCore
+    from .evaluation import evaluate_policy
+    from .simulate import ServoLoop
+
+    out = {}
+    targets = [(kernel, "run_loop", "kernel"), (ServoLoop, "_draw_inputs", "draws"),
+               (BatchedCore, "reset_members", "reset")]
+    for name, (env_id, kw) in (workloads or ENV_WORKLOADS).items():
+        evaluate_policy(_ZeroPolicy, env_id, 2, **kw)  # compile, build the drives
+        for B in batches:
+            best = None
+            for r in range(repeat):
+                with _clocked(dict.fromkeys(("kernel", "draws", "reset"), 0.0), targets) as parts:
+                    t0 = time.perf_counter()
+                    res = evaluate_policy(_ZeroPolicy, env_id, B, seed0=900_000 + 10_000 * r, **kw)
+                    total = time.perf_counter() - t0
+                if best is None or total < best[0]:
+                    best = (total, dict(parts), int(res.lengths.sum()))
+            total, parts, samples = best
+            key = f"env_{name}_B{B}"
+            out[f"{key}_samples_per_s"] = samples / total
+            out[f"{key}_kernel_samples_per_s"] = samples / parts["kernel"]
+            out[f"{key}_ratio_to_kernel"] = parts["kernel"] / total
+            for part, t in parts.items():
+                out[f"{key}_share_{part}"] = t / total
+            out[f"{key}_share_python"] = 1.0 - sum(parts.values()) / total
+    return out
+
+
+def training_throughput(timesteps: int = 8192, env_id: str = "HDDTrackFollow-v0") -> dict:
+    """Env steps/s of PPO training with the package's default settings for ``env_id`` (the
+    ``agents`` hyperparameters, their number of envs) over ``timesteps`` steps after one untimed
+    rollout, and the share of that time SB3 itself takes (rollout bookkeeping, the policy's
+    forward passes and the updates: everything outside the vector env's reset and step)."""
+    from hdd_rro_env.agents.train import build_training
+
+    model, venv, _, hp, _ = build_training("ppo", env_id, 0, "group-filter")
+    unit = hp["kwargs"].get("n_steps", 1) * hp["n_envs"]
+    model.learn(total_timesteps=unit)  # compile, warm up
+    steps = -(-timesteps // unit) * unit
+    env = venv.unwrapped  # the package's vector env under SB3's wrappers
+    with _clocked({"env": 0.0}, [(env, "step_wait", "env"), (env, "reset", "env")]) as parts:
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps, reset_num_timesteps=False)
+        total = time.perf_counter() - t0
+    return {"ppo_training_env_steps_per_s": steps / total, "ppo_training_share_sb3": 1.0 - parts["env"] / total,
+            "ppo_training_n_envs": float(hp["n_envs"])}
+
+
 #: the longest drive time benchmarked (s): each timed run is repeated, so an hour would take hours
 MAX_SECONDS = 60.0
 
 
-def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) -> dict:
-    """Run the benchmark; returns the ``hdd-rro perf --format json`` object."""
+def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, training: bool = True) -> dict:
+    """Run the benchmark; returns the ``hdd-rro perf --format json`` object (``training``: with
+    PPO's training throughput, which needs the ``[train]`` extra)."""
     if not (0.1 <= seconds <= MAX_SECONDS):
         raise ValueError(f"seconds must be in [0.1, {MAX_SECONDS:g}] s of drive time, got {seconds}")
     drive = drives.load("thum2009")
@@ -260,6 +362,9 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None) 
     out.update(vector_speedup())
     out.update(vector_parallel_speedup())
     out.update(dual_stage_speed())
+    out.update(env_throughput())
+    if training:
+        out.update(training_throughput())
     if extra:
         out.update(extra)
     return out

@@ -211,9 +211,8 @@ def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | 
         def reset(self):
             if fixed_seeds and seed is not None:
                 self.seed(seed)
-            obs = np.zeros((self.num_envs, self.core.obs_dim), dtype=np.float32)
-            for i in range(self.num_envs):
-                obs[i] = self.episodes.reset_member(i, self._seeds[i], self._options[i] or None)
+            obs = self.episodes.reset_members(range(self.num_envs), list(self._seeds),
+                                              [o or None for o in self._options])
             self._reset_seeds()
             self._reset_options()
             return obs
@@ -230,7 +229,9 @@ def SB3VecEnv(env_id: str = "HDDTrackFollow-v0", num_envs: int = 8, seed: int | 
                 if done[i]:
                     infos[i]["terminal_observation"] = obs[i].copy()
                     infos[i]["TimeLimit.truncated"] = bool(tr[i] and not te[i])
-                    obs[i] = self.episodes.reset_member(i)
+            ended = np.flatnonzero(done)
+            if len(ended):  # SB3's autoreset: the next episode's first observation in place
+                obs[ended] = self.episodes.reset_members(ended)
             return obs, r.astype(np.float32), done, infos
 
         def close(self) -> None:
