@@ -107,8 +107,7 @@ class LearnedPolicy:
         rows = o[None] if single else o
         n = len(rows)
         if not self.recurrent:
-            act = np.concatenate([self.policy.predict(rows[i:i + 1], deterministic=deterministic)[0]
-                                  for i in range(n)]) if n else np.zeros((0, *self.policy.action_space.shape))
+            act = self._act_rows(rows, deterministic)
             return (act[0] if single else act), state
         own = state is None and episode_start is None
         if own:
@@ -133,6 +132,27 @@ class LearnedPolicy:
             self._state = new
             return act, None
         return act, new
+
+    def _act_rows(self, rows, deterministic: bool):
+        """SB3's ``predict`` for each row of ``rows`` on its own (its network pass, then the clip
+        or unscale to the action box), without its per-call work that changes nothing here (eval
+        mode is set once; the checks of a raw observation): the same actions, bit for bit."""
+        import numpy as np
+        import torch as th
+
+        p = self.policy
+        shape = p.action_space.shape
+        if not len(rows):
+            return np.zeros((0, *shape))
+        if p.training:
+            p.set_training_mode(False)
+        x = th.as_tensor(np.ascontiguousarray(rows).reshape((-1, *p.observation_space.shape)), device=p.device)
+        with th.no_grad():
+            act = th.cat([p._predict(x[i:i + 1], deterministic=deterministic) for i in range(len(x))])
+        act = act.cpu().numpy().reshape((-1, *shape))
+        if p.squash_output:
+            return p.unscale_action(act)
+        return np.clip(act, p.action_space.low, p.action_space.high)
 
     def reset(self) -> None:
         """Forget a recurrent policy's state: the next call starts new episodes."""

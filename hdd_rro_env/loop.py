@@ -173,6 +173,7 @@ class Drive:
         self.fast_d, self.controller_d = a0.fast_d, a0.controller_d
         self._fast: StateSpace | None = None
         self._filters: StateSpace | None = None
+        self._responses: dict[bytes, np.ndarray] = {}
 
     @property
     def n_paths(self) -> int:
@@ -211,21 +212,32 @@ class Drive:
     def open_loop_response(self, f_hz, addon: StateSpace | None = None) -> np.ndarray:
         """Discrete L(e^{j2πf·Ts}) at ``f_hz``, evaluated factor by factor."""
         f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
-        L = sum(lti.freqresp(a.controller_d, f) * a.plant_response(f) for a in self.actuators)
+        L = self._loop_response(f)
         if addon is not None:
             L = L * (1.0 + lti.freqresp(addon, f))
         return L
 
+    def _loop_response(self, f: np.ndarray) -> np.ndarray:
+        """Σ_p C_p·P_p at ``f`` (Hz); a grid of many points is kept (the last four), since every
+        frozen add-on's margins on this drive evaluate the same grid."""
+        key = f.tobytes() if len(f) > 64 else None
+        hit = self._responses.get(key) if key is not None else None
+        if hit is None:
+            hit = sum(lti.freqresp(a.controller_d, f) * a.plant_response(f) for a in self.actuators)
+            if key is not None:
+                if len(self._responses) >= 4:
+                    del self._responses[next(iter(self._responses))]
+                self._responses[key] = hit
+        return hit
+
     def margins(self, addon: StateSpace | None = None):
         """Stability margins of the loop (with a frozen add-on): :func:`hdd_rro_env.analysis.margins`
-        of :meth:`open_loop_ss`, evaluated path by path through :meth:`open_loop_response` where a
-        path's structure makes that faster (dual stage, plant substeps)."""
+        of :meth:`open_loop_ss`, evaluated factor by factor through :meth:`open_loop_response` (the
+        drive's own loop on the grid computed once per drive, the add-on's order alone per call;
+        the paths' structure used where they have it: dual stage, plant substeps)."""
         from . import analysis
 
-        L = self.open_loop_ss(addon)
-        if self.R == 1:
-            return analysis.margins(L)
-        return analysis.margins(L, response=lambda f: self.open_loop_response(f, addon))
+        return analysis.margins(self.open_loop_ss(addon), response=lambda f: self.open_loop_response(f, addon))
 
     def open_loop_response_continuous(self, f_hz) -> np.ndarray:
         """The continuous-time C(s)P(s)e^{-sL} of the printed model at ``f_hz`` (no sampling)."""
