@@ -447,7 +447,10 @@ def format_markdown(rows: list[BenchRow], wide: bool = False) -> str:
     return "\n".join(lines) + "\n\n" + LEGEND
 
 
-def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
+def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = True, backend: str = "serial",
+                  workers: int | None = None) -> list[Path]:
+    """Write the table (``bench.md/.csv/.json``) and, with ``plots``, the figures, drawn on
+    ``backend`` with ``workers`` (:func:`hdd_rro_env.plots.bench_plots`)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / f"bench.{ext}" for ext in ("md", "csv", "json")]
@@ -462,7 +465,7 @@ def write_outputs(rows: list[BenchRow], results: dict, out: Path, plots: bool = 
     if plots:
         from . import plots as P
 
-        paths += P.bench_plots(rows, results, out)
+        paths += P.bench_plots(rows, results, out, backend, workers)
     return paths
 
 

@@ -320,7 +320,8 @@ def _bench(args) -> int:
     else:
         print(format_markdown(rows, wide=args.wide))
     if args.out:
-        for p in write_outputs(rows, results, Path(args.out), plots=not args.no_plots):
+        for p in write_outputs(rows, results, Path(args.out), plots=not args.no_plots,
+                               backend=args.backend or DEFAULT_BACKEND, workers=args.workers):
             print(f"wrote {p}", file=sys.stderr)
     return 0
 

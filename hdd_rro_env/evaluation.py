@@ -5,6 +5,7 @@ evaluation episodes are disjoint by construction."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +43,7 @@ class EvalResult:
         """The BatchedCore that ran the episodes, or (for a result that came back from another
         process, which carries no core) an equal one built from ``env`` on first use."""
         if self._core is None and self.env is not None:
-            self._core = make_eval_env(self.env[0], 1, **self.env[1]).core
+            self._core = _rebuilt_core(self.env[0], self.env[1])
         return self._core
 
     def detached(self) -> EvalResult:
@@ -71,6 +72,24 @@ class EvalResult:
     def summary(self) -> dict:
         return {"mean_return": self.mean_return, "std_return": self.std_return,
                 "sigma3_pct_pitch": self.sigma3_pct_pitch, "episodes": self.episodes}
+
+
+_CORES: dict[str, object] = {}
+
+
+def _rebuilt_core(env_id: str, kwargs: dict):
+    """A one-member core equal to the one that ran a detached result, shared by every result of
+    the same env and keywords in this process (the last 32 kept): the figures of a bench read a
+    core per policy, and most policies of a group share theirs."""
+    try:
+        key = json.dumps([env_id, kwargs], sort_keys=True)
+    except TypeError:  # keywords without a text form: not shared
+        return make_eval_env(env_id, 1, **kwargs).core
+    if key not in _CORES:
+        if len(_CORES) >= 32:
+            del _CORES[next(iter(_CORES))]
+        _CORES[key] = make_eval_env(env_id, 1, **kwargs).core
+    return _CORES[key]
 
 
 def make_eval_env(env_id: str, episodes: int, **kwargs) -> BatchedEpisodes:

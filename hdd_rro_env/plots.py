@@ -259,86 +259,98 @@ def _addon_schedules(env_id: str, agents, results: dict, path: Path) -> Path:
     return _save(fig, path)
 
 
-def bench_plots(rows, results: dict, out_dir: Path) -> list[Path]:
+def bench_plots(rows, results: dict, out_dir: Path, backend: str = "serial", workers: int | None = None) -> list[Path]:
     """The benchmark's figures: return with 95 % CIs, PES envelopes, gain schedules of the agents
-    against Thum's, and |S| at each policy's final gains (one file per figure and environment)."""
+    against Thum's, and |S| at each policy's final gains (one file per figure and environment).
+    Each environment's figures are one task on ``backend`` (:func:`hdd_rro_env.parallel.run_tasks`),
+    so the workers that computed the table draw them side by side."""
+    from .parallel import run_tasks
+
+    envs = list(dict.fromkeys(r.env for r in rows))
+    tasks = [(e, [r for r in rows if r.env == e],
+              {k: (v.detached() if backend != "serial" else v) for k, v in results.items() if k[0] == e}, Path(out_dir))
+             for e in envs]
+    done = run_tasks(_env_figures, tasks, backend, workers, costs=[len(t[2]) for t in tasks])
+    return [p for paths in done for p in paths]
+
+
+def _env_figures(task: tuple) -> list[Path]:
+    """One environment's figures of :func:`bench_plots`."""
+    env_id, env_rows, results, out_dir = task
     plt = _plt()
-    out_dir = Path(out_dir)
     paths = []
-    for env_id in dict.fromkeys(r.env for r in rows):
-        env_rows = [r for r in rows if r.env == env_id]
-        tag = env_id.split("-")[0].replace("HDD", "").lower()
-        if "[" in env_id:  # an AFC group: "HDDTrackFollow-v0 [wu2007]"
-            tag += "_" + env_id.split("[")[1].rstrip("]")
-        # 1. return with CI
-        fig, ax = plt.subplots(figsize=(8, 4))
-        ax.errorbar(range(len(env_rows)), [r.mean_return for r in env_rows],
-                    yerr=[r.return_ci95 for r in env_rows], fmt="o", capsize=4)
-        ax.set_xticks(range(len(env_rows)), [r.policy for r in env_rows], rotation=30, ha="right", fontsize=8)
-        ax.set(ylabel="mean episode return ± 95 % CI (higher is better)", title=f"{env_id}: return per policy")
-        ax.grid(True, alpha=0.3)
-        paths.append(_save(fig, out_dir / f"bench_{tag}_returns.png"))
-        # 2. PES envelope
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for (e, name), r in results.items():
-            if e != env_id:
-                continue
-            Ts = r.core.drive.Ts
-            env_rms = np.sqrt(np.mean(r.pes_nm**2, axis=0)) / r.pitch_nm
-            w = max(1, int(round(0.5e-3 / Ts)))
-            sm = np.convolve(env_rms**2, np.ones(w) / w, mode="same") ** 0.5
-            ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, lw=0.9, label=name)
-        ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track] (lower is better)",
-               title=f"{env_id}: PES envelope")
-        ax.grid(True, alpha=0.3)
-        _legend(ax)
-        paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
-        if "[" in env_id:
-            # paper groups: the agents' schedules of the add-on's gains against their papers'
-            # rules; an adaptive table has no frozen |S|
-            if any(x.learned for x in env_rows):
-                paths.append(_addon_schedules(env_id, [x for x in env_rows if x.learned], results,
-                                              out_dir / f"bench_{tag}_gains.png"))
+    tag = env_id.split("-")[0].replace("HDD", "").lower()
+    if "[" in env_id:  # an AFC group: "HDDTrackFollow-v0 [wu2007]"
+        tag += "_" + env_id.split("[")[1].rstrip("]")
+    # 1. return with CI
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.errorbar(range(len(env_rows)), [r.mean_return for r in env_rows],
+                yerr=[r.return_ci95 for r in env_rows], fmt="o", capsize=4)
+    ax.set_xticks(range(len(env_rows)), [r.policy for r in env_rows], rotation=30, ha="right", fontsize=8)
+    ax.set(ylabel="mean episode return ± 95 % CI (higher is better)", title=f"{env_id}: return per policy")
+    ax.grid(True, alpha=0.3)
+    paths.append(_save(fig, out_dir / f"bench_{tag}_returns.png"))
+    # 2. PES envelope
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for (e, name), r in results.items():
+        if e != env_id:
             continue
-        # 3. gain schedules
-        fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        k = 0
-        for (e, name), r in results.items():
-            if e != env_id or not (name == "thum-ltv" or any(x.learned and x.policy == name for x in env_rows)):
-                continue
+        Ts = r.core.drive.Ts
+        env_rms = np.sqrt(np.mean(r.pes_nm**2, axis=0)) / r.pitch_nm
+        w = max(1, int(round(0.5e-3 / Ts)))
+        sm = np.convolve(env_rms**2, np.ones(w) / w, mode="same") ** 0.5
+        ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, lw=0.9, label=name)
+    ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track] (lower is better)",
+           title=f"{env_id}: PES envelope")
+    ax.grid(True, alpha=0.3)
+    _legend(ax)
+    paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
+    if "[" in env_id:
+        # paper groups: the agents' schedules of the add-on's gains against their papers'
+        # rules; an adaptive table has no frozen |S|
+        if any(x.learned for x in env_rows):
+            paths.append(_addon_schedules(env_id, [x for x in env_rows if x.learned], results,
+                                          out_dir / f"bench_{tag}_gains.png"))
+        return paths
+    # 3. gain schedules
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    k = 0
+    for (e, name), r in results.items():
+        if e != env_id or not (name == "thum-ltv" or any(x.learned and x.policy == name for x in env_rows)):
+            continue
+        core = r.core
+        n = core.act_dim // 2
+        t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
+        g = r.gains.mean(axis=0)
+        for i in range(n):  # one style per (policy, sub-filter), the same in both panels
+            axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}", **series_style(k))
+            axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}", **series_style(k))
+            k += 1
+    axes[0].set(ylabel="K (mean over episodes)", title=f"{env_id}: gain schedules")
+    axes[1].set(xlabel="time [ms]", ylabel="ζ", yscale="log")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        _legend(a)
+    paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
+    # 4. |S| at final gains
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for (e, name), r in results.items():
+        addon = None
+        if e == env_id:
             core = r.core
-            n = core.act_dim // 2
-            t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
-            g = r.gains.mean(axis=0)
-            for i in range(n):  # one style per (policy, sub-filter), the same in both panels
-                axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}", **series_style(k))
-                axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}", **series_style(k))
-                k += 1
-        axes[0].set(ylabel="K (mean over episodes)", title=f"{env_id}: gain schedules")
-        axes[1].set(xlabel="time [ms]", ylabel="ζ", yscale="log")
-        for a in axes:
-            a.grid(True, alpha=0.3)
-            _legend(a)
-        paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
-        # 4. |S| at final gains
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for (e, name), r in results.items():
-            addon = None
-            if e == env_id:
-                core = r.core
-                last = np.maximum(r.lengths // core.n_interval - 1, 0)
-                final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
-                addon = core.compensator.frozen_addon(final)
-            if addon is None:
-                continue
-            f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.harmonics_hz)
-            S = core.drive.sensitivity(f, addon)
-            ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
-        ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB] (lower is better at the RRO harmonics)",
-               title=f"{env_id}: |S| at the final gains")
-        ax.grid(True, which="both", alpha=0.3)
-        _legend(ax)
-        paths.append(_save(fig, out_dir / f"bench_{tag}_sensitivity.png"))
+            last = np.maximum(r.lengths // core.n_interval - 1, 0)
+            final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
+            addon = core.compensator.frozen_addon(final)
+        if addon is None:
+            continue
+        f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.harmonics_hz)
+        S = core.drive.sensitivity(f, addon)
+        ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
+    ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB] (lower is better at the RRO harmonics)",
+           title=f"{env_id}: |S| at the final gains")
+    ax.grid(True, which="both", alpha=0.3)
+    _legend(ax)
+    paths.append(_save(fig, out_dir / f"bench_{tag}_sensitivity.png"))
     return paths
 
 
