@@ -41,6 +41,17 @@ def _count(text: str) -> int:
     return v
 
 
+def _count_or_zero(text: str) -> int:
+    """An integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
+    return v
+
+
 def _duration(text: str) -> float:
     """A finite duration > 0 (s)."""
     try:
@@ -132,7 +143,7 @@ def _reproduce(args) -> int:
 def _perf(args) -> int:
     from .perf import benchmark
 
-    r = benchmark(args.seconds)
+    r = benchmark(args.seconds, env_batches=tuple(args.env_batches), training_steps=args.training_steps)
     if args.format == "json":
         print(dumps(r))
         return 0
@@ -153,6 +164,21 @@ def _perf(args) -> int:
     print(f"  compiled loop samples/s        {r['ieej2022_kernel_samples_per_s']:,.0f}")
     print(f"  speedup vs numpy per-substep   {r['ieej2022_speedup_vs_numpy_loop']:.0f}×  (same loop, same inputs; "
           f"max difference {r['ieej2022_max_abs_diff_vs_numpy_nm']:.1e} nm)")
+    print("evaluate_policy (a constant policy) against the compiled loop's own rate in the same run; time shares")
+    print(f"  {'workload':<18} {'B':>4} {'env samples/s':>14} {'loop samples/s':>15} {'ratio':>6}   "
+          "reset  draws  loop  python")
+    from .perf import ENV_WORKLOADS
+
+    for name in ENV_WORKLOADS:
+        for B in args.env_batches:
+            k = f"env_{name}_B{B}"
+            print(f"  {name:<18} {B:>4} {r[k + '_samples_per_s']:>14,.0f} {r[k + '_kernel_samples_per_s']:>15,.0f} "
+                  f"{r[k + '_ratio_to_kernel']:>6.2f}   " + "  ".join(f"{r[f'{k}_share_{p}']:>5.0%}" for p in
+                                                               ("reset", "draws", "kernel", "python")))
+    if "ppo_training_env_steps_per_s" in r:
+        print(f"PPO training, default settings ({r['ppo_training_n_envs']:.0f} envs): "
+              f"{r['ppo_training_env_steps_per_s']:,.0f} env steps/s, SB3 itself {r['ppo_training_share_sb3']:.0%} "
+              "of the time")
     return 0
 
 
@@ -343,6 +369,11 @@ def _args_reproduce(r) -> None:
 
 def _args_perf(f) -> None:
     f.add_argument("--seconds", type=_duration, default=2.0, help="drive time to simulate (s, in [0.1, 60]; default 2)")
+    f.add_argument("--env-batches", type=_count, nargs="+", default=[32, 256], metavar="B",
+                   help="batch sizes of the env-throughput runs (default: 32 256)")
+    f.add_argument("--training-steps", type=_count_or_zero, default=8192, metavar="N",
+                   help="env steps of the timed PPO training (default 8192; 0: no training run, which needs "
+                        "the [train] extra)")
     f.add_argument("--format", choices=("table", "json"), default="table")
 
 

@@ -309,9 +309,11 @@ def training_throughput(timesteps: int = 8192, env_id: str = "HDDTrackFollow-v0"
 MAX_SECONDS = 60.0
 
 
-def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, training: bool = True) -> dict:
-    """Run the benchmark; returns the ``hdd-rro perf --format json`` object (``training``: with
-    PPO's training throughput, which needs the ``[train]`` extra)."""
+def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, env_batches=(32, 256),
+              training_steps: int = 8192) -> dict:
+    """Run the benchmark; returns the ``hdd-rro perf --format json`` object: the loop, the
+    vector envs, the dual-stage loop, :func:`env_throughput` at ``env_batches`` and (unless
+    ``training_steps`` is 0) :func:`training_throughput`, which needs the ``[train]`` extra."""
     if not (0.1 <= seconds <= MAX_SECONDS):
         raise ValueError(f"seconds must be in [0.1, {MAX_SECONDS:g}] s of drive time, got {seconds}")
     drive = drives.load("thum2009")
@@ -362,9 +364,9 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, 
     out.update(vector_speedup())
     out.update(vector_parallel_speedup())
     out.update(dual_stage_speed())
-    out.update(env_throughput())
-    if training:
-        out.update(training_throughput())
+    out.update(env_throughput(env_batches))
+    if training_steps:
+        out.update(training_throughput(training_steps))
     if extra:
         out.update(extra)
     return out

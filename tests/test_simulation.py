@@ -229,8 +229,17 @@ def test_recorded_runout_rejects_unknown_format(tmp_path):
 
 # ---- CLI --------------------------------------------------------------------------------------------
 def test_perf_cli_reports_the_ratios_as_json(capsys):
-    assert main(["perf", "--seconds", "0.2", "--format", "json"]) == 0
+    assert main(["perf", "--seconds", "0.2", "--env-batches", "4", "--training-steps", "1", "--format", "json"]) == 0
     r = json.loads(capsys.readouterr().out)
+    from hdd_rro_env.perf import ENV_WORKLOADS
+
+    for name in ENV_WORKLOADS:  # the env against its own loop, in the same run, and where the rest goes
+        k = f"env_{name}_B4"
+        assert 0 < r[f"{k}_samples_per_s"] < r[f"{k}_kernel_samples_per_s"]
+        assert r[f"{k}_ratio_to_kernel"] == pytest.approx(r[f"{k}_samples_per_s"] / r[f"{k}_kernel_samples_per_s"])
+        shares = [r[f"{k}_share_{p}"] for p in ("reset", "draws", "kernel", "python")]
+        assert all(0 <= x <= 1 for x in shares) and sum(shares) == pytest.approx(1.0)
+    assert r["ppo_training_env_steps_per_s"] > 0 and 0 < r["ppo_training_share_sb3"] < 1
     for k in ("samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop"):
         assert r[k] > 0
     assert r["realtime_factor"] == pytest.approx(r["samples_per_s"] / 40e3)

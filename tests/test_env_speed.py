@@ -1,0 +1,125 @@
+"""The batched env path computes each episode exactly as a single env of its seed would: resets of
+many members at once, members that replay a seed (sharing its draws), a whole episode's noise
+drawn ahead, RRO tables kept per surface, the bench's figures drawn on workers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdd_rro_env.evaluation import make_eval_env
+
+CONFIGS = [("HDDTrackFollow-v0", {}), ("HDDTrackFollow-v0", {"scenario": "field"}),
+           ("HDDTrackSeek-v0", {"scenario": "field"}),
+           ("HDDTrackFollow-v0", {"drive": "ieej2022", "scenario": "field"})]
+
+
+def _run(core, steps: int, actions: np.ndarray) -> list:
+    out = []
+    for k in range(steps):
+        obs, r, te, tr, blk = core.step(actions[k])
+        out.append((obs.copy(), r.copy(), te.copy(), core.error_signal(blk).copy(), core.gains_applied.copy()))
+        if np.any(te | tr):
+            break
+    return out
+
+
+@pytest.mark.parametrize("env_id,kw", CONFIGS, ids=["nominal", "field", "seek-field", "ieej2022"])
+def test_a_batched_reset_with_replayed_seeds_gives_each_member_its_single_episode(env_id, kw):
+    seeds = [11, 12, 11, 11, 13, 12]  # three members replay seed 11, two seed 12
+    B = len(seeds)
+    batch = make_eval_env(env_id, B, **kw)
+    obs = batch.reset_members(range(B), seeds)
+    core = batch.core
+    steps = min(6, core.n_steps)
+    acts = np.random.default_rng(0).uniform(-1, 1, (steps, B, core.act_dim))
+    together = _run(core, steps, acts)
+    for i, s in enumerate(seeds):
+        one = make_eval_env(env_id, 1, **kw)
+        assert np.array_equal(one.reset_member(0, s), obs[i])
+        alone = _run(one.core, steps, acts[:, i:i + 1])
+        assert len(alone) == len(together)
+        for a, b in zip(alone, together):
+            for x, y in zip(a, b):
+                assert np.array_equal(x[0], y[i]), f"member {i} (seed {s}) differs from its single env"
+
+
+def test_members_replaying_a_seed_draw_its_noise_once(monkeypatch):
+    from hdd_rro_env.simulate import RunoutStream
+
+    calls = []
+    draw = RunoutStream.draw
+    monkeypatch.setattr(RunoutStream, "draw", lambda self, n: calls.append(n) or draw(self, n))
+    ep = make_eval_env("HDDTrackFollow-v0", 8)
+    ep.reset_members(range(8), [5, 5, 5, 5, 6, 6, 6, 6])
+    ep.core.step(np.zeros((8, ep.core.act_dim)))
+    episode = ep.core.n_interval * ep.core.n_steps
+    assert calls == [episode, episode]  # one whole episode per distinct seed, at the first step
+
+
+def test_drawing_a_whole_episode_ahead_changes_no_number():
+    from hdd_rro_env import drives
+    from hdd_rro_env.simulate import RunoutStream, ServoLoop
+
+    d = drives.load("thum2009")
+    runs = []
+    for prefetch in (None, 1000, 37):
+        loop = ServoLoop([d, d], streams=[RunoutStream(d, seed=1, track=3), RunoutStream(d, seed=2, track=9)])
+        loop.prefetch = prefetch
+        blocks = [loop.run(n) for n in (20, 7, 300, 1, 55)]
+        runs.append(np.concatenate([np.concatenate([b.y, b.nrro_out, b.sensor], axis=1) for b in blocks], axis=1))
+    assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+
+
+def test_a_kept_rro_table_is_the_computed_one_and_read_only():
+    from hdd_rro_env import drives, runout
+
+    d = drives.load("thum2009")
+    surf = runout.surface(d, seed=4)
+    assert runout.surface(d, seed=4) is surf  # one surface per drive spec, RRO spec and seed
+    t = surf.table(1234)
+    assert np.array_equal(t, surf._basis @ surf.coefficients(1234))
+    assert surf.table(1234) is t
+    with pytest.raises(ValueError):
+        t[0] = 1.0
+
+
+def test_an_autoreset_vector_env_resets_ended_members_in_one_call_as_single_resets():
+    from hdd_rro_env.envs.vector import SB3VecEnv
+
+    a = SB3VecEnv("HDDTrackFollow-v0", 3, seed=21)
+    b = [SB3VecEnv("HDDTrackFollow-v0", 1, seed=21 + i) for i in range(3)]
+    oa = a.reset()
+    ob = [e.reset() for e in b]
+    assert all(np.array_equal(oa[i], ob[i][0]) for i in range(3))
+    act = np.zeros((3, a.action_space.shape[0]), np.float32)
+    for _ in range(a.core.n_steps + 3):  # through an episode end and its autoreset
+        oa, ra, da, _ = a.step(act)
+        for i, e in enumerate(b):
+            o, r, d, _ = e.step(act[i:i + 1])
+            assert np.array_equal(o[0], oa[i]) and r[0] == ra[i] and d[0] == da[i]
+
+
+@pytest.mark.parametrize("kind", ["runout", "substep"])
+def test_twin_streams_drawn_once_give_what_independent_streams_of_the_seed_give(kind):
+    from hdd_rro_env import drives, ieej2022
+    from hdd_rro_env.simulate import RunoutStream, ServoLoop
+    from hdd_rro_env.substep_disturbance import SubstepStream
+
+    if kind == "runout":
+        d = drives.load("thum2009")
+        make = lambda seed: RunoutStream(d, seed=seed, track=5)  # noqa: E731
+    else:
+        d = drives.load("ieej2022")
+        make = lambda seed: SubstepStream(d, ieej2022.DISTURBANCES, seed=seed, level=0.8)  # noqa: E731
+    first = make(3)
+    twinned = ServoLoop([d] * 3, streams=[first, first.twin(), make(4)])
+    apart = ServoLoop([d] * 3, streams=[make(3), make(3), make(4)])
+    for loop in (twinned, apart):
+        loop.prefetch = 37  # several refills, each a twin's draw reused
+    for k, n in enumerate((20, 7, 90, 1, 55, 40, 60)):
+        if k == 5:  # member 0 starts another episode: its twin draws on alone, from where it followed
+            for loop in (twinned, apart):
+                loop.set_stream(0, make(9))
+        a, b = twinned.run(n, fine=kind == "substep"), apart.run(n, fine=kind == "substep")
+        assert np.array_equal(a.y, b.y) and np.array_equal(a.u, b.u)
