@@ -191,3 +191,14 @@ def test_the_process_backend_gives_the_serial_table():
     assert [r.as_dict() for r in parallel] == [r.as_dict() for r in serial]
     r = results[(serial[0].env, serial[0].policy)]
     assert r._core is None and r.core.drive.spec.name == "wu2007"  # rebuilt on demand for the plots
+
+
+def test_the_bench_figures_drawn_by_workers_are_those_drawn_here(tmp_path):
+    from hdd_rro_env.bench import PAPER_GROUPS, run_bench
+    from hdd_rro_env.plots import bench_plots
+
+    rows, results = run_bench(1, envs=(), groups=[PAPER_GROUPS[0]], progress=False, backend="serial")
+    here = bench_plots(rows, results, tmp_path / "here")
+    there = bench_plots(rows, results, tmp_path / "there", backend="process", workers=2)
+    assert [p.name for p in here] == [p.name for p in there] and len(here) >= 3
+    assert all(a.read_bytes() == b.read_bytes() for a, b in zip(here, there))
