@@ -189,17 +189,19 @@ def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int
     out: list = [None] * len(tasks)
     with forkserver() as ctx:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_start)
+        procs: dict = {}  # the workers the submissions start, kept to name a dead one
         try:
-            futures = {pool.submit(fn, tasks[i]): i for i in order}
-            procs = dict(pool._processes)  # started by the submissions; kept to name a dead one
+            futures = {}
+            for i in order:  # a worker may die while tasks are still being submitted
+                futures[pool.submit(fn, tasks[i])] = i
+                procs.update(pool._processes or {})
             for k, f in enumerate(as_completed(futures)):
                 out[futures[f]] = f.result()
                 if progress:
                     progress(k + 1)
         except BrokenProcessPool:
-            dead = [(pid, p.exitcode) for pid, p in procs.items() if p.exitcode not in (None, 0)]
+            pid, code = _first_dead(procs)
             _kill(pool)
-            pid, code = dead[0] if dead else ("?", None)
             raise WorkerDied(f"worker process {pid} {_describe_exit(code)}; the run was stopped, nothing written") \
                 from None
         except BaseException:
@@ -207,6 +209,20 @@ def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int
             raise
         pool.shutdown()
     return out
+
+
+def _first_dead(procs: dict, wait_s: float = 2.0) -> tuple:
+    """(pid, exit code) of the worker whose death broke the pool: one killed by a signal other
+    than SIGTERM first (a broken pool ends its other workers with SIGTERM), then by any signal,
+    then any exit. The fork server reports a worker's status a moment after the pool notices (or,
+    when its status pipe closes first, as 255), so wait up to ``wait_s`` for a signal."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        dead = [(pid, p.exitcode) for pid, p in procs.items() if p.exitcode not in (None, 0)]
+        killed = [d for d in dead if d[1] < 0 and d[1] != -signal.SIGTERM]
+        if killed or time.monotonic() > deadline:
+            return (killed or [d for d in dead if d[1] < 0] or dead or [("?", None)])[0]
+        time.sleep(0.02)
 
 
 def _kill(pool: ProcessPoolExecutor) -> None:

@@ -1,0 +1,70 @@
+"""Population statistics over training seeds: IQM, stratified bootstrap, probability of improvement,
+performance profiles (Agarwal et al. 2021)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from hdd_rro_env import population as pop
+
+
+def test_the_iqm_is_the_quarter_trimmed_mean_of_every_run():
+    J = np.random.default_rng(0).gamma(2.0, size=(10, 64))
+    assert pop.iqm(J) == pytest.approx(stats.trim_mean(J.ravel(), 0.25), rel=1e-12)
+    assert pop.iqm([[1.0, 2.0, 3.0, 100.0]]) == pytest.approx(2.5)  # an outlier seed does not move it
+
+
+def test_a_bootstrap_replicate_resamples_seeds_within_each_episode():
+    J = np.arange(5)[:, None] * 10.0 + np.arange(7)[None, :]  # value = 10·seed + episode
+    R = pop._resample(J, np.random.default_rng(1))
+    assert R.shape == J.shape
+    assert np.array_equal(R % 10, np.broadcast_to(np.arange(7), J.shape))  # every value stays in its episode
+
+
+def test_the_interval_holds_the_estimate_and_a_deterministic_rule_has_none():
+    g = np.random.default_rng(2)
+    J = 5.0 + g.normal(size=(10, 32))
+    lo, hi = pop.stratified_bootstrap_ci(pop.iqm, J, replicates=500)
+    assert lo < pop.iqm(J) < hi
+    wide = pop.stratified_bootstrap_ci(pop.iqm, J[:, :8], replicates=500)
+    assert wide[1] - wide[0] > hi - lo  # fewer episodes, a wider interval
+    rule = np.full((1, 32), 3.0)
+    assert pop.stratified_bootstrap_ci(pop.iqm, rule, replicates=50) == (3.0, 3.0)
+
+
+def test_the_probability_of_improvement_counts_lower_costs_and_half_the_ties():
+    a = np.array([[1.0, 1.0], [2.0, 2.0]])
+    b = np.array([[3.0, 3.0]])
+    assert pop.probability_of_improvement(a, b) == 1.0 and pop.probability_of_improvement(b, a) == 0.0
+    assert pop.probability_of_improvement(b, b) == 0.5
+    g = np.random.default_rng(3)
+    x, y = g.normal(size=(6, 20)), g.normal(size=(4, 20))
+    assert pop.probability_of_improvement(x, y) + pop.probability_of_improvement(y, x) == pytest.approx(1.0)
+    # per episode, the Mann-Whitney U statistic over the two populations' seeds
+    u = [stats.mannwhitneyu(y[:, e], x[:, e]).statistic / (6 * 4) for e in range(20)]
+    assert pop.probability_of_improvement(x, y) == pytest.approx(np.mean(u))
+
+
+def test_a_performance_profile_is_the_fraction_of_runs_within_each_ratio():
+    J = np.array([[1.0, 4.0], [2.0, 2.0]])
+    prof = pop.performance_profile(J, [2.0, 4.0], [0.25, 0.5, 1.0, 2.0])
+    assert list(prof) == [0.0, 0.5, 1.0, 1.0]
+
+
+def test_population_stats_fields_and_bad_input():
+    g = np.random.default_rng(4)
+    J = 10 + g.normal(size=(5, 16))
+    s = pop.population_stats(J, range(5), J_robust=np.full(16, 10.5), J_paper=np.full(16, 12.0), replicates=200)
+    d = s.as_dict()
+    assert set(d) == {"seeds", "iqm_J", "iqm_J_ci95", "p_improve_vs_robust", "p_improve_vs_robust_ci95",
+                      "p_improve_vs_paper", "p_improve_vs_paper_ci95", "worst_seed_J", "median_seed_J"}
+    assert d["seeds"] == [0, 1, 2, 3, 4] and d["worst_seed_J"] >= d["median_seed_J"]
+    assert d["p_improve_vs_paper"] > d["p_improve_vs_robust"]
+    with pytest.raises(ValueError, match="one per seed"):
+        pop.population_stats(J, range(4), J_robust=np.ones(16))
+    with pytest.raises(ValueError, match="same episodes"):
+        pop.probability_of_improvement(J, np.ones((1, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        pop.iqm([[np.nan]])
