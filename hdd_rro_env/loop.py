@@ -143,6 +143,10 @@ class Actuator:
         return self.controller_d.series(self.plant_at_pes_rate()).balanced()
 
 
+#: Σ_p C_p·P_p on frequency grids, by (drive spec, plant variation, grid) (Drive._loop_response)
+_RESPONSES: dict[tuple, np.ndarray] = {}
+
+
 class Drive:
     """A drive preset discretized the way its paper says.
 
@@ -173,7 +177,6 @@ class Drive:
         self.fast_d, self.controller_d = a0.fast_d, a0.controller_d
         self._fast: StateSpace | None = None
         self._filters: StateSpace | None = None
-        self._responses: dict[bytes, np.ndarray] = {}
 
     @property
     def n_paths(self) -> int:
@@ -218,16 +221,17 @@ class Drive:
         return L
 
     def _loop_response(self, f: np.ndarray) -> np.ndarray:
-        """Σ_p C_p·P_p at ``f`` (Hz); a grid of many points is kept (the last four), since every
-        frozen add-on's margins on this drive evaluate the same grid."""
-        key = f.tobytes() if len(f) > 64 else None
-        hit = self._responses.get(key) if key is not None else None
+        """Σ_p C_p·P_p at ``f`` (Hz). A grid of many points is kept (the last 16 in this process,
+        by drive spec, plant variation and grid): every frozen add-on's margins on a drive evaluate
+        the same grid, from cores that each built their own drive of it."""
+        key = (self.spec, self.variation, f.tobytes()) if len(f) > 64 else None
+        hit = _RESPONSES.get(key) if key is not None else None
         if hit is None:
             hit = sum(lti.freqresp(a.controller_d, f) * a.plant_response(f) for a in self.actuators)
             if key is not None:
-                if len(self._responses) >= 4:
-                    del self._responses[next(iter(self._responses))]
-                self._responses[key] = hit
+                if len(_RESPONSES) >= 16:
+                    del _RESPONSES[next(iter(_RESPONSES))]
+                _RESPONSES[key] = hit
         return hit
 
     def margins(self, addon: StateSpace | None = None):

@@ -81,12 +81,17 @@ class StateSpace:
 
     def balanced(self) -> StateSpace:
         """The same system in diagonally balanced coordinates (``scipy.linalg.matrix_balance``):
-        HDD plants mix ω² ~ 1e9 with unit entries, and balancing keeps expm and solves accurate."""
+        HDD plants mix ω² ~ 1e9 with unit entries, and balancing keeps expm and solves accurate.
+        Computed once per system (frequency responses at single points balance it every call)."""
         if self.order == 0:
             return self
-        _, (sc, _perm) = sla.matrix_balance(self.A, permute=False, separate=True)
-        return StateSpace(self.A * (sc[None, :] / sc[:, None]), self.B / sc[:, None],
-                          self.C * sc[None, :], self.D, self.dt)
+        done = self.__dict__.get("_balanced")
+        if done is None:
+            _, (sc, _perm) = sla.matrix_balance(self.A, permute=False, separate=True)
+            done = StateSpace(self.A * (sc[None, :] / sc[:, None]), self.B / sc[:, None],
+                              self.C * sc[None, :], self.D, self.dt)
+            object.__setattr__(self, "_balanced", done)
+        return done
 
     def poles(self) -> np.ndarray:
         return np.linalg.eigvals(self.A) if self.order else np.zeros(0, complex)
