@@ -226,7 +226,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
     env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
                   if k in ("action_mode", "residual_range", "residual_base")}
     env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
-    mode = env_kwargs.get("action_mode", "absolute")
+    mode = env_kwargs.setdefault("action_mode", "absolute")  # said outright: a group's default may differ
     if mode not in ("absolute", "residual"):
         raise ValueError(f"{run / 'train.json'}: env_kwargs.action_mode must be 'absolute' or 'residual', got {mode!r}")
     name = f"{meta['algo']}-seed{meta['seed']}"
@@ -242,7 +242,10 @@ def load_agent(path: str | Path, env_id: str | None = None):
     factory.env_id = meta["env_id"]
     # the action semantics and the observation the agent was trained with; evaluation must use
     # them too (on the evaluation's own episodes)
-    factory.env_kwargs = env_kwargs
     factory.scenario = meta["env_kwargs"].get("scenario", "nominal")
+    if factory.scenario != "nominal":  # scored on the episodes it was trained for (field: field episodes)
+        env_kwargs["scenario"] = factory.scenario
+    factory.env_kwargs = env_kwargs
+    factory.drive = meta["env_kwargs"].get("drive")  # None: the env's default drive
     factory.files = files
     return factory

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -158,10 +157,12 @@ def _hyperparam_flags(overrides: dict | None) -> str:
 def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = None, seed: int = 0,
           out: str | Path = "runs/agent", compensator: str = "group-filter", progress_bar: bool = True,
           eval_freq: int | None = None, env_kwargs: dict | None = None, verbose: int = 0,
-          group: str | None = None, scenario: str = "nominal", hp_overrides: dict | None = None) -> Path:
+          group: str | None = None, scenario: str = "nominal", hp_overrides: dict | None = None,
+          command: str | None = None) -> Path:
     """Train and save ``out/model.zip`` (+ ``normalization.npz``, ``train.json``); returns ``out``.
     ``hp_overrides``: algorithm keywords replacing the (env, algo) entry's (``policy_kwargs``
-    merged key by key)."""
+    merged key by key). ``command``: the command line recorded in train.json (default: the
+    ``hdd-rro train`` command that retrains this agent)."""
     from stable_baselines3.common.callbacks import EvalCallback
 
     out = Path(out)
@@ -190,7 +191,7 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
         "env_kwargs": kw,
         "hyperparams": {k: v for k, v in hp.items() if k != "kwargs"} | {"kwargs": hp["kwargs"]},
         "wall_s": wall,
-        "command": "hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else
+        "command": command or
                    f"hdd-rro train --algo {algo} --env {env_id} --compensator {compensator} "
                    f"--timesteps {steps} --seed {seed} --out {out}" + (f" --group {group}" if group else "")
                    + (" --residual" if kw.get("action_mode") == "residual" else "")
@@ -201,6 +202,41 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
     }
     write_atomic(out / "train.json", dumps(record))
     return out
+
+
+def _train_member(kwargs: dict) -> str:
+    """One member of a population (a task of :func:`train_population`): its run directory."""
+    return str(train(**kwargs))
+
+
+def train_population(seeds, out: str | Path, *, backend: str = "process", workers: int | None = None,
+                     progress: bool = True, **train_kwargs) -> list[Path]:
+    """Train one agent per seed of ``seeds`` with the same recipe (``train_kwargs``: the keywords
+    of :func:`train` but ``seed``, ``out`` and ``progress_bar``), each in ``out/seed{N}``, the
+    members on ``backend`` with ``workers`` (default: every core; a member is computed exactly as
+    a single ``train`` of its seed, on one torch thread). Writes ``out/population.json`` (the
+    recipe, the members, each member's retraining command) and returns the member directories."""
+    from hdd_rro_env.bench import _progress_bar
+    from hdd_rro_env.envs.config import check_seed
+    from hdd_rro_env.parallel import run_tasks
+
+    seeds = [check_seed(s, "seeds") for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+    out = Path(out)
+    tasks = [dict(train_kwargs, seed=s, out=str(out / f"seed{s}"), progress_bar=False) for s in seeds]
+    bar = _progress_bar(progress, len(tasks), "population")
+    try:
+        dirs = run_tasks(_train_member, tasks, backend, workers, progress=bar and bar.update)
+    finally:
+        if bar:
+            bar.close()
+    members = [json.loads((Path(d) / "train.json").read_text()) for d in dirs]
+    write_atomic(out / "population.json", dumps({
+        "seeds": seeds, "members": [Path(d).name for d in dirs],
+        "recipe": {k: v for k, v in train_kwargs.items()},
+        "commands": [m["command"] for m in members], "wall_s": [m["wall_s"] for m in members]}, default=str))
+    return [Path(d) for d in dirs]
 
 
 def save_agent(out: Path, model, venv) -> None:

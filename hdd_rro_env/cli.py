@@ -13,6 +13,7 @@ import math
 import signal
 import sys
 import threading
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -82,6 +83,7 @@ def _hyperparam(text: str) -> tuple[str, object]:
 RESULTS = {"bench": ("bench.md", "bench.csv", "bench.json", "bench_track*.png"),
            "bench-field": ("bench_field.md", "bench_field.json", "bench_field_*.png"),
            "train": ("model.zip", "train.json", "normalization.npz", "vecnormalize.pkl", "eval"),
+           "population": ("population.json",),
            "sweep": ("sweep", "results.md", "results.csv", "results.json", "best.json")}
 
 
@@ -203,19 +205,46 @@ def _evaluate(args) -> int:
         args.env = args.env or "HDDTrackFollow-v0"
     if comp not in registry.names():
         raise ValueError(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
-    kw = {"compensator": comp}
-    g = group_for(comp)
+    from .bench import PAPER_GROUPS
+
+    trained = getattr(factory, "env_kwargs", {})  # a learned agent: the conditions it was trained for
+    scenario = args.scenario or trained.get("scenario", "nominal")
+    if args.model and scenario != trained.get("scenario", "nominal"):
+        print(f"hdd-rro: note: scoring {name} on {scenario} episodes; it was trained on "
+              f"{trained.get('scenario', 'nominal')} episodes", file=sys.stderr)
+    drive = getattr(factory, "drive", None)  # an agent's group: the paper group of its drive
+    g = next((x for x in PAPER_GROUPS if x.kwargs.get("drive") == drive), None) if drive else group_for(comp)
+    kw = {}
     if g is not None:  # the paper group's episodes (the benchmark's disk)
         if g.env_id != args.env:
             raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
-        kw = {**g.kwargs, "compensator": comp}
-    r = evaluate(args.env, args.episodes, policy=None if args.model else args.policy, model=args.model,
-                 seed0=args.seed if args.seed is not None else EVAL_SEED0, backend=args.backend, workers=args.workers,
-                 **{**kw, **getattr(factory, "env_kwargs", {})})
+        kw = dict(g.kwargs)
+    if scenario != "nominal" and args.model:  # an agent's field episodes: as in the field bench of its group
+        from .headroom import field_group
+
+        kw = dict(field_group(g.label if g is not None else args.env.split("-")[0][3:].lower()).kwargs)
+    kw = {**kw, **trained, "compensator": comp, "scenario": scenario}
+    seed0 = args.seed if args.seed is not None else EVAL_SEED0
+    with warnings.catch_warnings():  # an override was said above
+        warnings.simplefilter("ignore")
+        r = evaluate(args.env, args.episodes, policy=None if args.model else args.policy, model=args.model,
+                     seed0=seed0, backend=args.backend, workers=args.workers, **kw)
     out = r.summary()
     from .bench import ci95
 
     out["return_ci95"] = ci95(r.returns)
+    if args.against:
+        rules = ["none", *registry.get(comp).rules]
+        if args.against not in rules:
+            raise ValueError(f"--against: {args.against!r} is not a rule of compensator {comp!r}; its rules: "
+                             f"{', '.join(rules)}")
+        ref = evaluate(args.env, args.episodes, policy=args.against, seed0=seed0, backend=args.backend,
+                       workers=args.workers, **kw)
+        import numpy as np
+
+        diff = r.returns - ref.returns  # the same episodes: a paired comparison
+        out |= {"against": args.against, "against_mean_return": ref.mean_return,
+                "paired_return_difference": float(np.mean(diff)), "paired_return_difference_ci95": ci95(diff)}
     if args.format == "json":
         print(dumps(out))
     else:
@@ -223,6 +252,10 @@ def _evaluate(args) -> int:
         print(f"  return      {out['mean_return']:.3f} ± {out['return_ci95']:.3f} (mean ± 95 % CI over episodes; "
               f"std {out['std_return']:.3f})")
         print(f"  3σ PES      {out['sigma3_pct_pitch']:.2f} % of track pitch")
+        if args.against:
+            print(f"  against {args.against}: its return {out['against_mean_return']:.3f}; paired difference "
+                  f"{out['paired_return_difference']:+.3f} ± {out['paired_return_difference_ci95']:.3f} (this − "
+                  f"{args.against}, mean ± 95 % CI over the same episodes; > 0: this one is better)")
     return 0
 
 
@@ -314,18 +347,30 @@ def _overrides(pairs) -> dict | None:
 
 
 def _train(args) -> int:
-    from hdd_rro_env.agents.train import train
+    from hdd_rro_env.agents.train import train, train_population
 
-    writable_dir(args.out, "--out", RESULTS["train"], args.overwrite)
+    from .parallel import DEFAULT_BACKEND
+
     if args.residual_base and not args.residual:
         raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
-    out = train(args.algo, args.env, args.timesteps, args.seed, args.out, args.compensator,
-                progress_bar=not args.no_progress,
-                env_kwargs=({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
-                                                            if args.residual_base else {})) if args.residual else None,
-                group=args.group,
-                scenario=args.scenario, hp_overrides=_overrides(args.hyperparam))
-    print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
+    recipe = dict(algo=args.algo, env_id=args.env, timesteps=args.timesteps, compensator=args.compensator,
+                  env_kwargs=({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
+                                                             if args.residual_base else {})) if args.residual else None,
+                  group=args.group, scenario=args.scenario, hp_overrides=_overrides(args.hyperparam))
+    if args.seeds is None:
+        writable_dir(args.out, "--out", RESULTS["train"], args.overwrite)
+        out = train(seed=args.seed, out=args.out, progress_bar=not args.no_progress,
+                    command="hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else None,
+                    **recipe)
+        print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
+        return 0
+    writable_dir(args.out, "--out", RESULTS["population"], args.overwrite)
+    for s in args.seeds:
+        writable_dir(Path(args.out) / f"seed{s}", "--out", RESULTS["train"], args.overwrite)
+    dirs = train_population(args.seeds, args.out, backend=args.backend or DEFAULT_BACKEND, workers=args.workers,
+                            progress=not args.no_progress, **recipe)
+    print(f"saved {len(dirs)} agents in {args.out} (seed{args.seeds[0]} … seed{args.seeds[-1]}); evaluate one with: "
+          f"hdd-rro evaluate --model {dirs[0]}")
     return 0
 
 
@@ -390,6 +435,11 @@ def _args_evaluate(e) -> None:
     e.add_argument("--compensator", default=None, choices=registry.names(), metavar="COMPENSATOR",
                    help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter): "
                    + ", ".join(registry.names()))
+    e.add_argument("--scenario", default=None, choices=("nominal", "field"),
+                   help="the episodes (default: the agent's training scenario, or nominal); scoring an agent on "
+                   "others is said on stderr")
+    e.add_argument("--against", default=None, metavar="RULE",
+                   help="also run this reference policy on the same episodes and print the paired difference")
     e.add_argument("--episodes", type=_count, default=50, help="held-out episodes (default 50)")
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
     e.add_argument("--format", choices=("table", "json"), default="table")
@@ -414,8 +464,13 @@ def _args_train(t) -> None:
                    "or the env's defaults; e.g. --compensator group-filter --group ieej2022)")
     t.add_argument("--timesteps", type=_count, default=None,
                    help="env steps (rounded up to whole rollouts; default: the per-env/per-algo budget)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent)")
+    seeds = t.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, default=0, help="the training seed (default 0)")
+    seeds.add_argument("--seeds", type=_seed_list, default=None, metavar="LIST",
+                       help="train a population, one agent per seed, on every core (--backend, --workers): e.g. "
+                       "0-9 or 0,2,5-7; each in OUT/seed{N}, the recipe and members in OUT/population.json")
+    t.add_argument("--out", default="runs/agent", help="run directory (default runs/agent; with --seeds the "
+                   "population's)")
     _overwrite_arg(t)
     t.add_argument("--residual", action="store_true",
                    help="act relative to a rule (action 0 = the rule): log-scale factors on Thum's schedule, or "
@@ -431,6 +486,25 @@ def _args_train(t) -> None:
                    help="replace one of the (env, algo) entry's algorithm keywords (agents/config.py), e.g. gamma=0.9 "
                    "or policy_kwargs.log_std_init=-1.2; repeatable")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _backend_args(t)
+
+
+def _seed_list(text: str) -> list[int]:
+    """Seeds as ``0-9``, ``0,2,5-7`` (distinct integers >= 0, in the order given)."""
+    out: list[int] = []
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            a = int(lo)
+            b = int(hi) if sep else a
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be seeds like 0-9 or 0,2,5-7, got {text!r}") from None
+        if a < 0 or b < a:
+            raise argparse.ArgumentTypeError(f"a seed range must be LO-HI with 0 <= LO <= HI, got {part!r}")
+        out += range(a, b + 1)
+    if len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"seeds must be distinct, got {text!r}")
+    return out
 
 
 def _overwrite_arg(p) -> None:

@@ -105,7 +105,12 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
 
     ``policy_factory(env)`` returns an object with SB3's ``predict``; ``env`` offers ``core``
     (for reference policies) and ``single_observation_space``/``single_action_space``.
-    ``options``: per-episode reset options (e.g. plant cases); ``seeds`` overrides seed0 + i."""
+    ``options``: per-episode reset options (e.g. plant cases); ``seeds`` overrides seed0 + i.
+
+    A learned agent's factory (:func:`hdd_rro_env.agents.load.load_agent`) carries the conditions
+    it was trained for (``factory.env_kwargs``: its scenario, action mode, observation); they apply
+    unless ``env_kwargs`` gives another value, which is said in a warning."""
+    env_kwargs = with_training_conditions(policy_factory, env_kwargs)
     ep = make_eval_env(env_id, episodes, **env_kwargs)
     policy = policy_factory(ep)
     core = ep.core
@@ -135,6 +140,30 @@ def evaluate_policy(policy_factory, env_id: str = "HDDTrackFollow-v0", episodes:
             break
     head = np.stack([core.head_sum, core.head_sum2, core.head_count], axis=1) if core.dual else None
     return EvalResult(returns, pes, lengths, term, gains, core.pitch, seeds, head, core, (env_id, dict(env_kwargs)))
+
+
+def training_overrides(policy_factory, env_kwargs: dict) -> dict:
+    """The keywords of ``env_kwargs`` that differ from the conditions ``policy_factory`` (a
+    learned agent's) was trained for: name → (given, trained)."""
+    trained = getattr(policy_factory, "env_kwargs", None) or {}
+    if "scenario" not in trained and getattr(policy_factory, "scenario", None) == "nominal":
+        trained = {**trained, "scenario": "nominal"}
+    return {k: (env_kwargs[k], v) for k, v in trained.items() if k in env_kwargs and env_kwargs[k] != v}
+
+
+def with_training_conditions(policy_factory, env_kwargs: dict) -> dict:
+    """``env_kwargs`` over the conditions a learned agent's factory was trained for (a warning
+    names each override)."""
+    trained = getattr(policy_factory, "env_kwargs", None)
+    if not trained:
+        return dict(env_kwargs)
+    over = training_overrides(policy_factory, env_kwargs)
+    if over:
+        import warnings
+
+        said = ", ".join(f"{k}={g!r} (trained with {t!r})" for k, (g, t) in over.items())
+        warnings.warn(f"scoring an agent under other conditions than it was trained for: {said}", stacklevel=3)
+    return {**trained, **env_kwargs}
 
 
 #: an evaluation with more plant substeps than this in all goes to worker processes by default

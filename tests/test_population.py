@@ -68,3 +68,61 @@ def test_population_stats_fields_and_bad_input():
         pop.probability_of_improvement(J, np.ones((1, 3)))
     with pytest.raises(ValueError, match="finite"):
         pop.iqm([[np.nan]])
+
+
+# ---- training populations -------------------------------------------------------------------
+TINY = dict(algo="ppo", env_id="HDDTrackFollow-v0", timesteps=512,
+            hp_overrides={"n_steps": 32, "batch_size": 64, "n_epochs": 1})
+
+
+def _weights(run) -> dict:
+    import io
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(run / "model.zip") as z:
+        return torch.load(io.BytesIO(z.read("policy.pth")), weights_only=True)
+
+
+def test_retraining_a_seed_gives_the_same_agent_and_a_population_member_is_that_agent(tmp_path):
+    import json
+
+    from hdd_rro_env.agents.train import train, train_population
+
+    dirs = train_population([3, 4], tmp_path / "pop", backend="process", workers=2, progress=False, **TINY)
+    assert [d.name for d in dirs] == ["seed3", "seed4"]
+    one = train(seed=4, out=tmp_path / "one", progress_bar=False, **TINY)
+    again = train(seed=4, out=tmp_path / "again", progress_bar=False, **TINY)
+    for other in (again, dirs[1]):  # the same seed and recipe: the same weights, bit for bit
+        a, b = _weights(one), _weights(other)
+        assert a.keys() == b.keys() and all(torch_equal(a[k], b[k]) for k in a)
+    assert not all(torch_equal(_weights(dirs[0])[k], _weights(one)[k]) for k in _weights(one))
+    record = json.loads((tmp_path / "pop" / "population.json").read_text())
+    assert record["seeds"] == [3, 4] and record["members"] == ["seed3", "seed4"]
+    member = json.loads((dirs[1] / "train.json").read_text())
+    assert member["seed"] == 4 and "--seed 4" in member["command"] and record["commands"][1] == member["command"]
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+@pytest.mark.parametrize("text,seeds", [("0-4", [0, 1, 2, 3, 4]), ("0,2,5-7", [0, 2, 5, 6, 7]), ("9", [9])])
+def test_a_seed_list_reads_ranges_and_single_seeds(text, seeds):
+    from hdd_rro_env.cli import _seed_list
+
+    assert _seed_list(text) == seeds
+
+
+@pytest.mark.parametrize("text", ["3-1", "a-b", "1,1", "-2"])
+def test_a_bad_seed_list_is_one_line_and_status_2(text, capsys):
+    from hdd_rro_env.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--algo", "ppo", "--seeds", text])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--seeds" in err[-1]
