@@ -126,3 +126,48 @@ def test_a_bad_seed_list_is_one_line_and_status_2(text, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--seeds" in err[-1]
+
+
+# ---- scoring as trained ---------------------------------------------------------------------
+def test_a_field_agent_is_scored_on_field_episodes_from_the_cli_and_from_python(capsys):
+    import json
+    import warnings
+
+    from hdd_rro_env.agents.load import load_agent
+
+    from hdd_rro_env.cli import main
+    from hdd_rro_env.evaluation import evaluate_policy
+
+    name = "follow-field-ppo-residual-seed0"
+    assert main(["evaluate", "--model", name, "--episodes", "2", "--backend", "serial", "--format", "json"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no override: nothing to say
+        plain = evaluate_policy(load_agent(name), "HDDTrackFollow-v0", 2)
+    field = evaluate_policy(load_agent(name), "HDDTrackFollow-v0", 2, scenario="field", action_mode="residual")
+    assert cli["mean_return"] == plain.mean_return == field.mean_return
+    with pytest.warns(UserWarning, match=r"scenario='nominal' \(trained with 'field'\)"):
+        nominal = evaluate_policy(load_agent(name), "HDDTrackFollow-v0", 2, scenario="nominal")
+    assert nominal.mean_return != field.mean_return
+    assert main(["evaluate", "--model", name, "--episodes", "2", "--backend", "serial", "--scenario", "nominal"]) == 0
+    assert "note: scoring follow-field-ppo-residual-seed0 on nominal episodes; it was trained on field" in \
+        capsys.readouterr().err
+
+
+def test_an_agent_against_a_rule_gives_the_paired_difference_on_the_same_episodes(capsys):
+    import json
+
+    from hdd_rro_env.cli import main
+
+    args = ["evaluate", "--episodes", "3", "--backend", "serial", "--format", "json"]
+    assert main([*args, "--model", "follow-ppo-residual-seed0", "--against", "thum-ltv"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert main([*args, "--policy", "thum-ltv"]) == 0
+    rule = json.loads(capsys.readouterr().out)
+    # the rule runs in the agent's action mode (residual: its action 0 gives the rule's gains exactly;
+    # alone, in absolute mode, its float32 actions round them by ~1e-9)
+    assert out["against_mean_return"] == pytest.approx(rule["mean_return"], rel=1e-7)
+    assert out["paired_return_difference"] == pytest.approx(out["mean_return"] - rule["mean_return"])
+    assert out["paired_return_difference_ci95"] > 0
+    assert main([*args, "--model", "follow-ppo-residual-seed0", "--against", "afc-paper"]) == 2
+    assert "--against: 'afc-paper' is not a rule of compensator 'group-filter'" in capsys.readouterr().err
