@@ -34,7 +34,8 @@ from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
-__all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents"]
+__all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents",
+           "field_populations", "POPULATIONS"]
 
 
 @dataclass
@@ -50,6 +51,17 @@ class FieldRow(BenchRow):
     diff_vs_paper_ci95: float = float("nan")
     diff_vs_robust: float = float("nan")
     diff_vs_robust_ci95: float = float("nan")
+    # a population row (kind "population"): :class:`hdd_rro_env.population.PopulationStats` of its
+    # members' per-episode J (mean_return etc. are the members' means)
+    seeds: tuple = ()
+    iqm_J: float = float("nan")
+    iqm_J_ci95: tuple = ()
+    p_improve_vs_robust: float = float("nan")
+    p_improve_vs_robust_ci95: tuple = ()
+    p_improve_vs_paper: float = float("nan")
+    p_improve_vs_paper_ci95: tuple = ()
+    worst_seed_J: float = float("nan")
+    median_seed_J: float = float("nan")
 
 
 def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
@@ -60,10 +72,46 @@ def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
                           group.scenario)
 
 
+#: where trained populations live: one folder per recipe, its members ``seed{N}``
+#: (``hdd-rro train --seeds``)
+POPULATIONS = Path(__file__).resolve().parents[1] / "agents" / "populations"
+
+
+def field_populations(group: FieldGroup, root: Path | None = None) -> dict[str, list[Path]]:
+    """Recipe name → its members' run directories, for the populations under ``root`` (default
+    :data:`POPULATIONS`) trained on ``group``'s environment, compensator, drive and scenario."""
+    root = Path(root) if root is not None else POPULATIONS
+    out = {}
+    for recipe in sorted(p for p in root.glob("*") if (p / "population.json").exists()):
+        members = field_agents(group, recipe)
+        if members:
+            out[recipe.name] = members
+    return out
+
+
+def _population_row(group: FieldGroup, recipe: str, members: list, J: dict, paper, robust) -> FieldRow:
+    """The row of a population: its members' means and its :func:`population_stats`."""
+    from .population import population_stats
+
+    M = np.array([J[m.policy] for m in members])
+    seeds = [int(m.policy.rsplit("seed", 1)[1]) for m in members]
+    stats = population_stats(M, seeds, J_robust=robust, J_paper=paper)
+    mean = {k: float(np.mean([getattr(m, k) for m in members])) for k in
+            ("mean_return", "sigma3_pct_pitch", "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg", "settle_ms")}
+    Jm = M.mean(axis=0)
+    row = FieldRow(members[0].env, members[0].compensator, f"{recipe} ({len(members)} seeds)", True,
+                   members[0].episodes, mean["mean_return"], ci95(-Jm), mean["sigma3_pct_pitch"],
+                   mean["sigma_rpes_nm"], mean["sigma_nrpes_nm"], mean["gm_db"], mean["pm_deg"], mean["settle_ms"],
+                   scenario=group.scenario, group=group.label, kind="population")
+    for k, v in stats.as_dict().items():
+        setattr(row, k, tuple(v) if isinstance(v, list) else (float("nan") if v is None else v))
+    return row
+
+
 def _row_task(args: tuple) -> tuple[FieldRow, object]:
     """One row: its policy on the group's held-out episodes (result detached for the parent)."""
     group, name, kind, what, episodes, detach = args
-    if kind == "agent":
+    if kind in ("agent", "member"):
         from hdd_rro_env.agents.load import load_agent
 
         factory = load_agent(what, group.env_id)
@@ -77,7 +125,7 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
         if kind == "none":  # the same episodes with no add-on: the group filter at K = 0
             kw.pop("compensator", None)
     r = evaluate_policy(factory, group.env_id, episodes, seed0=EVAL_SEED0, **kw)
-    base = _row(group.env_label, name, kind == "agent", r, r.core, 1)
+    base = _row(group.env_label, name, kind in ("agent", "member"), r, r.core, 1)
     row = FieldRow(**{k: getattr(base, k) for k in BenchRow.__dataclass_fields__}, scenario=group.scenario,
                    group=group.label, kind=kind)
     return row, (r.detached() if detach else r)
@@ -85,10 +133,12 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
 
 def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_GROUPS, zoo: Path | None = None,
                     progress: bool = True, backend: str = DEFAULT_BACKEND, workers: int | None = None,
-                    replicas: int = 4):
+                    replicas: int = 4, populations: Path | None = None):
     """Headroom (the oracle from ``replicas`` replays per episode) and rows of every field group;
     returns (rows, results, headrooms) with results keyed by (env label, policy) like
-    :func:`hdd_rro_env.bench.run_bench`'s."""
+    :func:`hdd_rro_env.bench.run_bench`'s. Each population of ``populations`` (default
+    :data:`POPULATIONS`) trained for a group gives one row of kind ``population`` (its members are
+    scored like agents, on the same episodes, and kept in ``results`` under ``recipe/seedN``)."""
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
     bar = _progress_bar(progress, len(groups))
@@ -103,19 +153,30 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
                       h.oracle_actions),
                      ("hindsight (knows the noise too)", "hindsight", h.hindsight_actions)]
             specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
+            pops = field_populations(g, populations)
+            specs += [(f"{recipe}/{m.name}", "member", str(m)) for recipe, ms in pops.items() for m in ms]
             remote = backend != "serial" and workers > 1
             done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
             J = {row.policy: -r.returns for row, r in done}
             paper, robust = J[g.paper], J[specs[2 + len(g.other_rules)][0]]
             none = J["none"]
+            for recipe in pops:
+                members = [row for row, _ in done if row.kind == "member" and row.policy.startswith(recipe + "/")]
+                row = _population_row(g, recipe, members, J, paper, robust)
+                J[row.policy] = np.mean([J[m.policy] for m in members], axis=0)
+                done.append((row, None))
             for row, r in done:
+                if row.kind == "member":  # scored, kept in the results; the table shows their population
+                    results[(row.env, row.policy)] = r
+                    continue
                 j = J[row.policy]
                 row.benefit = float(np.mean(none - j))
                 row.headroom_pct, row.hindsight_pct = h.headroom_pct, h.hindsight_pct
                 row.diff_vs_paper, row.diff_vs_paper_ci95 = float(np.mean(j - paper)), ci95(j - paper)
                 row.diff_vs_robust, row.diff_vs_robust_ci95 = float(np.mean(j - robust)), ci95(j - robust)
                 rows.append(row)
-                results[(row.env, row.policy)] = r
+                if r is not None:
+                    results[(row.env, row.policy)] = r
             if bar:
                 bar.update(len(rooms))
     finally:
@@ -128,13 +189,17 @@ FIELD_COLUMNS = (("env", "env", None), ("policy", "policy", None), ("kind", "kin
                  ("sigma3_pct_pitch", "3σ PES [% pitch] ↓", 1), ("mean_return", "return", 2),
                  ("benefit", "B ↑", 2), ("headroom_pct", "headroom [%]", 1), ("hindsight_pct", "hindsight [%]", 1),
                  ("diff_vs_paper", "J − J(paper) ↓", 2), ("diff_vs_paper_ci95", "± 95 % CI", 2),
-                 ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2))
+                 ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2),
+                 ("iqm_J", "IQM J ↓", 2), ("p_improve_vs_robust", "P(J < J(robust)) ↑", 2))
 FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J; headroom = (J(robust) − "
                 "J(oracle)) / J(robust), measured before training: robust = the grid's best fixed rule (a constant "
                 "action; on the RPTC groups a learning rule) tuned on tuning episodes, oracle = per episode the "
                 "grid's rule best on replays of its hidden draw with fresh noise; hindsight = the same with each "
                 "episode's best rule on the episode itself (it knows the noise in advance: a bound); J − J(paper), "
-                "J − J(robust): paired per-episode differences with 95 % confidence intervals, negative = better.")
+                "J − J(robust): paired per-episode differences with 95 % confidence intervals, negative = better; "
+                "a population row (N seeds): the means of its members, IQM J the interquartile mean over seeds × "
+                "episodes and P(J < J(robust)) the probability that a member beats the robust rule on an episode "
+                "(their stratified-bootstrap CIs in bench_field.json).")
 
 
 def format_field_markdown(rows: list[FieldRow]) -> str:

@@ -406,6 +406,37 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     return _save(fig, path)
 
 
+def population_profile_plot(env: str, rows, pops, results: dict, path: Path) -> Path:
+    """Performance profiles (Agarwal et al. 2021) of a group's populations: the fraction of runs
+    (seed × episode) whose J is at most τ times the robust rule's on that episode, and the paper's
+    rule's on the same axis; the robust rule itself is the step at τ = 1."""
+    from .population import performance_profile
+
+    plt = _plt()
+    robust = next(r for r in rows if r.kind == "robust")
+    paper = next((r for r in rows if r.kind == "paper"), None)
+    J_rob = -results[(env, robust.policy)].returns
+    curves = []
+    for pop in pops:
+        recipe = pop.policy.rsplit(" (", 1)[0]
+        M = np.array([-results[(env, key[1])].returns for key in results if key[0] == env
+                      and key[1].startswith(recipe + "/")])
+        curves.append((pop.policy, M, {}))
+    if paper is not None:  # on top, in a style of its own
+        curves.append((f"paper: {paper.policy}", -results[(env, paper.policy)].returns,
+                       {"color": "0.25", "ls": ":", "lw": 2.0, "zorder": 5}))
+    ratios = np.concatenate([(np.atleast_2d(M) / J_rob).ravel() for _, M, _ in curves])
+    taus = np.linspace(min(0.5, float(np.min(ratios))), min(3.0, max(1.5, float(np.quantile(ratios, 0.99)))), 301)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for k, (label, M, style) in enumerate(curves):
+        ax.plot(taus, performance_profile(M, J_rob, taus), label=label, **(style or series_style(k + 1)))
+    ax.axvline(1.0, color="0.4", lw=1.0, ls="--", label=robust.policy, zorder=5)
+    ax.set(xlabel="τ: J / J(robust) on the same episode", ylabel="fraction of runs with J ≤ τ·J(robust) ↑",
+           title=f"{env}: performance profiles over seeds × episodes")
+    _legend(ax)
+    return _save(fig, path)
+
+
 def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
     """Per field group: J − J(robust) of every row with its paired 95 % CI (the oracle's is the
     headroom, the hindsight rule's its bound), and the agents' gain schedules against the paper's
@@ -418,6 +449,9 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         rs = [r for r in rows if r.env == env]
         tag = f"field_{rs[0].group}"
         paths.append(field_vs_robust_plot(rs, out_dir / f"bench_{tag}_vs_robust.png"))
+        pops = [r for r in rs if r.kind == "population"]
+        if pops:
+            paths.append(population_profile_plot(env, rs, pops, results, out_dir / f"bench_{tag}_profile.png"))
         agents = [r for r in rs if r.kind == "agent"]
         if not agents:
             continue

@@ -171,3 +171,35 @@ def test_an_agent_against_a_rule_gives_the_paired_difference_on_the_same_episode
     assert out["paired_return_difference_ci95"] > 0
     assert main([*args, "--model", "follow-ppo-residual-seed0", "--against", "afc-paper"]) == 2
     assert "--against: 'afc-paper' is not a rule of compensator 'group-filter'" in capsys.readouterr().err
+
+
+def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_path):
+    from dataclasses import replace
+
+    from hdd_rro_env.agents.train import train_population
+
+    from hdd_rro_env import field_bench, headroom
+    from hdd_rro_env.plots import field_plots
+
+    group = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)))
+    train_population([0, 1], tmp_path / "pops" / "tiny-field", backend="serial", progress=False, scenario="field",
+                     env_kwargs={"action_mode": "residual"}, **TINY)
+    (tmp_path / "zoo").mkdir()
+    rows, results, _ = field_bench.run_field_bench(3, 3, groups=(group,), zoo=tmp_path / "zoo", progress=False,
+                                                   backend="serial", populations=tmp_path / "pops")
+    pop_rows = [r for r in rows if r.kind == "population"]
+    assert [r.policy for r in pop_rows] == ["tiny-field (2 seeds)"] and not any(r.kind == "member" for r in rows)
+    row = pop_rows[0]
+    env = row.env
+    M = np.array([-results[(env, f"tiny-field/seed{s}")].returns for s in (0, 1)])
+    robust = next(r for r in rows if r.kind == "robust")
+    J_rob = -results[(env, robust.policy)].returns
+    assert row.seeds == (0, 1) and row.iqm_J == pytest.approx(pop.iqm(M))
+    assert row.p_improve_vs_robust == pytest.approx(pop.probability_of_improvement(M, J_rob))
+    assert row.iqm_J_ci95[0] <= row.iqm_J <= row.iqm_J_ci95[1]
+    assert row.diff_vs_robust == pytest.approx(float(np.mean(M.mean(axis=0) - J_rob)))
+    assert row.worst_seed_J == pytest.approx(M.mean(axis=1).max())
+    d = row.as_dict()
+    assert isinstance(d["iqm_J_ci95"], tuple | list) and len(d["p_improve_vs_paper_ci95"]) == 2
+    paths = field_plots(rows, results, tmp_path / "figs")
+    assert (tmp_path / "figs" / "bench_field_trackfollow_profile.png") in paths
