@@ -31,26 +31,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"hdd-rro: error: {self.prog}: {message}\n")
 
 
-def _count(text: str) -> int:
-    """An integer >= 1 (counts: episodes, timesteps)."""
+def _integer(text: str, lo: int) -> int:
+    """An integer >= ``lo`` (argparse: one line naming the flag otherwise)."""
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {v}")
+        raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text!r}") from None
+    if v < lo:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {v}")
     return v
+
+
+def _count(text: str) -> int:
+    """An integer >= 1 (counts: episodes, timesteps)."""
+    return _integer(text, 1)
 
 
 def _count_or_zero(text: str) -> int:
     """An integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {v}")
-    return v
+    return _integer(text, 0)
 
 
 def _duration(text: str) -> float:
