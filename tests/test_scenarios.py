@@ -177,7 +177,8 @@ def test_rule_costs_are_the_single_env_returns_on_every_backend():
 
 
 def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
-    rows, results, rooms = field_bench.run_field_bench(4, 4, groups=(SMALL,), progress=False, backend="serial")
+    rows, results, rooms = field_bench.run_field_bench(4, 4, groups=(SMALL,), progress=False, backend="serial",
+                                                       populations=tmp_path)  # the shipped agents, no population
     kinds = [r.kind for r in rows]
     assert kinds[:7] == ["none", "paper", "paper", "paper", "robust", "oracle", "hindsight"]
     h = rooms["trackfollow"]
