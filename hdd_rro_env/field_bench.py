@@ -28,14 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import BenchRow, _cell, _progress_bar, _row, ci95, shipped_agents
+from .bench import BenchRow, _cell, _progress_bar, _row, _zoo, ci95, shipped_agents
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents",
-           "field_populations", "POPULATIONS"]
+           "field_populations", "populations_dir"]
 
 
 @dataclass
@@ -72,15 +72,16 @@ def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
                           group.scenario)
 
 
-#: where trained populations live: one folder per recipe, its members ``seed{N}``
-#: (``hdd-rro train --seeds``)
-POPULATIONS = Path(__file__).resolve().parents[1] / "agents" / "populations"
+def populations_dir() -> Path:
+    """Where the trained populations live (``agents/populations``): one folder per recipe, its
+    members ``seed{N}`` (``hdd-rro train --seeds``)."""
+    return _zoo().parent / "populations"
 
 
 def field_populations(group: FieldGroup, root: Path | None = None) -> dict[str, list[Path]]:
     """Recipe name → its members' run directories, for the populations under ``root`` (default
-    :data:`POPULATIONS`) trained on ``group``'s environment, compensator, drive and scenario."""
-    root = Path(root) if root is not None else POPULATIONS
+    :func:`populations_dir`) trained on ``group``'s environment, compensator, drive and scenario."""
+    root = Path(root) if root is not None else populations_dir()
     out = {}
     for recipe in sorted(p for p in root.glob("*") if (p / "population.json").exists()):
         members = field_agents(group, recipe)
@@ -137,7 +138,7 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
     """Headroom (the oracle from ``replicas`` replays per episode) and rows of every field group;
     returns (rows, results, headrooms) with results keyed by (env label, policy) like
     :func:`hdd_rro_env.bench.run_bench`'s. Each population of ``populations`` (default
-    :data:`POPULATIONS`) trained for a group gives one row of kind ``population`` (its members are
+    :func:`populations_dir`) trained for a group gives one row of kind ``population`` (its members are
     scored like agents, on the same episodes, and kept in ``results`` under ``recipe/seedN``)."""
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
