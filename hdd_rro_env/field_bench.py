@@ -13,7 +13,11 @@ line and heads from its seed), so every difference is paired:
                    noise (it knows the draw, not the noise: :func:`hdd_rro_env.headroom.measure`);
   kind ``hindsight`` each episode's best rule of that grid on the episode itself (it also knows the
                    noise before it comes: a bound no causal scheduler can reach);
-  kind ``agent``   every shipped agent trained on the group's environment under this scenario.
+  kind ``agent``   every shipped agent trained on the group's environment under this scenario;
+  kind ``population`` every trained population of a recipe for the group (``agents/populations``,
+                   ``hdd-rro train --seeds``): its members' means and the population statistics of
+                   :mod:`hdd_rro_env.population` (IQM J, probabilities of improvement, their
+                   stratified-bootstrap CIs, worst and median seed).
 
 Each row carries ``headroom_pct`` (the group's (J_robust − J_oracle)/J_robust, measured before any
 training), ``hindsight_pct`` (the same with J_hindsight) and the paired differences J − J_paper
