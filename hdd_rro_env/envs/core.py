@@ -76,6 +76,9 @@ from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real, check
 __all__ = ["BatchedCore"]
 
 
+#: the most memory a batch's noise drawn ahead may take (bytes)
+PREFETCH_BYTES = 256 * 2**20
+
 #: the range of a band-power feature, log10(RMS / pes_obs_scale)
 _BAND_LOG_RANGE = (-6.0, 2.0)
 
@@ -138,7 +141,11 @@ class BatchedCore:
             limits = {a.name: c.stroke_limit_nm / abs(a.dc_gain_nm) for a in d.actuators[1:]}
         self.loop = ServoLoop([d] * self.B, *self.compensator.stages, offtrack_limit_nm=1e3 * pitch,
                               streams=[None] * self.B, command_limits=limits)
-        self.loop.prefetch = self.n_interval * self.n_steps  # a whole episode's draws at its first step
+        # a whole episode's draws at its first step, within PREFETCH_BYTES for the batch (em, sensor
+        # noise, force and substep disturbance per sample: a huge batch of long episodes draws in parts)
+        per_sample = 8 * (2 + 2 * d.N * d.R) * self.B
+        parts = max(1, min(self.n_steps, PREFETCH_BYTES // (per_sample * self.n_interval)))
+        self.loop.prefetch = self.n_interval * parts
         self._drives = {PlantVariation(): d}  # built drives by plant variation (a reset reuses the last 32)
         self.n_cases = c.plant_case_count
         self.offtrack_nm = c.offtrack_limit_tracks * pitch
