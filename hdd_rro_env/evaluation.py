@@ -6,6 +6,7 @@ evaluation episodes are disjoint by construction."""
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -159,8 +160,6 @@ def with_training_conditions(policy_factory, env_kwargs: dict) -> dict:
         return dict(env_kwargs)
     over = training_overrides(policy_factory, env_kwargs)
     if over:
-        import warnings
-
         said = ", ".join(f"{k}={g!r} (trained with {t!r})" for k, (g, t) in over.items())
         warnings.warn(f"scoring an agent under other conditions than it was trained for: {said}", stacklevel=3)
     return {**trained, **env_kwargs}
@@ -207,8 +206,11 @@ def _factory(policy: str | None, model: str | None, env_id: str | None):
 
 def _evaluate_chunk(args: tuple) -> EvalResult:
     policy, model, env_id, seeds, options, kwargs, detach = args
-    r = evaluate_policy(_factory(policy, model, env_id), env_id, len(seeds), seeds=list(seeds), options=options,
-                        **kwargs)
+    with warnings.catch_warnings():
+        if detach:  # a worker's chunk: the calling process has said any override (evaluate)
+            warnings.filterwarnings("ignore", message="scoring an agent under other conditions")
+        r = evaluate_policy(_factory(policy, model, env_id), env_id, len(seeds), seeds=list(seeds), options=options,
+                            **kwargs)
     return r.detached() if detach else r
 
 
@@ -235,5 +237,7 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     remote = backend != "serial" and workers > 1
     n_chunks = 2 * workers if remote else 1
     chunks = [c for c in np.array_split(np.array(seeds), n_chunks) if len(c)]
+    if model is not None and remote:  # an override of the agent's training conditions is said once, here
+        with_training_conditions(_factory(None, model, env_id), env_kwargs)
     tasks = [(policy, model, env_id, tuple(int(s) for s in c), None, env_kwargs, remote) for c in chunks]
     return merge_results(run_tasks(_evaluate_chunk, tasks, backend, workers))
