@@ -52,8 +52,9 @@ class StateSpace:
     def series(self, other: StateSpace) -> StateSpace:
         """``other`` after ``self``: u -> self -> other -> y."""
         _same_dt(self, other)
-        n1, n2 = self.order, other.order
-        A = np.block([[self.A, np.zeros((n1, n2))], [other.B @ self.C, other.A]])
+        n1 = self.order
+        A = _block_diag(self.A, other.A)
+        A[n1:, :n1] = other.B @ self.C
         B = np.vstack([self.B, other.B @ self.D])
         C = np.hstack([other.D @ self.C, other.C])
         return StateSpace(A, B, C, other.D @ self.D, self.dt)
@@ -62,7 +63,7 @@ class StateSpace:
         """Sum of the outputs of two systems driven by the same input."""
         _same_dt(self, other)
         return StateSpace(
-            sla.block_diag(self.A, other.A),
+            _block_diag(self.A, other.A),
             np.vstack([self.B, other.B]),
             np.hstack([self.C, other.C]),
             self.D + other.D,
@@ -87,7 +88,7 @@ class StateSpace:
             return self
         done = self.__dict__.get("_balanced")
         if done is None:
-            _, (sc, _perm) = sla.matrix_balance(self.A, permute=False, separate=True)
+            sc = _balancing_scales(self.A)
             done = StateSpace(self.A * (sc[None, :] / sc[:, None]), self.B / sc[:, None],
                               self.C * sc[None, :], self.D, self.dt)
             object.__setattr__(self, "_balanced", done)
@@ -107,6 +108,29 @@ class StateSpace:
         return StateSpace(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[k]], dt)
 
 
+def _block_diag(A1: np.ndarray, A2: np.ndarray) -> np.ndarray:
+    """[[A1, 0], [0, A2]] for two square matrices (scipy's block_diag costs ~0.1 ms a call)."""
+    n1, n2 = A1.shape[0], A2.shape[0]
+    out = np.zeros((n1 + n2, n1 + n2))
+    out[:n1, :n1], out[n1:, n1:] = A1, A2
+    return out
+
+
+def _balancing_scales(A: np.ndarray) -> np.ndarray:
+    """The diagonal scaling of ``scipy.linalg.matrix_balance(A, permute=False)`` (LAPACK gebal,
+    powers of two), without its wrapper's per-call work: a new plant variation balances a dozen
+    small systems."""
+    if not np.isfinite(A).all():
+        raise ValueError("cannot balance a matrix with non-finite entries")
+    _, lo, hi, sc, info = _DGEBAL(A, scale=1, permute=0)
+    if info < 0:
+        raise ValueError(f"gebal failed (argument {-info})")
+    return sc
+
+
+_DGEBAL = sla.get_lapack_funcs("gebal", dtype=np.float64)
+
+
 def _same_dt(a: StateSpace, b: StateSpace) -> None:
     if a.dt != b.dt:
         raise ValueError(f"sample periods differ: {a.dt} vs {b.dt}")
@@ -114,14 +138,41 @@ def _same_dt(a: StateSpace, b: StateSpace) -> None:
 
 def tf(num, den) -> StateSpace:
     """Continuous transfer function num(s)/den(s) (coefficients, highest power first)."""
-    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=np.float64)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
+    num, den = _lead_trimmed(num), _lead_trimmed(den)
     if len(num) > len(den):
         raise ValueError("improper transfer function: deg num > deg den")
+    if len(num) == 0:
+        num = np.zeros(1)
     if len(den) == 1:
         return StateSpace.gain(num[0] / den[0])
-    A, B, C, D = sg.tf2ss(num, den)
-    return StateSpace(A, B, C, D).balanced()
+    return StateSpace(*_controller_canonical(num, den)).balanced()
+
+
+def _lead_trimmed(c) -> np.ndarray:
+    """Polynomial coefficients as float64 without leading zeros."""
+    c = np.atleast_1d(np.asarray(c, dtype=np.float64))
+    nz = np.flatnonzero(c)
+    return c[nz[0]:] if nz.size else c[:0]
+
+
+def _controller_canonical(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``scipy.signal.tf2ss(num, den)`` (controller canonical form), the same arithmetic and so
+    the same bits, without its normalization's general-case work (a plant variation converts
+    every section anew). A numerator whose leading coefficient normalizes to ≤ 1e-14 goes to
+    scipy, which trims it with a warning."""
+    d0 = den[0]
+    num, den = num / d0, den / d0
+    if abs(num[0]) <= 1e-14 and len(num) > 1:
+        return sg.tf2ss(num, den)
+    K = len(den)
+    num = np.concatenate([np.zeros(K - len(num)), num])
+    A = np.zeros((K - 1, K - 1))
+    A[0] = -den[1:]
+    A[1:, :-1] = np.eye(K - 2)
+    B = np.zeros((K - 1, 1))
+    B[0, 0] = 1.0
+    C = (num[1:] - num[0] * den[1:])[None, :]
+    return A, B, C, np.array([[num[0]]])
 
 
 def zoh(sys: StateSpace, T: float, delay: float = 0.0) -> StateSpace:
