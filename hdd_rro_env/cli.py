@@ -157,8 +157,14 @@ def _perf(args) -> int:
     shown = {"samples_per_s", "realtime_factor", "speedup_vs_dlsim", "speedup_vs_numpy_loop", "drive_seconds",
              "samples"}
     for k, v in r.items():
-        if k not in shown and not k.startswith("ieej2022_"):
+        if k not in shown and not k.startswith(("ieej2022_", "kernel_")):
             print(f"  {k:<30} {v:,.4g}")
+    print("the compiled loop alone at 128 members: batch-innermost (run_tiled) against member by member (run_loop)")
+    for w in ("thum2009", "ieej2022"):
+        k = f"kernel_{w}"
+        print(f"  {w:<10} {r[k + '_B128_samples_per_s_tiled']:>12,.0f} vs "
+              f"{r[k + '_B128_samples_per_s_member_by_member']:>12,.0f} samples/s  {r[k + '_tiled_speedup']:.2f}×  "
+              f"same numbers: {'yes' if r[k + '_tiled_identical'] == 1.0 else 'NO'}")
     print("ieej2022 dual-stage benchmark (VCM + PZT, plants and disturbances at Ts/20 = 0.99 µs), case 2")
     print(f"  samples/s (whole simulation)   {r['ieej2022_samples_per_s']:,.0f}  "
           f"({r['ieej2022_realtime_factor']:.1f}× real time)")

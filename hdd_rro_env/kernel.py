@@ -48,7 +48,7 @@ from numba import njit
 
 from .adaptive_filters import inverse_qr_rls_update, lms_update, ring_dot
 
-__all__ = ["run_loop", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn",
+__all__ = ["run_loop", "run_tiled", "TILE", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn",
            "Plant", "LoopState", "Inputs", "Records", "Stage", "GroupFilterParams", "GroupFilterState",
            "AFCParams", "AFCState", "ARCParams", "ARCState", "RPTCParams", "RPTCState", "LinearParams",
            "LinearState", "SLOTS"]
@@ -361,11 +361,85 @@ def _linear_step(lp, g, x, y, tmp):
     return u
 
 
-# reassociation and FMA contraction only: NaN/inf semantics stay IEEE so the instability check
-# holds; results are deterministic for a given build whatever the block sizes
-@njit(cache=True, fastmath={"reassoc", "contract"})
+#: members per tile of the batch-innermost loop: a tile's states and coefficients stay in the
+#: first cache levels (thum2009: 12 plant states × 64 members × 8 B = 6 kB a state vector) and its
+#: loops over members run on contiguous lanes (4 doubles a vector with AVX2)
+TILE = 64
+#: a tile of fewer members runs one member after another (:func:`_run_members`): the lanes' loops
+#: would not fill a vector
+MIN_TILE = 4
+#: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
+_CHUNK = 8
+
+# no fast-math at all: with FMA contraction the vectorized lanes and the scalar code rounded
+# differently (measured: 4e-13 nm apart within 30 samples); IEEE arithmetic makes every member the
+# same sequence of operations whatever the batch size, its lane in a tile or the vector width, and
+# keeps NaN/inf semantics for the instability check
+_FASTMATH = False
+
+
+@njit(cache=True)
+def _same_layout(plant, a, b):
+    """Whether members ``a`` and ``b`` step their plants with the same loops: the same form (2×2
+    blocks or rows), row spans, block groups and command-filter spans."""
+    if plant.blk[a] != plant.blk[b] or plant.cu_span[a, 0] != plant.cu_span[b, 0] or \
+            plant.cu_span[a, 1] != plant.cu_span[b, 1]:
+        return False
+    if plant.blk[a]:
+        for i in range(plant.grp.shape[1]):
+            if plant.grp[a, i] != plant.grp[b, i]:
+                return False
+    else:
+        for i in range(plant.Af_lo.shape[1]):
+            if plant.Af_lo[a, i] != plant.Af_lo[b, i] or plant.Af_hi[a, i] != plant.Af_hi[b, i]:
+                return False
+    for i in range(plant.Ah_lo.shape[1]):
+        if plant.Ah_lo[a, i] != plant.Ah_lo[b, i] or plant.Ah_hi[a, i] != plant.Ah_hi[b, i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _tiles(plant, active, width):
+    """The active members grouped by plant layout (:func:`_same_layout`), in batch order within a
+    group, each group cut into tiles of at most ``width`` members: (members, tile starts)."""
+    B = active.shape[0]
+    group = np.full(B, -1, dtype=np.int64)
+    first = np.empty(B, dtype=np.int64)
+    n_groups = 0
+    for b in range(B):
+        if not active[b]:
+            continue
+        for g in range(n_groups):
+            if _same_layout(plant, first[g], b):
+                group[b] = g
+                break
+        if group[b] < 0:
+            first[n_groups] = b
+            group[b] = n_groups
+            n_groups += 1
+    members = np.empty(B, dtype=np.int64)
+    starts = np.empty(B + 1, dtype=np.int64)
+    n = 0
+    n_tiles = 0
+    for g in range(n_groups):
+        c = 0
+        for b in range(B):
+            if group[b] == g:
+                if c % width == 0:
+                    starts[n_tiles] = n
+                    n_tiles += 1
+                members[n] = b
+                n += 1
+                c += 1
+    starts[n_tiles] = n
+    return members[:n], starts[:n_tiles + 1]
+
+
+@njit(cache=True)
 def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
-    """Advance every active batch member ``n_steps`` PES samples.
+    """Advance every active batch member ``n_steps`` PES samples, one member after another
+    (:func:`_run_members`; :func:`run_tiled` gives the same numbers batch-innermost).
 
     ``plant`` :class:`Plant`, ``loop`` :class:`LoopState` (carried, updated in place),
     ``inputs`` :class:`Inputs`, ``out`` :class:`Records` (filled; the caller may pass np.empty).
@@ -375,6 +449,629 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     A member whose |z| exceeds ``limit`` or turns non-finite stops (``loop.active`` = False) and
     records the sample in ``out.fail_step``; its outputs from then on are zero.
     """
+    NR = plant.N * plant.R
+    for b in range(loop.active.shape[0]):
+        if not loop.active[b]:
+            _zero_from(0, b, NR, out)
+    _run_members(np.flatnonzero(loop.active), n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear,
+                 afc, arc, rptc)
+
+
+@njit(cache=True)
+def run_tiled(width, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
+    """:func:`run_loop` batch-innermost: the active members grouped by plant layout, each group in
+    tiles of at most ``width`` members (:data:`TILE`) whose states and coefficients are held
+    member-last, so each step of the loop runs over a tile's members in contiguous vectors
+    (:func:`_run_tile`); a tile of fewer than :data:`MIN_TILE` members runs member by member. The
+    same numbers as :func:`run_loop` bit for bit, whatever the width."""
+    NR = plant.N * plant.R
+    for b in range(loop.active.shape[0]):
+        if not loop.active[b]:
+            _zero_from(0, b, NR, out)
+    members, starts = _tiles(plant, loop.active, width)
+    for t in range(starts.shape[0] - 1):
+        lanes = members[starts[t]:starts[t + 1]]
+        if lanes.shape[0] < MIN_TILE:
+            _run_members(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc,
+                         rptc)
+        else:
+            _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc)
+
+
+# ---- one tile: every per-member array member-last ([..., lane]) -------------------------------
+@njit(cache=True, inline="always")
+def _runout(lanes, table, sec, sk, rk, mse, em, ek, xm, mPhi, mG, mC, mk):
+    """The RRO of each lane's sector (sectors advance) and the NRRO modes in innovations form:
+    m = Σ C_m·x_m + σ_e·e[k];  x_m ← Φ_m x_m + G_m σ_e e[k] (``em``: each lane's e[k])."""
+    S = table.shape[1]
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        s = sec[ln]
+        sk[ln] = s
+        rk[ln] = table[b, s]
+        sec[ln] = s + 1 if s + 1 < S else 0
+        ek[ln] = mse[ln] * em[ln]
+        mk[ln] = ek[ln]
+    for m in range(xm.shape[0]):
+        for ln in range(lanes.shape[0]):
+            x0 = xm[m, 0, ln]
+            x1 = xm[m, 1, ln]
+            mk[ln] += mC[m, 0, ln] * x0 + mC[m, 1, ln] * x1
+            xm[m, 0, ln] = mPhi[m, 0, 0, ln] * x0 + mPhi[m, 0, 1, ln] * x1 + mG[m, 0, ln] * ek[ln]
+            xm[m, 1, ln] = mPhi[m, 1, 0, ln] * x0 + mPhi[m, 1, 1, ln] * x1 + mG[m, 1, ln] * ek[ln]
+
+
+@njit(cache=True, inline="always")
+def _load_chunk(lanes, k0, m, NR, inputs, has_dfine, ibuf, wbuf):
+    """Samples k0 … k0+m-1 of each lane's random and extra inputs into the chunk buffers."""
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        for kk in range(m):
+            ibuf[0, kk, ln] = inputs.em[b, k0 + kk]
+            ibuf[1, kk, ln] = inputs.d[b, k0 + kk]
+            ibuf[2, kk, ln] = inputs.n[b, k0 + kk]
+            if has_dfine:
+                ibuf[3, kk, ln] = inputs.dfine[b, (k0 + kk) * NR]
+        for i in range(m * NR):
+            wbuf[i, ln] = inputs.w[b, k0 * NR + i]
+
+
+@njit(cache=True, inline="always")
+def _store_chunk(lanes, k0, m, NR, out, rbuf, ubuf, fbuf, has_lin):
+    """Samples k0 … k0+m-1 of each lane's records from the chunk buffers into its rows."""
+    rec_fine = fbuf.shape[0] > 0
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        for kk in range(m):
+            k = k0 + kk
+            out.z[b, k], out.y[b, k], out.uf[b, k] = rbuf[0, kk, ln], rbuf[1, kk, ln], rbuf[2, kk, ln]
+            if has_lin:
+                out.ul[b, k] = rbuf[3, kk, ln]
+            out.rro[b, k], out.nrro[b, k] = rbuf[4, kk, ln], rbuf[5, kk, ln]
+            out.a[b, k], out.ar[b, k] = rbuf[6, kk, ln], rbuf[7, kk, ln]
+        for i in range(m * NR):
+            out.u[b, k0 * NR + i] = ubuf[i, ln]
+            if rec_fine:
+                for iq in range(fbuf.shape[1]):
+                    out.fine[b, k0 * NR + i, iq] = fbuf[i, iq, ln]
+
+
+@njit(cache=True, inline="always")
+def _add_dot(acc, C, X):
+    """acc[ln] += Σ_i C[i, ln]·X[i, ln]."""
+    for i in range(C.shape[0]):
+        for ln in range(acc.shape[0]):
+            acc[ln] += C[i, ln] * X[i, ln]
+
+
+@njit(cache=True, inline="always")
+def _group_filter_coefficients(co, lanes, gi, K, Z, gfp):
+    """The trapezoidal update's coefficients of each sub-filter for the gain row ``gi`` (they
+    depend on the gains only: refreshed when a row starts)."""
+    for i in range(gfp.w.shape[0]):
+        wi, ci, si, cs = gfp.w[i], gfp.c[i], gfp.sin[i], gfp.cos[i]
+        for ln in range(lanes.shape[0]):
+            zeta = Z[lanes[ln], gi, i]
+            Kk = K[lanes[ln], gi, i]
+            m11 = 1.0 + 2.0 * ci * wi * zeta
+            inv = 1.0 / (m11 + ci * ci * wi * wi)
+            co[i, 0, ln] = m11 * inv                    # x0 = co0·p0 + co1·p1
+            co[i, 1, ln] = ci * inv
+            co[i, 2, ln] = -ci * wi * wi * inv          # x1 = co2·p0 + co3·p1
+            co[i, 3, ln] = inv
+            co[i, 4, ln] = Kk * wi * wi * si            # uF_i = co4·x0 + co5·x1 - co6·y
+            co[i, 5, ln] = Kk * (wi * cs + 2.0 * wi * zeta * si)
+            co[i, 6, ln] = Kk * si
+            co[i, 7, ln] = -ci * wi * wi                # p1' = co7·x0 + co8·x1 + c·y
+            co[i, 8, ln] = 1.0 - 2.0 * ci * wi * zeta
+
+
+@njit(cache=True, inline="always")
+def _group_filter_output(uf, gp, co, c, y):
+    """uF = Σ_i F_i(y) (Thum et al. eq. 28, trapezoidal with the state kept across gain changes):
+    x = M⁻¹ (p + c·[0, y]) with M = I - c·A, then the carried term p = (I + cA) x + c·[0, y]."""
+    for ln in range(uf.shape[0]):
+        uf[ln] = 0.0
+    for i in range(c.shape[0]):
+        ci = c[i]
+        for ln in range(uf.shape[0]):
+            p0 = gp[i, 0, ln]
+            p1 = gp[i, 1, ln] + ci * y[ln]
+            x0 = co[i, 0, ln] * p0 + co[i, 1, ln] * p1
+            x1 = co[i, 2, ln] * p0 + co[i, 3, ln] * p1
+            uf[ln] += co[i, 4, ln] * x0 + co[i, 5, ln] * x1 - co[i, 6, ln] * y[ln]
+            gp[i, 0, ln] = x0 + ci * x1
+            gp[i, 1, ln] = co[i, 7, ln] * x0 + co[i, 8, ln] * x1 + ci * y[ln]
+
+
+@njit(cache=True, inline="always")
+def _controller(v, xc, tmp, acc, Ac, Bc, Cc, Dc, e):
+    """One command per actuator path, v_p = -(Cc_p·xc + Dc_p·e); then xc ← Ac·xc + Bc·e."""
+    nc = xc.shape[0]
+    for p in range(v.shape[0]):
+        for ln in range(e.shape[0]):
+            acc[ln] = 0.0
+        for i in range(nc):
+            for ln in range(e.shape[0]):
+                acc[ln] += Cc[p, i, ln] * xc[i, ln]
+        for ln in range(e.shape[0]):
+            v[p, ln] = -Dc[p, ln] * e[ln] - acc[ln]
+    for i in range(nc):
+        for ln in range(e.shape[0]):
+            tmp[i, ln] = Bc[i, ln] * e[ln]
+        for j in range(nc):
+            for ln in range(e.shape[0]):
+                tmp[i, ln] += Ac[i, j, ln] * xc[j, ln]
+    for i in range(nc):
+        for ln in range(e.shape[0]):
+            xc[i, ln] = tmp[i, ln]
+
+
+@njit(cache=True, inline="always")
+def _command_filters(cmd, xh, tmp, Ah, Bh, Ch, Dh, h_lo, h_hi, v):
+    """The command filters at Tu: c = Ch·xh + Dh·v, xh ← Ah·xh + Bh·v (rows over their nonzero
+    spans); without filters c = v."""
+    P, nh, T = v.shape[0], xh.shape[0], v.shape[1]
+    if nh == 0:
+        for p in range(P):
+            for ln in range(T):
+                cmd[p, ln] = v[p, ln]
+        return
+    for p in range(P):
+        for ln in range(T):
+            cmd[p, ln] = 0.0
+        for i in range(P):
+            for ln in range(T):
+                cmd[p, ln] += Dh[p, i, ln] * v[i, ln]
+        for i in range(nh):
+            for ln in range(T):
+                cmd[p, ln] += Ch[p, i, ln] * xh[i, ln]
+    for i in range(nh):
+        for ln in range(T):
+            tmp[i, ln] = 0.0
+        for p in range(P):
+            for ln in range(T):
+                tmp[i, ln] += Bh[i, p, ln] * v[p, ln]
+        for m in range(h_lo[i], h_hi[i]):
+            for ln in range(T):
+                tmp[i, ln] += Ah[i, m, ln] * xh[m, ln]
+    for i in range(nh):
+        for ln in range(T):
+            xh[i, ln] = tmp[i, ln]
+
+
+@njit(cache=True, inline="always")
+def _saturate(cmd, umax):
+    """Each command clipped to ±umax (an actuator's stroke; inf: none)."""
+    for p in range(cmd.shape[0]):
+        for ln in range(cmd.shape[1]):
+            if cmd[p, ln] > umax[p, ln]:
+                cmd[p, ln] = umax[p, ln]
+            elif cmd[p, ln] < -umax[p, ln]:
+                cmd[p, ln] = -umax[p, ln]
+
+
+@njit(cache=True, inline="always")
+def _block_command_inputs(gin0, gin1, Bv, cmd):
+    """The commands' part of every 2×2 block's update, held over the R substeps."""
+    for jb in range(gin0.shape[0]):
+        for ln in range(cmd.shape[1]):
+            gin0[jb, ln] = Bv[2 * jb, 0, ln] * cmd[0, ln]
+            gin1[jb, ln] = Bv[2 * jb + 1, 0, ln] * cmd[0, ln]
+        for p in range(1, cmd.shape[0]):
+            for ln in range(cmd.shape[1]):
+                gin0[jb, ln] += Bv[2 * jb, p, ln] * cmd[p, ln]
+                gin1[jb, ln] += Bv[2 * jb + 1, p, ln] * cmd[p, ln]
+
+
+@njit(cache=True, inline="always")
+def _plant_input(u, cmd, Du0, Du1, wj):
+    """The primary plant's input before its states' share: Du0·c_0 + Du1·w."""
+    for ln in range(u.shape[0]):
+        u[ln] = Du0[0, ln] * cmd[0, ln] + Du1[ln] * wj[ln]
+
+
+@njit(cache=True, inline="always")
+def _step_blocks(s0, s1, f, iq, j0, j1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, wj):
+    """One substep of the blocks j0:j1 (those feeding fine output ``iq``; its value into f):
+    [s0, s1] ← a2·[s0, s1] + gin + Bw·w."""
+    for ln in range(f.shape[0]):
+        f[ln] = 0.0
+    for jb in range(j0, j1):
+        for ln in range(f.shape[0]):
+            x0 = s0[jb, ln]
+            x1 = s1[jb, ln]
+            f[ln] += Cq0[iq, jb, ln] * x0 + Cq1[iq, jb, ln] * x1
+            acc0 = gin0[jb, ln] + Bw0[jb, ln] * wj[ln]
+            acc1 = gin1[jb, ln] + Bw1[jb, ln] * wj[ln]
+            acc0 += a2[0, jb, ln] * x0
+            acc0 += a2[1, jb, ln] * x1
+            acc1 += a2[2, jb, ln] * x0
+            acc1 += a2[3, jb, ln] * x1
+            s0[jb, ln] = acc0
+            s1[jb, ln] = acc1
+
+
+@njit(cache=True, inline="always")
+def _step_rows(x, tmp, A, lo, hi, Bv, Bw, cmd, wj):
+    """One substep of a plant in rows (Schur or sparse): x ← A·x + Bv·c + Bw·w, each row over its
+    nonzero span."""
+    for i in range(x.shape[0]):
+        for ln in range(x.shape[1]):
+            tmp[i, ln] = Bv[i, 0, ln] * cmd[0, ln] + Bw[i, ln] * wj[ln]
+        for p in range(1, cmd.shape[0]):
+            for ln in range(x.shape[1]):
+                tmp[i, ln] += Bv[i, p, ln] * cmd[p, ln]
+        for m in range(lo[i], hi[i]):
+            for ln in range(x.shape[1]):
+                tmp[i, ln] += A[i, m, ln] * x[m, ln]
+    for i in range(x.shape[0]):
+        for ln in range(x.shape[1]):
+            x[i, ln] = tmp[i, ln]
+
+
+@njit(cache=True, inline="always")
+def _failed(zk, uf, ak, ar, ul, limit):
+    """|z| beyond the limit or a non-finite output (x - x is NaN exactly when x is not finite;
+    ul is 0 without a linear add-on)."""
+    return not (abs(zk) <= limit and (zk - zk) + (uf - uf) + (ak - ak) + (ar - ar) + (ul - ul) == 0.0)
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
+    """``n_steps`` samples of one tile of members with the same plant layout. The loop's and
+    the plant's arrays are gathered member-last ([..., lane]) so every loop over the tile's members
+    is contiguous; the compensator slots with per-member tables (linear, AFC, adaptive-repetitive,
+    RPTC) run member by member on their own arrays. A member that fails writes its state back and
+    leaves the tile's mask; its lanes keep computing on zeros."""
+    T = lanes.shape[0]
+    N, R = plant.N, plant.R
+    NR = N * R
+    P = plant.Dc.shape[1]
+    nh = plant.Ah.shape[1]
+    nq = plant.Cq.shape[1]
+    nf = loop.xf.shape[1]
+    nc = loop.xc.shape[1]
+    M = loop.xm.shape[1]
+    gfp = group_filter.params
+    ng = gfp.w.shape[0]
+    b0 = lanes[0]
+    blk = plant.blk[b0]
+    nb2 = plant.a2.shape[2] if blk else 0
+    nr = 0 if blk else nf
+    cu_lo, cu_hi = plant.cu_span[b0, 0], plant.cu_span[b0, 1]
+    lo, hi = plant.Af_lo[b0], plant.Af_hi[b0]
+    h_lo, h_hi = plant.Ah_lo[b0], plant.Ah_hi[b0]
+    grp = plant.grp[b0]
+    rec_fine = out.fine.shape[1] > 0
+    has_dfine = inputs.dfine.shape[1] > 0
+    # gathered, member-last
+    s0, s1 = np.empty((nb2, T)), np.empty((nb2, T))
+    a2 = np.empty((4, nb2, T))
+    Bw0, Bw1, Cy0, Cy1 = np.empty((nb2, T)), np.empty((nb2, T)), np.empty((nb2, T)), np.empty((nb2, T))
+    Cq0, Cq1 = np.empty((nq, nb2, T)), np.empty((nq, nb2, T))
+    x, A = np.empty((nr, T)), np.zeros((nr, nr, T))
+    Bw, Cy, Cq = np.empty((nr, T)), np.empty((nr, T)), np.empty((nq, nr, T))
+    Bv, Cu = np.empty((nf, P, T)), np.empty((nf, T))
+    Du0, Du1, umax = np.empty((P, T)), np.empty(T), np.empty((P, T))
+    xc, Ac, Bc = np.empty((nc, T)), np.empty((nc, nc, T)), np.empty((nc, T))
+    Cc, Dc = np.empty((P, nc, T)), np.empty((P, T))
+    xh, Ah, Bh = np.empty((nh, T)), np.zeros((nh, nh, T)), np.empty((nh, P, T))
+    Ch, Dh = np.empty((P, nh, T)), np.empty((P, P, T))
+    xm, mPhi = np.empty((M, 2, T)), np.empty((M, 2, 2, T))
+    mG, mC, mse = np.empty((M, 2, T)), np.empty((M, 2, T)), np.empty(T)
+    gp = np.empty((ng, 2, T))
+    sec = np.empty(T, dtype=np.int64)
+    azi = np.empty(T, dtype=np.int64)
+    tb = np.empty(T, dtype=np.int64)
+    dirty = np.empty(T, dtype=np.int64)
+    alive = np.ones(T, dtype=np.bool_)
+    bad = np.zeros(T, dtype=np.int64)
+    for ln in range(T):
+        b = lanes[ln]
+        if blk:
+            _gather_blocks(ln, b, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1)
+        else:
+            _gather_rows(ln, b, plant, loop, x, A, Bw, Cy, Cq)
+        _gather_drive(ln, b, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh)
+        _gather_states(ln, b, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec,
+                       azi, tb, dirty)
+    # per-sample work arrays
+    sk = np.empty(T, dtype=np.int64)
+    rk, mk, ek, zk, yk, uf, e = np.empty(T), np.empty(T), np.empty(T), np.empty(T), np.empty(T), np.empty(T), \
+        np.empty(T)
+    ul, ak, ar, wj, u, f, acc = np.zeros(T), np.zeros(T), np.zeros(T), np.empty(T), np.empty(T), np.empty(T), \
+        np.empty(T)
+    co = np.empty((ng, 9, T))
+    # inputs read and records written _CHUNK samples at a time: each member's rows (B, n) are read
+    # and written a cache line at a time instead of one value per sample
+    ibuf = np.zeros((4, _CHUNK, T))  # e (mode innovations), d, n, the substep disturbance at the sample
+    wbuf = np.empty((_CHUNK * NR, T))
+    rbuf = np.empty((8, _CHUNK, T))  # z, y, uF, uL, RRO, NRRO, a, ar
+    ubuf = np.empty((_CHUNK * NR, T))
+    fbuf = np.empty((_CHUNK * NR if rec_fine else 0, nq, T))
+    v, cmd = np.empty((P, T)), np.empty((P, T))
+    gin0, gin1 = np.empty((nb2, T)), np.empty((nb2, T))
+    tmpf, tmpc, tmph = np.empty((nr, T)), np.empty((nc, T)), np.empty((nh, T))
+    u0 = np.zeros((T, max(N, 2)))
+    lp = linear.params
+    has_lin = lp.C.shape[0] > 0
+    lin_at_input = lp.inject == INJECT_INPUT
+    tmpl = np.empty(max(lp.A.shape[0], 1))
+    ap = afc.params
+    has_afc = ap.xo.shape[0] > 0
+    afc_at_input = ap.inject == INJECT_INPUT
+    rp = arc.params
+    has_arc = rp.u1 != 0 or rp.k != 0
+    ars = arc.state
+    ar_work = np.empty(2 * ars.th.shape[1])
+    ar_tmp = np.empty(max(ars.x1.shape[1], ars.x2.shape[1], ars.xo.shape[1], 1))
+    tp = rptc.params
+    has_rptc = tp.on != 0
+    afs, rps = afc.state, rptc.state
+    K, Z = group_filter.gains[0], group_filter.gains[1]
+    at_reference = has_lin or has_rptc or has_afc
+    at_input = has_lin or has_afc or has_arc or has_rptc
+    n_alive = T
+    gi = 0
+    cnt = 0
+    for k in range(n_steps):
+        # plant output at the sample instant
+        kk = k % _CHUNK
+        if kk == 0:
+            _load_chunk(lanes, k, min(_CHUNK, n_steps - k), NR, inputs, has_dfine, ibuf, wbuf)
+        _runout(lanes, inputs.table, sec, sk, rk, mse, ibuf[0, kk], ek, xm, mPhi, mG, mC, mk)
+        for ln in range(T):
+            zk[ln] = rk[ln] + mk[ln] + ibuf[1, kk, ln]
+            if has_dfine:
+                zk[ln] += ibuf[3, kk, ln]
+        if blk:
+            for jb in range(nb2):
+                for ln in range(T):
+                    zk[ln] += Cy0[jb, ln] * s0[jb, ln] + Cy1[jb, ln] * s1[jb, ln]
+        else:
+            _add_dot(zk, Cy, x)
+        for ln in range(T):
+            yk[ln] = zk[ln] + ibuf[2, kk, ln]
+        if cnt == 0:
+            _group_filter_coefficients(co, lanes, gi, K, Z, gfp)
+        _group_filter_output(uf, gp, co, gfp.c, yk)
+        for ln in range(T):
+            e[ln] = yk[ln] + uf[ln]
+        # add-ons at the reference, member by member
+        for ln in range(T if at_reference else 0):
+            if not alive[ln]:
+                continue
+            b = lanes[ln]
+            if has_lin:
+                ul[ln] = _linear_step(lp, linear.gains[b, gi], linear.state.x[b], yk[ln], tmpl)
+                if not lin_at_input:
+                    e[ln] += ul[ln]
+            if has_rptc:
+                e[ln] -= rptc_reference(tp, rps.P[b], rps.xd[b], sk[ln], u0[ln])
+            if has_afc:
+                _, a_l = afc_output(sk[ln], ap.kalman, afc.gains[b, gi, 1], afs.w[b], ap.xo, ap.xv, afs.dh[b], afs.P[b])
+                ak[ln] = a_l
+                if not afc_at_input:
+                    e[ln] -= ak[ln]
+        _controller(v, xc, tmpc, acc, Ac, Bc, Cc, Dc, e)
+        # add-ons at the plant input (path 0) and the adaptations, member by member
+        for ln in range(T if at_input else 0):
+            if not alive[ln]:
+                continue
+            b = lanes[ln]
+            if has_lin and lin_at_input:
+                v[0, ln] += ul[ln]
+            if has_afc:
+                if afc_at_input:
+                    v[0, ln] += ak[ln]
+                if ap.adapt != ADAPT_NONE:
+                    azi[ln] = afc_update(sk[ln], ap.adapt, afc.gains[b, gi, 0], e[ln], ak[ln], afs.w[b], ap.fo, ap.fv,
+                                        ap.s_hat, afs.zh[b], azi[ln])
+            if has_arc:
+                ar[ln] = arc_step(e[ln], arc.gains[b, gi], rp, ars.x1[b], ars.x2[b], ars.x3[b], ars.xo[b], ars.rg[b],
+                                 ars.th[b], ars.L[b], ar_work, ar_tmp, tb[ln])
+                tb[ln] += 1
+                v[0, ln] += ar[ln]
+            if has_rptc:
+                dirty[ln] = rptc_learn(tp.fb != 0, rps.P[b], rps.Pn[b], sk[ln], rptc.gains[b, k], yk[ln], dirty[ln])
+        # fast part: N command changes, R plant substeps each
+        for j in range(N):
+            _command_filters(cmd, xh, tmph, Ah, Bh, Ch, Dh, h_lo, h_hi, v)
+            _saturate(cmd, umax)
+            if blk:
+                _block_command_inputs(gin0, gin1, Bv, cmd)
+            for r in range(R):
+                idx = (kk * N + j) * R + r  # the substep within the chunk
+                for ln in range(T):
+                    wj[ln] = wbuf[idx, ln]
+                    if has_rptc:
+                        wj[ln] += u0[ln, j]
+                if rec_fine and not blk:
+                    for iq in range(nq):
+                        for ln in range(T):
+                            f[ln] = 0.0
+                        _add_dot(f, Cq[iq], x)
+                        for ln in range(T):
+                            fbuf[idx, iq, ln] = f[ln]
+                _plant_input(u, cmd, Du0, Du1, wj)
+                if blk:
+                    for jb in range(cu_lo // 2, (cu_hi + 1) // 2):
+                        for ln in range(T):
+                            u[ln] += Cu[2 * jb, ln] * s0[jb, ln] + Cu[2 * jb + 1, ln] * s1[jb, ln]
+                else:
+                    for i in range(cu_lo, cu_hi):
+                        for ln in range(T):
+                            u[ln] += Cu[i, ln] * x[i, ln]
+                for ln in range(T):
+                    ubuf[idx, ln] = u[ln]
+                if blk:
+                    for iq in range(grp.shape[0] - 1):
+                        _step_blocks(s0, s1, f, iq, grp[iq], grp[iq + 1], gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, wj)
+                        if rec_fine:
+                            for ln in range(T):
+                                fbuf[idx, iq, ln] = f[ln]
+                else:
+                    _step_rows(x, tmpf, A, lo, hi, Bv, Bw, cmd, wj)
+        for ln in range(T):
+            rbuf[0, kk, ln], rbuf[1, kk, ln], rbuf[2, kk, ln], rbuf[3, kk, ln] = zk[ln], yk[ln], uf[ln], ul[ln]
+            rbuf[4, kk, ln], rbuf[5, kk, ln], rbuf[6, kk, ln], rbuf[7, kk, ln] = rk[ln], mk[ln], ak[ln], ar[ln]
+        if kk == _CHUNK - 1 or k == n_steps - 1:
+            _store_chunk(lanes, k - kk, kk + 1, NR, out, rbuf, ubuf, fbuf, has_lin)
+        cnt += 1
+        if cnt == hold:
+            cnt = 0
+            gi += 1
+        n_bad = 0
+        for ln in range(T):
+            bad[ln] = _failed(zk[ln], uf[ln], ak[ln], ar[ln], ul[ln], limit)
+            n_bad += bad[ln]
+        if n_bad == 0:
+            continue
+        for ln in range(T):
+            if alive[ln] and bad[ln]:
+                b = lanes[ln]
+                alive[ln] = False
+                n_alive -= 1
+                loop.active[b] = False
+                out.fail_step[b] = k
+                _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi,
+                                tb, dirty)
+                _rest_lane(ln, s0, s1, x, xc, xh, xm, gp)
+        if n_alive == 0:
+            if kk != _CHUNK - 1 and k != n_steps - 1:
+                _store_chunk(lanes, k - kk, kk + 1, NR, out, rbuf, ubuf, fbuf, has_lin)
+            break
+    for ln in range(T):
+        b = lanes[ln]
+        if alive[ln]:
+            _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb,
+                            dirty)
+        else:  # its lane went on writing after the failure
+            _zero_from(out.fail_step[b] + 1, b, NR, out)
+
+
+@njit(cache=True, inline="always")
+def _gather_blocks(ln, b, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1):
+    """Member ``b``'s plant in 2×2 blocks (state and coefficients) into lane ``ln``."""
+    xf = loop.xf[b]
+    for jb in range(s0.shape[0]):
+        i0 = 2 * jb
+        s0[jb, ln], s1[jb, ln] = xf[i0], xf[i0 + 1]
+        for c in range(4):
+            a2[c, jb, ln] = plant.a2[b, c, jb]
+        Bw0[jb, ln], Bw1[jb, ln] = plant.Bw[b, i0], plant.Bw[b, i0 + 1]
+        Cy0[jb, ln], Cy1[jb, ln] = plant.Cy[b, i0], plant.Cy[b, i0 + 1]
+        for iq in range(Cq0.shape[0]):
+            Cq0[iq, jb, ln], Cq1[iq, jb, ln] = plant.Cq[b, iq, i0], plant.Cq[b, iq, i0 + 1]
+
+
+@njit(cache=True, inline="always")
+def _gather_rows(ln, b, plant, loop, x, A, Bw, Cy, Cq):
+    """Member ``b``'s plant in rows (state, each row's nonzero span of A) into lane ``ln``."""
+    for i in range(x.shape[0]):
+        x[i, ln] = loop.xf[b, i]
+        for m in range(plant.Af_lo[b, i], plant.Af_hi[b, i]):
+            A[i, m, ln] = plant.Af[b, i, m]
+        Bw[i, ln], Cy[i, ln] = plant.Bw[b, i], plant.Cy[b, i]
+        for iq in range(Cq.shape[0]):
+            Cq[iq, i, ln] = plant.Cq[b, iq, i]
+
+
+@njit(cache=True, inline="always")
+def _gather_drive(ln, b, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh):
+    """Member ``b``'s plant inputs and outputs, controller and command filters into lane ``ln``."""
+    P = Dc.shape[0]
+    for i in range(Cu.shape[0]):
+        Cu[i, ln] = plant.Cu[b, i]
+        for p in range(P):
+            Bv[i, p, ln] = plant.Bv[b, i, p]
+    for p in range(P):
+        Du0[p, ln], umax[p, ln], Dc[p, ln] = plant.Du0[b, p], plant.umax[b, p], plant.Dc[b, p]
+        for i in range(Cc.shape[1]):
+            Cc[p, i, ln] = plant.Cc[b, p, i]
+        for i in range(Ch.shape[1]):
+            Ch[p, i, ln] = plant.Ch[b, p, i]
+        for i in range(P):
+            Dh[p, i, ln] = plant.Dh[b, p, i]
+    Du1[ln] = plant.Du1[b]
+    for i in range(Bc.shape[0]):
+        Bc[i, ln] = plant.Bc[b, i]
+        for j in range(Bc.shape[0]):
+            Ac[i, j, ln] = plant.Ac[b, i, j]
+    for i in range(Bh.shape[0]):
+        for m in range(plant.Ah_lo[b, i], plant.Ah_hi[b, i]):
+            Ah[i, m, ln] = plant.Ah[b, i, m]
+        for p in range(P):
+            Bh[i, p, ln] = plant.Bh[b, i, p]
+
+
+@njit(cache=True, inline="always")
+def _gather_states(ln, b, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec, azi,
+                   tb, dirty):
+    """Member ``b``'s controller, filter and mode states, its NRRO modes, group-filter state and
+    slot counters into lane ``ln``."""
+    for i in range(xc.shape[0]):
+        xc[i, ln] = loop.xc[b, i]
+    for i in range(xh.shape[0]):
+        xh[i, ln] = loop.xh[b, i]
+    for m in range(xm.shape[0]):
+        for r in range(2):
+            xm[m, r, ln] = loop.xm[b, m, r]
+            mG[m, r, ln], mC[m, r, ln] = inputs.mG[b, m, r], inputs.mC[b, m, r]
+            for c in range(2):
+                mPhi[m, r, c, ln] = inputs.mPhi[b, m, r, c]
+    mse[ln] = inputs.mse[b]
+    for i in range(gp.shape[0]):
+        gp[i, 0, ln], gp[i, 1, ln] = group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1]
+    sec[ln] = loop.sector[b]
+    azi[ln] = afc.state.zi[b]
+    tb[ln] = arc.state.t[b]
+    dirty[ln] = rptc.state.dirty[b]
+
+
+@njit(cache=True, inline="always")
+def _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb, dirty):
+    """Lane ``ln``'s carried states back into member ``b``'s."""
+    xf = loop.xf[b]
+    if blk:
+        for jb in range(s0.shape[0]):
+            xf[2 * jb], xf[2 * jb + 1] = s0[jb, ln], s1[jb, ln]
+    else:
+        for i in range(x.shape[0]):
+            xf[i] = x[i, ln]
+    for i in range(xc.shape[0]):
+        loop.xc[b, i] = xc[i, ln]
+    for i in range(xh.shape[0]):
+        loop.xh[b, i] = xh[i, ln]
+    for m in range(xm.shape[0]):
+        loop.xm[b, m, 0], loop.xm[b, m, 1] = xm[m, 0, ln], xm[m, 1, ln]
+    for i in range(gp.shape[0]):
+        group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1] = gp[i, 0, ln], gp[i, 1, ln]
+    loop.sector[b] = sec[ln]
+    afc.state.zi[b] = azi[ln]
+    arc.state.t[b] = tb[ln]
+    rptc.state.dirty[b] = dirty[ln]
+
+
+@njit(cache=True, inline="always")
+def _rest_lane(ln, s0, s1, x, xc, xh, xm, gp):
+    """A stopped member's lane at rest: it keeps computing, on zeros, until the tile ends."""
+    for a in (s0, s1, x, xc, xh):
+        for i in range(a.shape[0]):
+            a[i, ln] = 0.0
+    for m in range(xm.shape[0]):
+        xm[m, 0, ln], xm[m, 1, ln] = 0.0, 0.0
+    for i in range(gp.shape[0]):
+        gp[i, 0, ln], gp[i, 1, ln] = 0.0, 0.0
+
+
+@njit(cache=True, fastmath=_FASTMATH)
+def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
+    """``n_steps`` samples of each of ``members`` in turn, one member's samples after another (the
+    episode-outermost order, scalars in registers): the loop for a tile too narrow to fill a
+    vector, and the reference the tiled loop (:func:`_run_tile`) equals bit for bit — the same
+    operations in the same order for every member."""
     N = plant.N
     R = plant.R
     NR = N * R
@@ -384,7 +1081,6 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     rec_fine = out.fine.shape[1] > 0
     has_dfine = inputs.dfine.shape[1] > 0
     xf, xc, xh_all, sector, xm, active = loop.xf, loop.xc, loop.xh, loop.sector, loop.xm, loop.active
-    B = xf.shape[0]
     nf = xf.shape[1]
     nc = xc.shape[1]
     gfp = group_filter.params
@@ -417,10 +1113,7 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
     has_rptc = tp.on != 0
     rp_fb = tp.fb != 0
     u0 = np.zeros(max(N, 2))
-    for b in range(B):
-        if not active[b]:
-            _zero_from(0, b, NR, out)
-            continue
+    for b in members:
         # per-member views: 1-D/2-D contiguous indexing in the hot loop
         A = plant.Af[b]
         lo = plant.Af_lo[b]

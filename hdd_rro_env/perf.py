@@ -23,7 +23,7 @@ from .designs import THUM2009
 from .simulate import RunoutStream, ServoLoop
 
 __all__ = ["benchmark", "vector_speedup", "vector_parallel_speedup", "dual_stage_speed", "env_throughput",
-           "training_throughput", "ENV_WORKLOADS"]
+           "training_throughput", "tiled_kernel_speed", "ENV_WORKLOADS"]
 
 
 def _best(f, repeat: int) -> float:
@@ -105,6 +105,60 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
     return {"ieej2022_samples_per_s": n / t_full, "ieej2022_realtime_factor": n * drive.Ts / t_full,
             "ieej2022_kernel_samples_per_s": n / t_ours, "ieej2022_speedup_vs_numpy_loop": t_np / t_ours,
             "ieej2022_max_abs_diff_vs_numpy_nm": float(np.max(np.abs(check - head)))}
+
+
+def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) -> dict:
+    """The compiled loop alone on ``batch`` members (thum2009 with the group filter at its t = 0
+    gains, each member its own runout and noise) and on the IEEE 2022 dual-stage loop (case 2,
+    its disturbances at Ts/20; a tenth of the samples): samples/s batch-innermost
+    (``kernel.run_tiled``, tiles of :data:`~hdd_rro_env.kernel.TILE`) against one member after
+    another (``kernel.run_loop``), alternated, each the best of ``repeat``; and whether both gave
+    the same numbers bit for bit."""
+    from . import ieej2022, kernel
+    from .substep_disturbance import SubstepStream
+
+    thum = drives.load("thum2009")
+    gf = GroupFilter.for_drive(thum, THUM2009)
+    K0, Z0 = THUM2009.gains_at(0.0)
+    frozen = {"K": np.broadcast_to(K0, (batch, 1, len(K0))), "zeta": np.broadcast_to(Z0, (batch, 1, len(Z0)))}
+    dual = drives.load("ieej2022", variant=ieej2022.case_variant(2))
+    workloads = {
+        "thum2009": lambda: (ServoLoop([thum] * batch, gf, streams=[RunoutStream(thum, seed=100 + b)
+                                                                     for b in range(batch)]),
+                             int(round(seconds / thum.Ts)), {"group_filter": frozen}),
+        "ieej2022": lambda: (ServoLoop([dual] * batch, streams=[SubstepStream(dual, ieej2022.DISTURBANCES, seed=b)
+                                                                for b in range(batch)]),
+                             int(round(seconds / dual.Ts / 10)), {}),
+    }
+
+    def run(workload: str, tiled: bool):
+        """Seconds in the compiled loop for one block, and the block."""
+        loop, n, gains = workloads[workload]()
+        spent, run_tiled = [], kernel.run_tiled
+
+        def timed(width, *args):
+            t0 = time.perf_counter()
+            run_tiled(width, *args) if tiled else kernel.run_loop(*args)
+            spent.append(time.perf_counter() - t0)
+
+        kernel.run_tiled = timed
+        try:
+            return loop.run(n, hold=n, **gains), n, sum(spent)
+        finally:
+            kernel.run_tiled = run_tiled
+
+    out = {}
+    for name in workloads:
+        a, b = run(name, True), run(name, False)
+        turns = [(run(name, True)[2], run(name, False)[2]) for _ in range(repeat)]
+        t_tiled, t_single = min(t for t, _ in turns), min(t for _, t in turns)
+        n = a[1]
+        out[f"kernel_{name}_B{batch}_samples_per_s_tiled"] = batch * n / t_tiled
+        out[f"kernel_{name}_B{batch}_samples_per_s_member_by_member"] = batch * n / t_single
+        out[f"kernel_{name}_tiled_speedup"] = t_single / t_tiled
+        out[f"kernel_{name}_tiled_identical"] = float(all(np.array_equal(getattr(a[0], f), getattr(b[0], f))
+                                                          for f in ("z", "y", "u", "uf", "fail_step")))
+    return out
 
 
 def vector_speedup(num_envs: int = 64, steps: int = 20) -> dict:
@@ -261,7 +315,7 @@ def env_throughput(batches=(32, 256), repeat: int = 3, workloads=None) -> dict:
     from .simulate import ServoLoop
 
     out = {}
-    targets = [(kernel, "run_loop", "kernel"), (ServoLoop, "_draw_inputs", "draws"),
+    targets = [(kernel, "run_loop", "kernel"), (kernel, "run_tiled", "kernel"), (ServoLoop, "_draw_inputs", "draws"),
                (BatchedCore, "reset_members", "reset")]
     for name, (env_id, kw) in (workloads or ENV_WORKLOADS).items():
         evaluate_policy(_ZeroPolicy, env_id, 2, **kw)  # compile, build the drives
@@ -361,6 +415,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, 
         "drive_seconds": n * drive.Ts,
         "samples": n,
     }
+    out.update(tiled_kernel_speed())
     out.update(vector_speedup())
     out.update(vector_parallel_speedup())
     out.update(dual_stage_speed())

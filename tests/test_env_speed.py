@@ -123,3 +123,70 @@ def test_twin_streams_drawn_once_give_what_independent_streams_of_the_seed_give(
                 loop.set_stream(0, make(9))
         a, b = twinned.run(n, fine=kind == "substep"), apart.run(n, fine=kind == "substep")
         assert np.array_equal(a.y, b.y) and np.array_equal(a.u, b.u)
+
+
+def _paper(label: str, **extra) -> dict:
+    from hdd_rro_env.bench import PAPER_GROUPS
+
+    return {**next(g for g in PAPER_GROUPS if g.label == label).kwargs, **extra}
+
+
+def _linear_peak(drive):
+    """A 700 Hz resonator as a user's linear add-on (the first sub-filter of Thum et al.'s group
+    filter at K = 1, ζ = 0.02)."""
+    from hdd_rro_env.compensators import GroupFilter
+    from hdd_rro_env.designs import THUM2009
+
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    return GroupFilter(gf.freqs_hz[:1], gf.phis[:1], drive.Ts).discrete(np.ones(1), np.full(1, 0.02))
+
+
+# every kernel slot, both plant forms (2×2 blocks: thum2009, ieej2022; rows: nishina2009, wu2007,
+# perez2008), the dual-stage loop's command filters and fine records, and members that fail
+LOOPS = {
+    "group-filter": ("HDDTrackFollow-v0", {}),
+    "failing": ("HDDTrackFollow-v0", {"offtrack_limit_tracks": 0.05}),
+    "afc": ("HDDTrackFollow-v0", _paper("wu2007", compensator="afc-mfxlms-kalman")),
+    "arc": ("HDDTrackFollow-v0", _paper("perez2008", compensator="arc-rls16")),
+    "arc-afc": ("HDDTrackFollow-v0", _paper("perez2008", compensator="arc-cu1-afc")),
+    "rptc": ("HDDTrackSeek-v0", _paper("nishina2009", compensator="rptc-relearn")),
+    "linear": ("HDDTrackFollow-v0", {"compensator": "test-linear-peak"}),
+    "dual-stage": ("HDDTrackFollow-v0", {"drive": "ieej2022", "scenario": "field"}),
+}
+
+
+@pytest.fixture
+def linear_peak():
+    from hdd_rro_env.compensators import linear_spec, registry
+
+    registry.register(linear_spec("test-linear-peak", system=_linear_peak, gain_names=("g",),
+                                  gain_ranges=((0.0, 0.75),), nominal_gains=(0.5,)))
+    yield
+    registry.unregister("test-linear-peak")
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_the_batch_innermost_loop_gives_the_member_by_member_numbers(loop, linear_peak, monkeypatch):
+    """19 members: the tiled loop runs full vectors and a remainder; the same episodes with every
+    member stepped one after another (kernel.run_loop) give the same numbers bit for bit."""
+    from hdd_rro_env import kernel
+
+    env_id, kw = LOOPS[loop]
+    B = 19
+    seeds = [int(s) for s in np.random.default_rng(1).integers(0, 1000, B)]
+
+    def episodes():
+        batch = make_eval_env(env_id, B, **kw)
+        batch.reset_members(range(B), seeds)
+        steps = min(5, batch.core.n_steps)
+        return _run(batch.core, steps, np.random.default_rng(0).uniform(-1, 1, (steps, B, batch.core.act_dim)))
+
+    tiled = episodes()
+    monkeypatch.setattr(kernel, "MIN_TILE", 10**9)  # every batch through run_loop
+    one_by_one = episodes()
+    assert len(tiled) == len(one_by_one)
+    for a, b in zip(tiled, one_by_one):
+        for x, y in zip(a, b):
+            assert np.array_equal(x, y)
+    if loop == "failing":
+        assert any(np.any(step[2]) for step in tiled)  # some members ended off track
