@@ -6,13 +6,14 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["load_agent", "LearnedPolicy", "ZOO", "resolve", "shipped"]
+__all__ = ["load_agent", "LearnedPolicy", "ZOO", "POPULATIONS", "resolve", "shipped", "shipped_populations"]
 
 #: the keywords that shape the observation, with their defaults: an agent sees what it was trained on
 OBSERVATION_KEYS = {"pes_bands_hz": (), "observe_case": False}
 
-#: the shipped agents (installed as package data)
+#: the shipped agents and the shipped populations of training seeds (installed as package data)
 ZOO = Path(__file__).resolve().parent / "zoo"
+POPULATIONS = Path(__file__).resolve().parent / "populations"
 
 
 def resolve(name_or_path: str | Path) -> Path:
@@ -49,26 +50,54 @@ def _steps_trained(run: Path) -> int:
         return int(json.loads(z.read("data"))["num_timesteps"])
 
 
-def shipped() -> list[dict]:
-    """One row per shipped agent: name, env, compensator, algo, the steps trained, the training
-    time, and its last validation return (EvalCallback's mean over the fixed validation episodes)."""
+def _agent_row(run: Path, name: str) -> dict:
+    """An agent folder's row: env, compensator, algo, action mode, scenario, the steps trained, the
+    training time (min) and its last validation return (EvalCallback's mean over the fixed
+    validation episodes)."""
     import numpy as np
 
-    rows = []
-    for meta_file in sorted(ZOO.glob("*/train.json")):
-        m = json.loads(meta_file.read_text())
-        ev = meta_file.parent / "eval" / "evaluations.npz"
-        last = None
-        if ev.exists():
-            with np.load(ev) as z:
-                last = float(z["results"].mean(axis=1)[-1])
-        rows.append({"name": meta_file.parent.name, "env": m["env_id"],
-                     "compensator": m.get("compensator", "group-filter"), "algo": m["algo"],
-                     "steps": _steps_trained(meta_file.parent),
-                     "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
-                     "scenario": m["env_kwargs"].get("scenario", "nominal"),
-                     "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last})
+    m = json.loads((run / "train.json").read_text())
+    ev = run / "eval" / "evaluations.npz"
+    last = None
+    if ev.exists():
+        with np.load(ev) as z:
+            last = float(z["results"].mean(axis=1)[-1])
+    return {"name": name, "env": m["env_id"], "compensator": m.get("compensator", "group-filter"), "algo": m["algo"],
+            "steps": _steps_trained(run), "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
+            "scenario": m["env_kwargs"].get("scenario", "nominal"),
+            "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last}
+
+
+def shipped() -> list[dict]:
+    """One row per shipped agent (:func:`_agent_row`), then one per member of each shipped population
+    (named ``recipe/seedN``, with its ``population``); the agents' ``population`` is None."""
+    rows = [{**_agent_row(f.parent, f.parent.name), "population": None} for f in sorted(ZOO.glob("*/train.json"))]
+    for recipe in sorted(p.parent for p in POPULATIONS.glob("*/population.json")):
+        for f in sorted(recipe.glob("seed*/train.json"), key=lambda f: int(f.parent.name[4:])):
+            rows.append({**_agent_row(f.parent, f"{recipe.name}/{f.parent.name}"), "population": recipe.name})
     return rows
+
+
+def shipped_populations(rows: list[dict] | None = None) -> list[dict]:
+    """One row per shipped population, from its members' rows (:func:`shipped`): env, scenario,
+    compensator, algo, action mode, its seeds, the steps each member trained, the training time of
+    the members in all (CPU-min: each member trains on one core) and their validation returns
+    (median, min, max)."""
+    import numpy as np
+
+    rows = shipped() if rows is None else rows
+    out = []
+    for recipe in dict.fromkeys(r["population"] for r in rows if r["population"]):
+        ms = [r for r in rows if r["population"] == recipe]
+        v = [r["validation_return"] for r in ms if r["validation_return"] is not None]
+        first = ms[0]
+        out.append({"population": recipe, **{k: first[k] for k in ("env", "scenario", "compensator", "algo",
+                                                                     "action_mode")},
+                    "seeds": [int(r["name"].rsplit("seed", 1)[1]) for r in ms], "steps": first["steps"],
+                    "train_cpu_min": round(sum(r["train_min"] for r in ms), 1),
+                    "validation_median": float(np.median(v)) if v else None,
+                    "validation_min": min(v) if v else None, "validation_max": max(v) if v else None})
+    return out
 
 
 class LearnedPolicy:

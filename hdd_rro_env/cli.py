@@ -281,11 +281,12 @@ def _bench_rows(path: Path, keys: tuple[str, ...]) -> list[dict]:
 
 
 def _bench_results(path: str | None) -> tuple[Path | None, dict]:
-    """The agents' rows of a bench.json written by ``hdd-rro bench`` (``path``, else bench_out/
-    or a checkout's docs/), by agent name, with those of the bench_field.json beside it (``hdd-rro
-    bench --scenario field``; their reference: the robust rule)."""
+    """The agents' rows of a bench.json written by ``hdd-rro bench`` (``path``, else the documented
+    results: a checkout's docs/bench.json, whatever the working directory holds), by agent name,
+    with those of the bench_field.json beside it (``hdd-rro bench --scenario field``; their
+    reference: the robust rule)."""
     here = Path(__file__).resolve().parents[1] / "docs" / "bench.json"
-    for p in ([Path(path)] if path else [Path("bench_out") / "bench.json", here]):
+    for p in ([Path(path)] if path else [here]):
         if p.is_file():
             rows = {r["policy"]: r for r in _bench_rows(p, ("policy", "reference", "diff_vs_ref", "diff_vs_ref_ci95"))
                     if r.get("learned")}
@@ -302,7 +303,7 @@ def _bench_results(path: str | None) -> tuple[Path | None, dict]:
 
 
 def _zoo(args) -> int:
-    from hdd_rro_env.agents.load import shipped
+    from hdd_rro_env.agents.load import POPULATIONS, shipped, shipped_populations
 
     if args.convert:
         from hdd_rro_env.agents.agent_files import convert
@@ -323,7 +324,7 @@ def _zoo(args) -> int:
     print("| name | env | scenario | compensator | algo | action mode | steps | train [min] | validation return ↑ "
           "| J − J(ref) ↓ | ref |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
+    for r in (r for r in rows if r["population"] is None):
         v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
         d = ("" if r["bench_diff_vs_ref"] is None
              else f"{r['bench_diff_vs_ref']:.2f} ± {r['bench_diff_vs_ref_ci95']:.2f}")
@@ -334,6 +335,21 @@ def _zoo(args) -> int:
           "the paired difference to the agent's reference on the held-out episodes of "
           + (f"{source} (hdd-rro bench)" if source else "a bench run (none found: run hdd-rro bench)")
           + "; negative = better than the reference.")
+    pops = shipped_populations(rows)
+    if pops:
+        print("\n| population (recipe) | env | scenario | compensator | algo | action mode | seeds | steps each | "
+              "training [CPU-min] | validation return, median [min, max] ↑ |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for p in pops:
+            s = p["seeds"]
+            seeds = f"{s[0]}–{s[-1]}" if s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
+            v = ("" if p["validation_median"] is None else
+                 f"{p['validation_median']:.2f} [{p['validation_min']:.2f}, {p['validation_max']:.2f}]")
+            print(f"| {p['population']} | {p['env']} | {p['scenario']} | {p['compensator']} | {p['algo']} | "
+                  f"{p['action_mode']} | {seeds} ({len(s)}) | {p['steps']:,} | {p['train_cpu_min']:g} | {v} |")
+        print("\na population: one recipe trained on several seeds (hdd-rro train --seeds); each member is an agent "
+              f"folder, {POPULATIONS}/RECIPE/seedN (give its path to hdd-rro evaluate --model); the field bench "
+              "scores each population as one row (IQM, probability of improvement).")
     return 0
 
 
@@ -636,8 +652,8 @@ def _args_zoo(z) -> None:
                    help="convert agent folders saved in the earlier format (vecnormalize.pkl, a pickle) to the one "
                    "that loads without executing anything (normalization.npz); the pickle is read by an unpickler "
                    "that builds only arrays and plain records")
-    z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from "
-                   "(default: bench_out/bench.json, else the repository's docs/bench.json)")
+    z.add_argument("--bench", default=None, help="a bench.json of hdd-rro bench to take the agents' scores from, "
+                   "e.g. bench_out/bench.json (default: the documented results, the repository's docs/bench.json)")
 
 
 def _args_bench(b) -> None:
@@ -666,7 +682,7 @@ COMMANDS = {
     "perf": ("benchmark the compiled loop against dlsim and a numpy loop", _args_perf, _perf),
     "evaluate": ("score a reference policy or a trained agent on held-out episodes", _args_evaluate, _evaluate),
     "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
-    "zoo": ("list the shipped agents", _args_zoo, _zoo),
+    "zoo": ("list the shipped agents and populations", _args_zoo, _zoo),
     "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
     "headroom": ("a field group's headroom, measured before training: robust rule, oracle, hindsight bound",
                  _args_headroom, _headroom),

@@ -61,7 +61,26 @@ def test_zoo_lists_every_shipped_agent_with_its_steps_and_bench_score(capsys, tm
     (tmp_path / "bench.json").write_text(json.dumps(bench))
     assert main(["zoo", "--format", "json", "--bench", str(tmp_path / "bench.json")]) == 0
     rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
-    assert len(rows) == len(list((ROOT / "agents" / "zoo").glob("*/train.json")))
+    members = [m for pop in (ROOT / "agents" / "populations").glob("*/population.json")
+               for m in pop.parent.glob("seed*/train.json")]
+    assert len(rows) == len(list((ROOT / "agents" / "zoo").glob("*/train.json"))) + len(members)
+    assert all(rows[f"{m.parent.parent.name}/{m.parent.name}"]["population"] == m.parent.parent.name for m in members)
     r = rows["nishina-ppo-seed0"]
     assert r["env"] == "HDDTrackSeek-v0" and r["compensator"] == "rptc-relearn" and r["steps"] % 8192 == 0
     assert r["bench_diff_vs_ref"] == -18.6 and rows["follow-sac-seed0"]["bench_diff_vs_ref"] is None
+
+
+def test_zoo_groups_the_population_members_by_recipe(capsys):
+    from hdd_rro_env.agents.load import shipped_populations
+    from hdd_rro_env.cli import main
+
+    pops = {p["population"]: p for p in shipped_populations()}
+    recipes = {p.parent.name for p in (ROOT / "agents" / "populations").glob("*/population.json")}
+    assert set(pops) == recipes
+    p = pops["follow-field-ppo-residual"]
+    assert p["seeds"] == list(range(10)) and p["scenario"] == "field" and p["action_mode"] == "residual"
+    assert p["validation_min"] <= p["validation_median"] <= p["validation_max"] and p["train_cpu_min"] > 0
+    assert main(["zoo"]) == 0
+    out = capsys.readouterr().out
+    assert "| follow-field-ppo-residual | HDDTrackFollow-v0 | field |" in out and "0–9 (10)" in out
+    assert "follow-field-ppo-residual/seed3" not in out  # the members are grouped, not listed one by one
