@@ -28,7 +28,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (``hdd-rro: error: …``, exit status 2)."""
 
     def error(self, message: str):  # noqa: D401  (argparse's hook)
-        self.exit(2, f"hdd-rro: error: {self.prog}: {message}\n")
+        command = self.prog.removeprefix("hdd-rro").strip()  # a subcommand's prog is "hdd-rro NAME"
+        self.exit(2, f"hdd-rro: error: {command + ': ' if command else ''}{message}\n")
 
 
 def _integer(text: str, lo: int) -> int:
@@ -419,7 +420,8 @@ def _bench(args) -> int:
 
 
 def _args_drives(d) -> None:
-    d.add_argument("--format", choices=("table", "json"), default="table")
+    d.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
 
 
 def _args_reproduce(r) -> None:
@@ -427,7 +429,8 @@ def _args_reproduce(r) -> None:
 
     r.add_argument("paper", nargs="+", choices=PAPERS + ("all",),
                    help="one or more papers, or all; several run as one task each on --backend")
-    r.add_argument("--format", choices=("table", "json"), default="table")
+    r.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
     r.add_argument("--out", help="directory for the figures")
     _overwrite_arg(r)
     _backend_args(r)
@@ -440,7 +443,8 @@ def _args_perf(f) -> None:
     f.add_argument("--training-steps", type=_count_or_zero, default=8192, metavar="N",
                    help="env steps of the timed PPO training (default 8192; 0: no training run, which needs "
                         "the [train] extra)")
-    f.add_argument("--format", choices=("table", "json"), default="table")
+    f.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
 
 
 def _args_evaluate(e) -> None:
@@ -463,7 +467,8 @@ def _args_evaluate(e) -> None:
                    help="also run this reference policy on the same episodes and print the paired difference")
     e.add_argument("--episodes", type=_count, default=50, help="held-out episodes (default 50)")
     e.add_argument("--seed", type=int, default=None, help="first held-out seed (default 1000000)")
-    e.add_argument("--format", choices=("table", "json"), default="table")
+    e.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
     _backend_args(e)
 
 
@@ -635,9 +640,10 @@ def _args_headroom(h) -> None:
     h.add_argument("--quick", action="store_true", help="16 scored and 16 tuning episodes instead of 96")
     h.add_argument("--episodes", type=_count, default=None, help="scored and tuning episodes (overrides --quick)")
     _replays_arg(h)
-    h.add_argument("--format", choices=("table", "json"), default="table")
+    h.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
     _backend_args(h)
-    h.add_argument("--no-progress", action="store_true")
+    h.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def _replays_arg(p) -> None:
@@ -647,7 +653,8 @@ def _replays_arg(p) -> None:
 
 
 def _args_zoo(z) -> None:
-    z.add_argument("--format", choices=("table", "json"), default="table")
+    z.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
     z.add_argument("--convert", nargs="+", default=None, metavar="DIR",
                    help="convert agent folders saved in the earlier format (vecnormalize.pkl, a pickle) to the one "
                    "that loads without executing anything (normalization.npz); the pickle is read by an unpickler "
@@ -667,12 +674,13 @@ def _args_bench(b) -> None:
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     _overwrite_arg(b)
-    b.add_argument("--format", choices=("table", "json"), default="table")
+    b.add_argument("--format", choices=("table", "json"), default="table",
+                   help="a table (default) or JSON on stdout")
     _backend_args(b)
     b.add_argument("--wide", action="store_true",
                    help="print every column (the md, csv and json files always have them)")
-    b.add_argument("--no-plots", action="store_true")
-    b.add_argument("--no-progress", action="store_true")
+    b.add_argument("--no-plots", action="store_true", help="the tables only, no figures")
+    b.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 #: subcommand -> (help, its arguments, what it runs)

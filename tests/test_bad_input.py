@@ -286,6 +286,7 @@ def test_cli_user_errors_are_one_line_with_exit_status_2(argv, msg, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("hdd-rro: error: ") and "\n" not in err and "Traceback" not in err
+    assert "hdd-rro" not in err.removeprefix("hdd-rro: error: ").split(":")[0]  # the prefix said once
     assert __import__("re").search(msg, err), err
 
 
