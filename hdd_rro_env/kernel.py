@@ -368,6 +368,11 @@ TILE = 64
 #: a tile of fewer members runs one member after another (:func:`_run_members`): the lanes' loops
 #: would not fill a vector
 MIN_TILE = 4
+#: the batch size from which :class:`~hdd_rro_env.simulate.ServoLoop` takes :func:`run_tiled`:
+#: below it the tiled loop was not reliably faster (``perf.tiled_kernel_speed`` on a busy 2-core
+#: machine: thum2009 with the group filter 0.66–0.94× member by member's speed at 8 members, 0.84×
+#: at 16, 1.37× at 32; the dual-stage loop 0.68–2.0× at 8, 1.5× at 16, 1.8× at 32)
+TILED_FROM = 32
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
 

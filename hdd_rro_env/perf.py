@@ -141,11 +141,12 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
             run_tiled(width, *args) if tiled else kernel.run_loop(*args)
             spent.append(time.perf_counter() - t0)
 
-        kernel.run_tiled = timed
+        threshold = kernel.TILED_FROM
+        kernel.run_tiled, kernel.TILED_FROM = timed, 1  # whatever the batch
         try:
             return loop.run(n, hold=n, **gains), n, sum(spent)
         finally:
-            kernel.run_tiled = run_tiled
+            kernel.run_tiled, kernel.TILED_FROM = run_tiled, threshold
 
     out = {}
     for name in workloads:

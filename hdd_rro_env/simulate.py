@@ -446,7 +446,7 @@ class ServoLoop:
         inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,
                              out.fine, out.fail_step)
-        if B >= kernel.MIN_TILE:  # batch-innermost (compiled on first use: a single env never needs it)
+        if B >= kernel.TILED_FROM:  # batch-innermost
             kernel.run_tiled(kernel.TILE, n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
         else:
             kernel.run_loop(n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)

@@ -5,9 +5,10 @@ Single-threaded numerics (the fork server starts with one-thread BLAS settings,
 :func:`hdd_rro_env.parallel.run_tasks`; torch takes them at its import here), the harness
 modules, torch and Stable-Baselines3 where the ``[train]`` extra is installed (the agents' rows
 need them; importing them in each worker cost seconds), and the
-compiled loops (member by member and batch-innermost) and the runout streams loaded from numba's
-cache by one environment step of one and of four members on a single-stage and a dual-stage drive
-(loading them in each worker cost about as much again)."""
+member-by-member loop and the runout streams loaded from numba's cache by one environment step on a
+single-stage and a dual-stage drive (loading them in each worker cost about as much again). The
+batch-innermost loop is loaded by a worker at its first large batch (warming it here would compile
+it on a fresh machine for every command, the quick bench too, which never uses it)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from . import bench, evaluation, kernel  # noqa: E402,F401
+from . import bench, evaluation  # noqa: E402,F401
 
 try:  # the agents' rows
     import stable_baselines3  # noqa: F401
@@ -29,12 +30,11 @@ try:  # the agents' rows
 except ImportError:  # pragma: no cover - without the [train] extra
     pass
 
-for _drive in ("thum2009", "ieej2022"):  # both loops, the runout streams and the observation code
-    for _B in (1, kernel.MIN_TILE):  # one member (run_loop) and a batch (run_tiled)
-        _ep = evaluation.make_eval_env("HDDTrackFollow-v0", _B, drive=_drive)
-        _ep.reset_members(range(_B), list(range(_B)))
-        _ep.core.step(np.zeros((_B, _ep.core.act_dim)))
-del _ep, _drive, _B
+for _drive in ("thum2009", "ieej2022"):  # the loop, the runout streams and the observation code
+    _ep = evaluation.make_eval_env("HDDTrackFollow-v0", 1, drive=_drive)
+    _ep.reset_member(0, 0)
+    _ep.core.step(np.zeros((1, _ep.core.act_dim)))
+del _ep, _drive
 
 # everything loaded so far lives as long as the worker: out of the garbage collector's way (its
 # full passes over torch's objects made every task slower)

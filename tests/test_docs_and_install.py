@@ -72,6 +72,7 @@ def test_zoo_lists_every_shipped_agent_with_its_steps_and_bench_score(capsys, tm
 
 def test_zoo_groups_the_population_members_by_recipe(capsys):
     from hdd_rro_env.agents.load import shipped_populations
+
     from hdd_rro_env.cli import main
 
     pops = {p["population"]: p for p in shipped_populations()}

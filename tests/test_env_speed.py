@@ -181,8 +181,9 @@ def test_the_batch_innermost_loop_gives_the_member_by_member_numbers(loop, linea
         steps = min(5, batch.core.n_steps)
         return _run(batch.core, steps, np.random.default_rng(0).uniform(-1, 1, (steps, B, batch.core.act_dim)))
 
+    monkeypatch.setattr(kernel, "TILED_FROM", 1)  # every batch through run_tiled
     tiled = episodes()
-    monkeypatch.setattr(kernel, "MIN_TILE", 10**9)  # every batch through run_loop
+    monkeypatch.setattr(kernel, "TILED_FROM", 10**9)  # every batch through run_loop
     one_by_one = episodes()
     assert len(tiled) == len(one_by_one)
     for a, b in zip(tiled, one_by_one):
