@@ -51,8 +51,8 @@ def _steps_trained(run: Path) -> int:
 
 
 def _agent_row(run: Path, name: str) -> dict:
-    """An agent folder's row: env, compensator, algo, action mode, scenario, the steps trained, the
-    training time (min) and its last validation return (EvalCallback's mean over the fixed
+    """An agent folder's row: its path, env, compensator, algo, action mode, scenario, the steps
+    trained, the training time (min) and its last validation return (EvalCallback's mean over the fixed
     validation episodes)."""
     import numpy as np
 
@@ -62,7 +62,8 @@ def _agent_row(run: Path, name: str) -> dict:
     if ev.exists():
         with np.load(ev) as z:
             last = float(z["results"].mean(axis=1)[-1])
-    return {"name": name, "env": m["env_id"], "compensator": m.get("compensator", "group-filter"), "algo": m["algo"],
+    return {"name": name, "path": str(run), "env": m["env_id"], "compensator": m.get("compensator", "group-filter"),
+            "algo": m["algo"],
             "steps": _steps_trained(run), "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
             "scenario": m["env_kwargs"].get("scenario", "nominal"),
             "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last}

@@ -125,9 +125,9 @@ def test_the_converter_turns_an_earlier_format_agent_into_the_same_agent(tmp_pat
 def test_no_shipped_agent_holds_a_pickle_and_every_one_loads():
     from hdd_rro_env.agents.load import load_agent, shipped
 
-    assert not list(ZOO.glob("*/*.pkl"))
-    for row in shipped():
-        assert load_agent(row["name"]).env_id == row["env"]
+    assert not list(ZOO.glob("*/*.pkl")) and not list((ZOO.parent / "populations").glob("*/*/*.pkl"))
+    for row in shipped():  # the agents by name, the populations' members by path
+        assert load_agent(row["name"] if row["population"] is None else row["path"]).env_id == row["env"]
 
 
 def test_a_bare_name_is_a_shipped_agent_never_a_folder_in_the_working_directory(tmp_path, monkeypatch):
