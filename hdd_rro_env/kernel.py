@@ -36,6 +36,11 @@ A single-stage drive is P = 1 with its fast controller part folded into xf (no c
 R = 1); a dual-stage drive (the IEEJ benchmark: VCM + PZT, filters at Ty/2, plants at Ty/20) has
 P = 2, its multirate filters in (Ah, Bh, Ch, Dh) and R > 1. At a PES sample the measurement is
 taken from the state before this sample's substeps (no computation delay beyond the model's).
+
+Two loops compute this, with the same operations in the same order for every member, so the same
+numbers bit for bit: :func:`run_loop`, one member after another, and :func:`run_tiled`, the batch
+innermost in tiles of :data:`TILE` members (every per-member state and coefficient held
+member-last, each step one contiguous loop over the tile's members).
 """
 
 from __future__ import annotations
