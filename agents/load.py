@@ -6,7 +6,8 @@ import json
 import os
 from pathlib import Path
 
-__all__ = ["load_agent", "LearnedPolicy", "ZOO", "POPULATIONS", "resolve", "shipped", "shipped_populations"]
+__all__ = ["load_agent", "LearnedPolicy", "ZOO", "POPULATIONS", "resolve", "shipped", "shipped_populations",
+           "validation_return"]
 
 #: the keywords that shape the observation, with their defaults: an agent sees what it was trained on
 OBSERVATION_KEYS = {"pes_bands_hz": (), "observe_case": False}
@@ -50,18 +51,24 @@ def _steps_trained(run: Path) -> int:
         return int(json.loads(z.read("data"))["num_timesteps"])
 
 
+def validation_return(run: Path) -> float | None:
+    """The agent's last validation return: EvalCallback's mean over the fixed validation episodes
+    at its last evaluation (None without one)."""
+    import numpy as np
+
+    ev = Path(run) / "eval" / "evaluations.npz"
+    if not ev.exists():
+        return None
+    with np.load(ev) as z:
+        return float(z["results"].mean(axis=1)[-1])
+
+
 def _agent_row(run: Path, name: str) -> dict:
     """An agent folder's row: its path, env, compensator, algo, action mode, scenario, the steps
     trained, the training time (min) and its last validation return (EvalCallback's mean over the fixed
     validation episodes)."""
-    import numpy as np
-
     m = json.loads((run / "train.json").read_text())
-    ev = run / "eval" / "evaluations.npz"
-    last = None
-    if ev.exists():
-        with np.load(ev) as z:
-            last = float(z["results"].mean(axis=1)[-1])
+    last = validation_return(run)
     return {"name": name, "path": str(run), "env": m["env_id"], "compensator": m.get("compensator", "group-filter"),
             "algo": m["algo"],
             "steps": _steps_trained(run), "action_mode": m["env_kwargs"].get("action_mode", "absolute"),

@@ -384,16 +384,32 @@ def _train(args) -> int:
         out = train(seed=args.seed, out=args.out, progress_bar=not args.no_progress,
                     command="hdd-rro train " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["train"] else None,
                     **recipe)
-        print(f"saved {out / 'model.zip'}; evaluate with: hdd-rro evaluate --model {out} --env {args.env}")
+        print(f"saved {out / 'model.zip'}; {_validation_said([out])}; evaluate with: hdd-rro evaluate --model {out} "
+              f"--env {args.env}")
         return 0
     writable_dir(args.out, "--out", RESULTS["population"], args.overwrite)
     for s in args.seeds:
         writable_dir(Path(args.out) / f"seed{s}", "--out", RESULTS["train"], args.overwrite)
     dirs = train_population(args.seeds, args.out, backend=args.backend or DEFAULT_BACKEND, workers=args.workers,
                             progress=not args.no_progress, **recipe)
-    print(f"saved {len(dirs)} agents in {args.out} (seed{args.seeds[0]} … seed{args.seeds[-1]}); evaluate one with: "
-          f"hdd-rro evaluate --model {dirs[0]}")
+    print(f"saved {len(dirs)} agents in {args.out} (seed{args.seeds[0]} … seed{args.seeds[-1]}); "
+          f"{_validation_said(dirs)}; evaluate one with: hdd-rro evaluate --model {dirs[0]}")
     return 0
+
+
+def _validation_said(runs) -> str:
+    """The trained agents' last validation return, for the closing line of ``hdd-rro train``."""
+    from statistics import median
+
+    from hdd_rro_env.agents.load import validation_return
+
+    v = [x for x in (validation_return(r) for r in runs) if x is not None]
+    if not v:
+        return "no validation run"
+    if len(v) == 1:
+        return f"validation return {v[0]:.2f} (the last evaluation on the fixed validation episodes)"
+    return (f"validation returns median {median(v):.2f} [{min(v):.2f}, {max(v):.2f}] over {len(v)} seeds "
+            "(each one's last evaluation on the fixed validation episodes)")
 
 
 def _bench(args) -> int:

@@ -33,6 +33,19 @@ def test_short_training_saves_model_normalizer_and_record(trained):
     assert (trained / "eval" / "evaluations.npz").exists()  # EvalCallback on validation seeds
 
 
+def test_train_closes_with_the_validation_return(trained):
+    from hdd_rro_env.agents.load import validation_return
+
+    from hdd_rro_env.cli import _validation_said
+
+    with np.load(trained / "eval" / "evaluations.npz") as z:
+        last = float(z["results"].mean(axis=1)[-1])
+    assert validation_return(trained) == last
+    assert _validation_said([trained]).startswith(f"validation return {last:.2f} ")
+    assert _validation_said([trained, trained]).startswith(f"validation returns median {last:.2f} [{last:.2f}, ")
+    assert _validation_said([trained / "nothing"]) == "no validation run"
+
+
 def test_loaded_agent_evaluates_to_the_same_numbers_twice(trained):
     from hdd_rro_env.agents.load import load_agent
 
