@@ -32,6 +32,8 @@ METRIC = "val_return"
 
 
 def _validation_return(model, eval_env, episodes: int = 8) -> float:
+    """Mean return on the validation episodes; SB3's evaluate_policy carries a recurrent
+    policy's LSTM state from step to step and resets it at each episode start."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
     mean, _ = evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True)

@@ -31,7 +31,8 @@ from .parallel import BACKENDS, DEFAULT_BACKEND, backend_for, cap_workers, defau
 from .results_io import dumps, write_atomic
 
 __all__ = ["BenchRow", "run_bench", "summarize", "format_markdown", "PLANT_CASES", "shipped_agents",
-           "PaperGroup", "PAPER_GROUPS", "group_for", "references"]
+           "PaperGroup", "PAPER_GROUPS", "group_for", "references", "populations_dir", "trained_populations",
+           "population_row"]
 
 PLANT_CASES = {"nominal": {}, "resonances +10%": dict(freq=1.1, damping=1.1),
                "resonances -10%": dict(freq=0.9, damping=0.9)}
@@ -43,6 +44,12 @@ ENVS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
 def references() -> tuple[str, ...]:
     """The rows of the Thum environments: no compensation and every rule of the group filter."""
     return ("none", *registry.get("group-filter").rules)
+
+
+def env_entries(env_id: str) -> tuple[tuple[str, str], ...]:
+    """The (compensator, rule) rows another compensator adds to a Thum environment: every spec
+    whose ``bench`` names the environment's id (e.g. a plug-in's ``{"HDDTrackFollow-v0": (rule,)}``)."""
+    return tuple((s.name, rule) for s in registry.specs() for rule in s.bench.get(env_id, ()))
 
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
@@ -154,6 +161,18 @@ class BenchRow:
     diff_vs_ref: float = float("nan")
     diff_vs_ref_ci95: float = float("nan")
     note: str = ""
+    # a population row (``hdd-rro train --seeds``): :class:`hdd_rro_env.population.PopulationStats`
+    # of its members' per-episode J (mean_return etc. are the members' means)
+    seeds: tuple = ()
+    robust_rule: str = ""  # the rule of p_improve_vs_robust
+    iqm_J: float = float("nan")
+    iqm_J_ci95: tuple = ()
+    p_improve_vs_robust: float = float("nan")
+    p_improve_vs_robust_ci95: tuple = ()
+    p_improve_vs_paper: float = float("nan")
+    p_improve_vs_paper_ci95: tuple = ()
+    worst_seed_J: float = float("nan")
+    median_seed_J: float = float("nan")
 
     def set_reference(self, name: str, J: np.ndarray, J_ref: np.ndarray) -> None:
         """Record the paired difference of the per-episode costs ``J`` to those of ``name``."""
@@ -185,6 +204,44 @@ def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "gro
                 and (meta.parent / "model.zip").exists()):
             out.append(meta.parent)
     return out
+
+
+def populations_dir() -> Path:
+    """Where the trained populations live (``agents/populations``): one folder per recipe, its
+    members ``seed{N}`` (``hdd-rro train --seeds``)."""
+    return _zoo().parent / "populations"
+
+
+def trained_populations(env_id: str, compensator: str = "group-filter", drive: str = "thum2009",
+                        scenario: str = "nominal", root: Path | None = None) -> dict[str, list[Path]]:
+    """Recipe name → its members' run directories, for the populations under ``root`` (default
+    :func:`populations_dir`) trained on ``env_id``, ``compensator``, ``drive`` and ``scenario``."""
+    root = Path(root) if root is not None else populations_dir()
+    out = {}
+    for recipe in sorted(p for p in root.glob("*") if (p / "population.json").exists()):
+        members = shipped_agents(env_id, recipe, compensator, drive, scenario)
+        if members:
+            out[recipe.name] = members
+    return out
+
+
+def population_row(recipe: str, members: list, J: dict, paper, robust, **fields):
+    """The row of a population (of its members' row type, with ``fields`` set): the means of its
+    members' rows and the :func:`~hdd_rro_env.population.population_stats` of their per-episode
+    costs ``J[member.policy]`` against the ``paper`` and ``robust`` rules' on the same episodes."""
+    from .population import population_stats
+
+    M = np.array([J[m.policy] for m in members])
+    seeds = [int(m.policy.rsplit("seed", 1)[1]) for m in members]
+    stats_ = population_stats(M, seeds, J_robust=robust, J_paper=paper)
+    mean = {k: float(np.mean([getattr(m, k) for m in members])) for k in
+            ("mean_return", "sigma3_pct_pitch", "sigma3_worst_pct_pitch", "head_sigma3_worst_pct_pitch",
+             "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg", "settle_ms")}
+    row = type(members[0])(members[0].env, members[0].compensator, f"{recipe} ({len(members)} seeds)", True,
+                           members[0].episodes, return_ci95=ci95(-M.mean(axis=0)), **mean, **fields)
+    for k, v in stats_.as_dict().items():
+        setattr(row, k, tuple(v) if isinstance(v, list) else (float("nan") if v is None else v))
+    return row
 
 
 def _split_stats(r: EvalResult, sectors: int, revs: int) -> tuple[float, float]:
@@ -286,7 +343,8 @@ def _job_cost(job: tuple, episodes_per_case: int) -> float:
 
 
 def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, progress: bool = True,
-              groups=PAPER_GROUPS, backend: str = DEFAULT_BACKEND, workers: int | None = None):
+              groups=PAPER_GROUPS, backend: str = DEFAULT_BACKEND, workers: int | None = None,
+              populations: Path | None = None):
     """Evaluate every policy on the scenario set; returns (rows, results) where results maps
     (env label, policy) to its :class:`EvalResult` (for the plots). Paper groups are labelled
     ``<env id> [<label>]`` and their rows ``<policy>: <compensator>``.
@@ -296,7 +354,11 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     longest first: a row, or for a long row a chunk of its plant cases; the chunks come back
     merged in case order and every episode is computed as in the serial run, so every backend
     gives the same table bit for bit. From a script, call it under ``if __name__ == "__main__":``
-    (worker processes import the main module, as for any multiprocessing code)."""
+    (worker processes import the main module, as for any multiprocessing code).
+
+    Each population under ``populations`` (default :func:`populations_dir`) trained for an
+    environment or group gives one row (:func:`summarize`); its members are scored like the
+    shipped agents, on the same episodes, and kept in ``results`` under ``recipe/seedN``."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     # (env label, policy name, learned, agent run dir, env id, env kwargs, policy, case options)
@@ -304,8 +366,10 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     for env_id in envs:
         jobs += [(env_id, p, False, None, env_id, {"rro_lines": ()} if p == BOUND else {}, "none" if p == BOUND else p,
                   _CASE_OPTIONS) for p in references() + (BOUND,)]
-        jobs += [(env_id, run.name, True, run, env_id, None, None, _CASE_OPTIONS)
-                 for run in shipped_agents(env_id, zoo)]
+        jobs += [(env_id, rule, False, None, env_id, {"compensator": c}, rule, _CASE_OPTIONS)
+                 for c, rule in env_entries(env_id)]
+        runs = shipped_agents(env_id, zoo) + _members(trained_populations(env_id, root=populations))
+        jobs += [(env_id, _name(run), True, run, env_id, None, None, _CASE_OPTIONS) for run in runs]
     for g in groups:
         cases = g.case_options
         jobs.append((g.env_label, "none", False, None, g.env_id, g.kwargs, "none", cases))
@@ -313,8 +377,11 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
             jobs.append((g.env_label, f"{pol}: {c}", False, None, g.env_id, {**g.kwargs, "compensator": c}, pol,
                          cases))
         for c in dict.fromkeys(c for c, _ in g.entries):
-            jobs += [(g.env_label, run.name, True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
-                     for run in shipped_agents(g.env_id, zoo, c, g.kwargs.get("drive", "thum2009"))]
+            drive = g.kwargs.get("drive", "thum2009")
+            runs = shipped_agents(g.env_id, zoo, c, drive) + _members(trained_populations(g.env_id, c, drive,
+                                                                                          root=populations))
+            jobs += [(g.env_label, _name(run), True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
+                     for run in runs]
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     backend = backend_for(backend, {(j[5] or {}).get("compensator", "group-filter") for j in jobs})
     remote = backend != "serial" and workers > 1
@@ -348,6 +415,37 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
     return summarize(rows, results), results
 
 
+def _members(pops: dict[str, list[Path]]) -> list[Path]:
+    return [m for ms in pops.values() for m in ms]
+
+
+def _name(run: Path) -> str:
+    """A shipped agent by its folder's name, a population member as ``recipe/seedN``."""
+    return f"{run.parent.name}/{run.name}" if (run.parent / "population.json").exists() else run.name
+
+
+def _population_rows(env_rows: list[BenchRow], J: dict) -> list[BenchRow]:
+    """One row per population among ``env_rows`` (members named ``recipe/seedN``), against its
+    reference (the paper's rule, ``paper`` in the statistics) and the best fixed rule of the
+    same compensator on these episodes (``robust``; chosen on the scored episodes themselves,
+    which can only favour the rule)."""
+    out = []
+    for recipe in dict.fromkeys(r.policy.split("/")[0] for r in env_rows if "/" in r.policy):
+        members = [r for r in env_rows if r.policy.startswith(recipe + "/")]
+        c = members[0].compensator
+        fixed = [r.policy for r in env_rows if not r.learned and r.policy != "none" and r.compensator == c
+                 and not r.policy.startswith(BOUND)]
+        robust = min(fixed, key=lambda p: float(np.mean(J[p])))
+        row = population_row(recipe, members, J, J[members[0].reference], J[robust], robust_rule=robust)
+        Jm = np.mean([J[m.policy] for m in members], axis=0)
+        row.benefit = float(np.mean(J["none"] - Jm))
+        if members[0].reference == "thum-ltv":
+            row.benefit_ratio_vs_ltv = row.benefit / float(np.mean(J["none"] - J["thum-ltv"]))
+        row.set_reference(members[0].reference, Jm, J[members[0].reference])
+        out.append(row)
+    return out
+
+
 def _mark_identical(env_rows: list[BenchRow], J: dict) -> None:
     """Note rows whose per-episode costs equal an earlier row's, with the reason their
     compensator's spec gives (``identical_to``) where they are identical by construction."""
@@ -364,7 +462,8 @@ def _mark_identical(env_rows: list[BenchRow], J: dict) -> None:
 def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
     """Fill benefit, its ratio to Thum's and the paired difference to the reference (thum-ltv, or
     in a paper group the paper's rule for the row's compensator) per environment; add a
-    mean-over-seeds row for every learned algorithm with several seeds."""
+    mean-over-seeds row for every learned algorithm with several shipped seeds, and a population
+    row for every population (its members leave the table)."""
     out = []
     for env_id in dict.fromkeys(r.env for r in rows):
         env_rows = [r for r in rows if r.env == env_id]
@@ -387,7 +486,7 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                 r.set_reference("thum-ltv", J[r.policy], J["thum-ltv"])
             groups: dict[str, list[BenchRow]] = {}
             for r in env_rows:
-                if r.learned and "-seed" in r.policy:
+                if r.learned and "-seed" in r.policy and "/" not in r.policy:
                     groups.setdefault(r.policy.rsplit("-seed", 1)[0], []).append(r)
             for algo, rs in groups.items():
                 if len(rs) < 2:
@@ -402,6 +501,9 @@ def summarize(rows: list[BenchRow], results: dict) -> list[BenchRow]:
                 mean.benefit_ratio_vs_ltv = mean.benefit / b_ltv if b_ltv else float("nan")
                 mean.set_reference("thum-ltv", Jm, J["thum-ltv"])
                 env_rows.append(mean)
+        pops = _population_rows(env_rows, J)
+        # a population's members are kept in the results (the plots); the table shows the population
+        env_rows = [r for r in env_rows if "/" not in r.policy] + pops
         _mark_identical(env_rows, J)
         out += env_rows
     return out
@@ -416,7 +518,13 @@ COLUMNS = (("env", "env", None), ("compensator", "compensator", None), ("policy"
            ("sigma_rpes_nm", "σ(RPES) [nm] ↓", 2), ("sigma_nrpes_nm", "σ(NRPES) [nm]", 2), ("gm_db", "GM [dB] ↑", 1),
            ("pm_deg", "PM [deg] ↑", 1), ("settle_ms", "settle [ms] ↓", 1), ("benefit", "B ↑", 2),
            ("benefit_ratio_vs_ltv", "B/B(thum-ltv) ↑", 3), ("reference", "ref", None),
-           ("diff_vs_ref", "J − J(ref) ↓", 2), ("diff_vs_ref_ci95", "± 95 % CI", 2), ("note", "note", None))
+           ("diff_vs_ref", "J − J(ref) ↓", 2), ("diff_vs_ref_ci95", "± 95 % CI", 2), ("note", "note", None),
+           # a population's (hdd_rro_env.population.PopulationStats)
+           ("seeds", "seeds", None), ("robust_rule", "robust rule", None), ("iqm_J", "IQM J ↓", 2),
+           ("iqm_J_ci95", "IQM J 95 % CI", 2), ("p_improve_vs_robust", "P(J < J(robust)) ↑", 3),
+           ("p_improve_vs_robust_ci95", "its 95 % CI", 3), ("p_improve_vs_paper", "P(J < J(ref)) ↑", 3),
+           ("p_improve_vs_paper_ci95", "its 95 % CI", 3), ("worst_seed_J", "worst seed J ↓", 2),
+           ("median_seed_J", "median seed J", 2))
 COMPACT = ("env", "policy", "sigma3_pct_pitch", "head_sigma3_worst_pct_pitch", "benefit", "reference", "diff_vs_ref",
            "diff_vs_ref_ci95", "note")
 LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J, the benefit over no compensation, "
@@ -424,13 +532,19 @@ LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J,
           "the Thum environments, the paper's rule for the row's compensator in a paper group), negative = better "
           "than the reference; ± are 95 % confidence intervals (paired for differences); ↑/↓: higher/lower is "
           "better; worst case: the plant case with the largest 3σ (of the PES; of the absolute head position at the "
-          "plant substeps on a dual-stage drive, the IEEJ 2022 benchmark's headline, % of track pitch); an empty "
-          "cell: not applicable (e.g. no LTI add-on to take margins of).")
+          "plant substeps on a dual-stage drive, the IEEJ 2022 benchmark's headline, % of track pitch); a "
+          "population row (N seeds): the means of its members, IQM J the interquartile mean over seeds × episodes "
+          "and P(J < J(x)) the probability that a member beats rule x on an episode, with stratified-bootstrap "
+          "95 % CIs (robust rule: the compensator's best fixed rule on these episodes); an empty cell: not "
+          "applicable (e.g. no LTI add-on to take margins of).")
 
 
 def _cell(v, decimals) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)) or (isinstance(v, tuple | list) and not v):
         return ""
+    if isinstance(v, tuple | list):  # an interval [lo, hi], or a population's seeds
+        return "[" + ", ".join(_cell(x, decimals) for x in v) + "]" if decimals is not None else \
+            ",".join(str(x) for x in v)
     if decimals is None or isinstance(v, bool | str):
         return str(v)
     return f"{v:.{decimals}f}" if isinstance(v, float) else str(v)

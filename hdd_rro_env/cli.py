@@ -53,6 +53,29 @@ def _count_or_zero(text: str) -> int:
     return _integer(text, 0)
 
 
+def _compensator(text: str) -> str:
+    """A registered compensator, or a plug-in's import path or entry point name
+    (:mod:`hdd_rro_env.plugins`)."""
+    from .compensators import registry
+
+    try:
+        registry.get(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def _drive(text: str) -> str:
+    """A drive preset, or a plug-in's import path or entry point name (:mod:`hdd_rro_env.plugins`)."""
+    from . import drives
+
+    try:
+        drives.spec(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _duration(text: str) -> float:
     """A finite duration > 0 (s)."""
     try:
@@ -209,8 +232,9 @@ def _evaluate(args) -> int:
         name = args.policy
         comp = args.compensator or "group-filter"
         args.env = args.env or "HDDTrackFollow-v0"
-    if comp not in registry.names():
-        raise ValueError(f"unknown compensator {comp!r}; registered: {', '.join(registry.names())}")
+    registry.get(comp)  # a name, or a plug-in (its rules join the registry's)
+    if args.policy is not None and args.policy not in registry.rule_names():
+        raise ValueError(f"--policy must be one of {registry.rule_names()}, got {args.policy!r}")
     from .bench import PAPER_GROUPS
 
     trained = getattr(factory, "env_kwargs", {})  # a learned agent: the conditions it was trained for
@@ -230,6 +254,11 @@ def _evaluate(args) -> int:
 
         kw = dict(field_group(g.label if g is not None else args.env.split("-")[0][3:].lower()).kwargs)
     kw = {**kw, **trained, "compensator": comp, "scenario": scenario}
+    if args.drive is not None:
+        if args.model and args.drive != kw.get("drive", "thum2009"):
+            print(f"hdd-rro: note: scoring {name} on drive {args.drive}; it was trained on "
+                  f"{kw.get('drive', 'thum2009')}", file=sys.stderr)
+        kw["drive"] = args.drive
     seed0 = args.seed if args.seed is not None else EVAL_SEED0
     with warnings.catch_warnings():  # an override was said above
         warnings.simplefilter("ignore")
@@ -464,18 +493,22 @@ def _args_perf(f) -> None:
 
 
 def _args_evaluate(e) -> None:
+    from . import drives
     from .compensators import registry
 
     who = e.add_mutually_exclusive_group(required=True)
-    who.add_argument("--policy", choices=registry.rule_names(), metavar="POLICY",
+    who.add_argument("--policy", metavar="POLICY",
                      help="reference policy (a paper rule of the compensator): " + ", ".join(registry.rule_names()))
     who.add_argument("--model", help="a trained agent: a run directory saved by hdd-rro train, its model.zip, or a "
                      "shipped agent's name (hdd-rro zoo)")
     e.add_argument("--env", default=None, choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"),
                    help="default: the agent's (train.json), or HDDTrackFollow-v0")
-    e.add_argument("--compensator", default=None, choices=registry.names(), metavar="COMPENSATOR",
+    e.add_argument("--compensator", default=None, type=_compensator, metavar="COMPENSATOR",
                    help="evaluate on this compensator's paper episodes (default: the agent's, or group-filter): "
-                   + ", ".join(registry.names()))
+                   + ", ".join(registry.names()) + ", or a plug-in's module:attribute")
+    e.add_argument("--drive", default=None, type=_drive, metavar="DRIVE",
+                   help="the drive (default: the agent's, or the compensator's paper group's): a preset ("
+                   + ", ".join(drives.names()) + ") or a plug-in's module:attribute")
     e.add_argument("--scenario", default=None, choices=("nominal", "field"),
                    help="the episodes (default: the agent's training scenario, or nominal); scoring an agent on "
                    "others is said on stderr")
@@ -496,9 +529,9 @@ def _args_train(t) -> None:
     t.add_argument("--algo", required=True, choices=ALGOS,
                    help="ppo, sac, td3 (stable-baselines3) or recurrentppo (sb3-contrib, an LSTM policy)")
     t.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    t.add_argument("--compensator", default="group-filter", choices=registry.names(), metavar="COMPENSATOR",
+    t.add_argument("--compensator", default="group-filter", type=_compensator, metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
-                   + ", ".join(registry.names()))
+                   + ", ".join(registry.names()) + ", or a plug-in's module:attribute")
     from .bench import PAPER_GROUPS
 
     t.add_argument("--group", default=None, choices=[g.label for g in PAPER_GROUPS],
@@ -566,12 +599,13 @@ def _backend_args(p) -> None:
 
 
 def _args_sweep(w) -> None:
-    from .compensators import registry
 
     w.add_argument("--out", required=True, help="the sweep's folder (trials, checkpoints, results, best.json)")
-    w.add_argument("--algo", default="ppo", choices=("ppo", "sac", "td3"))
+    w.add_argument("--algo", default="ppo", choices=("ppo", "sac", "td3", "recurrentppo"),
+                   help="as hdd-rro train's (recurrentppo: validated with its LSTM state carried through each "
+                   "episode)")
     w.add_argument("--env", default="HDDTrackFollow-v0", choices=("HDDTrackFollow-v0", "HDDTrackSeek-v0"))
-    w.add_argument("--compensator", nargs="+", default=["group-filter"], choices=registry.names(),
+    w.add_argument("--compensator", nargs="+", default=["group-filter"], type=_compensator,
                    metavar="COMPENSATOR", help="one or more (a grid axis)")
     w.add_argument("--group", nargs="+", default=None, help="bench groups to train on (a grid axis; default: each "
                    "compensator's own)")

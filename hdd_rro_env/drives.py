@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
+from . import plugins
 from .blas_threads import one_thread
 
 if TYPE_CHECKING:
@@ -424,9 +425,13 @@ def _ieej2022() -> DriveSpec:
 PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA, _PEREZ, _IEEJ, _WU, _ieej2022())}
 
 
+#: plug-in drives resolved so far (:mod:`hdd_rro_env.plugins`), by the name they were asked for
+_PLUGINS: dict[str, DriveSpec] = {}
+
+
 def names() -> list[str]:
-    """Names of the drive presets."""
-    return list(PRESETS)
+    """Names of the drive presets, then the installed plug-ins' entry points."""
+    return list(dict.fromkeys([*PRESETS, *plugins.entry_point_names(plugins.DRIVES)]))
 
 
 def plant_cases(name: str) -> list[int]:
@@ -442,11 +447,19 @@ def sample_ms(name: str, samples: int = 1) -> float:
 
 
 def spec(name: str) -> DriveSpec:
-    """The preset ``name`` (ValueError listing the presets if unknown)."""
-    try:
-        return PRESETS[name]
-    except KeyError:
-        raise ValueError(f"unknown drive preset {name!r}; presets: {', '.join(PRESETS)}") from None
+    """The preset ``name``, or the plug-in drive it names (an import path ``"module:attribute"``
+    of a :class:`DriveSpec`, or an installed package's entry point in ``hdd_rro_env.drives``);
+    ValueError listing the presets otherwise."""
+    found = PRESETS.get(name) if isinstance(name, str) else None
+    if found is None and isinstance(name, str):
+        found = _PLUGINS.get(name)
+        if found is None:
+            found = plugins.resolve(plugins.DRIVES, name, DriveSpec, "drive")
+            if found is not None:  # carried under the name every process resolves
+                found = _PLUGINS[name] = found if found.name == name else replace(found, name=name)
+    if found is None:
+        raise ValueError(f"drive must be one of {names()} or an import path 'module:attribute', got {name!r}")
+    return found
 
 
 @one_thread()  # the same rounding in every process (hdd_rro_env.blas_threads)

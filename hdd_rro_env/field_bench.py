@@ -32,14 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import BenchRow, _cell, _progress_bar, _row, _zoo, ci95, shipped_agents
+from .bench import BenchRow, _cell, _progress_bar, _row, ci95, population_row, shipped_agents, trained_populations
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents",
-           "field_populations", "populations_dir"]
+           "field_populations"]
 
 
 @dataclass
@@ -55,17 +55,6 @@ class FieldRow(BenchRow):
     diff_vs_paper_ci95: float = float("nan")
     diff_vs_robust: float = float("nan")
     diff_vs_robust_ci95: float = float("nan")
-    # a population row (kind "population"): :class:`hdd_rro_env.population.PopulationStats` of its
-    # members' per-episode J (mean_return etc. are the members' means)
-    seeds: tuple = ()
-    iqm_J: float = float("nan")
-    iqm_J_ci95: tuple = ()
-    p_improve_vs_robust: float = float("nan")
-    p_improve_vs_robust_ci95: tuple = ()
-    p_improve_vs_paper: float = float("nan")
-    p_improve_vs_paper_ci95: tuple = ()
-    worst_seed_J: float = float("nan")
-    median_seed_J: float = float("nan")
 
 
 def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
@@ -76,41 +65,13 @@ def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
                           group.scenario)
 
 
-def populations_dir() -> Path:
-    """Where the trained populations live (``agents/populations``): one folder per recipe, its
-    members ``seed{N}`` (``hdd-rro train --seeds``)."""
-    return _zoo().parent / "populations"
-
-
 def field_populations(group: FieldGroup, root: Path | None = None) -> dict[str, list[Path]]:
     """Recipe name → its members' run directories, for the populations under ``root`` (default
-    :func:`populations_dir`) trained on ``group``'s environment, compensator, drive and scenario."""
-    root = Path(root) if root is not None else populations_dir()
-    out = {}
-    for recipe in sorted(p for p in root.glob("*") if (p / "population.json").exists()):
-        members = field_agents(group, recipe)
-        if members:
-            out[recipe.name] = members
-    return out
-
-
-def _population_row(group: FieldGroup, recipe: str, members: list, J: dict, paper, robust) -> FieldRow:
-    """The row of a population: its members' means and its :func:`population_stats`."""
-    from .population import population_stats
-
-    M = np.array([J[m.policy] for m in members])
-    seeds = [int(m.policy.rsplit("seed", 1)[1]) for m in members]
-    stats = population_stats(M, seeds, J_robust=robust, J_paper=paper)
-    mean = {k: float(np.mean([getattr(m, k) for m in members])) for k in
-            ("mean_return", "sigma3_pct_pitch", "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg", "settle_ms")}
-    Jm = M.mean(axis=0)
-    row = FieldRow(members[0].env, members[0].compensator, f"{recipe} ({len(members)} seeds)", True,
-                   members[0].episodes, mean["mean_return"], ci95(-Jm), mean["sigma3_pct_pitch"],
-                   mean["sigma_rpes_nm"], mean["sigma_nrpes_nm"], mean["gm_db"], mean["pm_deg"], mean["settle_ms"],
-                   scenario=group.scenario, group=group.label, kind="population")
-    for k, v in stats.as_dict().items():
-        setattr(row, k, tuple(v) if isinstance(v, list) else (float("nan") if v is None else v))
-    return row
+    :func:`~hdd_rro_env.bench.populations_dir`) trained on ``group``'s environment, compensator,
+    drive and scenario."""
+    kw = group.kwargs
+    return trained_populations(group.env_id, kw.get("compensator", "group-filter"), kw.get("drive", "thum2009"),
+                               group.scenario, root)
 
 
 def _row_task(args: tuple) -> tuple[FieldRow, object]:
@@ -142,8 +103,9 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
     """Headroom (the oracle from ``replicas`` replays per episode) and rows of every field group;
     returns (rows, results, headrooms) with results keyed by (env label, policy) like
     :func:`hdd_rro_env.bench.run_bench`'s. Each population of ``populations`` (default
-    :func:`populations_dir`) trained for a group gives one row of kind ``population`` (its members are
-    scored like agents, on the same episodes, and kept in ``results`` under ``recipe/seedN``)."""
+    :func:`~hdd_rro_env.bench.populations_dir`) trained for a group gives one row of kind
+    ``population`` (its members are scored like agents, on the same episodes, and kept in
+    ``results`` under ``recipe/seedN``)."""
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
     bar = _progress_bar(progress, len(groups))
@@ -167,7 +129,8 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
             none = J["none"]
             for recipe in pops:
                 members = [row for row, _ in done if row.kind == "member" and row.policy.startswith(recipe + "/")]
-                row = _population_row(g, recipe, members, J, paper, robust)
+                row = population_row(recipe, members, J, paper, robust, scenario=g.scenario, group=g.label,
+                                     kind="population", robust_rule=specs[2 + len(g.other_rules)][0])
                 J[row.policy] = np.mean([J[m.policy] for m in members], axis=0)
                 done.append((row, None))
             for row, r in done:

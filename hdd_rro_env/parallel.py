@@ -154,10 +154,11 @@ def forkserver():
 
 def backend_for(backend: str, compensators) -> str:
     """``backend``, or ``serial`` when one of ``compensators`` was registered in this process at
-    run time (a user's): another process would not know it."""
+    run time (a user's): another process would not know it. A plug-in's name (an import path,
+    an entry point) every process resolves, so it keeps ``backend``."""
     from .compensators import registry
 
-    return backend if all(registry.packaged(c) for c in compensators) else "serial"
+    return backend if all(registry.portable(c) for c in compensators) else "serial"
 
 
 def run_tasks(fn: Callable, tasks: Sequence, backend: str = DEFAULT_BACKEND, workers: int | None = None,

@@ -126,8 +126,12 @@ def spectrum_plot(curves: dict[str, tuple[np.ndarray, np.ndarray]], path: Path, 
     """Amplitude spectra: each entry is (f_hz, amplitude)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
+    top = 0.0
     for label, (f, a) in curves.items():
         ax.loglog(f[1:], a[1:], label=label, lw=0.8)
+        top = max(top, float(np.max(a[1:])))
+    # 80 dB below the largest line: a near-empty bin (a Nyquist bin at 1e-14) would squash the rest
+    ax.set_ylim(bottom=top * 1e-4)
     ax.set(xlabel="frequency [Hz]", ylabel=ylabel, title=title)
     ax.grid(True, which="both", alpha=0.3)
     _legend(ax)
@@ -235,20 +239,41 @@ def psd_histogram_plot(traces: dict[str, np.ndarray], fs_hz: float, spindle_hz: 
     return _save(fig, path)
 
 
+def _line_style(k: int, rule: bool) -> dict:
+    """The k-th series' style; a paper's rule (a row's reference) thicker and drawn over the rest."""
+    return {**series_style(k), "lw": 1.8, "zorder": 4} if rule else {**series_style(k), "lw": 0.9}
+
+
+def _ref_label(name: str, refs: set) -> str:
+    return f"{name} (paper's rule)" if name in refs and "paper" not in name else name
+
+
+def _members(env_id: str, row, results: dict) -> list:
+    """The results of a population row's members (``recipe/seedN``), or the row's own."""
+    if not row.seeds:
+        return [results[(env_id, row.policy)]]
+    recipe = row.policy.rsplit(" (", 1)[0]
+    return [r for (e, n), r in results.items() if e == env_id and n.startswith(recipe + "/")]
+
+
 def _addon_schedules(env_id: str, agents, results: dict, path: Path) -> Path:
-    """Mean over episodes of each schedulable gain of a paper group's agents (dashed) and of the
-    paper rule each is compared with (solid), one panel per gain name."""
+    """Mean over episodes of each schedulable gain of a paper group's agents (a population: the
+    mean over its members too) and of the paper rule each is compared with (thicker, on top), one
+    panel per gain name."""
     plt = _plt()
+    rows = {a.policy: a for a in agents}
     policies = list(dict.fromkeys(p for a in agents for p in (a.reference, a.policy) if p))
-    names = list(dict.fromkeys(n for p in policies for n in results[(env_id, p)].core.gain_names))
+    runs = {p: _members(env_id, rows[p], results) if p in rows else [results[(env_id, p)]] for p in policies}
+    names = list(dict.fromkeys(n for p in policies for n in runs[p][0].core.gain_names))
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names) + 0.6), sharex=True, squeeze=False)
     for k, p in enumerate(policies):
-        r = results[(env_id, p)]
+        r = runs[p][0]
         core = r.core
         t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
-        g = r.gains.mean(axis=0)
+        g = np.mean([m.gains.mean(axis=0) for m in runs[p]], axis=0)
         for j, n in enumerate(core.gain_names):
-            axes[names.index(n), 0].step(t, g[:, j], where="post", label=p, **series_style(k))
+            axes[names.index(n), 0].step(t, g[:, j], where="post", label=p,
+                                         **_line_style(k, any(p == a.reference for a in agents)))
     for n, (a,) in zip(names, axes):
         vals = np.concatenate([ln.get_ydata() for ln in a.get_lines()])
         a.set(ylabel=f"{n} (mean over episodes)", yscale="log" if np.all(vals > 0) else "linear")
@@ -290,21 +315,30 @@ def _env_figures(task: tuple) -> list[Path]:
     ax.set(ylabel="mean episode return ± 95 % CI (higher is better)", title=f"{env_id}: return per policy")
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out_dir / f"bench_{tag}_returns.png"))
-    # 2. PES envelope
+    # 2. PES envelope (a population: over its members' episodes); drawn thick: the paper's rules
+    # the agents are compared with (in a paper group every fixed rule is its own reference)
+    refs = {r.reference for r in env_rows if r.learned and r.reference}
+    lines = [(name, [r]) for (e, name), r in results.items() if e == env_id and "/" not in name]
+    lines += [(p.policy, _members(env_id, p, results)) for p in env_rows if p.seeds]
     fig, ax = plt.subplots(figsize=(8, 4))
-    for (e, name), r in results.items():
-        if e != env_id:
-            continue
-        Ts = r.core.drive.Ts
-        env_rms = np.sqrt(np.mean(r.pes_nm**2, axis=0)) / r.pitch_nm
-        w = max(1, int(round(0.5e-3 / Ts)))
+    for k, (name, runs) in enumerate(lines):
+        Ts, pitch = runs[0].core.drive.Ts, runs[0].pitch_nm
+        env_rms = 100 * np.sqrt(np.mean(np.concatenate([r.pes_nm for r in runs]) ** 2, axis=0)) / pitch
+        # smoothed over 0.5 ms, or 1/200 of a long episode, so that the envelope reads as one
+        w = max(1, int(round(max(0.5e-3, len(env_rms) * Ts / 200) / Ts)))
         sm = np.convolve(env_rms**2, np.ones(w) / w, mode="same") ** 0.5
-        ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, lw=0.9, label=name)
-    ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [track] (lower is better)",
+        ax.plot(np.arange(len(sm)) * Ts * 1e3, sm, label=_ref_label(name, refs), **_line_style(k, name in refs))
+    ax.set(xlabel="time [ms]", ylabel="RMS PES over episodes [% pitch] (lower is better)",
            title=f"{env_id}: PES envelope")
     ax.grid(True, alpha=0.3)
     _legend(ax)
     paths.append(_save(fig, out_dir / f"bench_{tag}_pes.png"))
+    for_rule: dict[str, list] = {}
+    for p in (r for r in env_rows if r.seeds):
+        for_rule.setdefault(p.robust_rule, []).append(p)
+    for k, (robust, pops) in enumerate(for_rule.items()):
+        paths.append(population_profile_plot(env_id, robust, pops[0].reference, pops, results,
+                                             out_dir / f"bench_{tag}_profile{'_' + str(k) if k else ''}.png"))
     if "[" in env_id:
         # paper groups: the agents' schedules of the add-on's gains against their papers'
         # rules; an adaptive table has no frozen |S|
@@ -312,6 +346,7 @@ def _env_figures(task: tuple) -> list[Path]:
             paths.append(_addon_schedules(env_id, [x for x in env_rows if x.learned], results,
                                           out_dir / f"bench_{tag}_gains.png"))
         return paths
+    env_rows = [r for r in env_rows if not r.seeds]  # below, per policy: a population's members are not rows
     # 3. gain schedules
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     k = 0
@@ -323,8 +358,9 @@ def _env_figures(task: tuple) -> list[Path]:
         t = np.arange(r.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
         g = r.gains.mean(axis=0)
         for i in range(n):  # one style per (policy, sub-filter), the same in both panels
-            axes[0].step(t, g[:, i], where="post", label=f"{name} K{i + 1}", **series_style(k))
-            axes[1].step(t, g[:, n + i], where="post", label=f"{name} ζ{i + 1}", **series_style(k))
+            style = _line_style(k, name in refs)
+            axes[0].step(t, g[:, i], where="post", label=f"{_ref_label(name, refs)} K{i + 1}", **style)
+            axes[1].step(t, g[:, n + i], where="post", label=f"{_ref_label(name, refs)} ζ{i + 1}", **style)
             k += 1
     axes[0].set(ylabel="K (mean over episodes)", title=f"{env_id}: gain schedules")
     axes[1].set(xlabel="time [ms]", ylabel="ζ", yscale="log")
@@ -334,9 +370,10 @@ def _env_figures(task: tuple) -> list[Path]:
     paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
     # 4. |S| at final gains
     fig, ax = plt.subplots(figsize=(8, 4))
+    k = 0
     for (e, name), r in results.items():
         addon = None
-        if e == env_id:
+        if e == env_id and "/" not in name:
             core = r.core
             last = np.maximum(r.lengths // core.n_interval - 1, 0)
             final = np.median(r.gains[np.arange(r.episodes), last], axis=0)
@@ -345,7 +382,8 @@ def _env_figures(task: tuple) -> list[Path]:
             continue
         f = np.union1d(np.geomspace(100, 0.49 / core.drive.Ts, 1500), core.harmonics_hz)
         S = core.drive.sensitivity(f, addon)
-        ax.semilogx(f, 20 * np.log10(np.abs(S)), lw=0.9, label=name)
+        ax.semilogx(f, 20 * np.log10(np.abs(S)), label=_ref_label(name, refs), **_line_style(k, name in refs))
+        k += 1
     ax.set(xlabel="frequency [Hz]", ylabel="|S| [dB] (lower is better at the RRO harmonics)",
            title=f"{env_id}: |S| at the final gains")
     ax.grid(True, which="both", alpha=0.3)
@@ -406,31 +444,32 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     return _save(fig, path)
 
 
-def population_profile_plot(env: str, rows, pops, results: dict, path: Path) -> Path:
-    """Performance profiles (Agarwal et al. 2021) of a group's populations: the fraction of runs
-    (seed × episode) whose J is at most τ times the robust rule's on that episode, and the paper's
-    rule's on the same axis; the robust rule itself is the step at τ = 1."""
+def population_profile_plot(env: str, robust: str, paper: str | None, pops, results: dict, path: Path) -> Path:
+    """Performance profiles (Agarwal et al. 2021) of a group's populations (their rows): the
+    fraction of runs (seed × episode) whose J is at most τ times the ``robust`` rule's on that
+    episode, and the ``paper`` rule's on the same axis; the robust rule itself is the step at
+    τ = 1. Rules are named by their rows' policy, members by ``recipe/seedN`` in ``results``."""
     from .population import performance_profile
 
     plt = _plt()
-    robust = next(r for r in rows if r.kind == "robust")
-    paper = next((r for r in rows if r.kind == "paper"), None)
-    J_rob = -results[(env, robust.policy)].returns
+    J_rob = -results[(env, robust)].returns
     curves = []
     for pop in pops:
         recipe = pop.policy.rsplit(" (", 1)[0]
         M = np.array([-results[(env, key[1])].returns for key in results if key[0] == env
                       and key[1].startswith(recipe + "/")])
         curves.append((pop.policy, M, {}))
-    if paper is not None:  # on top, in a style of its own
-        curves.append((f"paper: {paper.policy}", -results[(env, paper.policy)].returns,
+    if paper is not None and paper != robust:  # on top, in a style of its own
+        curves.append((f"paper's rule: {paper}", -results[(env, paper)].returns,
                        {"color": "0.25", "ls": ":", "lw": 2.0, "zorder": 5}))
     ratios = np.concatenate([(np.atleast_2d(M) / J_rob).ravel() for _, M, _ in curves])
     taus = np.linspace(min(0.5, float(np.min(ratios))), min(3.0, max(1.5, float(np.quantile(ratios, 0.99)))), 301)
     fig, ax = plt.subplots(figsize=(8, 4))
     for k, (label, M, style) in enumerate(curves):
         ax.plot(taus, performance_profile(M, J_rob, taus), label=label, **(style or series_style(k + 1)))
-    ax.axvline(1.0, color="0.4", lw=1.0, ls="--", label=robust.policy, zorder=5)
+    label = robust if robust.startswith("robust") else f"robust: {robust}"
+    ax.axvline(1.0, color="0.4", lw=1.0, ls="--", zorder=5,
+               label=label + (" (= the paper's rule)" if paper == robust else ""))
     ax.set(xlabel="τ: J / J(robust) on the same episode", ylabel="fraction of runs with J ≤ τ·J(robust) ↑",
            title=f"{env}: performance profiles over seeds × episodes")
     _legend(ax)
@@ -451,7 +490,10 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         paths.append(field_vs_robust_plot(rs, out_dir / f"bench_{tag}_vs_robust.png"))
         pops = [r for r in rs if r.kind == "population"]
         if pops:
-            paths.append(population_profile_plot(env, rs, pops, results, out_dir / f"bench_{tag}_profile.png"))
+            robust = next(r.policy for r in rs if r.kind == "robust")
+            paper = next((r.policy for r in rs if r.kind == "paper"), None)
+            paths.append(population_profile_plot(env, robust, paper, pops, results,
+                                                 out_dir / f"bench_{tag}_profile.png"))
         agents = [r for r in rs if r.kind == "agent"]
         if not agents:
             continue

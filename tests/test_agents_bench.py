@@ -186,7 +186,7 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
     for env, p in (("HDDTrackFollow-v0 [perez2008]", "arc-paper: arc-lms128"),
                    ("HDDTrackFollow-v0 [fujimoto2005]", "rptc-paper: rptc-ff"),
                    ("HDDTrackSeek-v0 [nishina2009]", "rptc-no-relearn: rptc-relearn"),
-                   ("HDDTrackSeek-v0 [nishina2009]", "nishina-ppo-seed0"),
+                   ("HDDTrackSeek-v0 [nishina2009]", "nishina-ppo (10 seeds)"),
                    ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0"),
                    ("HDDTrackFollow-v0 [ieej2022]", "thum-ltv: group-filter"),
                    ("HDDTrackFollow-v0 [ieej2022]", "afc-paper: afc-mfxlms-kalman"),
@@ -215,3 +215,14 @@ def test_the_bench_figures_drawn_by_workers_are_those_drawn_here(tmp_path):
     there = bench_plots(rows, results, tmp_path / "there", backend="process", workers=2)
     assert [p.name for p in here] == [p.name for p in there] and len(here) >= 3
     assert all(a.read_bytes() == b.read_bytes() for a, b in zip(here, there))
+
+
+def test_no_two_lines_of_a_bench_figure_look_alike(tmp_path, distinct_lines):
+    from hdd_rro_env import plots
+    from hdd_rro_env.bench import PAPER_GROUPS, run_bench
+
+    groups = [g for g in PAPER_GROUPS if g.label == "wu2007"]
+    rows, results = run_bench(1, envs=("HDDTrackFollow-v0",), groups=groups, progress=False, backend="serial")
+    plots.bench_plots(rows, results, tmp_path)
+    assert {"bench_trackfollow_pes.png", "bench_trackfollow_gains.png", "bench_trackfollow_sensitivity.png",
+            "bench_trackfollow_wu2007_gains.png"} <= set(distinct_lines)

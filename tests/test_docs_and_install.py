@@ -23,12 +23,44 @@ def test_the_readme_python_example_runs(tmp_path):
     assert "3σ PES" in out.stdout and "Thum better on" in out.stdout
 
 
-def test_the_documentation_site_builds_strictly(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+def test_the_site_builds_strictly_and_works_opened_from_disk(tmp_path):
+    from html.parser import HTMLParser
+    from urllib.parse import unquote, urlsplit
+
+    site = tmp_path / "site"
+    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(site)],
                          cwd=ROOT, capture_output=True, text=True, timeout=300,
                          env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
     assert out.returncode == 0, out.stdout + out.stderr
-    assert (tmp_path / "site" / "reproductions" / "wu2007" / "index.html").exists()
+
+    class Links(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.nav, self.images = [], []
+
+        def handle_starttag(self, tag, attrs):
+            a = dict(attrs)
+            if tag == "a" and "md-nav__link" in (a.get("class") or "") and a.get("href"):
+                self.nav.append(a["href"])
+            if tag == "img" and a.get("src"):
+                self.images.append(a["src"])
+
+    referenced = set()
+    pages = [p for p in site.rglob("*.html") if p.name != "404.html"]
+    for page in pages:
+        links = Links()
+        links.feed(page.read_text())
+        assert links.nav, page
+        for href in links.nav:  # from file:// a folder link shows a listing: every link is a page
+            path = urlsplit(href).path
+            if path:
+                assert path.endswith(".html") and (page.parent / unquote(path)).resolve().is_file(), (page, href)
+        referenced |= {(page.parent / unquote(src)).resolve() for src in links.images if not src.startswith("http")}
+    figures = {p.resolve() for p in site.glob("*.png")}
+    assert figures and not figures - referenced, sorted(p.name for p in figures - referenced)
+    assert (site / "search" / "search_index.js").exists()  # the offline plugin: search without a server
+    shipped = {p.name for p in (ROOT / "docs").glob("*.png")}
+    assert shipped == {p.name for p in figures}
 
 
 def test_an_install_adds_only_hdd_rro_env_and_its_agents_load_by_name(tmp_path):
@@ -56,7 +88,7 @@ def test_an_install_adds_only_hdd_rro_env_and_its_agents_load_by_name(tmp_path):
 def test_zoo_lists_every_shipped_agent_with_its_steps_and_bench_score(capsys, tmp_path):
     from hdd_rro_env.cli import main
 
-    bench = [{"policy": "nishina-ppo-seed0", "learned": True, "reference": "rptc-paper: rptc-relearn",
+    bench = [{"policy": "wu-mfxlms-ppo-seed0", "learned": True, "reference": "afc-paper: afc-mfxlms",
               "diff_vs_ref": -18.6, "diff_vs_ref_ci95": 0.1}]
     (tmp_path / "bench.json").write_text(json.dumps(bench))
     assert main(["zoo", "--format", "json", "--bench", str(tmp_path / "bench.json")]) == 0
@@ -65,8 +97,8 @@ def test_zoo_lists_every_shipped_agent_with_its_steps_and_bench_score(capsys, tm
                for m in pop.parent.glob("seed*/train.json")]
     assert len(rows) == len(list((ROOT / "agents" / "zoo").glob("*/train.json"))) + len(members)
     assert all(rows[f"{m.parent.parent.name}/{m.parent.name}"]["population"] == m.parent.parent.name for m in members)
-    r = rows["nishina-ppo-seed0"]
-    assert r["env"] == "HDDTrackSeek-v0" and r["compensator"] == "rptc-relearn" and r["steps"] % 8192 == 0
+    r = rows["wu-mfxlms-ppo-seed0"]
+    assert r["env"] == "HDDTrackFollow-v0" and r["compensator"] == "afc-mfxlms" and r["steps"] % 8192 == 0
     assert r["bench_diff_vs_ref"] == -18.6 and rows["follow-sac-seed0"]["bench_diff_vs_ref"] is None
 
 
@@ -85,3 +117,4 @@ def test_zoo_groups_the_population_members_by_recipe(capsys):
     out = capsys.readouterr().out
     assert "| follow-field-ppo-residual | HDDTrackFollow-v0 | field |" in out and "0–9 (10)" in out
     assert "follow-field-ppo-residual/seed3" not in out  # the members are grouped, not listed one by one
+

@@ -173,7 +173,7 @@ def test_an_agent_against_a_rule_gives_the_paired_difference_on_the_same_episode
     assert "--against: 'afc-paper' is not a rule of compensator 'group-filter'" in capsys.readouterr().err
 
 
-def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_path):
+def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_path, distinct_lines):
     from dataclasses import replace
 
     from hdd_rro_env.agents.train import train_population
@@ -194,7 +194,7 @@ def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_pat
     M = np.array([-results[(env, f"tiny-field/seed{s}")].returns for s in (0, 1)])
     robust = next(r for r in rows if r.kind == "robust")
     J_rob = -results[(env, robust.policy)].returns
-    assert row.seeds == (0, 1) and row.iqm_J == pytest.approx(pop.iqm(M))
+    assert row.seeds == (0, 1) and row.iqm_J == pytest.approx(pop.iqm(M)) and row.robust_rule == robust.policy
     assert row.p_improve_vs_robust == pytest.approx(pop.probability_of_improvement(M, J_rob))
     assert row.iqm_J_ci95[0] <= row.iqm_J <= row.iqm_J_ci95[1]
     assert row.diff_vs_robust == pytest.approx(float(np.mean(M.mean(axis=0) - J_rob)))
@@ -203,3 +203,29 @@ def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_pat
     assert isinstance(d["iqm_J_ci95"], tuple | list) and len(d["p_improve_vs_paper_ci95"]) == 2
     paths = field_plots(rows, results, tmp_path / "figs")
     assert (tmp_path / "figs" / "bench_field_trackfollow_profile.png") in paths
+
+
+def test_a_nominal_population_is_one_row_against_the_paper_and_the_best_fixed_rule(tmp_path, distinct_lines):
+    from hdd_rro_env.agents.train import train_population
+
+    from hdd_rro_env import bench
+    from hdd_rro_env.plots import bench_plots
+
+    train_population([0, 1], tmp_path / "pops" / "tiny", backend="serial", progress=False, **TINY)
+    (tmp_path / "zoo").mkdir()
+    rows, results = bench.run_bench(2, envs=("HDDTrackFollow-v0",), zoo=tmp_path / "zoo", progress=False, groups=(),
+                                    backend="serial", populations=tmp_path / "pops")
+    assert [r.policy for r in rows if r.learned] == ["tiny (2 seeds)"]  # its members leave the table
+    row = next(r for r in rows if r.learned)
+    env = row.env
+    M = np.array([-results[(env, f"tiny/seed{s}")].returns for s in (0, 1)])
+    fixed = {r.policy: -results[(env, r.policy)].returns for r in rows
+             if not r.learned and r.policy not in ("none", bench.BOUND)}
+    best = min(fixed, key=lambda p: fixed[p].mean())
+    assert row.robust_rule == best and row.reference == "thum-ltv" and row.seeds == (0, 1)
+    assert row.p_improve_vs_robust == pytest.approx(pop.probability_of_improvement(M, fixed[best]))
+    assert row.p_improve_vs_paper == pytest.approx(pop.probability_of_improvement(M, fixed["thum-ltv"]))
+    assert row.iqm_J == pytest.approx(pop.iqm(M)) and row.median_seed_J == pytest.approx(np.median(M.mean(axis=1)))
+    assert row.diff_vs_ref == pytest.approx(float(np.mean(M.mean(axis=0) - fixed["thum-ltv"])))
+    paths = bench_plots(rows, results, tmp_path / "figs")
+    assert tmp_path / "figs" / "bench_trackfollow_profile.png" in paths

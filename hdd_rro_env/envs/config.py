@@ -165,11 +165,8 @@ class TrackFollowConfig:
 
     def __post_init__(self) -> None:
         _check_types(self)
-        _check("drive", self.drive in drives.PRESETS, f"one of {list(drives.PRESETS)}", self.drive)
-        comps = registry.names()
-        _check("compensator", isinstance(self.compensator, str) and self.compensator in comps, f"one of {comps}",
-               self.compensator)
-        spec = registry.get(self.compensator)
+        drives.spec(self.drive)  # a preset or a plug-in (ValueError naming the field otherwise)
+        spec = registry.get(self.compensator)  # likewise
         object.__setattr__(self, "compensator_options", spec.parse_options(self.compensator_options))
         if self.design is None:
             object.__setattr__(self, "design", designs.DEFAULT_GROUP_FILTER.get(self.drive, "thum2009"))
@@ -353,7 +350,7 @@ class TrackSeekConfig(TrackFollowConfig):
         _check("seek_tracks", 1 <= lo <= hi <= 100_000, "(lo, hi) with 1 <= lo <= hi <= 1e5", self.seek_tracks)
         _check("seek_mode", self.seek_mode in ("move", "instant"), "'move' or 'instant'", self.seek_mode)
         _check("seek_time_ms", 0.05 <= self.seek_time_ms <= 20.0, "in [0.05, 20] ms", self.seek_time_ms)
-        rev_ms = 1e3 / drives.spec(self.drive).spindle_hz if self.drive in drives.PRESETS else 0.0
+        rev_ms = 1e3 / drives.spec(self.drive).spindle_hz
         if self.decision_ms is None and rev_ms:  # the divisor of the revolution nearest 0.5 ms
             S, ts_ms = drives.spec(self.drive).sectors, drives.sample_ms(self.drive)
             n = min((k for k in range(1, S + 1) if S % k == 0), key=lambda k: (abs(k * ts_ms - 0.5), k))

@@ -133,7 +133,7 @@ def figures(out_dir: Path) -> list[Path]:
             ("figs8_9_runout_change", rigid, True, "Figs. 8-9: runout change at t = 0, nominal plant"),
             ("fig10_detailed_plant", nom, True, "Fig. 10: runout change at t = 0, plant with resonances"),
             ("fig11_model_error", rigid_body_drive(1.1, MODEL_ERROR_TD), False,
-             "Fig. 11: 1.1 kp/(m s²) e^{-s Td}, no runout change")):
+             "Fig. 11: 1.1 kp/(m s²) e^(−s·Td), no runout change")):
         (y0, t0), (y1, _) = _change_run(drive, False, change), _change_run(drive, True, change)
         t = (np.arange(len(y0)) - t0) * Ts
         paths.append(plots.time_traces(t, {"RPTC": y0, "RPTC with re-learning": y1},
