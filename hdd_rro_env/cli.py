@@ -122,8 +122,21 @@ def writable_dir(path: str | Path, flag: str, results=(), overwrite: bool = Fals
 def _drives(args) -> int:
     from . import drives
 
+    names = args.drive or drives.names()
+    if args.write:
+        from . import drive_files
+
+        if len(names) != 1:
+            raise ValueError(f"--write: give one drive to write, got {len(names)}")
+        out = Path(args.write)
+        if not drive_files.is_drive_file(out):
+            raise ValueError(f"--write: the file name must end in .toml or .json, got {args.write!r}")
+        if out.exists() and not args.overwrite:
+            raise ValueError(f"--write: {out} exists; pass --overwrite to replace it")
+        drive_files.write(names[0], out)
+        print(f"wrote {out} (drive {names[0]}); use it as drive={str(out)!r}", file=sys.stderr)
     rows = []
-    for name in drives.names():
+    for name in names:
         d = drives.load(name)
         m = d.margins()
         s = d.spec
@@ -465,6 +478,13 @@ def _bench(args) -> int:
 
 
 def _args_drives(d) -> None:
+    d.add_argument("drive", nargs="*", type=_drive, metavar="DRIVE",
+                   help="drives to list (default: every preset): a preset, a drive file (.toml, .json) or a "
+                   "plug-in's module:attribute")
+    d.add_argument("--write", metavar="FILE", default=None,
+                   help="write the one DRIVE given as a drive file (.toml or .json by the name), to edit into "
+                   "your own")
+    d.add_argument("--overwrite", action="store_true", help="with --write: replace an existing file")
     d.add_argument("--format", choices=("table", "json"), default="table",
                    help="a table (default) or JSON on stdout")
 
@@ -735,7 +755,8 @@ def _args_bench(b) -> None:
 
 #: subcommand -> (help, its arguments, what it runs)
 COMMANDS = {
-    "drives": ("list the drive presets with their loop margins", _args_drives, _drives),
+    "drives": ("list the drive presets (or given drives) with their loop margins; write one as a drive file",
+               _args_drives, _drives),
     "reproduce": ("reproduce a paper's numbers (and figures with --out)", _args_reproduce, _reproduce),
     "perf": ("benchmark the compiled loop against dlsim and a numpy loop", _args_perf, _perf),
     "evaluate": ("score a reference policy or a trained agent on held-out episodes", _args_evaluate, _evaluate),

@@ -447,18 +447,23 @@ def sample_ms(name: str, samples: int = 1) -> float:
 
 
 def spec(name: str) -> DriveSpec:
-    """The preset ``name``, or the plug-in drive it names (an import path ``"module:attribute"``
-    of a :class:`DriveSpec`, or an installed package's entry point in ``hdd_rro_env.drives``);
-    ValueError listing the presets otherwise."""
+    """The preset ``name``; a drive file (a path ending in .toml or .json,
+    :mod:`hdd_rro_env.drive_files`); or the plug-in drive it names (an import path
+    ``"module:attribute"`` of a :class:`DriveSpec`, or an installed package's entry point in
+    ``hdd_rro_env.drives``). ValueError listing the presets otherwise."""
     found = PRESETS.get(name) if isinstance(name, str) else None
     if found is None and isinstance(name, str):
         found = _PLUGINS.get(name)
         if found is None:
-            found = plugins.resolve(plugins.DRIVES, name, DriveSpec, "drive")
+            from . import drive_files
+
+            found = (drive_files.read(name) if drive_files.is_drive_file(name)
+                     else plugins.resolve(plugins.DRIVES, name, DriveSpec, "drive"))
             if found is not None:  # carried under the name every process resolves
                 found = _PLUGINS[name] = found if found.name == name else replace(found, name=name)
     if found is None:
-        raise ValueError(f"drive must be one of {names()} or an import path 'module:attribute', got {name!r}")
+        raise ValueError(f"drive must be one of {names()}, a drive file (.toml, .json) or an import path "
+                         f"'module:attribute', got {name!r}")
     return found
 
 

@@ -1,0 +1,239 @@
+"""Drives as data: a :class:`~hdd_rro_env.drives.DriveSpec` read from, and written to, a TOML or
+JSON file.
+
+The file holds the fields of :class:`~hdd_rro_env.drives.DriveSpec` by name, nested as the
+dataclasses are (``plant``, ``controller``, ``secondary``, ``variants``; a section is a table with
+``num`` and ``den``, coefficients highest power first). A field left out takes the dataclass's
+default. Every value is checked against the field's type, and an unknown or mistyped field is an
+error that names it (``plant.sections[2].den``) and the allowed ones; the dataclasses then check
+the physics (a proper section, rpm > 0, one variation per actuator path...). Numbers are float64:
+TOML and JSON carry a float's shortest repr, so a file written by :func:`write` reads back to a
+bit-identical drive. See ``docs/drives.md`` for the format with an example.
+
+``gym.make(..., drive="path/to/drive.toml")`` takes such a file directly (any name ending in
+``.toml`` or ``.json``); ``hdd-rro drive NAME --out FILE`` writes a preset (or a plug-in) as one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import types
+import typing
+from dataclasses import MISSING, fields, is_dataclass
+from pathlib import Path
+from typing import Literal, Union
+
+from . import drives
+from .drives import DriveSpec
+from .results_io import write_atomic
+
+__all__ = ["read", "write", "to_dict", "from_dict", "is_drive_file", "SUFFIXES"]
+
+SUFFIXES = (".toml", ".json")
+
+
+def is_drive_file(name: object) -> bool:
+    """Whether ``name`` names a drive file (a path ending in .toml or .json)."""
+    return isinstance(name, str | Path) and str(name).lower().endswith(SUFFIXES)
+
+
+def _type_name(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " or ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is tuple:
+        args = typing.get_args(tp)
+        return f"a list of {_type_name(args[0])}" if len(args) == 2 and args[1] is Ellipsis else \
+            f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+    if origin is dict:
+        return f"a table of {_type_name(typing.get_args(tp)[1])}"
+    if is_dataclass(tp):
+        return f"a table ({tp.__name__})"
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false",
+            type(None): "nothing"}.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+def _build(tp, value, where: str):
+    """``value`` (parsed TOML/JSON) as the type ``tp``; ValueError naming ``where`` otherwise."""
+    origin = typing.get_origin(tp)
+
+    def bad() -> ValueError:
+        return ValueError(f"{where}: must be {_type_name(tp)}, got {value!r}")
+
+    if origin in (Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return _build(a, value, where)
+            except ValueError:
+                continue
+        raise bad()
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise bad()
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise bad()
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_build(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise bad()
+        return tuple(_build(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise bad()
+        _, vt = typing.get_args(tp)
+        return {str(k): _build(vt, v, _at(where, k)) for k, v in value.items()}
+    if is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise bad()
+        return from_dict(tp, value, where)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise bad()
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad()
+        return value
+    if tp is bool or tp is str:
+        if not isinstance(value, tp):
+            raise bad()
+        return value
+    raise TypeError(f"{where}: no reader for {tp!r}")  # pragma: no cover - a field type added without one
+
+
+def _at(where: str, key) -> str:
+    return f"{where}.{key}" if where else str(key)
+
+
+def from_dict(cls, data: dict, where: str = ""):
+    """An instance of the dataclass ``cls`` from ``data`` (nested dataclasses from nested tables),
+    every field checked; an unknown key is an error listing the allowed ones. ``where``: the
+    field path of ``data`` in errors."""
+    hints = typing.get_type_hints(cls, vars(sys.modules[cls.__module__]))
+    names = [f.name for f in fields(cls) if f.init]
+    here = f"{where}: " if where else ""
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ValueError(f"{here}unknown field(s) {unknown}; allowed: {names}")
+    missing = [f.name for f in fields(cls) if f.init and f.name not in data and f.default is MISSING
+               and f.default_factory is MISSING]
+    if missing:
+        raise ValueError(f"{here}missing field(s) {missing}")
+    kw = {k: _build(hints[k], v, _at(where, k)) for k, v in data.items()}
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{here}{e}") from None
+
+
+def _plain(value):
+    """A dataclass tree as tables, lists and numbers: every field, defaults included (the file
+    says everything), except those that are None (TOML has no null; None is their default)."""
+    if is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in fields(value)
+                if f.init and getattr(value, f.name) is not None}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def to_dict(spec: DriveSpec) -> dict:
+    """``spec`` as a plain mapping (what :func:`write` stores)."""
+    return _plain(spec)
+
+
+def read(path: str | Path) -> DriveSpec:
+    """The drive in the TOML or JSON file ``path``."""
+    path = Path(path)
+    if path.suffix.lower() not in SUFFIXES:
+        raise ValueError(f"drive file {path}: the name must end in {' or '.join(SUFFIXES)}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ValueError(f"drive file {path}: cannot be read ({e.strerror})") from None
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            import tomllib  # Python 3.11+
+
+            data = tomllib.loads(text)
+    except (ValueError, ImportError) as e:
+        raise ValueError(f"drive file {path}: not valid {path.suffix.lstrip('.').upper()} ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"drive file {path}: must hold a table of the drive's fields")
+    try:
+        return from_dict(DriveSpec, data)
+    except ValueError as e:
+        raise ValueError(f"drive file {path}: {e}") from None
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) else "nan"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string is a JSON string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"no TOML for {type(v).__name__}")  # pragma: no cover
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() and k.isascii() else json.dumps(k)
+
+
+def _toml_table(d: dict, prefix: str, out: list[str]) -> None:
+    """Scalars and short lists first, then sub-tables and arrays of tables."""
+    tables = {k: v for k, v in d.items() if isinstance(v, dict) or (isinstance(v, list) and v and
+                                                                        all(isinstance(x, dict) for x in v))}
+    for k, v in d.items():
+        if k not in tables:
+            out.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    for k, v in tables.items():
+        name = f"{prefix}{_toml_key(k)}"
+        if isinstance(v, dict):
+            out += ["", f"[{name}]"]
+            _toml_table(v, name + ".", out)
+        else:
+            for item in v:
+                out += ["", f"[[{name}]]"]
+                _toml_table(item, name + ".", out)
+
+
+def write(spec: DriveSpec | str, path: str | Path) -> Path:
+    """Write ``spec`` (or the preset or plug-in of that name) as TOML or JSON, by ``path``'s suffix."""
+    spec = drives.spec(spec) if isinstance(spec, str) else spec
+    path = Path(path)
+    data = to_dict(spec)
+    if path.suffix.lower() == ".json":
+        text = json.dumps(data, indent=2) + "\n"
+    elif path.suffix.lower() == ".toml":
+        lines = [f"# {spec.name}: {spec.description}", f"# {spec.source}", ""]
+        # variants of one PlantVariation per path are arrays of inline tables (TOML has no array of
+        # tables under a table's key otherwise)
+        _toml_table({k: v for k, v in data.items() if k != "variants"}, "", lines)
+        if data.get("variants"):
+            lines += ["", "[variants]"]
+            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["variants"].items()]
+        text = "\n".join(lines) + "\n"
+    else:
+        raise ValueError(f"drive file {path}: the name must end in {' or '.join(SUFFIXES)}")
+    return write_atomic(path, text.encode())
