@@ -3,14 +3,15 @@ pyproject.toml), so that worker processes, Ray workers and every ``hdd-rro`` com
 
 - ``PEAK_700``: a linear add-on, Thum et al.'s 700 Hz sub-filter (eq. 28) at K = 1, ζ = 0.02 as a
   fixed peak filter whose output gain g in [0, 0.75] is the action; its rule plays g = 0.5.
-- ``thum2009_spinning``: Thum et al.'s drive with a spinning disk under it: the preset is a
-  dissected drive read by a laser vibrometer (sensor and torque noise only); here its NRRO adds
-  the IEEJ benchmark's disk-flutter and suspension modes.
+- ``thum2009_spinning``: a drive file shipped with the package, ``thum2009_spinning.toml``: Thum
+  et al.'s drive with a spinning disk under it (the preset is a dissected drive read by a laser
+  vibrometer, sensor and torque noise only; this file leaves ``nrro_modes`` out, so its NRRO adds
+  the IEEJ benchmark's disk-flutter and suspension modes).
 """
 
-from dataclasses import replace
+from pathlib import Path
 
-from hdd_rro_env import drives
+from hdd_rro_env import drive_files
 from hdd_rro_env.compensators import GroupFilter, linear_spec
 from hdd_rro_env.designs import THUM2009
 
@@ -30,7 +31,5 @@ PEAK_700 = linear_spec("peak-700", system=_peak_700hz, gain_names=("g",), gain_r
 
 
 def thum2009_spinning():
-    """Thum et al.'s drive with the IEEJ benchmark's disk-flutter NRRO modes (nrro_modes=None)."""
-    return replace(drives.spec("thum2009"), name="thum2009-spinning", nrro_modes=None,
-                   description="thum2009 on a spinning disk: the IEEJ disk-flutter and suspension NRRO modes",
-                   source="example plug-in; Thum et al. 2009 with the IEEJ 2022 NRRO modes")
+    """The drive of the file beside this module (hdd_rro_env.drive_files)."""
+    return drive_files.read(Path(__file__).with_name("thum2009_spinning.toml"))
