@@ -521,8 +521,9 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
                 w = running[sel][:, :, None]
                 gains = res.gains[sel][:, :, :1] * res.gains[sel][:, :, 1:2] if switch else res.gains[sel]
                 g = (gains * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1)
-                for j in range(len(panels)):
-                    axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label, **series_style(k))
+                for j in range(len(panels)):  # the paper's and the robust rule thick, over the agents
+                    axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label,
+                                    **_line_style(k, r.kind in ("paper", "robust")))
                 k += 1
         for n, (a,) in zip(panels, axes):
             a.set(ylabel=f"{n} (mean)", yscale="linear" if switch else "log")

@@ -226,3 +226,28 @@ def test_no_two_lines_of_a_bench_figure_look_alike(tmp_path, distinct_lines):
     plots.bench_plots(rows, results, tmp_path)
     assert {"bench_trackfollow_pes.png", "bench_trackfollow_gains.png", "bench_trackfollow_sensitivity.png",
             "bench_trackfollow_wu2007_gains.png"} <= set(distinct_lines)
+
+
+def test_a_recurrent_trial_of_a_sweep_is_validated_with_its_lstm_state(monkeypatch):
+    from hdd_rro_env.agents.sweep import _validation_return
+    from hdd_rro_env.agents.train import build_training
+
+    model, venv, eval_env, _, _ = build_training("recurrentppo", "HDDTrackFollow-v0", 0, "group-filter", None, None,
+                                                 hp_overrides={"n_steps": 16, "batch_size": 32, "n_epochs": 1})
+    calls = []
+    predict = model.predict
+
+    def spy(obs, state=None, episode_start=None, deterministic=False):
+        calls.append(state is not None)
+        return predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+
+    monkeypatch.setattr(model, "predict", spy)
+    try:
+        assert np.isfinite(_validation_return(model, eval_env, episodes=2))
+    finally:
+        venv.close()
+        eval_env.close()
+    assert calls and all(calls[1:])  # the state of each step goes into the next
+    from hdd_rro_env.cli import build_parser
+
+    assert build_parser("sweep").parse_args(["sweep", "--out", "x", "--algo", "recurrentppo"]).algo == "recurrentppo"

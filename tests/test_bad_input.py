@@ -322,3 +322,38 @@ def test_pickle_is_never_loaded_from_a_recording(tmp_path):
     path = tmp_path / "evil.npz"
     np.savez(path, rro=np.zeros((1, 4)), extra=np.array([pickle.dumps(1)], dtype=object))
     assert load_recorded(path, 4, pitch_nm=100.0).rro.shape == (1, 4)  # the object array is never read
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(compensator="afc-fxlms", zeta_range=(0.001, 0.1)), "zeta_range"),
+    (dict(compensator="afc-mfxlms-kalman", drive="wu2007", k_max_scale=1.2), "k_max_scale"),
+    (dict(compensator="arc-lms128", drive="perez2008", residual_range=3.0), "residual_range"),
+    (dict(compensator="rptc-ff", drive="fujimoto2005", design="ieej2022-fans"), "design"),
+])
+def test_a_keyword_the_compensator_does_not_read_is_refused_not_ignored(kw, name):
+    with pytest.raises(ValueError, match=rf"^{name}: compensator '{kw['compensator']}' does not read it"):
+        gym.make("HDDTrackFollow-v0", **kw)
+
+
+def test_a_spec_that_declares_residual_without_implementing_it_is_refused():
+    from hdd_rro_env import compensators
+    from hdd_rro_env.compensators.linear import linear_spec
+
+    plain = linear_spec("declares-residual", system=lambda d: _one_pole(d), gain_names=("g",),
+                        gain_ranges=((0.0, 1.0),), nominal_gains=(0.5,))
+    from dataclasses import replace
+
+    compensators.register(replace(plain, action_modes=("absolute", "residual")))
+    try:
+        gym.make("HDDTrackFollow-v0", compensator="declares-residual")  # absolute: fine
+        with pytest.raises(ValueError, match="action_mode='residual': compensator 'declares-residual' declares it "
+                                             "but does not implement it"):
+            gym.make("HDDTrackFollow-v0", compensator="declares-residual", action_mode="residual")
+    finally:
+        compensators.unregister("declares-residual")
+
+
+def _one_pole(drive):
+    from hdd_rro_env.lti import StateSpace
+
+    return StateSpace(np.array([[0.5]]), np.array([[1.0]]), np.array([[0.1]]), np.array([[0.0]]), dt=drive.Ts)

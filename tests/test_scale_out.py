@@ -86,10 +86,6 @@ def test_a_sweep_runs_restores_and_resumes_and_the_ray_backend_gives_the_serial_
         again = sweep(tmp_path, resume=True, **kw)
         assert sorted(r["trial"] for r in again) == sorted(r["trial"] for r in rows)
         assert all(r["error"] is None for r in again)
-        # a recurrent policy's trial: validated with its LSTM state carried through each episode
-        rec = sweep(tmp_path / "lstm", algo="recurrentppo", seeds=(0,), timesteps=512, report_every=512,
-                    hyper_grid={"n_steps": [32], "batch_size": [64]}, scheduler="fifo")
-        assert len(rec) == 1 and rec[0]["error"] is None and np.isfinite(rec[0]["best_val_return"])
         # the bench on the cluster: the serial table, bit for bit
         on_ray, _ = run_bench(1, envs=("HDDTrackFollow-v0",), groups=groups, progress=False, backend="ray", workers=2)
         assert json.dumps([r.as_dict() for r in on_ray]) == json.dumps([r.as_dict() for r in serial])

@@ -184,6 +184,11 @@ def reset_members(state: tuple, fresh: tuple, members) -> None:
 Rule = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 
 
+#: the environment keywords that belong to one compensator family or another (EnvConfig fields):
+#: each is valid only with a compensator whose spec lists it in ``reads``
+COMPENSATOR_KEYWORDS = ("design", "phase", "k_max_scale", "zeta_range", "residual_range", "residual_base")
+
+
 class Compensator(ABC):
     """An add-on compensator built for one environment (``B`` members).
 
@@ -292,7 +297,9 @@ class CompensatorSpec:
     the rules the benchmark runs it with in that group. home: the group it trains and is evaluated
     on by default: "first" (the first bench group), None (the environments' defaults) or a label.
     identical_to: another compensator's name → why this one gives the same loop under the same
-    gains (the benchmark then says so beside the identical rows).
+    gains (the benchmark then says so beside the identical rows). reads: the environment keywords
+    of :data:`COMPENSATOR_KEYWORDS` its build reads (a value given for one it does not read is
+    refused, rather than silently ignored).
     """
 
     name: str
@@ -306,6 +313,7 @@ class CompensatorSpec:
     bench: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     identical_to: Mapping[str, str] = field(default_factory=dict)
     home: str | None = "first"
+    reads: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
@@ -315,6 +323,10 @@ class CompensatorSpec:
         for m in self.action_modes:
             if m not in ("absolute", "residual"):
                 raise ValueError(f"CompensatorSpec.action_modes: {m!r} is not 'absolute' or 'residual'")
+        unknown_kw = set(self.reads) - set(COMPENSATOR_KEYWORDS)
+        if unknown_kw:
+            raise ValueError(f"CompensatorSpec {self.name!r}: reads names {sorted(unknown_kw)}; allowed: "
+                             f"{list(COMPENSATOR_KEYWORDS)}")
         for g, rs in self.bench.items():
             unknown = set(rs) - set(self.rules)
             if unknown:

@@ -388,4 +388,5 @@ class GroupFilterCompensator(Compensator):
 register(CompensatorSpec(
     "group-filter", "group-filter", "Thum et al.'s LTV group filter: K and ζ of each sub-filter",
     "Thum et al. 2009, eqs. 9-14, 28-34", GroupFilterCompensator, rules=("thum-ltv", "thum-lti1", "thum-lti2"),
-    action_modes=("absolute", "residual"), bench={"ieej2022": ("thum-ltv",)}, home=None))
+    action_modes=("absolute", "residual"), bench={"ieej2022": ("thum-ltv",)}, home=None,
+    reads=("design", "phase", "k_max_scale", "zeta_range", "residual_range", "residual_base")))

@@ -416,7 +416,8 @@ def _rptc_spec(name: str, design: str, summary: str, bench: dict) -> Compensator
         return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
 
     return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,
-                           rules=("rptc-paper", "rptc-no-relearn"), bench=bench, action_modes=("absolute", "residual"))
+                           rules=("rptc-paper", "rptc-no-relearn"), bench=bench, action_modes=("absolute", "residual"),
+                           reads=("residual_range", "residual_base"))
 
 
 # with NRRO in the loop, the experiments' versions: FB-RPTC with its Q filter, FF-RPTC storing an average

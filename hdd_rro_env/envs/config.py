@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import designs, drives, scenarios
 from ..compensators import registry
+from ..compensators.base import COMPENSATOR_KEYWORDS
 
 __all__ = ["TrackFollowConfig", "TrackSeekConfig"]
 
@@ -163,11 +164,27 @@ class TrackFollowConfig:
     residual_base: tuple[float, ...] | None = None
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
 
+    def _check_compensator_keywords(self, spec) -> None:
+        """A keyword of one compensator family given with another is refused, not ignored. A value
+        counts as unset when it is the field's default or what the default resolves to on this
+        drive (a config rebuilt by dataclasses.replace carries the resolved design and phase)."""
+        dspec = drives.spec(self.drive)
+        resolved = {"design": designs.DEFAULT_GROUP_FILTER.get(self.drive, "thum2009"),
+                    "phase": "continuous" if dspec.controller.discrete is None and not dspec.secondary else "discrete"}
+        defaults = {f.name: f.default for f in fields(self)}
+        for k in COMPENSATOR_KEYWORDS:
+            v = getattr(self, k)
+            if k not in spec.reads and v != defaults[k] and v != resolved.get(k, defaults[k]):
+                readers = [s.name for s in registry.specs() if k in s.reads]
+                raise ValueError(f"{k}: compensator {self.compensator!r} does not read it (it is read by "
+                                 f"{', '.join(readers) or 'no compensator'}); leave it out, got {v!r}")
+
     def __post_init__(self) -> None:
         _check_types(self)
         drives.spec(self.drive)  # a preset or a plug-in (ValueError naming the field otherwise)
         spec = registry.get(self.compensator)  # likewise
         object.__setattr__(self, "compensator_options", spec.parse_options(self.compensator_options))
+        self._check_compensator_keywords(spec)
         if self.design is None:
             object.__setattr__(self, "design", designs.DEFAULT_GROUP_FILTER.get(self.drive, "thum2009"))
         _check("design", self.design in designs.GROUP_FILTERS, f"one of {list(designs.GROUP_FILTERS)}",
