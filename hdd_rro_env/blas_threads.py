@@ -1,6 +1,6 @@
 """One BLAS thread for the package's dense linear algebra, in every process.
 
-A drive's discretization and realizations (:func:`hdd_rro_env.drives.load`), the compensators'
+A drive's discretization and realizations (:func:`hdd_rro_env.loop.load_drive`), the compensators'
 designs and the runout models' factorizations are small dense problems. OpenBLAS rounds some of
 them differently on several threads than on one (measured on a 2-vCPU AMD EPYC guest: a field
 episode's J differed by 2e-6 between a process with two BLAS threads and one with a single

@@ -121,23 +121,24 @@ def writable_dir(path: str | Path, flag: str, results=(), overwrite: bool = Fals
 
 def _drives(args) -> int:
     from . import drives
+    from .loop import load_drive
 
     names = args.drive or drives.names()
     if args.write:
-        from . import drive_files
+        from .data_files import is_data_file
 
         if len(names) != 1:
             raise ValueError(f"--write: give one drive to write, got {len(names)}")
         out = Path(args.write)
-        if not drive_files.is_drive_file(out):
+        if not is_data_file(out):
             raise ValueError(f"--write: the file name must end in .toml or .json, got {args.write!r}")
         if out.exists() and not args.overwrite:
             raise ValueError(f"--write: {out} exists; pass --overwrite to replace it")
-        drive_files.write(names[0], out)
+        drives.write_file(names[0], out)
         print(f"wrote {out} (drive {names[0]}); use it as drive={str(out)!r}", file=sys.stderr)
     rows = []
     for name in names:
-        d = drives.load(name)
+        d = load_drive(name)
         m = d.margins()
         s = d.spec
         rows.append({"name": name, "fs_hz": s.fs_hz, "rpm": s.rpm, "sectors": s.sectors,

@@ -1,16 +1,342 @@
-"""Compensator parameters exactly as the papers print them (data only). The environments' names for
-them (``compensator=``) are registered by the family modules of :mod:`hdd_rro_env.compensators`."""
+"""Compensator designs as data: their types (one dataclass per compensator family, checked on
+construction) and the papers' parameters exactly as printed. The environments' names for them
+(``compensator=``) are registered by the family modules of :mod:`hdd_rro_env.compensators`, which
+build a mechanism from a design; this module imports none of them."""
 
 from __future__ import annotations
 
-from .compensators.adaptive_repetitive import ARCDesign
-from .compensators.afc import AFCDesign
-from .compensators.group_filter import GroupFilterDesign, SubFilterSchedule
-from .compensators.rptc import RPTCDesign
+import math
+from dataclasses import dataclass
 
-__all__ = ["THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5", "IEEJ2022_FANS", "GROUP_FILTERS",
-           "DEFAULT_GROUP_FILTER", "AFC_DESIGNS", "ARC_DESIGNS",
-           "RPTC_DESIGNS"]
+import numpy as np
+
+__all__ = ["ARCDesign", "AFCDesign", "SubFilterSchedule", "GroupFilterDesign", "RPTCDesign", "ARC_STAGES",
+           "AFC_METHODS", "RPTC_MODES", "alpha_bounds", "THUM2009", "THUM2009_REMARK4", "THUM2009_REMARK5",
+           "IEEJ2022_FANS", "GROUP_FILTERS", "DEFAULT_GROUP_FILTER", "AFC_DESIGNS", "ARC_DESIGNS", "RPTC_DESIGNS"]
+
+# ---- the design types (data); their instances follow ------------------------------------------
+
+#: an adaptive-repetitive stage → the name of its schedulable gain (what the gain does)
+ARC_STAGES = {
+    "cu1": "u1_scale",     # C - U1: scales U1's output (1 = the tuned U1)
+    "cu1u2": "ko_scale",   # C - U1 - U2: scales K_o's output (1 = the repetitive design)
+    "lms": "mu",           # C - U1 & K, Q by LMS: normalized step size
+    "rls": "forget",       # C - U1 & K, Q by inverse QR-RLS: 1 - λ
+}
+AFC_METHODS = ("fxlms", "mfxlms", "harmonic", "repetitive")
+RPTC_MODES = ("fb", "ff", "relearn")
+
+
+def alpha_bounds(n0: int) -> tuple[float, float]:
+    """Nishina & Fujimoto eq. 17: 1/(N0 + 1) ≤ α ≤ N0/(N0 + 1)."""
+    return 1.0 / (n0 + 1), n0 / (n0 + 1)
+
+
+@dataclass(frozen=True)
+class ARCDesign:
+    """One stage of Pérez Arancibia et al.'s controller as data (instances below).
+
+    stage: ``cu1`` | ``cu1u2`` | ``lms`` | ``rls`` (:data:`ARC_STAGES`); gain, gain_range: the
+    design value and schedulable range of the stage's gain (``u1_scale``/``ko_scale``: factor on
+    the stage's output; ``mu``: LMS step normalized by N_o+1 and the design record's regressor
+    power, stable below ~2; ``forget``: 1 - λ of the RLS).
+    fo_order: F_o order (36); fo_revs: revolutions of PES recorded under C to tune it;
+    fo_forget: λ of that RLS; fo_hf_hz, fo_hf_weight: the robustness weighting of that tuning
+    (:func:`tune_fo`; 0 = pure minimum variance); cancel_radius: zeros of Ĝ2 inside it are cancellable;
+    q_cutoff_hz, q_halfwidth, q_dc: the zero-phase low-pass q;
+    gamma_bar: γ·max|G_i|² over q's passband; q_order: N_o of the adaptive Q; rls_p0: P(-1) of
+    the online RLS times the regressor power.
+    """
+
+    name: str
+    source: str
+    stage: str
+    gain: float
+    gain_range: tuple[float, float]
+    fo_order: int = 36
+    fo_revs: int = 60
+    fo_forget: float = 1.0
+    fo_hf_hz: float = 3500.0
+    fo_hf_weight: float = 0.1
+    cancel_radius: float = 0.999
+    q_cutoff_hz: float = 2000.0
+    q_halfwidth: int = 8
+    q_dc: float = 0.999
+    gamma_bar: float = 1.0
+    q_order: int = 128
+    rls_p0: float = 0.1
+
+    def __post_init__(self) -> None:
+        def bad(field, allowed, v):
+            raise ValueError(f"ARCDesign.{field} must be {allowed}, got {v!r}")
+        if self.stage not in ARC_STAGES:
+            bad("stage", f"one of {tuple(ARC_STAGES)}", self.stage)
+        lo, hi = self.gain_range
+        if not (0 < lo <= self.gain <= hi and math.isfinite(hi)):
+            bad("gain", f"in gain_range = {self.gain_range} with 0 < lo", self.gain)
+        if self.stage == "rls" and hi >= 1.0:
+            bad("gain_range", "below 1 for the RLS forgetting 1 - λ", self.gain_range)
+        if not 1 <= self.fo_order <= 256:
+            bad("fo_order", "in [1, 256]", self.fo_order)
+        if not 2 <= self.fo_revs <= 10_000:
+            bad("fo_revs", "in [2, 10000] revolutions", self.fo_revs)
+        if not 0.9 <= self.fo_forget <= 1.0:
+            bad("fo_forget", "in [0.9, 1]", self.fo_forget)
+        if not (0 <= self.fo_hf_weight <= 10 and 100.0 <= self.fo_hf_hz < 1e6):
+            bad("fo_hf_weight", "in [0, 10] with fo_hf_hz in [100, 1e6) Hz", (self.fo_hf_weight, self.fo_hf_hz))
+        if not 0 < self.cancel_radius < 1:
+            bad("cancel_radius", "in (0, 1)", self.cancel_radius)
+        if not 0 < self.q_dc < 1:
+            bad("q_dc", "in (0, 1) (G2 has a zero at z = 1)", self.q_dc)
+        if not 0 < self.gamma_bar <= 2:
+            bad("gamma_bar", "in (0, 2]", self.gamma_bar)
+        if not 0 <= self.q_halfwidth <= 30:
+            bad("q_halfwidth", "in [0, 30]", self.q_halfwidth)
+        if not 1 <= self.q_order <= 512:
+            bad("q_order", "in [1, 512]", self.q_order)
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return (ARC_STAGES[self.stage],)
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        return (self.gain,)
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        return (self.gain_range,)
+
+    @property
+    def has_k(self) -> bool:
+        return self.stage != "cu1"
+
+    @property
+    def n_taps(self) -> int:
+        """Taps of the adaptive Q (N_o + 1; 1, unused, without adaptation)."""
+        return self.q_order + 1 if self.stage in ("lms", "rls") else 1
+
+
+@dataclass(frozen=True)
+class AFCDesign:
+    """One AFC-family compensator as data (instances below).
+
+    method: ``fxlms`` | ``mfxlms`` | ``harmonic`` (Pérez eqs. 12-15) | ``repetitive``.
+    mu: the step size (LMS μ; harmonic: the fraction of a harmonic's error removed per
+        revolution; repetitive: K_r); mu_range: the range an agent may schedule (log map).
+    kalman: filter the table over revolutions (eq. 13) with R = kalman_r·I, P(0) = 1;
+        kalman_r_range: its schedulable range.
+    regressor: ``impulse`` (eq. 9) or ``rectangular`` with ``rect_n1`` (eqs. 35-37).
+    s_taps: length of the FIR model Ŝ (10 in the paper). harmonics: spindle harmonic numbers of
+    the harmonic AFC. inverse_order: order of the S model whose inverse the repetitive method uses.
+    """
+
+    name: str
+    source: str
+    method: str
+    mu: float
+    mu_range: tuple[float, float]
+    kalman: bool = False
+    kalman_r: float = 1.0
+    kalman_r_range: tuple[float, float] = (0.01, 100.0)
+    kalman_injected: bool = True
+    regressor: str = "impulse"
+    rect_n1: int = 1
+    s_taps: int = 10
+    harmonics: tuple[int, ...] = ()
+    inverse_order: int = 5
+
+    def __post_init__(self) -> None:
+        def bad(field, allowed, v):
+            raise ValueError(f"AFCDesign.{field} must be {allowed}, got {v!r}")
+        if self.method not in AFC_METHODS:
+            bad("method", f"one of {AFC_METHODS}", self.method)
+        lo, hi = self.mu_range
+        if not (0 < lo <= self.mu <= hi and math.isfinite(hi)):
+            bad("mu", f"in mu_range = {self.mu_range} with 0 < lo", self.mu)
+        lo, hi = self.kalman_r_range
+        if not (0 < lo <= self.kalman_r <= hi and math.isfinite(hi)):
+            bad("kalman_r", f"in kalman_r_range = {self.kalman_r_range} with 0 < lo", self.kalman_r)
+        if self.regressor not in ("impulse", "rectangular"):
+            bad("regressor", "'impulse' or 'rectangular'", self.regressor)
+        if self.rect_n1 < 1:
+            bad("rect_n1", ">= 1", self.rect_n1)
+        if not 1 <= self.s_taps <= 64:
+            bad("s_taps", "in [1, 64]", self.s_taps)
+        if self.method == "harmonic" and (not self.harmonics or min(self.harmonics) < 1):
+            bad("harmonics", "a non-empty tuple of harmonic numbers >= 1", self.harmonics)
+        if not 1 <= self.inverse_order <= 20:
+            bad("inverse_order", "in [1, 20]", self.inverse_order)
+        if self.kalman and self.method == "harmonic":
+            bad("kalman", "False for the harmonic AFC (it has no per-sector table estimate)", self.kalman)
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """The gains that act on the loop, in action order: μ, and r where the Kalman estimate is
+        what the loop is given."""
+        return ("mu", "kalman_r") if self.kalman and self.kalman_injected else ("mu",)
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        """The design's values of :attr:`gain_names`."""
+        return (self.mu, self.kalman_r)[: len(self.gain_names)]
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        """Their schedulable ranges."""
+        return (self.mu_range, self.kalman_r_range)[: len(self.gain_names)]
+
+
+@dataclass(frozen=True)
+class SubFilterSchedule:
+    """Parameters of one sub-filter and its schedules (Thum et al. eqs. 33-34):
+
+    K(t) = K∞ + (K0 - K∞) e^{-βt};  ζ(t) = ζ∞ + (ζ0 - ζ∞) e^{-γt} - dip·ζ∞ e^{-λ|t-σ|}.
+
+    ``freq_hz`` is the RRO harmonic (or the narrow-band line the sub-filter targets); ``phi_deg``
+    the printed φ (None: computed from the drive); ``dip`` the depth of eq. 34's damping dip as a
+    fraction of ζ∞ (1: Thum et al.'s; 0: none, e.g. a design with constant gains). Times in s,
+    rates in 1/s.
+    """
+
+    freq_hz: float
+    K0: float
+    Kinf: float
+    zeta0: float
+    zetainf: float
+    beta: float
+    gamma: float
+    lam: float
+    sigma: float
+    phi_deg: float | None = None
+    dip: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dip <= 1.0:
+            raise ValueError(f"SubFilterSchedule.dip must be in [0, 1], got {self.dip}")
+        if not self.freq_hz > 0:
+            raise ValueError(f"SubFilterSchedule.freq_hz must be > 0, got {self.freq_hz}")
+        for name in ("K0", "Kinf"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SubFilterSchedule.{name} must be >= 0, got {v}")
+        for name in ("zeta0", "zetainf"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"SubFilterSchedule.{name} must be in [0, 1], got {v}")
+        for name in ("beta", "gamma", "lam", "sigma"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"SubFilterSchedule.{name} must be >= 0, got {v}")
+
+    def gain(self, t, _exp=None) -> np.ndarray:
+        """K(t), eq. 33 (t in s since arrival)."""
+        t = np.asarray(t, dtype=np.float64)
+        e = _exp(self.beta, 0.0) if _exp else np.exp(-self.beta * t)
+        return self.Kinf + (self.K0 - self.Kinf) * e
+
+    def damping(self, t, _exp=None) -> np.ndarray:
+        """ζ(t), eq. 34 (t in s since arrival), clipped to [0, 1]."""
+        t = np.asarray(t, dtype=np.float64)
+        eg = _exp(self.gamma, 0.0) if _exp else np.exp(-self.gamma * t)
+        el = _exp(self.lam, self.sigma) if _exp else np.exp(-self.lam * np.abs(t - self.sigma))
+        return np.clip(self.zetainf + (self.zeta0 - self.zetainf) * eg - self.dip * self.zetainf * el, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class GroupFilterDesign:
+    """A paper's group filter: its sub-filters and where they come from."""
+
+    name: str
+    subfilters: tuple[SubFilterSchedule, ...]
+    source: str
+
+    @property
+    def freqs_hz(self) -> tuple[float, ...]:
+        return tuple(s.freq_hz for s in self.subfilters)
+
+    def gains_at(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """(K, ζ) of every sub-filter at times ``t`` (s): arrays of shape t.shape + (n,)."""
+        t = np.asarray(t, dtype=np.float64)
+        cache: dict[tuple[float, float], np.ndarray] = {}
+
+        def exp(rate: float, shift: float) -> np.ndarray:  # sub-filters often share their rates
+            key = (rate, shift)
+            if key not in cache:
+                cache[key] = np.exp(-rate * (np.abs(t - shift) if shift else t))
+            return cache[key]
+
+        n = len(self.subfilters)
+        K = np.empty(t.shape + (n,))
+        Z = np.empty(t.shape + (n,))
+        for i, s in enumerate(self.subfilters):
+            K[..., i] = s.gain(t, exp)
+            Z[..., i] = s.damping(t, exp)
+        return K, Z
+
+
+@dataclass(frozen=True)
+class RPTCDesign:
+    """One RPTC scheme as data (instances below).
+
+    mode: ``fb`` (FB-RPTC: always learning in place), ``ff`` (FF-RPTC: after ``settle_revs``
+    store the average of ``n0`` periods, 1 in Fujimoto's simulations, then play it back) or
+    ``relearn`` (Nishina & Fujimoto: ``n0``-revolution average on the first track, one
+    revolution of re-learning with weight ``alpha`` after each seek). q_gamma, q_order: the Q
+    filter ((z + γ + z⁻¹)/(γ + 2))^Nq on the PSG output (Nq = 0: none). alpha_range: the
+    schedulable range of the learning weight (for re-learning within eq. 17's bounds, which also
+    hold the N0-average's 1/N0).
+    """
+
+    name: str
+    source: str
+    mode: str
+    q_gamma: float = 2.0
+    q_order: int = 0
+    n0: int = 5
+    alpha: float = 0.4
+    alpha_range: tuple[float, float] = (0.0, 1.0)
+    settle_revs: int = 2
+
+    def __post_init__(self) -> None:
+        def bad(field, allowed, v):
+            raise ValueError(f"RPTCDesign.{field} must be {allowed}, got {v!r}")
+        if self.mode not in RPTC_MODES:
+            bad("mode", f"one of {RPTC_MODES}", self.mode)
+        if not (math.isfinite(self.q_gamma) and self.q_gamma >= 2.0):
+            bad("q_gamma", ">= 2 (Chew & Tomizuka's Q filter)", self.q_gamma)
+        if not 0 <= self.q_order <= 30:
+            bad("q_order", "in [0, 30]", self.q_order)
+        if not 1 <= self.n0 <= 100:
+            bad("n0", "in [1, 100]", self.n0)
+        lo, hi = self.alpha_range
+        if not (0.0 <= lo <= self.alpha <= hi <= 1.0):
+            bad("alpha", f"in alpha_range = {self.alpha_range} within [0, 1]", self.alpha)
+        if not 0 <= self.settle_revs <= 1000:
+            bad("settle_revs", "in [0, 1000]", self.settle_revs)
+        if self.mode == "relearn":
+            lo, hi = alpha_bounds(self.n0)
+            if not (lo - 1e-12 <= self.alpha_range[0] and self.alpha_range[1] <= hi + 1e-12):
+                bad("alpha_range", f"within eq. 17's [1/(N0+1), N0/(N0+1)] = [{lo:.4g}, {hi:.4g}] for re-learning",
+                    self.alpha_range)
+
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        """The schedulable gains, in action order: the learn switch (0/1) and the weight α."""
+        return ("learn", "alpha")
+
+    @property
+    def nominal_gains(self) -> tuple[float, ...]:
+        """Not learning, at the design's α."""
+        return (0.0, self.alpha)
+
+    @property
+    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
+        return ((0.0, 1.0), self.alpha_range)
+
+
+# ---- the papers' designs ----------------------------------------------------------------------
 
 #: Thum et al. eqs. 44-54: 700 Hz and 2 kHz sub-filters.
 THUM2009 = GroupFilterDesign(

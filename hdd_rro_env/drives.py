@@ -12,16 +12,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Literal
+from pathlib import Path
+from typing import Literal
 
-from . import plugins
-from .blas_threads import one_thread
-
-if TYPE_CHECKING:
-    from .loop import Drive
+from . import data_files, plugins
 
 __all__ = ["Section", "PlantModel", "ControllerModel", "DiscreteModel", "ActuatorPath", "DriveSpec",
-           "PlantVariation", "PRESETS", "spec", "load", "names", "plant_cases", "sample_ms"]
+           "PlantVariation", "PRESETS", "spec", "names", "plant_cases", "sample_ms", "read_file", "write_file"]
 
 Method = Literal["zoh", "bilinear", "matched", "tustin-prewarp"]
 
@@ -446,18 +443,29 @@ def sample_ms(name: str, samples: int = 1) -> float:
     return samples * 1e3 * spec(name).Ts
 
 
+def read_file(path: str | Path) -> DriveSpec:
+    """The drive in the TOML or JSON file ``path`` (:mod:`hdd_rro_env.data_files`; the format:
+    docs/drives.md): every field checked, an error naming the one that is wrong."""
+    return data_files.read(path, DriveSpec, "drive file")
+
+
+def write_file(drive: DriveSpec | str, path: str | Path) -> Path:
+    """Write ``drive`` (or the drive of that name) as a TOML or JSON drive file: every field,
+    defaults included, so that it reads back bit for bit and can be edited into another."""
+    d = spec(drive) if isinstance(drive, str) else drive
+    return data_files.write(d, path, (f"{d.name}: {d.description}", d.source), "drive file")
+
+
 def spec(name: str) -> DriveSpec:
     """The preset ``name``; a drive file (a path ending in .toml or .json,
-    :mod:`hdd_rro_env.drive_files`); or the plug-in drive it names (an import path
+    :func:`read_file`); or the plug-in drive it names (an import path
     ``"module:attribute"`` of a :class:`DriveSpec`, or an installed package's entry point in
     ``hdd_rro_env.drives``). ValueError listing the presets otherwise."""
     found = PRESETS.get(name) if isinstance(name, str) else None
     if found is None and isinstance(name, str):
         found = _PLUGINS.get(name)
         if found is None:
-            from . import drive_files
-
-            found = (drive_files.read(name) if drive_files.is_drive_file(name)
+            found = (read_file(name) if data_files.is_data_file(name)
                      else plugins.resolve(plugins.DRIVES, name, DriveSpec, "drive"))
             if found is not None:  # carried under the name every process resolves
                 found = _PLUGINS[name] = found if found.name == name else replace(found, name=name)
@@ -465,21 +473,3 @@ def spec(name: str) -> DriveSpec:
         raise ValueError(f"drive must be one of {names()}, a drive file (.toml, .json) or an import path "
                          f"'module:attribute', got {name!r}")
     return found
-
-
-@one_thread()  # the same rounding in every process (hdd_rro_env.blas_threads)
-def load(name: str = "thum2009", variation: PlantVariation | tuple[PlantVariation, ...] | None = None,
-         variant: str | None = None) -> Drive:
-    """Build the discrete loop of preset ``name``, optionally with a plant ``variation`` or one of
-    the preset's named ``variant``s (e.g. fujimoto2005's ``"kp1.4-L"``)."""
-    from .loop import Drive
-
-    s = spec(name)
-    if variant is not None:
-        if variant not in s.variants:
-            raise ValueError(f"drive {name!r} has no variant {variant!r}; variants: "
-                             f"{', '.join(s.variants) or 'none'}")
-        if variation is not None:
-            raise ValueError("give either variation or variant, not both")
-        variation = s.variants[variant]
-    return Drive(s, variation)

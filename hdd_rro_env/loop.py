@@ -13,11 +13,12 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as sg
 
-from . import lti
+from . import drives, lti
+from .blas_threads import one_thread
 from .drives import ActuatorPath, ControllerModel, DiscreteModel, DriveSpec, PlantModel, PlantVariation, Section
 from .lti import StateSpace
 
-__all__ = ["Drive", "Actuator", "closed_loop_noise_variances"]
+__all__ = ["Drive", "Actuator", "load_drive", "closed_loop_noise_variances"]
 
 
 def _continuous_plant(p: PlantModel) -> StateSpace:
@@ -470,3 +471,20 @@ def dlyap_doubling(A: np.ndarray, Q: np.ndarray, max_iter: int = 80) -> np.ndarr
         if np.max(np.abs(Ak)) < 1e-18:
             break
     return P
+
+
+@one_thread()  # the same rounding in every process (hdd_rro_env.blas_threads)
+def load_drive(name: str = "thum2009", variation: PlantVariation | tuple[PlantVariation, ...] | None = None,
+               variant: str | None = None) -> Drive:
+    """Build the discrete loop of drive ``name`` (a preset, a drive file or a plug-in:
+    :func:`hdd_rro_env.drives.spec`), optionally with a plant ``variation`` or one of the drive's
+    named ``variant``s (e.g. fujimoto2005's ``"kp1.4-L"``)."""
+    s = drives.spec(name)
+    if variant is not None:
+        if variant not in s.variants:
+            raise ValueError(f"drive {name!r} has no variant {variant!r}; variants: "
+                             f"{', '.join(s.variants) or 'none'}")
+        if variation is not None:
+            raise ValueError("give either variation or variant, not both")
+        variation = s.variants[variant]
+    return Drive(s, variation)

@@ -17,9 +17,9 @@ from contextlib import contextmanager
 import numpy as np
 import scipy.signal as sg
 
-from . import drives
 from .compensators.group_filter import GroupFilter
 from .designs import THUM2009
+from .loop import load_drive
 from .simulate import RunoutStream, ServoLoop
 
 __all__ = ["benchmark", "vector_speedup", "vector_parallel_speedup", "dual_stage_speed", "env_throughput",
@@ -78,7 +78,7 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
     from . import ieej2022
     from .substep_disturbance import SubstepStream
 
-    drive = drives.load("ieej2022", variant=ieej2022.case_variant(2))
+    drive = load_drive("ieej2022", variant=ieej2022.case_variant(2))
     n = int(round(seconds / drive.Ts))
 
     def full():
@@ -117,11 +117,11 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
     from . import ieej2022, kernel
     from .substep_disturbance import SubstepStream
 
-    thum = drives.load("thum2009")
+    thum = load_drive("thum2009")
     gf = GroupFilter.for_drive(thum, THUM2009)
     K0, Z0 = THUM2009.gains_at(0.0)
     frozen = {"K": np.broadcast_to(K0, (batch, 1, len(K0))), "zeta": np.broadcast_to(Z0, (batch, 1, len(Z0)))}
-    dual = drives.load("ieej2022", variant=ieej2022.case_variant(2))
+    dual = load_drive("ieej2022", variant=ieej2022.case_variant(2))
     workloads = {
         "thum2009": lambda: (ServoLoop([thum] * batch, gf, streams=[RunoutStream(thum, seed=100 + b)
                                                                      for b in range(batch)]),
@@ -371,7 +371,7 @@ def benchmark(seconds: float = 2.0, repeat: int = 9, extra: dict | None = None, 
     ``training_steps`` is 0) :func:`training_throughput`, which needs the ``[train]`` extra."""
     if not (0.1 <= seconds <= MAX_SECONDS):
         raise ValueError(f"seconds must be in [0.1, {MAX_SECONDS:g}] s of drive time, got {seconds}")
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = int(round(seconds / drive.Ts))
     t = np.arange(n) * drive.Ts

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import drives
 from .drives import PlantVariation
+from .loop import load_drive
 
 __all__ = ["PlantSpread", "ZoneLines", "HeadSwitches", "Scenario", "FieldDraw", "NOMINAL",
            "register", "get", "names", "plant_pool", "zone_offset", "draw", "with_resonances_scaled"]
@@ -110,7 +111,7 @@ def plant_pool(drive: str, spread: PlantSpread) -> tuple[PlantVariation, ...]:
     out = []
     for f, z, g in itertools.product(spread.freq, spread.damping, spread.gain):
         v = PlantVariation(freq=f, damping=z, gain=g)
-        m = drives.load(drive, v).margins(None)
+        m = load_drive(drive, v).margins(None)
         if math.isfinite(m.gm_db) and m.gm_db >= spread.min_gain_margin_db:
             out.append(v)
     if not out:

@@ -3,12 +3,12 @@ import os
 import pytest
 from hypothesis import settings
 
-from hdd_rro_env import drives
+from hdd_rro_env.loop import load_drive
 
 
 @pytest.fixture(scope="session")
 def thum():
-    return drives.load("thum2009")
+    return load_drive("thum2009")
 
 
 # hypothesis: 200 examples per property, the same ones every run in CI (a fixed derandomized

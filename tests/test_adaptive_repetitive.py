@@ -22,6 +22,7 @@ from hdd_rro_env.compensators.adaptive_repetitive import (
     g2_exact,
 )
 from hdd_rro_env.compensators.afc import sensitivity_system
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.runout import NRROModel, TrackRunout
 from hdd_rro_env.simulate import RunoutStream, ServoLoop, simulate
 
@@ -31,7 +32,7 @@ def perez():
     """The nominal perez2008 drive and 40 revolutions of its PES under C (the U1 tuning data)."""
     from hdd_rro_env.reproduce import perez2008 as P
 
-    d = drives.load("perez2008")
+    d = load_drive("perez2008")
     rro = TrackRunout(d, P.RRO, seed=5)
     st = RunoutStream(d, rro, NRROModel(d, P.NRRO, rro), seed=6, track=1000)
     return d, simulate(d, 40 * 78, st).y[0]
@@ -141,7 +142,7 @@ def test_c_u1_stays_stable_when_the_resonances_move_10_percent(perez):
     d, rec = perez
     arc = ARC.for_drive(d, designs.PEREZ2008_CU1, rec)
     for f in (0.9, 1.1):
-        assert spectral_radius(arc.frozen_open_loop(drives.load("perez2008", PlantVariation(freq=f, damping=f)))) < 1
+        assert spectral_radius(arc.frozen_open_loop(load_drive("perez2008", PlantVariation(freq=f, damping=f)))) < 1
 
 
 def test_u1_system_is_the_stage_the_kernel_runs(perez):

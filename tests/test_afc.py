@@ -11,6 +11,7 @@ import scipy.signal as sg
 
 from hdd_rro_env import designs, drives, kernel, lti
 from hdd_rro_env.compensators import afc as A
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.simulate import RunoutStream, ServoLoop
 
 
@@ -72,7 +73,7 @@ def test_rectangular_regressor_and_filtered_pattern_are_periodic_convolutions():
 
 
 def test_periodic_response_is_the_steady_state_of_scipy_dlsim():
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     S = drive.spec.sectors
     d = np.random.default_rng(1).standard_normal(S)
     d -= d.mean()
@@ -85,7 +86,7 @@ def test_periodic_response_is_the_steady_state_of_scipy_dlsim():
 
 
 def test_inverse_sensitivity_recovers_the_rro_above_the_third_harmonic():
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     S = drive.spec.sectors
     f = A.harmonic_freqs_hz(drive)
     Sk = lti.freqresp(A.sensitivity_system(drive), f)
@@ -98,7 +99,7 @@ def test_inverse_sensitivity_recovers_the_rro_above_the_third_harmonic():
 
 
 def test_mfx_condition_refuses_a_sensitivity_model_that_breaks_eq28():
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     assert A.mfx_condition(drive, A.fit_sensitivity_fir(drive, 10)).holds
     bad = dataclasses.replace(designs.WU2007_MFXLMS, s_taps=1)  # Ŝ a constant: no phase at all
     assert not A.mfx_condition(drive, A.fit_sensitivity_fir(drive, 1)).holds
@@ -118,7 +119,7 @@ def test_afc_design_rejects_bad_fields_by_name():
 
 
 def _noise_free_loop(design, mu, drive_name="wu2007", revs=25, harmonic=None):
-    drive = drives.load(drive_name)
+    drive = load_drive(drive_name)
     S = drive.spec.sectors
     st = RunoutStream(drive, seed=3, nrro_level=0.0)
     if harmonic is not None:
@@ -153,7 +154,7 @@ def test_harmonic_afc_cancels_its_harmonic_at_the_plant_input():
 
 
 def test_repetitive_estimator_contracts_at_every_harmonic():
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     H = A.repetitive_gains(drive, designs.WU2007_REPETITIVE.inverse_order)
     assert np.all(A.learning_factors(drive, H, designs.WU2007_REPETITIVE.mu) < 1.0)
     rms, _ = _noise_free_loop(designs.WU2007_REPETITIVE, designs.WU2007_REPETITIVE.mu, revs=20)
@@ -161,7 +162,7 @@ def test_repetitive_estimator_contracts_at_every_harmonic():
 
 
 def test_afc_loop_is_block_exact_and_deterministic():
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     S = drive.spec.sectors
     design = designs.WU2007_MFXLMS_KALMAN
 
@@ -180,7 +181,7 @@ def test_kalman_estimate_after_l_revolutions_filters_the_tables_of_revolutions_1
     Kalman recursion over the LMS tables at the ends of revolutions 1..l (none of them the
     untrained initial table). Sectors whose LMS updates wrap into the next revolution (the last
     s_taps - 1) are left out of the exact comparison."""
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     S = drive.spec.sectors
     design = designs.WU2007_MFXLMS_KALMAN
     afc = A.AFC.for_drive(drive, design)
@@ -199,7 +200,7 @@ def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
     forward; with the true RRO the error the controller sees (RPES, eq. 31) and the true position
     error (RTPE, eq. 34) vanish: the head follows the ideal track, and the measured PES is the
     written-in runout itself."""
-    drive = drives.load("wu2007")
+    drive = load_drive("wu2007")
     S = drive.spec.sectors
     stream = RunoutStream(drive, seed=5, nrro_level=0.0)
     afc = A.AFC.for_drive(drive, designs.WU2007_MFXLMS_KALMAN)

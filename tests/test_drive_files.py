@@ -7,15 +7,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from hdd_rro_env import drive_files, drives
-from hdd_rro_env.loop import Drive
+from hdd_rro_env import drives
+from hdd_rro_env.loop import Drive, load_drive
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".json"])
 @pytest.mark.parametrize("name", drives.names())
 def test_every_preset_reads_back_from_its_file_as_the_same_drive(name, suffix, tmp_path):
-    path = drive_files.write(name, tmp_path / f"{name}{suffix}")
-    back = drive_files.read(path)
+    path = drives.write_file(name, tmp_path / f"{name}{suffix}")
+    back = drives.read_file(path)
     spec = drives.spec(name)
     assert back == spec and back.variants == spec.variants
     f = np.geomspace(50.0, 0.45 * spec.fs_hz, 200)
@@ -23,7 +23,7 @@ def test_every_preset_reads_back_from_its_file_as_the_same_drive(name, suffix, t
 
 
 def test_a_drive_file_runs_the_presets_episodes_bit_for_bit(tmp_path):
-    path = str(drive_files.write("thum2009", tmp_path / "mine.toml"))
+    path = str(drives.write_file("thum2009", tmp_path / "mine.toml"))
     acts = np.random.default_rng(1).uniform(-1, 1, (25, 3, 4)).astype(np.float32)
 
     def run(drive, **kw):
@@ -41,11 +41,11 @@ def test_a_drive_file_runs_the_presets_episodes_bit_for_bit(tmp_path):
 
 
 def test_a_drive_file_with_a_changed_spindle_is_another_drive(tmp_path):
-    path = drive_files.write("thum2009", tmp_path / "fast.toml")
+    path = drives.write_file("thum2009", tmp_path / "fast.toml")
     path.write_text(path.read_text().replace("rpm = 6000.0", "rpm = 7200.0"))
-    d = drives.load(str(path))
+    d = load_drive(str(path))
     assert d.spec.fs_hz == pytest.approx(7200 / 60 * 400) and d.Ts == pytest.approx(1 / 48000)
-    assert drives.load("thum2009").Ts == pytest.approx(1 / 40000)
+    assert load_drive("thum2009").Ts == pytest.approx(1 / 40000)
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -59,17 +59,17 @@ def test_a_drive_file_with_a_changed_spindle_is_another_drive(tmp_path):
     (lambda t: t + "\n[[[", r"not valid TOML"),
 ])
 def test_a_bad_drive_file_names_the_field(edit, message, tmp_path):
-    good = drive_files.write("thum2009", tmp_path / "good.toml").read_text()
+    good = drives.write_file("thum2009", tmp_path / "good.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(edit(good))
     with pytest.raises(ValueError, match=message):
-        drive_files.read(bad)
+        drives.read_file(bad)
     with pytest.raises(ValueError, match=f"drive file {bad}: "):
         gym.make("HDDTrackFollow-v0", drive=str(bad))
 
 
 def test_a_drive_file_must_be_toml_or_json_and_exist(tmp_path):
     with pytest.raises(ValueError, match="must end in .toml or .json"):
-        drive_files.read(tmp_path / "drive.yaml")
+        drives.read_file(tmp_path / "drive.yaml")
     with pytest.raises(ValueError, match="cannot be read"):
         drives.spec(str(tmp_path / "missing.toml"))

@@ -10,7 +10,8 @@ import pytest
 import scipy.signal as sg
 from gymnasium.utils.env_checker import check_env
 
-from hdd_rro_env import analysis, drives, ieej2022, lti
+from hdd_rro_env import analysis, ieej2022, lti
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.perf import _numpy_substep_loop
 from hdd_rro_env.reproduce import ieej2022 as rep
 from hdd_rro_env.simulate import ServoLoop
@@ -20,7 +21,7 @@ CASES = range(1, 10)
 
 
 def test_the_drive_is_two_actuator_paths_at_three_rates():
-    d = drives.load("ieej2022")
+    d = load_drive("ieej2022")
     assert [a.name for a in d.actuators] == ["vcm", "pzt"]
     assert d.Ts == pytest.approx(1 / 50400, rel=1e-15) and d.N == 2 and d.R == 10
     assert d.Tc == pytest.approx(d.Ts / 20, rel=1e-15)
@@ -78,7 +79,7 @@ def test_the_structured_plant_response_equals_the_state_space_one():
 
 
 def test_the_open_loop_is_the_sum_of_the_paths_open_loops():
-    d = drives.load("ieej2022")
+    d = load_drive("ieej2022")
     f = np.geomspace(50, 20_000, 200)
     paths = sum(lti.freqresp(a.open_loop_ss(), f) for a in d.actuators)
     assert np.allclose(d.open_loop_response(f), paths, rtol=1e-8)
@@ -110,7 +111,7 @@ def test_the_lifted_closed_loop_reproduces_the_simulated_pes():
 
 
 def test_a_block_of_substep_noise_equals_one_long_draw():
-    d = drives.load("ieej2022")
+    d = load_drive("ieej2022")
     one = SubstepStream(d, ieej2022.DISTURBANCES, seed=9).draw(300)
     st = SubstepStream(d, ieej2022.DISTURBANCES, seed=9)
     parts = [st.draw(100), st.draw(200)]
@@ -121,7 +122,7 @@ def test_a_block_of_substep_noise_equals_one_long_draw():
 
 
 def test_the_reference_noise_is_the_legacy_generator_seeded_per_source():
-    d = drives.load("ieej2022")
+    d = load_drive("ieej2022")
     st = SubstepStream(d, ieej2022.DISTURBANCES, legacy=True)
     _, _, force, out = st.draw(2)
     rv = ieej2022.DISTURBANCES.sources[0]
@@ -166,7 +167,7 @@ def test_the_env_runs_the_benchmark_with_cases_hidden_unless_asked():
 
 
 def test_the_stroke_limit_saturates_the_pzt_command():
-    d = drives.load("ieej2022")
+    d = load_drive("ieej2022")
 
     def run(limit_nm):
         lim = None if limit_nm is None else {"pzt": limit_nm / d.actuators[1].dc_gain_nm}

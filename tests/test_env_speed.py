@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hdd_rro_env.evaluation import make_eval_env
+from hdd_rro_env.loop import load_drive
 
 CONFIGS = [("HDDTrackFollow-v0", {}), ("HDDTrackFollow-v0", {"scenario": "field"}),
            ("HDDTrackSeek-v0", {"scenario": "field"}),
@@ -58,10 +59,9 @@ def test_members_replaying_a_seed_draw_its_noise_once(monkeypatch):
 
 
 def test_drawing_a_whole_episode_ahead_changes_no_number():
-    from hdd_rro_env import drives
     from hdd_rro_env.simulate import RunoutStream, ServoLoop
 
-    d = drives.load("thum2009")
+    d = load_drive("thum2009")
     runs = []
     for prefetch in (None, 1000, 37):
         loop = ServoLoop([d, d], streams=[RunoutStream(d, seed=1, track=3), RunoutStream(d, seed=2, track=9)])
@@ -72,9 +72,9 @@ def test_drawing_a_whole_episode_ahead_changes_no_number():
 
 
 def test_a_kept_rro_table_is_the_computed_one_and_read_only():
-    from hdd_rro_env import drives, runout
+    from hdd_rro_env import runout
 
-    d = drives.load("thum2009")
+    d = load_drive("thum2009")
     surf = runout.surface(d, seed=4)
     assert runout.surface(d, seed=4) is surf  # one surface per drive spec, RRO spec and seed
     t = surf.table(1234)
@@ -102,15 +102,15 @@ def test_an_autoreset_vector_env_resets_ended_members_in_one_call_as_single_rese
 
 @pytest.mark.parametrize("kind", ["runout", "substep"])
 def test_twin_streams_drawn_once_give_what_independent_streams_of_the_seed_give(kind):
-    from hdd_rro_env import drives, ieej2022
+    from hdd_rro_env import ieej2022
     from hdd_rro_env.simulate import RunoutStream, ServoLoop
     from hdd_rro_env.substep_disturbance import SubstepStream
 
     if kind == "runout":
-        d = drives.load("thum2009")
+        d = load_drive("thum2009")
         make = lambda seed: RunoutStream(d, seed=seed, track=5)  # noqa: E731
     else:
-        d = drives.load("ieej2022")
+        d = load_drive("ieej2022")
         make = lambda seed: SubstepStream(d, ieej2022.DISTURBANCES, seed=seed, level=0.8)  # noqa: E731
     first = make(3)
     twinned = ServoLoop([d] * 3, streams=[first, first.twin(), make(4)])

@@ -18,6 +18,7 @@ from hdd_rro_env.compensators.group_filter import (
     settling_bandwidth,
 )
 from hdd_rro_env.designs import THUM2009
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.reproduce import thum2009 as rep
 
 
@@ -142,20 +143,20 @@ def test_margins_report_every_crossing_of_a_peaked_loop(thum):
 
 @pytest.mark.parametrize("name", drives.names())
 def test_every_preset_builds_and_is_closed_loop_stable(name):
-    d = drives.load(name)
+    d = load_drive(name)
     L = d.open_loop_ss()
     assert analysis.is_stable(L)
     m = analysis.margins(L)
     assert m.gm_db > 3 and m.pm_deg > 20
     for variant in d.spec.variants:
-        assert analysis.is_stable(drives.load(name, variant=variant).open_loop_ss())
+        assert analysis.is_stable(load_drive(name, variant=variant).open_loop_ss())
 
 
 def test_preset_crossovers_are_the_documented_choices():
     target = {"fujimoto2005": 450, "nishina2009": 850, "perez2008": 650, "ieej2007": 1020, "wu2007": 1020}
     for name, fc in target.items():
-        assert analysis.margins(drives.load(name).open_loop_ss()).crossover_hz == pytest.approx(fc, rel=0.01)
-    m = analysis.margins(drives.load("ieej2007").open_loop_ss())
+        assert analysis.margins(load_drive(name).open_loop_ss()).crossover_hz == pytest.approx(fc, rel=0.01)
+    m = analysis.margins(load_drive("ieej2007").open_loop_ss())
     assert m.crossover_hz >= 1000 and m.pm_deg >= 35 and m.gm_db >= 5
 
 
@@ -187,9 +188,9 @@ def test_reproduce_cli_json_rows_named_as_specified(capsys):
 
 def test_unknown_preset_raises_listing_presets():
     with pytest.raises(ValueError, match="thum2009.*fujimoto2005"):
-        drives.load("nope")
+        load_drive("nope")
     with pytest.raises(ValueError, match="variant"):
-        drives.load("thum2009", variant="kp1.4-L")
+        load_drive("thum2009", variant="kp1.4-L")
 
 
 @pytest.mark.parametrize("field,value,msg", [("zeta0", 1.5, r"zeta0 must be in \[0, 1\]"),
@@ -260,7 +261,7 @@ def test_zoh_matches_scipy_and_exact_dead_time():
 
 
 def test_lifted_plant_equals_simulation_of_the_held_fast_plant():
-    d = drives.load("fujimoto2005")
+    d = load_drive("fujimoto2005")
     fast = d.fast_d.series(d.plant_d)
     u = np.random.default_rng(0).standard_normal(50)
     _, y_fast, _ = sg.dlsim(fast.to_dlti(), np.repeat(u, d.N))
@@ -269,8 +270,8 @@ def test_lifted_plant_equals_simulation_of_the_held_fast_plant():
 
 
 def test_plant_variation_moves_resonances():
-    base = drives.load("thum2009")
-    up = drives.load("thum2009", drives.PlantVariation(freq=1.1, damping=1.1))
+    base = load_drive("thum2009")
+    up = load_drive("thum2009", drives.PlantVariation(freq=1.1, damping=1.1))
     f = np.linspace(3000, 8000, 20001)
     peak = lambda d: f[np.argmax(np.abs(lti.freqresp(d.plant_c, f)) * f**2)]  # noqa: E731
     assert peak(up) == pytest.approx(1.1 * peak(base), rel=0.01)

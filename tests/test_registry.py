@@ -14,12 +14,13 @@ import pytest
 from hdd_rro_env.baselines import make_policy
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
-from hdd_rro_env import drives, kernel
+from hdd_rro_env import kernel
 from hdd_rro_env.bench import PaperGroup, run_bench
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import GroupFilter, linear_spec, registry
 from hdd_rro_env.designs import THUM2009
 from hdd_rro_env.evaluation import evaluate_policy
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.reproduce import PAPERS
 from hdd_rro_env.simulate import RunoutStream, ServoLoop
 
@@ -148,7 +149,7 @@ def user_peak():
 
 
 def test_the_linear_add_on_equals_the_group_filter_it_was_built_from():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     from hdd_rro_env.compensators import LinearAddOn
 
     gf = GroupFilter.for_drive(drive, THUM2009)

@@ -6,15 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hdd_rro_env import designs, drives, kernel
+from hdd_rro_env import designs, kernel
 from hdd_rro_env.compensators.rptc import RPTC, RPTCDesign, alpha_bounds, learning_schedule, lifted_plant, q_filter_taps
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.runout import TrackRunout
 from hdd_rro_env.simulate import RunoutStream, ServoLoop
 
 
 def test_lifted_plant_matches_a_direct_simulation_of_the_multirate_plant():
     """Eq. 6 against the drive's own ZOH plant at T_u driven by N = 2 inputs per PES sample."""
-    d = drives.load("fujimoto2005")
+    d = load_drive("fujimoto2005")
     A, B, c = lifted_plant(d)
     p = d.plant_d  # independent path: lti.zoh of the continuous plant at Tu
     rng = np.random.default_rng(0)
@@ -31,7 +32,7 @@ def test_lifted_plant_matches_a_direct_simulation_of_the_multirate_plant():
 def test_stable_inverse_reproduces_any_state_trajectory():
     """Eqs. 8-10: u[i] = B⁻¹(x_d[i+1] - A x_d[i]) drives the lifted plant through x_d exactly
     (an FIR in x_d: all its poles at 0, so the inverse is stable)."""
-    A, B, _ = lifted_plant(drives.load("nishina2009"))
+    A, B, _ = lifted_plant(load_drive("nishina2009"))
     xd = np.random.default_rng(1).standard_normal((30, 2)) * [10.0, 1e5]
     x = xd[0].copy()
     for i in range(29):
@@ -42,7 +43,7 @@ def test_stable_inverse_reproduces_any_state_trajectory():
 def test_perfect_tracking_at_the_sample_points_on_the_nominal_plant():
     """No disturbance, a periodic table in the PSG: the plant output at every PES sample equals
     the desired position (error below 1e-9 of the reference)."""
-    d = drives.load("fujimoto2005")
+    d = load_drive("fujimoto2005")
     S = d.spec.sectors
     rp = RPTC.for_drive(d, designs.FUJIMOTO2005_FF)
     loop = ServoLoop([d], rp)
@@ -88,7 +89,7 @@ def test_paper_learning_schedules():
 
 
 def test_rptc_run_is_block_exact_across_a_learning_window():
-    d = drives.load("nishina2009")
+    d = load_drive("nishina2009")
     S = d.spec.sectors
     rro = TrackRunout(d, seed=2)
     rp = RPTC.for_drive(d, designs.NISHINA2009_RELEARN)
@@ -108,7 +109,7 @@ def test_rptc_run_is_block_exact_across_a_learning_window():
 
 def test_rptc_needs_two_inputs_per_pes_sample():
     with pytest.raises(ValueError, match="N = n = 2"):
-        RPTC.for_drive(drives.load("thum2009"), designs.FUJIMOTO2005_FF)
+        RPTC.for_drive(load_drive("thum2009"), designs.FUJIMOTO2005_FF)
 
 
 def test_design_rejects_bad_fields_by_name():
@@ -123,7 +124,7 @@ def test_design_rejects_bad_fields_by_name():
 
 
 def test_learn_gain_out_of_range_is_refused():
-    d = drives.load("fujimoto2005")
+    d = load_drive("fujimoto2005")
     loop = ServoLoop([d], RPTC.for_drive(d, designs.FUJIMOTO2005_FB))
     with pytest.raises(ValueError, match="learning gain"):
         loop.run(10, rptc={"learn": np.full((1, 10), np.nan)})

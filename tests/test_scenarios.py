@@ -9,10 +9,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from hdd_rro_env import drives, field_bench, headroom, scenarios
+from hdd_rro_env import field_bench, headroom, scenarios
 from hdd_rro_env.cli import main
 from hdd_rro_env.drives import PlantVariation
 from hdd_rro_env.evaluation import make_eval_env
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.runout import TrackRunout
 
 FIELD = dict(scenario="field", action_mode="residual")
@@ -38,7 +39,7 @@ def test_field_plant_population_keeps_only_plants_with_two_db_of_gain_margin():
         for z in spread.damping:
             for g in spread.gain:
                 v = PlantVariation(f, z, g)
-                gm = drives.load("thum2009", v).margins(None).gm_db
+                gm = load_drive("thum2009", v).margins(None).gm_db
                 assert (v in pool) == (gm >= 2.0), (v, gm)
 
 
@@ -47,7 +48,7 @@ def test_each_papers_field_population_is_screened_on_its_own_drive(drive, size):
     spread = scenarios.get("field", drive).plant
     pool = scenarios.plant_pool(drive, spread)
     assert len(pool) == size
-    assert all(drives.load(drive, v).margins(None).gm_db >= spread.min_gain_margin_db for v in pool)
+    assert all(load_drive(drive, v).margins(None).gm_db >= spread.min_gain_margin_db for v in pool)
 
 
 def test_field_draws_are_seeded_hidden_and_leave_the_nominal_draws_alone():
@@ -101,7 +102,7 @@ def test_switch_drive_to_the_same_plant_keeps_the_state_and_to_another_has_no_ju
             env.step(a)
         x = core.loop.xf[0].copy()
         if switch_to is not None:
-            core.loop.switch_drive(0, drives.load("thum2009", switch_to))
+            core.loop.switch_drive(0, load_drive("thum2009", switch_to))
         return x, core.loop.xf[0].copy(), [env.step(a)[4]["pes_nm"] for _ in range(4)]
 
     x0, x1, pes_same = run(PlantVariation())

@@ -11,6 +11,7 @@ from hdd_rro_env import drives, pes
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import GroupFilter
 from hdd_rro_env.designs import THUM2009
+from hdd_rro_env.loop import load_drive
 from hdd_rro_env.reproduce import thum2009 as rep
 from hdd_rro_env.runout import NRROModel, NRROSpec, RROSpec, TrackRunout, load_recorded
 from hdd_rro_env.simulate import RunoutStream, ServoLoop, simulate
@@ -26,7 +27,7 @@ def _inputs(drive, n, seed=0):
                                                        ("fujimoto2005", "L", False),
                                                        ("nishina2009", None, False)])
 def test_compiled_loop_equals_dlsim_on_the_frozen_lti_loop(name, variant, with_filter):
-    drive = drives.load(name, variant=variant)
+    drive = load_drive(name, variant=variant)
     n = 100_000
     d, s, w = _inputs(drive, n)
     if with_filter:
@@ -46,7 +47,7 @@ def test_compiled_loop_equals_dlsim_on_the_frozen_lti_loop(name, variant, with_f
 
 
 def test_block_stepping_is_bit_exact_and_seeded():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = 10_000
     K, Z = THUM2009.gains_at(np.arange(n) * drive.Ts)
@@ -60,8 +61,8 @@ def test_block_stepping_is_bit_exact_and_seeded():
 
 
 def test_batched_members_equal_single_runs():
-    drive = drives.load("thum2009")
-    var = drives.load("thum2009", drives.PlantVariation(freq=1.05, damping=0.95, gain=1.05))
+    drive = load_drive("thum2009")
+    var = load_drive("thum2009", drives.PlantVariation(freq=1.05, damping=0.95, gain=1.05))
     gf = GroupFilter.for_drive(drive, THUM2009)
     K, Z = THUM2009.gains_at(np.arange(2000) * drive.Ts)
     loop = ServoLoop([drive, var], gf, streams=[RunoutStream(drive, seed=1), RunoutStream(var, seed=2)])
@@ -72,7 +73,7 @@ def test_batched_members_equal_single_runs():
 
 
 def test_unstable_loop_stops_with_flag_and_no_nan():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)
     n = 4000
     b = simulate(drive, n, RunoutStream(drive, seed=0), gf, offtrack_limit_nm=1e4,
@@ -82,14 +83,14 @@ def test_unstable_loop_stops_with_flag_and_no_nan():
 
 
 def test_default_runout_ratio_on_thum_is_inside_wu_tomizuka_range():
-    rows = {r.quantity: r.ours for r in rep.runout_rows(drives.load("thum2009"))}
+    rows = {r.quantity: r.ours for r in rep.runout_rows(load_drive("thum2009"))}
     assert 0.64 <= rows["rpes_nrpes_ratio"] <= 0.90
     assert rows["written_in_corr_delta1"] > 0.9
     assert rows["written_in_corr_delta1000"] < 0.3
 
 
 def test_rpes_nrpes_ratio_is_adjustable():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     S = drive.spec.sectors
     for ratio in (0.5, 1.5):
         rro = TrackRunout(drive, seed=3)
@@ -101,7 +102,7 @@ def test_rpes_nrpes_ratio_is_adjustable():
 
 
 def test_simulated_nrpes_variance_matches_lyapunov():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     rro = TrackRunout(drive, RROSpec(ecc_amplitude_tracks=0.0, written_in_rms_tracks=0.0), seed=1)
     model = NRROModel(drive, NRROSpec(scale=1.0), rro)
     b = simulate(drive, 400_000, RunoutStream(drive, rro, model, seed=1))
@@ -109,7 +110,7 @@ def test_simulated_nrpes_variance_matches_lyapunov():
 
 
 def test_track_runout_is_deterministic_and_periodic():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     a, b = TrackRunout(drive, seed=9), TrackRunout(drive, seed=9)
     assert np.array_equal(a.table(12345), b.table(12345))
     assert not np.array_equal(a.table(12345), TrackRunout(drive, seed=10).table(12345))
@@ -122,7 +123,7 @@ def test_track_runout_is_deterministic_and_periodic():
 
 
 def test_mid_frequency_lines_land_on_their_harmonics():
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     rro = TrackRunout(drive, RROSpec(ecc_amplitude_tracks=0, written_in_rms_tracks=0,
                                      lines=((700.0, 0.4), (2000.0, 0.1))), seed=0)
     tab = rro.table(0)
@@ -159,7 +160,7 @@ def test_settling_time_of_a_known_exponential_envelope():
 
 
 def test_settling_times_reproduce_thum_figs_5_to_7():
-    rows = {r.quantity: r for r in rep.time_domain_rows(drives.load("thum2009"))}
+    rows = {r.quantity: r for r in rep.time_domain_rows(load_drive("thum2009"))}
     v = {k: r.ours for k, r in rows.items()}
     assert v["settle_700Hz_ltv_ms"] <= 4.0 and v["settle_2000Hz_ltv_ms"] <= 2.0  # Table I
     for f in ("700Hz", "2000Hz"):
@@ -178,7 +179,7 @@ def test_amplitude_spectrum_reads_a_sinusoid():
 
 # ---- recorded runout -----------------------------------------------------------------------------
 def test_recorded_runout_round_trips_and_drives_the_loop(tmp_path):
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     S = drive.spec.sectors
     rro = np.random.default_rng(0).standard_normal((3, S))
     np.savez(tmp_path / "r.npz", rro=rro, track_ids=np.array([10, 11, 12]), nrro=np.zeros((3, 100)))

@@ -38,8 +38,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as sg
 
-from .. import kernel, lti
+from .. import designs, kernel, lti
 from ..adaptive_filters import rls_fit
+from ..designs import ARC_STAGES as STAGES
+from ..designs import ARCDesign
 from ..kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
 from ..lti import StateSpace
 from .afc import AFCCompensator, input_to_pes_system
@@ -50,100 +52,7 @@ __all__ = ["ARCDesign", "ARC", "ARCCompensator", "ARCOptions", "tuning_record", 
            "zero_phase_lowpass", "tune_fo", "g2_exact", "factor_g2", "gamma_for", "eq5_condition", "bezout_residual",
            "filter_ss"]
 
-#: stage → (what the schedulable gain does, its name)
-STAGES = {
-    "cu1": "u1_scale",     # C - U1: scales U1's output (1 = the tuned U1)
-    "cu1u2": "ko_scale",   # C - U1 - U2: scales K_o's output (1 = the repetitive design)
-    "lms": "mu",           # C - U1 & K, Q by LMS: normalized step size
-    "rls": "forget",       # C - U1 & K, Q by inverse QR-RLS: 1 - λ
-}
 GAIN_ROLE = {"cu1": ARC_ROLE_U1, "cu1u2": ARC_ROLE_KO, "lms": ARC_ROLE_MU, "rls": ARC_ROLE_FORGET}
-
-
-@dataclass(frozen=True)
-class ARCDesign:
-    """One stage of Pérez Arancibia et al.'s controller as data (instances in
-    :mod:`hdd_rro_env.designs`).
-
-    stage: ``cu1`` | ``cu1u2`` | ``lms`` | ``rls`` (:data:`STAGES`); gain, gain_range: the
-    design value and schedulable range of the stage's gain (``u1_scale``/``ko_scale``: factor on
-    the stage's output; ``mu``: LMS step normalized by N_o+1 and the design record's regressor
-    power, stable below ~2; ``forget``: 1 - λ of the RLS).
-    fo_order: F_o order (36); fo_revs: revolutions of PES recorded under C to tune it;
-    fo_forget: λ of that RLS; fo_hf_hz, fo_hf_weight: the robustness weighting of that tuning
-    (:func:`tune_fo`; 0 = pure minimum variance); cancel_radius: zeros of Ĝ2 inside it are cancellable;
-    q_cutoff_hz, q_halfwidth, q_dc: the zero-phase low-pass q;
-    gamma_bar: γ·max|G_i|² over q's passband; q_order: N_o of the adaptive Q; rls_p0: P(-1) of
-    the online RLS times the regressor power.
-    """
-
-    name: str
-    source: str
-    stage: str
-    gain: float
-    gain_range: tuple[float, float]
-    fo_order: int = 36
-    fo_revs: int = 60
-    fo_forget: float = 1.0
-    fo_hf_hz: float = 3500.0
-    fo_hf_weight: float = 0.1
-    cancel_radius: float = 0.999
-    q_cutoff_hz: float = 2000.0
-    q_halfwidth: int = 8
-    q_dc: float = 0.999
-    gamma_bar: float = 1.0
-    q_order: int = 128
-    rls_p0: float = 0.1
-
-    def __post_init__(self) -> None:
-        def bad(field, allowed, v):
-            raise ValueError(f"ARCDesign.{field} must be {allowed}, got {v!r}")
-        if self.stage not in STAGES:
-            bad("stage", f"one of {tuple(STAGES)}", self.stage)
-        lo, hi = self.gain_range
-        if not (0 < lo <= self.gain <= hi and math.isfinite(hi)):
-            bad("gain", f"in gain_range = {self.gain_range} with 0 < lo", self.gain)
-        if self.stage == "rls" and hi >= 1.0:
-            bad("gain_range", "below 1 for the RLS forgetting 1 - λ", self.gain_range)
-        if not 1 <= self.fo_order <= 256:
-            bad("fo_order", "in [1, 256]", self.fo_order)
-        if not 2 <= self.fo_revs <= 10_000:
-            bad("fo_revs", "in [2, 10000] revolutions", self.fo_revs)
-        if not 0.9 <= self.fo_forget <= 1.0:
-            bad("fo_forget", "in [0.9, 1]", self.fo_forget)
-        if not (0 <= self.fo_hf_weight <= 10 and 100.0 <= self.fo_hf_hz < 1e6):
-            bad("fo_hf_weight", "in [0, 10] with fo_hf_hz in [100, 1e6) Hz", (self.fo_hf_weight, self.fo_hf_hz))
-        if not 0 < self.cancel_radius < 1:
-            bad("cancel_radius", "in (0, 1)", self.cancel_radius)
-        if not 0 < self.q_dc < 1:
-            bad("q_dc", "in (0, 1) (G2 has a zero at z = 1)", self.q_dc)
-        if not 0 < self.gamma_bar <= 2:
-            bad("gamma_bar", "in (0, 2]", self.gamma_bar)
-        if not 0 <= self.q_halfwidth <= 30:
-            bad("q_halfwidth", "in [0, 30]", self.q_halfwidth)
-        if not 1 <= self.q_order <= 512:
-            bad("q_order", "in [1, 512]", self.q_order)
-
-    @property
-    def gain_names(self) -> tuple[str, ...]:
-        return (STAGES[self.stage],)
-
-    @property
-    def nominal_gains(self) -> tuple[float, ...]:
-        return (self.gain,)
-
-    @property
-    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
-        return (self.gain_range,)
-
-    @property
-    def has_k(self) -> bool:
-        return self.stage != "cu1"
-
-    @property
-    def n_taps(self) -> int:
-        """Taps of the adaptive Q (N_o + 1; 1, unused, without adaptation)."""
-        return self.q_order + 1 if self.stage in ("lms", "rls") else 1
 
 
 # ---- the pieces -------------------------------------------------------------------------------
@@ -566,8 +475,6 @@ class ARCCompensator(Compensator):
 def _arc_afc(spec: CompensatorSpec, ctx: BuildContext) -> AFCCompensator:
     """C - U1 with the harmonic AFC on top (its phases from G2 = G1(1 + G1 F_o)): the AFC's μ is
     the action, U1 at its design."""
-    from .. import designs
-
     arc = ARC.for_drive(ctx.drive, designs.PEREZ2008_CU1, tuning_record(ctx, designs.PEREZ2008_CU1.fo_revs))
     comp = AFCCompensator(spec, ctx, designs.PEREZ2008_AFC, g2=arc.g2, stages=(arc,))
     comp.rules = {"arc-paper": comp.rules["afc-paper"]}
@@ -576,8 +483,6 @@ def _arc_afc(spec: CompensatorSpec, ctx: BuildContext) -> AFCCompensator:
 
 def _arc_spec(name: str, design: str, summary: str) -> CompensatorSpec:
     def build(spec, ctx):
-        from .. import designs
-
         return ARCCompensator(spec, ctx, designs.ARC_DESIGNS[design])
 
     return CompensatorSpec(name, "adaptive-repetitive", summary, f"design {design} (hdd_rro_env.designs)", build,

@@ -28,14 +28,15 @@ Units: tables and errors in nm; μ, K_r and r are dimensionless (w in nm per nm 
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
 
-from .. import kernel, lti
+from .. import designs, kernel, lti
+from ..designs import AFC_METHODS as METHODS
+from ..designs import AFCDesign
 from ..kernel import ADAPT_FX, ADAPT_MFX, INJECT_INPUT, INJECT_REFERENCE, KALMAN_ESTIMATOR, KALMAN_INJECTED, KALMAN_NONE
 from ..lti import StateSpace
 from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
@@ -47,77 +48,6 @@ __all__ = ["AFCDesign", "AFC", "AFCCompensator", "MFXCondition", "METHODS", "har
            "regressor_pattern", "filtered_pattern", "inverse_sensitivity_gains", "inverse_sensitivity_estimate",
            "repetitive_gains", "learning_factors", "periodic_response"]
 
-METHODS = ("fxlms", "mfxlms", "harmonic", "repetitive")
-
-
-@dataclass(frozen=True)
-class AFCDesign:
-    """One AFC-family compensator as data (instances in :mod:`hdd_rro_env.designs`).
-
-    method: ``fxlms`` | ``mfxlms`` | ``harmonic`` (Pérez eqs. 12-15) | ``repetitive``.
-    mu: the step size (LMS μ; harmonic: the fraction of a harmonic's error removed per
-        revolution; repetitive: K_r); mu_range: the range an agent may schedule (log map).
-    kalman: filter the table over revolutions (eq. 13) with R = kalman_r·I, P(0) = 1;
-        kalman_r_range: its schedulable range.
-    regressor: ``impulse`` (eq. 9) or ``rectangular`` with ``rect_n1`` (eqs. 35-37).
-    s_taps: length of the FIR model Ŝ (10 in the paper). harmonics: spindle harmonic numbers of
-    the harmonic AFC. inverse_order: order of the S model whose inverse the repetitive method uses.
-    """
-
-    name: str
-    source: str
-    method: str
-    mu: float
-    mu_range: tuple[float, float]
-    kalman: bool = False
-    kalman_r: float = 1.0
-    kalman_r_range: tuple[float, float] = (0.01, 100.0)
-    kalman_injected: bool = True
-    regressor: str = "impulse"
-    rect_n1: int = 1
-    s_taps: int = 10
-    harmonics: tuple[int, ...] = ()
-    inverse_order: int = 5
-
-    def __post_init__(self) -> None:
-        def bad(field, allowed, v):
-            raise ValueError(f"AFCDesign.{field} must be {allowed}, got {v!r}")
-        if self.method not in METHODS:
-            bad("method", f"one of {METHODS}", self.method)
-        lo, hi = self.mu_range
-        if not (0 < lo <= self.mu <= hi and math.isfinite(hi)):
-            bad("mu", f"in mu_range = {self.mu_range} with 0 < lo", self.mu)
-        lo, hi = self.kalman_r_range
-        if not (0 < lo <= self.kalman_r <= hi and math.isfinite(hi)):
-            bad("kalman_r", f"in kalman_r_range = {self.kalman_r_range} with 0 < lo", self.kalman_r)
-        if self.regressor not in ("impulse", "rectangular"):
-            bad("regressor", "'impulse' or 'rectangular'", self.regressor)
-        if self.rect_n1 < 1:
-            bad("rect_n1", ">= 1", self.rect_n1)
-        if not 1 <= self.s_taps <= 64:
-            bad("s_taps", "in [1, 64]", self.s_taps)
-        if self.method == "harmonic" and (not self.harmonics or min(self.harmonics) < 1):
-            bad("harmonics", "a non-empty tuple of harmonic numbers >= 1", self.harmonics)
-        if not 1 <= self.inverse_order <= 20:
-            bad("inverse_order", "in [1, 20]", self.inverse_order)
-        if self.kalman and self.method == "harmonic":
-            bad("kalman", "False for the harmonic AFC (it has no per-sector table estimate)", self.kalman)
-
-    @property
-    def gain_names(self) -> tuple[str, ...]:
-        """The gains that act on the loop, in action order: μ, and r where the Kalman estimate is
-        what the loop is given."""
-        return ("mu", "kalman_r") if self.kalman and self.kalman_injected else ("mu",)
-
-    @property
-    def nominal_gains(self) -> tuple[float, ...]:
-        """The design's values of :attr:`gain_names`."""
-        return (self.mu, self.kalman_r)[: len(self.gain_names)]
-
-    @property
-    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
-        """Their schedulable ranges."""
-        return (self.mu_range, self.kalman_r_range)[: len(self.gain_names)]
 
 
 # ---- the loop's transfer functions at the PES rate ----------------------------------------------
@@ -463,8 +393,6 @@ _IDENTICAL = {"afc-fxlms-kalman": {"afc-fxlms": "its Kalman filter only estimate
 
 def _afc_spec(name: str, design: str, summary: str, groups: tuple[str, ...]) -> CompensatorSpec:
     def build(spec, ctx):
-        from .. import designs
-
         return AFCCompensator(spec, ctx, designs.AFC_DESIGNS[design])
 
     return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import kernel
+from .. import designs, kernel
+from ..designs import GroupFilterDesign, SubFilterSchedule
 from ..lti import StateSpace
 from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
 from .registry import register
@@ -43,94 +44,6 @@ def _check_gains(K: np.ndarray, zeta: np.ndarray) -> None:
         raise ValueError(f"group filter gain K must be finite and >= 0, got {K}")
     if not np.all(np.isfinite(zeta)) or np.any(zeta < 0) or np.any(zeta > 1):
         raise ValueError(f"group filter damping zeta must be in [0, 1], got {zeta}")
-
-
-@dataclass(frozen=True)
-class SubFilterSchedule:
-    """Parameters of one sub-filter and its schedules (Thum et al. eqs. 33-34):
-
-    K(t) = K∞ + (K0 - K∞) e^{-βt};  ζ(t) = ζ∞ + (ζ0 - ζ∞) e^{-γt} - dip·ζ∞ e^{-λ|t-σ|}.
-
-    ``freq_hz`` is the RRO harmonic (or the narrow-band line the sub-filter targets); ``phi_deg``
-    the printed φ (None: computed from the drive); ``dip`` the depth of eq. 34's damping dip as a
-    fraction of ζ∞ (1: Thum et al.'s; 0: none, e.g. a design with constant gains). Times in s,
-    rates in 1/s.
-    """
-
-    freq_hz: float
-    K0: float
-    Kinf: float
-    zeta0: float
-    zetainf: float
-    beta: float
-    gamma: float
-    lam: float
-    sigma: float
-    phi_deg: float | None = None
-    dip: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.dip <= 1.0:
-            raise ValueError(f"SubFilterSchedule.dip must be in [0, 1], got {self.dip}")
-        if not self.freq_hz > 0:
-            raise ValueError(f"SubFilterSchedule.freq_hz must be > 0, got {self.freq_hz}")
-        for name in ("K0", "Kinf"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"SubFilterSchedule.{name} must be >= 0, got {v}")
-        for name in ("zeta0", "zetainf"):
-            v = getattr(self, name)
-            if not (0.0 <= v <= 1.0):
-                raise ValueError(f"SubFilterSchedule.{name} must be in [0, 1], got {v}")
-        for name in ("beta", "gamma", "lam", "sigma"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"SubFilterSchedule.{name} must be >= 0, got {v}")
-
-    def gain(self, t, _exp=None) -> np.ndarray:
-        """K(t), eq. 33 (t in s since arrival)."""
-        t = np.asarray(t, dtype=np.float64)
-        e = _exp(self.beta, 0.0) if _exp else np.exp(-self.beta * t)
-        return self.Kinf + (self.K0 - self.Kinf) * e
-
-    def damping(self, t, _exp=None) -> np.ndarray:
-        """ζ(t), eq. 34 (t in s since arrival), clipped to [0, 1]."""
-        t = np.asarray(t, dtype=np.float64)
-        eg = _exp(self.gamma, 0.0) if _exp else np.exp(-self.gamma * t)
-        el = _exp(self.lam, self.sigma) if _exp else np.exp(-self.lam * np.abs(t - self.sigma))
-        return np.clip(self.zetainf + (self.zeta0 - self.zetainf) * eg - self.dip * self.zetainf * el, 0.0, 1.0)
-
-
-@dataclass(frozen=True)
-class GroupFilterDesign:
-    """A paper's group filter: its sub-filters and where they come from."""
-
-    name: str
-    subfilters: tuple[SubFilterSchedule, ...]
-    source: str
-
-    @property
-    def freqs_hz(self) -> tuple[float, ...]:
-        return tuple(s.freq_hz for s in self.subfilters)
-
-    def gains_at(self, t) -> tuple[np.ndarray, np.ndarray]:
-        """(K, ζ) of every sub-filter at times ``t`` (s): arrays of shape t.shape + (n,)."""
-        t = np.asarray(t, dtype=np.float64)
-        cache: dict[tuple[float, float], np.ndarray] = {}
-
-        def exp(rate: float, shift: float) -> np.ndarray:  # sub-filters often share their rates
-            key = (rate, shift)
-            if key not in cache:
-                cache[key] = np.exp(-rate * (np.abs(t - shift) if shift else t))
-            return cache[key]
-
-        n = len(self.subfilters)
-        K = np.empty(t.shape + (n,))
-        Z = np.empty(t.shape + (n,))
-        for i, s in enumerate(self.subfilters):
-            K[..., i] = s.gain(t, exp)
-            Z[..., i] = s.damping(t, exp)
-        return K, Z
 
 
 # ---- design rules of section III ------------------------------------------------------------
@@ -315,8 +228,6 @@ class GroupFilterCompensator(Compensator):
     (frozen at t = 0, eq. 55) and ``thum-lti2`` (t = ∞, eq. 56)."""
 
     def __init__(self, spec: CompensatorSpec, ctx: BuildContext) -> None:
-        from .. import designs
-
         super().__init__(spec, ctx)
         c = ctx.config
         self.design = designs.GROUP_FILTERS[c.design]

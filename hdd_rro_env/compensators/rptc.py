@@ -35,80 +35,15 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .. import kernel
+from .. import designs, kernel
+from ..designs import RPTC_MODES as MODES
+from ..designs import RPTCDesign, alpha_bounds
 from .base import BuildContext, Compensator, CompensatorSpec, Rule, broadcast_gain
 from .registry import register
 
 __all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps",
            "alpha_bounds", "paper_learning_gain", "learning_schedule"]
 
-MODES = ("fb", "ff", "relearn")
-
-
-@dataclass(frozen=True)
-class RPTCDesign:
-    """One RPTC scheme as data (instances in :mod:`hdd_rro_env.designs`).
-
-    mode: ``fb`` (FB-RPTC: always learning in place), ``ff`` (FF-RPTC: after ``settle_revs``
-    store the average of ``n0`` periods, 1 in Fujimoto's simulations, then play it back) or
-    ``relearn`` (Nishina & Fujimoto: ``n0``-revolution average on the first track, one
-    revolution of re-learning with weight ``alpha`` after each seek). q_gamma, q_order: the Q
-    filter ((z + γ + z⁻¹)/(γ + 2))^Nq on the PSG output (Nq = 0: none). alpha_range: the
-    schedulable range of the learning weight (for re-learning within eq. 17's bounds, which also
-    hold the N0-average's 1/N0).
-    """
-
-    name: str
-    source: str
-    mode: str
-    q_gamma: float = 2.0
-    q_order: int = 0
-    n0: int = 5
-    alpha: float = 0.4
-    alpha_range: tuple[float, float] = (0.0, 1.0)
-    settle_revs: int = 2
-
-    def __post_init__(self) -> None:
-        def bad(field, allowed, v):
-            raise ValueError(f"RPTCDesign.{field} must be {allowed}, got {v!r}")
-        if self.mode not in MODES:
-            bad("mode", f"one of {MODES}", self.mode)
-        if not (math.isfinite(self.q_gamma) and self.q_gamma >= 2.0):
-            bad("q_gamma", ">= 2 (Chew & Tomizuka's Q filter)", self.q_gamma)
-        if not 0 <= self.q_order <= 30:
-            bad("q_order", "in [0, 30]", self.q_order)
-        if not 1 <= self.n0 <= 100:
-            bad("n0", "in [1, 100]", self.n0)
-        lo, hi = self.alpha_range
-        if not (0.0 <= lo <= self.alpha <= hi <= 1.0):
-            bad("alpha", f"in alpha_range = {self.alpha_range} within [0, 1]", self.alpha)
-        if not 0 <= self.settle_revs <= 1000:
-            bad("settle_revs", "in [0, 1000]", self.settle_revs)
-        if self.mode == "relearn":
-            lo, hi = alpha_bounds(self.n0)
-            if not (lo - 1e-12 <= self.alpha_range[0] and self.alpha_range[1] <= hi + 1e-12):
-                bad("alpha_range", f"within eq. 17's [1/(N0+1), N0/(N0+1)] = [{lo:.4g}, {hi:.4g}] for re-learning",
-                    self.alpha_range)
-
-
-    @property
-    def gain_names(self) -> tuple[str, ...]:
-        """The schedulable gains, in action order: the learn switch (0/1) and the weight α."""
-        return ("learn", "alpha")
-
-    @property
-    def nominal_gains(self) -> tuple[float, ...]:
-        """Not learning, at the design's α."""
-        return (0.0, self.alpha)
-
-    @property
-    def gain_ranges(self) -> tuple[tuple[float, float], ...]:
-        return ((0.0, 1.0), self.alpha_range)
-
-
-def alpha_bounds(n0: int) -> tuple[float, float]:
-    """Nishina & Fujimoto eq. 17: 1/(N0 + 1) ≤ α ≤ N0/(N0 + 1)."""
-    return 1.0 / (n0 + 1), n0 / (n0 + 1)
 
 
 def lifted_plant(drive) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -411,8 +346,6 @@ class RPTCCompensator(Compensator):
 
 def _rptc_spec(name: str, design: str, summary: str, bench: dict) -> CompensatorSpec:
     def build(spec, ctx):
-        from .. import designs
-
         return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
 
     return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,

@@ -67,6 +67,7 @@ from ..blas_threads import one_thread
 from ..compensators import registry
 from ..compensators.base import BuildContext, Compensator
 from ..drives import PlantVariation
+from ..loop import load_drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
 from ..substep_disturbance import SubstepStream
@@ -113,7 +114,7 @@ class BatchedCore:
         self.cfg = c = config
         self.seek = isinstance(c, TrackSeekConfig)
         self.B = num_envs
-        self.drive = drives.load(c.drive)
+        self.drive = load_drive(c.drive)
         rro_spec = RROSpec(ecc_amplitude_tracks=c.ecc_amplitude_tracks, written_in_rms_tracks=c.written_in_rms_tracks,
                            lines=tuple(c.rro_lines), written_in_corner_hz=c.written_in_corner_hz)
         self.rro = runout.surface(self.drive, rro_spec, c.disk_seed)
@@ -408,7 +409,7 @@ class BatchedCore:
             if var not in self._drives:
                 if len(self._drives) >= 32:  # random variations are all different: keep the cache small
                     del self._drives[next(k for k in self._drives if k != PlantVariation())]
-                self._drives[var] = drives.load(self.cfg.drive, var)
+                self._drives[var] = load_drive(self.cfg.drive, var)
             (self.loop.switch_drive if switch else self.loop.set_drive)(i, self._drives[var])
         self.variation[i] = var
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import designs, drives
 from ..compensators.rptc import RPTC, RPTCDesign, learning_schedule
+from ..loop import load_drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
 from . import Row
@@ -40,7 +41,7 @@ CASES = {"nominal": None, "kp1.1": "kp1.1-L", "kp1.4": "kp1.4-L"}
 
 
 def _runout():
-    nom = drives.load("fujimoto2005")
+    nom = load_drive("fujimoto2005")
     rro = TrackRunout(nom, RRO, seed=DISK_SEED)
     return nom, rro
 
@@ -51,7 +52,7 @@ def run(design: RPTCDesign | None, variant: str | None, revs: int, nrro_ratio: f
     following the paper's switching rule, on the plant ``variant``; RRO only unless
     ``nrro_ratio`` is given."""
     nom, rro = _runout()
-    plant = drives.load("fujimoto2005", variant=variant)
+    plant = load_drive("fujimoto2005", variant=variant)
     nrro = NRROModel(nom, NRROSpec(rpes_nrpes_ratio=nrro_ratio or 1.0), rro)
     streams = [RunoutStream(plant, rro, nrro, seed=seed + i, track=t, nrro_level=0.0 if nrro_ratio is None else 1.0)
                for i, t in enumerate(tracks)]
@@ -116,7 +117,7 @@ def figures(out_dir: Path) -> list[Path]:
     from .. import plots
 
     out_dir = Path(out_dir)
-    nom = drives.load("fujimoto2005")
+    nom = load_drive("fujimoto2005")
     S, Ts = nom.spec.sectors, nom.Ts
     sims = simulations()
     paths = []

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import analysis, drives, ieej2022
+from .. import analysis, ieej2022
+from ..loop import load_drive
 from ..simulate import ServoLoop
 from ..substep_disturbance import SubstepStream
 from . import Row
@@ -30,7 +31,7 @@ BLOCK = 4200  # PES samples per loop call (10 revolutions): bounds the memory of
 
 def case_drive(k: int):
     """The ieej2022 drive with plant case ``k`` (1..9)."""
-    return drives.load("ieej2022", variant=ieej2022.case_variant(k))
+    return load_drive("ieej2022", variant=ieej2022.case_variant(k))
 
 
 @cache

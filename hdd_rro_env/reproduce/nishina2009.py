@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import designs, drives
 from ..compensators.rptc import RPTC, RPTCDesign, learning_schedule
-from ..loop import Drive
+from ..loop import Drive, load_drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
 from . import Row
@@ -54,7 +54,7 @@ def rigid_body_drive(gain: float = 1.0, dead_time_s: float = 0.0) -> Drive:
 
 def sequence(relearn: bool, seed: int, design: RPTCDesign = designs.NISHINA2009_RELEARN) -> dict[str, float]:
     """3σ (tracks) of the PES on the first track after the N0-average and on the final track."""
-    nom = drives.load("nishina2009")
+    nom = load_drive("nishina2009")
     S, pitch = nom.spec.sectors, nom.spec.track_pitch_nm
     rro = TrackRunout(nom, RRO, seed=DISK_SEED)
     st = RunoutStream(nom, rro, NRROModel(nom, NRRO, rro), seed=seed, track=TRACKS[0])
@@ -93,7 +93,7 @@ def _change_run(drive: Drive, relearn: bool, change: bool, seed: int = 0) -> tup
     simulations) and compensated for 2 revolutions before t = 0; at t = 0 the amplitudes of
     harmonics 2-15 change (``change``); with re-learning the revolution after settling is
     learned with α. Returns the PES from the start of the learning (nm) and the sample of t = 0."""
-    nom = drives.load("nishina2009")
+    nom = load_drive("nishina2009")
     S = nom.spec.sectors
     g = np.random.default_rng(DISK_SEED + seed)
     k = np.arange(1, 16)
@@ -125,7 +125,7 @@ def figures(out_dir: Path) -> list[Path]:
     from .. import plots
 
     out_dir = Path(out_dir)
-    nom = drives.load("nishina2009")
+    nom = load_drive("nishina2009")
     Ts = nom.Ts
     rigid = rigid_body_drive()
     paths = []

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import designs, drives, lti
+from .. import designs, lti
 from ..analysis import spectral_radius
 from ..compensators.adaptive_repetitive import ARC, ARCDesign, bezout_residual, eq5_condition
 from ..compensators.afc import AFC
 from ..drives import PlantVariation
+from ..loop import load_drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop, simulate
 from . import Row
@@ -91,12 +92,12 @@ class Scenario:
 
 
 def scenario(seed: int = SCENARIO_SEED, heads: int = HEADS) -> Scenario:
-    nominal = drives.load("perez2008")
+    nominal = load_drive("perez2008")
     g = np.random.default_rng(seed)
     units, rros, nrros = [], [], []
     for h in range(heads):
         v = PlantVariation(*(1.0 + g.uniform(-1.0, 1.0, 3) * np.array(HEAD_SPREAD)))
-        units.append(drives.load("perez2008", v))
+        units.append(load_drive("perez2008", v))
         r = TrackRunout(nominal, RRO, seed=seed * 10 + h)
         rros.append(r)
         nrros.append(NRROModel(nominal, NRRO, r))
@@ -166,7 +167,7 @@ def rows() -> list[Row]:
                    "min over θ of (1/abs(q))/abs(1 - γ G_i* G_i), eq. 5 holds if > 1"))
     out.append(Row("gamma", 4.5e-7, arc.gamma, "(A/nm)² here; the paper's units are not ours"))
     u1 = ARC.for_drive(scn.nominal, designs.PEREZ2008_CU1, scn.record)
-    worst = max(spectral_radius(u1.frozen_open_loop(drives.load("perez2008", PlantVariation(freq=f, damping=f))))
+    worst = max(spectral_radius(u1.frozen_open_loop(load_drive("perez2008", PlantVariation(freq=f, damping=f))))
                 for f in (0.9, 1.1))
     out.append(Row("cu1_radius_resonances_10pct", None, worst,
                    "closed-loop spectral radius of C - U1, resonances ±10 % (< 1: stable)"))

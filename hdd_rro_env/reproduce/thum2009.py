@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import analysis, drives
+from .. import analysis
 from ..compensators.group_filter import GroupFilter, damping_for_gain
 from ..designs import THUM2009, THUM2009_REMARK4, THUM2009_REMARK5
 from ..drives import PlantVariation
+from ..loop import load_drive
 from . import Row
 
 #: Printed values (Thum et al. eqs. 47-54, 57, 61, Table II, Table I).
@@ -37,7 +38,7 @@ SIM_S = 0.04  # s simulated per response
 
 
 def group_filter(drive=None) -> tuple[GroupFilter, object]:
-    drive = drive or drives.load("thum2009")
+    drive = drive or load_drive("thum2009")
     return GroupFilter.for_drive(drive, THUM2009), drive
 
 
@@ -52,7 +53,7 @@ def frozen_filters(drive=None) -> dict[str, object]:
 
 
 def rows() -> list[Row]:
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     out: list[Row] = []
     for f in (700, 1000, 2000, 3000):
         out.append(Row(f"phi_{f}Hz_deg", PAPER[f"phi_{f}Hz_deg"], drive.T0_phase_deg(f), "deg"))
@@ -73,7 +74,7 @@ def rows() -> list[Row]:
     out += time_domain_rows(drive)
     out += runout_rows(drive)
     for label, v in (("minus10", 0.9), ("plus10", 1.1)):
-        d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
+        d = load_drive("thum2009", PlantVariation(freq=v, damping=v))
         F = frozen_filters(drive)["steady"]  # the filter designed on the nominal plant
         out.append(Row(f"stable_steady_res_{label}", 1.0,
                        float(analysis.is_stable(d.open_loop_ss(F))), "1=stable"))
@@ -160,7 +161,7 @@ def figures(out_dir: Path) -> list[Path]:
     and the Remark 4-5 sub-filters' |S| (Fig. 21)."""
     from .. import plots
 
-    drive = drives.load("thum2009")
+    drive = load_drive("thum2009")
     filt = frozen_filters(drive)
     f = np.union1d(np.geomspace(50, 0.5 / drive.Ts * 0.999, 4000), [700.0, 1000.0, 2000.0, 3000.0])
     cases = {"no add-on": None, "F_LTI1 (t = 0)": filt["lti1"], "F_t steady = F_LTI2": filt["steady"]}
@@ -174,7 +175,7 @@ def figures(out_dir: Path) -> list[Path]:
     ]
     poles = {}
     for label, v in (("nominal", 1.0), ("-10 % resonances", 0.9), ("+10 % resonances", 1.1)):
-        d = drives.load("thum2009", PlantVariation(freq=v, damping=v))
+        d = load_drive("thum2009", PlantVariation(freq=v, damping=v))
         poles[label] = analysis.closed_loop_poles(d.open_loop_ss(filt["steady"]))
     paths.append(plots.pole_map(poles, out_dir / "thum2009_fig4_poles.png",
                                 "Thum et al. Fig. 4: closed-loop poles with steady-state F_t"))

@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import designs, drives, lti
+from .. import designs, lti
 from ..compensators import afc as A
 from ..drives import PlantVariation
+from ..loop import load_drive
 from ..pes import pes_stats
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 from ..simulate import RunoutStream, ServoLoop
@@ -106,10 +107,10 @@ class Scenario:
 def scenario(seed: int = SCENARIO_SEED, n_tracks: int = N_TRACKS, nrro_modes=None) -> Scenario:
     """Build the scenario's tracks and units from ``seed`` (TUNING_SEED gives the tuning set);
     ``nrro_modes`` overrides the drive's NRRO modes (``()``: broadband NRRO only)."""
-    nominal = drives.load("wu2007")
+    nominal = load_drive("wu2007")
     g = np.random.default_rng(seed)
     p = PRODUCTION_SPREAD
-    units = [drives.load("wu2007", PlantVariation(*(1.0 + g.uniform(-p, p, 3)))) for _ in range(n_tracks)]
+    units = [load_drive("wu2007", PlantVariation(*(1.0 + g.uniform(-p, p, 3)))) for _ in range(n_tracks)]
     rro = TrackRunout(nominal, RROSpec(ecc_amplitude_tracks=0.0), seed)
     nrro = NRROModel(nominal, NRROSpec(modes=nrro_modes), rro)
     tracks = sorted(int(t) for t in g.choice(200_000, n_tracks, replace=False))  # far apart: independent

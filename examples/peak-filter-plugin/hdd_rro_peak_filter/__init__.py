@@ -11,7 +11,7 @@ pyproject.toml), so that worker processes, Ray workers and every ``hdd-rro`` com
 
 from pathlib import Path
 
-from hdd_rro_env import drive_files
+from hdd_rro_env import drives
 from hdd_rro_env.compensators import GroupFilter, linear_spec
 from hdd_rro_env.designs import THUM2009
 
@@ -31,5 +31,5 @@ PEAK_700 = linear_spec("peak-700", system=_peak_700hz, gain_names=("g",), gain_r
 
 
 def thum2009_spinning():
-    """The drive of the file beside this module (hdd_rro_env.drive_files)."""
-    return drive_files.read(Path(__file__).with_name("thum2009_spinning.toml"))
+    """The drive of the file beside this module (hdd_rro_env.drives.read_file)."""
+    return drives.read_file(Path(__file__).with_name("thum2009_spinning.toml"))

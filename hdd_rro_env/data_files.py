@@ -1,17 +1,12 @@
-"""Drives as data: a :class:`~hdd_rro_env.drives.DriveSpec` read from, and written to, a TOML or
-JSON file.
+"""Dataclasses as data files: a frozen dataclass tree (a drive, :class:`~hdd_rro_env.drives.DriveSpec`)
+read from, and written to, TOML or JSON.
 
-The file holds the fields of :class:`~hdd_rro_env.drives.DriveSpec` by name, nested as the
-dataclasses are (``plant``, ``controller``, ``secondary``, ``variants``; a section is a table with
-``num`` and ``den``, coefficients highest power first). A field left out takes the dataclass's
-default. Every value is checked against the field's type, and an unknown or mistyped field is an
-error that names it (``plant.sections[2].den``) and the allowed ones; the dataclasses then check
-the physics (a proper section, rpm > 0, one variation per actuator path...). Numbers are float64:
-TOML and JSON carry a float's shortest repr, so a file written by :func:`write` reads back to a
-bit-identical drive. See ``docs/drives.md`` for the format with an example.
-
-``gym.make(..., drive="path/to/drive.toml")`` takes such a file directly (any name ending in
-``.toml`` or ``.json``); ``hdd-rro drive NAME --out FILE`` writes a preset (or a plug-in) as one.
+A file holds the dataclass's fields by name, nested as the dataclasses are (a drive's ``plant``,
+``controller``, ``secondary``, ``variants``). A field left out takes its default. Every value is
+checked against the field's type, and an unknown or mistyped field is an error that names it
+(``plant.sections[2].den``) and the allowed ones; the dataclasses then check their own invariants.
+Numbers are float64: TOML and JSON carry a float's shortest repr, so a file written by
+:func:`write` reads back bit for bit. The drive format, with an example: ``docs/drives.md``.
 """
 
 from __future__ import annotations
@@ -25,17 +20,15 @@ from dataclasses import MISSING, fields, is_dataclass
 from pathlib import Path
 from typing import Literal, Union
 
-from . import drives
-from .drives import DriveSpec
 from .results_io import write_atomic
 
-__all__ = ["read", "write", "to_dict", "from_dict", "is_drive_file", "SUFFIXES"]
+__all__ = ["read", "write", "to_dict", "from_dict", "is_data_file", "SUFFIXES"]
 
 SUFFIXES = (".toml", ".json")
 
 
-def is_drive_file(name: object) -> bool:
-    """Whether ``name`` names a drive file (a path ending in .toml or .json)."""
+def is_data_file(name: object) -> bool:
+    """Whether ``name`` names a data file (a path ending in .toml or .json)."""
     return isinstance(name, str | Path) and str(name).lower().endswith(SUFFIXES)
 
 
@@ -149,20 +142,20 @@ def _plain(value):
     return value
 
 
-def to_dict(spec: DriveSpec) -> dict:
-    """``spec`` as a plain mapping (what :func:`write` stores)."""
-    return _plain(spec)
+def to_dict(obj) -> dict:
+    """The dataclass ``obj`` as a plain mapping (what :func:`write` stores)."""
+    return _plain(obj)
 
 
-def read(path: str | Path) -> DriveSpec:
-    """The drive in the TOML or JSON file ``path``."""
+def read(path: str | Path, cls, what: str = "file"):
+    """The ``cls`` instance in the TOML or JSON file ``path``; errors start with ``what`` and the path."""
     path = Path(path)
     if path.suffix.lower() not in SUFFIXES:
-        raise ValueError(f"drive file {path}: the name must end in {' or '.join(SUFFIXES)}")
+        raise ValueError(f"{what} {path}: the name must end in {' or '.join(SUFFIXES)}")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
-        raise ValueError(f"drive file {path}: cannot be read ({e.strerror})") from None
+        raise ValueError(f"{what} {path}: cannot be read ({e.strerror})") from None
     try:
         if path.suffix.lower() == ".json":
             data = json.loads(text)
@@ -171,13 +164,13 @@ def read(path: str | Path) -> DriveSpec:
 
             data = tomllib.loads(text)
     except (ValueError, ImportError) as e:
-        raise ValueError(f"drive file {path}: not valid {path.suffix.lstrip('.').upper()} ({e})") from None
+        raise ValueError(f"{what} {path}: not valid {path.suffix.lstrip('.').upper()} ({e})") from None
     if not isinstance(data, dict):
-        raise ValueError(f"drive file {path}: must hold a table of the drive's fields")
+        raise ValueError(f"{what} {path}: must hold a table of the {cls.__name__} fields")
     try:
-        return from_dict(DriveSpec, data)
+        return from_dict(cls, data)
     except ValueError as e:
-        raise ValueError(f"drive file {path}: {e}") from None
+        raise ValueError(f"{what} {path}: {e}") from None
 
 
 def _toml_value(v) -> str:
@@ -218,22 +211,23 @@ def _toml_table(d: dict, prefix: str, out: list[str]) -> None:
                 _toml_table(item, name + ".", out)
 
 
-def write(spec: DriveSpec | str, path: str | Path) -> Path:
-    """Write ``spec`` (or the preset or plug-in of that name) as TOML or JSON, by ``path``'s suffix."""
-    spec = drives.spec(spec) if isinstance(spec, str) else spec
+def write(obj, path: str | Path, header: tuple[str, ...] = (), what: str = "file") -> Path:
+    """Write the dataclass ``obj`` as TOML or JSON, by ``path``'s suffix (TOML: ``header`` as its
+    first comment lines)."""
     path = Path(path)
-    data = to_dict(spec)
+    data = to_dict(obj)
     if path.suffix.lower() == ".json":
         text = json.dumps(data, indent=2) + "\n"
     elif path.suffix.lower() == ".toml":
-        lines = [f"# {spec.name}: {spec.description}", f"# {spec.source}", ""]
-        # variants of one PlantVariation per path are arrays of inline tables (TOML has no array of
-        # tables under a table's key otherwise)
-        _toml_table({k: v for k, v in data.items() if k != "variants"}, "", lines)
-        if data.get("variants"):
-            lines += ["", "[variants]"]
-            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data["variants"].items()]
+        lines = [*(f"# {h}" for h in header), ""] if header else []
+        # a mapping of lists of tables (a drive's variants of one variation per actuator path) is
+        # written as arrays of inline tables under its own table
+        nested = {k for k, v in data.items() if isinstance(v, dict) and any(isinstance(x, list) for x in v.values())}
+        _toml_table({k: v for k, v in data.items() if k not in nested}, "", lines)
+        for k in nested:
+            lines += ["", f"[{_toml_key(k)}]"]
+            lines += [f"{_toml_key(n)} = {_toml_value(v)}" for n, v in data[k].items()]
         text = "\n".join(lines) + "\n"
     else:
-        raise ValueError(f"drive file {path}: the name must end in {' or '.join(SUFFIXES)}")
+        raise ValueError(f"{what} {path}: the name must end in {' or '.join(SUFFIXES)}")
     return write_atomic(path, text.encode())
