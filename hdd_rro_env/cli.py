@@ -53,27 +53,28 @@ def _count_or_zero(text: str) -> int:
     return _integer(text, 0)
 
 
+def _resolves(text: str, resolve) -> str:
+    """``text`` if ``resolve(text)`` finds it (argparse: its ValueError as one line otherwise)."""
+    try:
+        resolve(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _compensator(text: str) -> str:
     """A registered compensator, or a plug-in's import path or entry point name
     (:mod:`hdd_rro_env.plugins`)."""
     from .compensators import registry
 
-    try:
-        registry.get(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
+    return _resolves(text, registry.get)
 
 
 def _drive(text: str) -> str:
-    """A drive preset, or a plug-in's import path or entry point name (:mod:`hdd_rro_env.plugins`)."""
+    """A drive preset, a drive file, or a plug-in's import path or entry point name."""
     from . import drives
 
-    try:
-        drives.spec(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
+    return _resolves(text, drives.spec)
 
 
 def _duration(text: str) -> float:
