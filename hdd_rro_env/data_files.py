@@ -160,7 +160,10 @@ def read(path: str | Path, cls, what: str = "file"):
         if path.suffix.lower() == ".json":
             data = json.loads(text)
         else:
-            import tomllib  # Python 3.11+
+            try:
+                import tomllib  # Python 3.11+
+            except ImportError:  # pragma: no cover - Python 3.10: the backport (a dependency there)
+                import tomli as tomllib
 
             data = tomllib.loads(text)
     except (ValueError, ImportError) as e:
@@ -222,7 +225,8 @@ def write(obj, path: str | Path, header: tuple[str, ...] = (), what: str = "file
         lines = [*(f"# {h}" for h in header), ""] if header else []
         # a mapping of lists of tables (a drive's variants of one variation per actuator path) is
         # written as arrays of inline tables under its own table
-        nested = {k for k, v in data.items() if isinstance(v, dict) and any(isinstance(x, list) for x in v.values())}
+        nested = {k for k, v in data.items() if isinstance(v, dict) and v and all(
+            isinstance(x, list) and x and all(isinstance(y, dict) for y in x) for x in v.values())}
         _toml_table({k: v for k, v in data.items() if k not in nested}, "", lines)
         for k in nested:
             lines += ["", f"[{_toml_key(k)}]"]

@@ -1,7 +1,10 @@
-"""Drive presets as data: plant, main controller, rates, sectors, pitch.
+"""Drives as data: plant, main controller, rates, sectors, pitch (the dataclasses), the presets
+and drive files.
 
-A preset says what a drive *is*; :mod:`hdd_rro_env.loop` turns it into a discrete loop. Every
-number a paper leaves out is chosen here, once, with a comment saying it is a choice.
+A drive says what a drive *is*; :func:`hdd_rro_env.loop.load_drive` turns it into a discrete loop.
+Six presets are drive files shipped in ``data/drives/`` (TOML, read by :func:`read_file`), each
+commented with what its paper prints and every number chosen there, once; ieej2022 is assembled
+from its benchmark's own data files (``data/ieej2022``).
 
 Units. Each plant is written in the units its paper uses; ``output_nm`` converts the model's
 output to nm and ``input_nm`` says which PES unit the controller was designed for, so the built
@@ -213,167 +216,11 @@ class DriveSpec:
         return 1.0 / self.fs_hz
 
 
-def _bq(f_hz: float, zeta: float) -> tuple[float, float, float]:
-    """s² + 2ζωs + ω² with ω = 2π·f_hz."""
-    w = 2 * math.pi * f_hz
-    return (1.0, 2 * zeta * w, w * w)
+#: the presets written as drive files (hdd_rro_env/data/drives/<name>.toml): each file's comments say
+#: what its paper prints and what is chosen there; ieej2022 is assembled from its benchmark's own data
+#: files below
+_PRESET_FILES = ("thum2009", "fujimoto2005", "nishina2009", "perez2008", "ieej2007", "wu2007")
 
-
-def _lead_lag(fc_hz: float, ratio: float, integral: float) -> tuple[Section, Section]:
-    """PI + lead, both bilinear: (s + ωi)/s · (s/ωz + 1)/(s/ωp + 1) with ωz = ωc/ratio,
-    ωp = ωc·ratio (maximum phase lead at ωc) and ωi = integral·ωc."""
-    wc = 2 * math.pi * fc_hz
-    return (Section((1.0, integral * wc), (1.0, 0.0), "bilinear", label="integral"),
-            Section((ratio / wc, 1.0), (1.0 / (ratio * wc), 1.0), "bilinear", label="lead"))
-
-
-def _notch(f_hz: float, zeta_num: float, zeta_den: float, method: Method = "matched") -> Section:
-    return Section(_bq(f_hz, zeta_num), _bq(f_hz, zeta_den), method,
-                   prewarp_hz=f_hz if method == "tustin-prewarp" else None, label=f"notch {f_hz:g} Hz")
-
-
-# --------------------------------------------------------------------------------------------
-# thum2009 — Thum, Du, Chen, Ong, Tan, IEEE Trans. Magn. 2009, eqs. 35-43. Plant in µm/V.
-# Choice (the paper gives none): 6000 rpm and 400 sectors, so fs = 40 kHz as printed and the
-# 700 Hz, 1 kHz, 2 kHz and 3 kHz RRO are the 7th, 10th, 20th and 30th spindle harmonics.
-_THUM = DriveSpec(
-    name="thum2009",
-    description="12th-order VCM, PI-lead + notch, 40 kHz (the default drive)",
-    source="Thum et al. 2009, eqs. 35-43",
-    plant=PlantModel(
-        form="product",
-        gain=2.18e8,
-        sections=(
-            Section((1.0,), (1.0, 1131.0, 3.948e5), label="rigid body + pivot (eq. 35)"),
-            Section((0.9752, 490.2, 6.16e8), (1.0, 992.7, 6.16e8), resonant=True, label="P1 (36)"),
-            Section((0.5625, -1640.0, 7.47e8), (1.0, 1093.0, 7.47e8), resonant=True, label="P2 (37)"),
-            Section((0.9191, 698.7, 1.328e9), (1.0, 583.1, 1.328e9), resonant=True, label="P3 (38)"),
-            Section((0.02641, -1327.0, 1.668e9), (1.0, 1634.0, 1.668e9), resonant=True, label="P4 (39)"),
-            Section((8.883e9,), (1.0, 5655.0, 8.883e9), resonant=True, label="P5 (40)"),
-        ),
-        output_nm=1000.0,
-        input_unit="V",
-    ),
-    controller=ControllerModel(
-        gain=6.59,
-        sections=(
-            Section((1.0, 3302.0), (1.0, 0.0), "bilinear", label="PI (eq. 42)"),
-            Section((1.0, 6.283), (1.0, 2.466e5), "bilinear", label="lead (eq. 42)"),
-            Section((1.0, 1913.0, 7.470e8), (1.0, 2.733e4, 7.470e8), "matched", label="notch (eq. 43)"),
-        ),
-        input_nm=1000.0,
-    ),
-    rpm=6000.0,
-    sectors=400,
-    track_pitch_nm=100.0,  # choice: not printed; ~254 kTPI class drive of that time (0.4 µm RRO = 4 tracks)
-    multirate=1,
-    # Thum's testbed is a dissected drive whose head position is read by a laser vibrometer: no
-    # spinning disk under a servo pattern, so no disk flutter or windage; its NRRO is sensor and
-    # driver (torque) noise only.
-    nrro_modes=(),
-)
-
-
-# --------------------------------------------------------------------------------------------
-# fujimoto2005 — Fujimoto, IFAC 2005, eq. 15: Pn = kpn/(m s²), Ty = 210.08 µs (70 Hz × 68), N = 2,
-# 450 nm pitch, lead-lag C2 with a 450 Hz crossover. Choices: kpn/m = 6e11 nm/(A s²) (2.5-inch
-# VCM), lead ratio 4 and integral corner 0.08·ωc; the gain makes |L| = 1 at 450 Hz. Variants are
-# the paper's simulation cases Pa = kp/(m s²) e^{-Ls}.
-_FUJI_L = 43.26e-6
-_FUJIMOTO = DriveSpec(
-    name="fujimoto2005",
-    description="2.5-inch double integrator, lead-lag C2 450 Hz, multirate N=2",
-    source="Fujimoto 2005, eq. 15 and section 5",
-    plant=PlantModel("product", (Section((1.0,), (1.0, 0.0, 0.0), label="kpn/(m s²)"),),
-                     gain=6.0e11, output_nm=1.0, input_unit="A"),
-    controller=ControllerModel(_lead_lag(450.0, 4.0, 0.08), gain=3.284e-6),
-    rpm=4200.0, sectors=68, track_pitch_nm=450.0, multirate=2,
-    variants={
-        "L": PlantVariation(extra_dead_time_s=_FUJI_L),
-        "kp1.1-L": PlantVariation(gain=1.1, extra_dead_time_s=_FUJI_L),
-        "kp1.4-L": PlantVariation(gain=1.4, extra_dead_time_s=_FUJI_L),
-    },
-)
-
-# --------------------------------------------------------------------------------------------
-# nishina2009 — Nishina & Fujimoto, eqs. 24-26: kp/m (1/s² + Σ A_r/(s² + 2ζ_r ω_r s + ω_r²)),
-# Ty = 79.4 µs (60 Hz × 210), N = 2, PID C2 with an 850 Hz crossover (the text's "850 kHz" is a
-# typo), 8 kHz notch ζd = 0.3 by prewarped Tustin at Tu = Ty/2. Choices (Table II is missing):
-# kp/m = 6e11 nm/(A s²); modes 5.2 kHz (ζ 0.05, A -0.05) and 8 kHz (ζ 0.02, A 0.2, the one
-# the notch is for); PID as PI + lead, ratio 4, integral corner 0.08·ωc; 100 nm pitch (DTR media).
-_NISHINA = DriveSpec(
-    name="nishina2009",
-    description="DTR drive: double integrator + 2 modes, PID 850 Hz, 8 kHz notch at Tu, N=2",
-    source="Nishina & Fujimoto, eqs. 24-26",
-    plant=PlantModel(
-        "modal",
-        (Section((1.0,), (1.0, 0.0, 0.0), label="rigid body"),
-         Section((-0.05,), _bq(5200.0, 0.05), resonant=True, label="mode 1 (choice)"),
-         Section((0.2,), _bq(8000.0, 0.02), resonant=True, label="mode 2, 8 kHz (choice)")),
-        gain=6.0e11, output_nm=1.0, input_unit="A"),
-    controller=ControllerModel(
-        _lead_lag(850.0, 4.0, 0.08), gain=1.180e-5,
-        fast_sections=(Section(_bq(8000.0, 0.02), _bq(8000.0, 0.3), "tustin-prewarp",
-                               prewarp_hz=8000.0, label="notch eq. 26"),)),
-    rpm=3600.0, sectors=210, track_pitch_nm=100.0, multirate=2,
-)
-
-# --------------------------------------------------------------------------------------------
-# perez2008 — Pérez Arancibia et al., CDC 2007: 9.36 kHz, 7200 rpm, 78 samples/rev. No plant is
-# printed. Choices, typical of a 3.5-inch drive: VCM rigid body with a 40 Hz pivot (ζ 0.3),
-# butterfly 5.6 kHz (ζ 0.03, residue -0.15) and sway 7.9 kHz (ζ 0.02, 0.1), above the 4.68 kHz
-# Nyquist frequency as on a real drive, 20 µs computation delay, 8e11 nm/(A s²); classical
-# PI + lead controller, 650 Hz crossover, ratio 4, integral corner 0.08·ωc; 200 nm pitch.
-_PEREZ = DriveSpec(
-    name="perez2008",
-    description="3.5-inch VCM with modes, classical controller 650 Hz, 9.36 kHz",
-    source="Perez Arancibia et al. 2007 (plant and controller chosen here)",
-    plant=PlantModel(
-        "modal",
-        (Section((1.0,), _bq(40.0, 0.3), label="rigid body + pivot (choice)"),
-         Section((-0.15,), _bq(5600.0, 0.03), resonant=True, label="butterfly (choice)"),
-         Section((0.1,), _bq(7900.0, 0.02), resonant=True, label="sway (choice)")),
-        gain=8.0e11, dead_time_s=20e-6, output_nm=1.0, input_unit="A"),
-    controller=ControllerModel(_lead_lag(650.0, 4.0, 0.08), gain=5.142e-6),
-    rpm=7200.0, sectors=78, track_pitch_nm=200.0,
-)
-
-# --------------------------------------------------------------------------------------------
-# ieej2007 — the IEEJ single-stage "HDD benchmark problem": P(s) = (Kf/m) Σ G_i/(s² + 2ζ_i ω_i s
-# + ω_i²) e^{-sTd}, m = 1e-3 kg, Kf = 0.9512 N/A, Tp = 254 nm, 7200 rpm, 220 sectors, Td = 10 µs.
-# Controller (ours): PI + lead at 1.02 kHz (ratio 4, integral 0.06·ωc) with matched notches at
-# 4.1 kHz and 8.2 kHz (ζ 0.02/0.2) and 5 kHz (ζ 0.002/0.05): GM ≥ 5 dB, PM ≥ 35°.
-_IEEJ_MODES = (  # (Fn Hz, ζ, G)
-    (90.0, 0.5, 1.0), (4100.0, 0.02, -1.0), (8200.0, 0.02, 1.0), (12300.0, 0.02, -1.0),
-    (16400.0, 0.02, 1.0), (3000.0, 0.005, 0.01), (5000.0, 0.001, 0.03))
-_IEEJ_PLANT = PlantModel(
-    "modal",
-    tuple(Section((g,), _bq(f, z), resonant=i > 0, label=f"mode {f:g} Hz")
-          for i, (f, z, g) in enumerate(_IEEJ_MODES)),
-    gain=0.9512 / 1e-3, dead_time_s=10e-6, output_nm=1e9, input_unit="A")
-_IEEJ_CONTROLLER = (_lead_lag(1020.0, 4.0, 0.06)
-                    + (_notch(4100.0, 0.02, 0.2), _notch(5000.0, 0.002, 0.05), _notch(8200.0, 0.02, 0.2)))
-_IEEJ = DriveSpec(
-    name="ieej2007",
-    description="IEEJ HDD benchmark plant, PI-lead + 3 notches, 26.4 kHz",
-    source="IEEJ HDD benchmark problem (controller designed here)",
-    plant=_IEEJ_PLANT,
-    controller=ControllerModel(_IEEJ_CONTROLLER, gain=1.0275e-5),
-    rpm=7200.0, sectors=220, track_pitch_nm=254.0,
-)
-
-# --------------------------------------------------------------------------------------------
-# wu2007 — Wu & Tomizuka, ACC 2007: 7200 rpm; the paper's data are recorded and no plant is
-# printed. Choices: 180 sectors (21.6 kHz) and the IEEJ benchmark plant (a 7200 rpm 3.5-inch
-# drive) with the ieej2007 controller structure re-tuned at this rate.
-_WU = DriveSpec(
-    name="wu2007",
-    description="7200 rpm, 180 sectors: IEEJ benchmark plant at 21.6 kHz",
-    source="Wu & Tomizuka 2007 (plant: IEEJ benchmark)",
-    plant=_IEEJ_PLANT,
-    controller=ControllerModel(_IEEJ_CONTROLLER, gain=1.0269e-5),
-    rpm=7200.0, sectors=180, track_pitch_nm=254.0,
-)
 
 # --------------------------------------------------------------------------------------------
 # ieej2022 — the IEEJ HDD benchmark problem, dual-stage edition (2022), from its data files
@@ -419,8 +266,6 @@ def _ieej2022() -> DriveSpec:
     )
 
 
-PRESETS: dict[str, DriveSpec] = {s.name: s for s in (_THUM, _FUJIMOTO, _NISHINA, _PEREZ, _IEEJ, _WU, _ieej2022())}
-
 
 #: plug-in drives resolved so far (:mod:`hdd_rro_env.plugins`), by the name they were asked for
 _PLUGINS: dict[str, DriveSpec] = {}
@@ -454,6 +299,12 @@ def write_file(drive: DriveSpec | str, path: str | Path) -> Path:
     defaults included, so that it reads back bit for bit and can be edited into another."""
     d = spec(drive) if isinstance(drive, str) else drive
     return data_files.write(d, path, (f"{d.name}: {d.description}", d.source), "drive file")
+
+
+PRESETS: dict[str, DriveSpec] = {
+    **{n: read_file(Path(__file__).with_name("data") / "drives" / f"{n}.toml") for n in _PRESET_FILES},
+    "ieej2022": _ieej2022(),
+}
 
 
 def spec(name: str) -> DriveSpec:

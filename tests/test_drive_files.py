@@ -3,6 +3,9 @@ and runs the same episodes; a bad file is refused with the field named."""
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -73,3 +76,51 @@ def test_a_drive_file_must_be_toml_or_json_and_exist(tmp_path):
         drives.read_file(tmp_path / "drive.yaml")
     with pytest.raises(ValueError, match="cannot be read"):
         drives.spec(str(tmp_path / "missing.toml"))
+
+
+# ---- the shipped preset files hold the designs their comments document --------------------------
+def _bq(f_hz, zeta):
+    w = 2 * math.pi * f_hz
+    return (1.0, 2 * zeta * w, w * w)
+
+
+def _lead_lag(fc_hz, ratio, integral):
+    """PI + lead: (s + ωi)/s · (s/ωz + 1)/(s/ωp + 1), ωz = ωc/ratio, ωp = ωc·ratio, ωi = integral·ωc."""
+    wc = 2 * math.pi * fc_hz
+    return [((1.0, integral * wc), (1.0, 0.0)), ((ratio / wc, 1.0), (1.0 / (ratio * wc), 1.0))]
+
+
+#: each preset's controller and modes as its file's comments state them: lead-lag (crossover Hz,
+#: ratio, integral corner / ωc), notches (Hz, ζ num, ζ den), modes (Hz, ζ) of the plant's resonant
+#: sections in order
+DOCUMENTED = {
+    "fujimoto2005": dict(lead_lag=(450.0, 4.0, 0.08), notches=(), modes=()),
+    "nishina2009": dict(lead_lag=(850.0, 4.0, 0.08), notches=(), modes=((5200.0, 0.05), (8000.0, 0.02)),
+                        fast_notch=(8000.0, 0.02, 0.3)),
+    "perez2008": dict(lead_lag=(650.0, 4.0, 0.08), notches=(), modes=((5600.0, 0.03), (7900.0, 0.02))),
+    "ieej2007": dict(lead_lag=(1020.0, 4.0, 0.06), notches=((4100.0, 0.02, 0.2), (5000.0, 0.002, 0.05),
+                                                         (8200.0, 0.02, 0.2)),
+                     modes=((4100.0, 0.02), (8200.0, 0.02), (12300.0, 0.02), (16400.0, 0.02), (3000.0, 0.005),
+                            (5000.0, 0.001))),
+}
+DOCUMENTED["wu2007"] = DOCUMENTED["ieej2007"]
+
+
+@pytest.mark.parametrize("name", sorted(DOCUMENTED))
+def test_a_preset_file_holds_the_design_its_comments_document(name):
+    d, s = DOCUMENTED[name], drives.spec(name)
+    want = _lead_lag(*d["lead_lag"]) + [(_bq(f, zn), _bq(f, zd)) for f, zn, zd in d["notches"]]
+    assert [(sec.num, sec.den) for sec in s.controller.sections] == [tuple(map(tuple, w)) for w in want]
+    assert [sec.den for sec in s.plant.sections if sec.resonant] == [_bq(f, z) for f, z in d["modes"]]
+    if "fast_notch" in d:
+        f, zn, zd = d["fast_notch"]
+        (sec,) = s.controller.fast_sections
+        assert (sec.num, sec.den, sec.method, sec.prewarp_hz) == (_bq(f, zn), _bq(f, zd), "tustin-prewarp", f)
+
+
+def test_the_presets_are_the_shipped_files():
+    folder = Path(drives.__file__).with_name("data") / "drives"
+    files = {p.stem for p in folder.glob("*.toml")}
+    assert files == set(drives.names()) - {"ieej2022"}  # ieej2022: from its benchmark's own data files
+    for n in files:
+        assert drives.read_file(folder / f"{n}.toml") == drives.spec(n)
