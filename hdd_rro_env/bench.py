@@ -51,6 +51,7 @@ def env_entries(env_id: str) -> tuple[tuple[str, str], ...]:
     whose ``bench`` names the environment's id (e.g. a plug-in's ``{"HDDTrackFollow-v0": (rule,)}``)."""
     return tuple((s.name, rule) for s in registry.specs() for rule in s.bench.get(env_id, ()))
 
+
 #: an upper bound on what any gain schedule can gain: the same episodes with the mid-frequency
 #: RRO the group filter targets removed altogether and no add-on (no NRRO amplification either)
 BOUND = "bound: mid-f RRO removed"

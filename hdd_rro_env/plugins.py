@@ -18,6 +18,7 @@ any Python import.
 
 from __future__ import annotations
 
+import functools
 import importlib
 from importlib import metadata
 
@@ -35,9 +36,16 @@ def is_import_path(name: object) -> bool:
     return all(p.isidentifier() for p in module.split(".") + attr.split("."))
 
 
+@functools.cache
+def _entry_points(group: str) -> dict[str, str]:
+    """Name → import path of the entry points the installed packages declare in ``group``, read
+    once per process (a scan of every installed package's metadata costs ~10 ms)."""
+    return {ep.name: ep.value for ep in sorted(metadata.entry_points(group=group), key=lambda e: e.name)}
+
+
 def entry_point_names(group: str) -> list[str]:
     """The names the installed packages declare in ``group``, sorted."""
-    return sorted({ep.name for ep in metadata.entry_points(group=group)})
+    return list(_entry_points(group))
 
 
 def resolve(group: str, name: str, kind: type, what: str):
@@ -48,10 +56,9 @@ def resolve(group: str, name: str, kind: type, what: str):
     if is_import_path(name):
         target = name
     else:
-        eps = [ep for ep in metadata.entry_points(group=group) if ep.name == name]
-        if not eps:
+        target = _entry_points(group).get(name)
+        if target is None:
             return None
-        target = eps[0].value
     module, attr = target.split(":")
     try:
         obj = importlib.import_module(module.strip())
