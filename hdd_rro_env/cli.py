@@ -393,8 +393,8 @@ def _zoo(args) -> int:
             print(f"| {p['population']} | {p['env']} | {p['scenario']} | {p['compensator']} | {p['algo']} | "
                   f"{p['action_mode']} | {seeds} ({len(s)}) | {p['steps']:,} | {p['train_cpu_min']:g} | {v} |")
         print("\na population: one recipe trained on several seeds (hdd-rro train --seeds); each member is an agent "
-              f"folder, {POPULATIONS}/RECIPE/seedN (give its path to hdd-rro evaluate --model); the field bench "
-              "scores each population as one row (IQM, probability of improvement).")
+              f"folder, {POPULATIONS}/RECIPE/seedN (give its path to hdd-rro evaluate --model); both benches "
+              "(hdd-rro bench, --scenario field) score each population as one row (IQM, probability of improvement).")
     return 0
 
 
