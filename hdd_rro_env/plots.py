@@ -10,6 +10,7 @@ reproductions name the paper and the figure they reproduce.
 from __future__ import annotations
 
 import io
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -409,7 +410,6 @@ def _line_offsets(r) -> np.ndarray:
 def _field_label(r, width: int = 60) -> str:
     """A field row's name with its kind, once (``robust: a = …`` already says it), wrapped at
     ``width`` characters (a learning rule's parameters run long)."""
-    import textwrap
 
     label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
     return "\n".join(textwrap.wrap(label, width, subsequent_indent="  "))
@@ -467,9 +467,10 @@ def population_profile_plot(env: str, robust: str, paper: str | None, pops, resu
     fig, ax = plt.subplots(figsize=(8, 4))
     for k, (label, M, style) in enumerate(curves):
         ax.plot(taus, performance_profile(M, J_rob, taus), label=label, **(style or series_style(k + 1)))
-    label = robust if robust.startswith("robust") else f"robust: {robust}"
-    ax.axvline(1.0, color="0.4", lw=1.0, ls="--", zorder=5,
-               label=label + (" (= the paper's rule)" if paper == robust else ""))
+    label = (robust if robust.startswith("robust") else f"robust: {robust}") + (
+        " (= the paper's rule)" if paper == robust else "")
+    ax.axvline(1.0, color="0.4", lw=1.0, ls="--", zorder=5,  # a learning rule's eight parameters: wrapped
+               label="\n".join(textwrap.wrap(label, 48, subsequent_indent="  ")))
     ax.set(xlabel="τ: J / J(robust) on the same episode", ylabel="fraction of runs with J ≤ τ·J(robust) ↑",
            title=f"{env}: performance profiles over seeds × episodes")
     _legend(ax)
