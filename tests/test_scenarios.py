@@ -436,7 +436,7 @@ def test_a_rule_family_group_tunes_and_names_its_robust_rule_on_the_same_episode
     g = replace(headroom.field_group("fujimoto2005"),
                 levels=((2,), (1, 10), (1.0,), (0,), (0.4,), (0, 2), (0.05,), (0,)))
     rows, results, rooms = field_bench.run_field_bench(3, 3, groups=(g,), zoo=tmp_path, progress=False,
-                                                       backend="serial")
+                                                       backend="serial", populations=tmp_path)
     h = rooms["fujimoto2005"]
     by_kind = {r.kind: r for r in rows}
     assert by_kind["robust"].policy.startswith("robust: settle = 2, k_first = ")
