@@ -11,6 +11,7 @@ Numbers are float64: TOML and JSON carry a float's shortest repr, so a file writ
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -104,6 +105,12 @@ def _build(tp, value, where: str):
     raise TypeError(f"{where}: no reader for {tp!r}")  # pragma: no cover - a field type added without one
 
 
+@functools.cache
+def _hints(cls) -> dict:
+    """The resolved field types of ``cls`` (once per class: resolving them costs more than reading)."""
+    return typing.get_type_hints(cls, vars(sys.modules[cls.__module__]))
+
+
 def _at(where: str, key) -> str:
     return f"{where}.{key}" if where else str(key)
 
@@ -112,7 +119,7 @@ def from_dict(cls, data: dict, where: str = ""):
     """An instance of the dataclass ``cls`` from ``data`` (nested dataclasses from nested tables),
     every field checked; an unknown key is an error listing the allowed ones. ``where``: the
     field path of ``data`` in errors."""
-    hints = typing.get_type_hints(cls, vars(sys.modules[cls.__module__]))
+    hints = _hints(cls)
     names = [f.name for f in fields(cls) if f.init]
     here = f"{where}: " if where else ""
     unknown = sorted(set(data) - set(names))
