@@ -21,7 +21,7 @@ from .results_io import dumps
 
 #: which extra installs a module the optional commands import
 EXTRAS = {"torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train", "rich": "train",
-          "matplotlib": "plot"}
+          "matplotlib": "plot", "onnx": "export", "onnxruntime": "export"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -250,25 +250,20 @@ def _evaluate(args) -> int:
     registry.get(comp)  # a name, or a plug-in (its rules join the registry's)
     if args.policy is not None and args.policy not in registry.rule_names():
         raise ValueError(f"--policy must be one of {registry.rule_names()}, got {args.policy!r}")
-    from .bench import PAPER_GROUPS
-
     trained = getattr(factory, "env_kwargs", {})  # a learned agent: the conditions it was trained for
     scenario = args.scenario or trained.get("scenario", "nominal")
-    if args.model and scenario != trained.get("scenario", "nominal"):
-        print(f"hdd-rro: note: scoring {name} on {scenario} episodes; it was trained on "
-              f"{trained.get('scenario', 'nominal')} episodes", file=sys.stderr)
-    drive = getattr(factory, "drive", None)  # an agent's group: the paper group of its drive
-    g = next((x for x in PAPER_GROUPS if x.kwargs.get("drive") == drive), None) if drive else group_for(comp)
-    kw = {}
-    if g is not None:  # the paper group's episodes (the benchmark's disk)
-        if g.env_id != args.env:
-            raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
-        kw = dict(g.kwargs)
-    if scenario != "nominal" and args.model:  # an agent's field episodes: as in the field bench of its group
-        from .headroom import field_group
+    if args.model:
+        from hdd_rro_env.agents.load import trained_env
 
-        kw = dict(field_group(g.label if g is not None else args.env.split("-")[0][3:].lower()).kwargs)
-    kw = {**kw, **trained, "compensator": comp, "scenario": scenario}
+        if scenario != trained.get("scenario", "nominal"):
+            print(f"hdd-rro: note: scoring {name} on {scenario} episodes; it was trained on "
+                  f"{trained.get('scenario', 'nominal')} episodes", file=sys.stderr)
+        kw = {**trained_env(factory, scenario)[1], "compensator": comp}
+    else:
+        g = group_for(comp)
+        if g is not None and g.env_id != args.env:
+            raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
+        kw = {**(dict(g.kwargs) if g is not None else {}), "compensator": comp, "scenario": scenario}
     if args.drive is not None:
         if args.model and args.drive != kw.get("drive", "thum2009"):
             print(f"hdd-rro: note: scoring {name} on drive {args.drive}; it was trained on "
@@ -724,6 +719,51 @@ def _replays_arg(p) -> None:
                    "docs/scenarios.md)")
 
 
+def _args_export(e) -> None:
+    e.add_argument("model", nargs="+", metavar="MODEL",
+                   help="shipped agents (hdd-rro zoo) or agent folders saved by hdd-rro train")
+    e.add_argument("--format", nargs="+", choices=("onnx", "c"), required=True, dest="formats",
+                   help="onnx (torch's exporter; the [export] extra) and/or c (one C99 header/source pair)")
+    e.add_argument("--out", required=True, help="the folder the files are written to")
+    e.add_argument("--name", default=None, help="the files' name with one MODEL (default: the agent's)")
+    e.add_argument("--check", type=_count, default=None, metavar="EPISODES",
+                   help="also check each export against the Python path on EPISODES held-out episodes of the "
+                   "conditions the agent was trained for: gains at every decision, and J with the export deciding")
+    e.add_argument("--overwrite", action="store_true", help="replace files of an earlier export in --out")
+
+
+def _export(args) -> int:
+    from hdd_rro_env.agents.decision_path import decision_path
+    from hdd_rro_env.agents.export import check_export, export_agent
+    from hdd_rro_env.agents.export_c import time_per_decision
+
+    if args.name and len(args.model) > 1:
+        raise ValueError("--name names the files of one MODEL; give one, or leave --name out")
+    for model in args.model:
+        path = decision_path(model)
+        written = [f for fmt in args.formats
+                   for f in export_agent(model, fmt, args.out, name=args.name, overwrite=args.overwrite, path=path)]
+        for f in written:
+            print(f"wrote {f}", file=sys.stderr)
+        cost, m = path.cost(), path.meta
+        per_rev = 1.0 / (m["decision_s"] * m["spindle_hz"])
+        line = (f"{model}: {cost.flops:,} FLOPs ({cost.macs:,} multiply-adds, {cost.transcendentals} tanh/exp), "
+                f"{cost.weight_bytes / 1024:.1f} KiB weights, {cost.state_bytes} B state; "
+                f"{per_rev:g} per revolution")
+        c_files = [f for f in written if f.suffix in (".h", ".c")]
+        if c_files:
+            line += f"; C {1e6 * time_per_decision(*c_files, decisions=5000):.2f} µs per decision on this machine"
+        dsp = 1e8 / cost.flops / m["spindle_hz"]
+        print(line + f"; a 100 MFLOP/s DSP affords {dsp:,.0f} decisions per revolution")
+        if args.check:
+            for c in check_export(model, args.formats, args.check, time_c=False):
+                ok = c.max_rel_gain_error <= 1e-5 and c.switch_mismatches == 0 and c.J_rel_diff <= 5e-4
+                print(f"  {c.format:4s} {c.decisions} decisions: gains within {c.max_rel_gain_error:.1e} relative, "
+                      f"{c.switch_mismatches} switches differ; J {c.J_export:.6f} vs {c.J_python:.6f} "
+                      f"({100 * c.J_rel_diff:.2g} %) {'ok' if ok else 'OUTSIDE 1e-5 / 0.05 %'}")
+    return 0
+
+
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table",
                    help="a table (default) or JSON on stdout")
@@ -764,6 +804,7 @@ COMMANDS = {
     "evaluate": ("score a reference policy or a trained agent on held-out episodes", _args_evaluate, _evaluate),
     "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
     "zoo": ("list the shipped agents and populations", _args_zoo, _zoo),
+    "export": ("an agent's whole decision path as ONNX or C, with its cost per decision", _args_export, _export),
     "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
     "headroom": ("a field group's headroom, measured before training: robust rule, oracle, hindsight bound",
                  _args_headroom, _headroom),

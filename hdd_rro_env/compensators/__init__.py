@@ -10,7 +10,7 @@ one with :func:`register` (a :func:`linear_spec` needs no kernel code)."""
 # order of the CLI's lists and of the benchmark's rows)
 from . import group_filter, afc, adaptive_repetitive, rptc, linear  # noqa: F401
 # isort: on
-from .base import ActionMap, BuildContext, Compensator, CompensatorSpec, KernelStage, LinearGainMap, LogGainMap
+from .base import ActionMap, BuildContext, Compensator, CompensatorSpec, GainLaw, KernelStage, LinearGainMap, LogGainMap
 from .group_filter import GainMap, GroupFilter, GroupFilterDesign, SubFilterSchedule
 from .linear import LinearAddOn, linear_spec
 from .registry import get, mark_packaged, names, register, rule_names, specs, unregister
@@ -18,6 +18,6 @@ from .rptc import LearnMap
 
 mark_packaged()  # the families above: what every worker process knows
 
-__all__ = ["GroupFilter", "SubFilterSchedule", "GroupFilterDesign", "ActionMap", "GainMap", "LogGainMap",
+__all__ = ["GainLaw", "GroupFilter", "SubFilterSchedule", "GroupFilterDesign", "ActionMap", "GainMap", "LogGainMap",
            "LinearGainMap", "LearnMap", "KernelStage", "Compensator", "CompensatorSpec", "BuildContext",
            "LinearAddOn", "linear_spec", "register", "unregister", "get", "names", "specs", "rule_names"]

@@ -23,8 +23,62 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "KernelStage", "Compensator", "CompensatorSpec",
+__all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "GainLaw", "KernelStage", "Compensator", "CompensatorSpec",
            "BuildContext", "Rule", "broadcast_gain", "reset_members"]
+
+
+#: the forms a gain's law may take (:class:`GainLaw`)
+LAW_KINDS = ("linear", "log", "switch", "scale", "toggle")
+
+
+@dataclass(frozen=True)
+class GainLaw:
+    """How one physical gain g follows from its action a (clipped to [-1, 1] first) and, for the
+    laws relative to a rule, the rule's gain r at that decision (data: what an exported decision
+    path computes after its network, :mod:`hdd_rro_env.agents.export`).
+
+    ``linear``: g = lo + (hi - lo)·(a + 1)/2. ``log``: g = lo·(hi/lo)^((a + 1)/2).
+    ``switch``: g = 1 if a > 0 else 0. ``scale``: g = clip(r·ratio^clip(base + a, -1, 1), lo, hi)
+    (a schedule scaled by factors). ``toggle``: g = (a > -1/2) if r > 1/2 else (a > 1/2) (keep
+    the rule's switch, or force it)."""
+
+    kind: str
+    lo: float = 0.0
+    hi: float = 1.0
+    base: float = 0.0
+    ratio: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in LAW_KINDS:
+            raise ValueError(f"GainLaw.kind must be one of {list(LAW_KINDS)}, got {self.kind!r}")
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.lo <= self.hi):
+            raise ValueError(f"GainLaw needs finite lo <= hi, got ({self.lo}, {self.hi})")
+        if self.kind == "log" and self.lo <= 0:
+            raise ValueError(f"GainLaw 'log' needs lo > 0, got {self.lo}")
+        if self.kind == "scale" and not self.ratio > 0:
+            raise ValueError(f"GainLaw 'scale' needs ratio > 0, got {self.ratio}")
+
+    @property
+    def relative(self) -> bool:
+        """Whether the law reads the rule's gain r."""
+        return self.kind in ("scale", "toggle")
+
+    def apply(self, action: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+        """g for the actions ``action`` (and the rule's gains ``ref`` where :attr:`relative`)."""
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        u = (a + 1.0) / 2.0
+        if self.kind == "linear":
+            return self.lo + (self.hi - self.lo) * u
+        if self.kind == "log":
+            return self.lo * (self.hi / self.lo) ** u
+        if self.kind == "switch":
+            return (a > 0).astype(np.float64)
+        if ref is None:
+            raise ValueError(f"a {self.kind!r} law needs the rule's gain (ref)")
+        r = np.asarray(ref, dtype=np.float64)
+        if self.kind == "scale":
+            return np.clip(r * self.ratio ** np.clip(self.base + a, -1.0, 1.0), self.lo, self.hi)
+        return np.where(r > 0.5, a > -0.5, a > 0.5).astype(np.float64)
 
 
 @runtime_checkable
@@ -44,6 +98,9 @@ class ActionMap(Protocol):
 
     def clip(self, gains: np.ndarray) -> np.ndarray:
         """``gains`` clipped to the box the map reaches."""
+
+    def laws(self) -> tuple[GainLaw, ...]:
+        """One :class:`GainLaw` per gain: the map, written as data."""
 
 
 @dataclass(frozen=True)
@@ -73,6 +130,10 @@ class _BoxMap:
     def clip(self, gains: np.ndarray) -> np.ndarray:
         return np.clip(gains, np.asarray(self.lo), np.asarray(self.hi))
 
+    def laws(self) -> tuple[GainLaw, ...]:
+        """One :class:`GainLaw` per gain."""
+        return tuple(GainLaw(self._law, lo, hi) for lo, hi in zip(self.lo, self.hi))
+
     def action(self, gains: np.ndarray) -> np.ndarray:
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         G = np.clip(np.asarray(gains, dtype=np.float64), lo, hi)
@@ -86,6 +147,7 @@ class LogGainMap(_BoxMap):
     scale factors, which matter by factors."""
 
     _rule = "0 < lo <= hi < inf"
+    _law = "log"
 
     @staticmethod
     def _valid(lo, hi) -> bool:
@@ -109,6 +171,7 @@ class LinearGainMap(_BoxMap):
     """g_i = lo_i + (hi_i - lo_i)·(a_i + 1)/2: linear, for gains whose range includes 0 (off)."""
 
     _rule = "finite with lo <= hi"
+    _law = "linear"
 
     @staticmethod
     def _valid(lo, hi) -> bool:
@@ -244,6 +307,23 @@ class Compensator(ABC):
         """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s`` (and
         ``first``): the inverse a reference policy acts through, in the env's action mode."""
         return self.action_map.action(gains)
+
+    def gain_laws(self) -> tuple[GainLaw, ...]:
+        """:meth:`decide` written as data, one :class:`GainLaw` per gain: g_i =
+        law_i(a_i, r_i) with r = :meth:`residual_reference` (what an exported decision path
+        computes). Absolute mode: the action map's laws; a family with a residual mode overrides
+        both."""
+        if getattr(self, "residual", False):
+            raise NotImplementedError(f"{type(self).__name__} has a residual mode but no gain laws for it")
+        if not hasattr(self.action_map, "laws"):
+            raise NotImplementedError(f"compensator {self.name!r}: its action map {type(self.action_map).__name__} "
+                                      "does not write itself as gain laws (ActionMap.laws)")
+        return self.action_map.laws()
+
+    def residual_reference(self, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray | None:
+        """The rule's gains (B, n) that residual-mode actions act around at ``t_mid_s`` (and
+        ``first``); None in absolute mode."""
+        return None
 
     @abstractmethod
     def kernel_gains(self, gains: np.ndarray, members: np.ndarray, n_interval: int) -> dict[str, dict]:

@@ -23,7 +23,7 @@ import numpy as np
 from .. import designs, kernel
 from ..designs import GroupFilterDesign, SubFilterSchedule
 from ..lti import StateSpace
-from .base import BuildContext, Compensator, CompensatorSpec, broadcast_gain
+from .base import BuildContext, Compensator, CompensatorSpec, GainLaw, broadcast_gain
 from .registry import register
 
 __all__ = [
@@ -203,6 +203,10 @@ class GainMap:
         Z = self.zeta_lo * (self.zeta_hi / self.zeta_lo) ** u[..., m:]
         return np.concatenate([K, Z], axis=-1)
 
+    def laws(self) -> tuple[GainLaw, ...]:
+        return tuple(GainLaw("linear", 0.0, k) for k in self.k_max) + \
+            (GainLaw("log", self.zeta_lo, self.zeta_hi),) * len(self.k_max)
+
     def clip(self, gains: np.ndarray) -> np.ndarray:
         g = np.asarray(gains, dtype=np.float64)
         m = len(self.k_max)
@@ -282,6 +286,15 @@ class GroupFilterCompensator(Compensator):
                              f"are outside the residual box (the schedule ×{self.residual_range:g}^[-1, 1]): run this "
                              "rule with action_mode='absolute'")
         return np.clip(a, -1.0, 1.0)
+
+    def gain_laws(self) -> tuple[GainLaw, ...]:
+        if not self.residual:
+            return self.action_map.laws()
+        return tuple(GainLaw("scale", law.lo, law.hi, base=float(b), ratio=self.residual_range)
+                     for law, b in zip(self.action_map.laws(), self.residual_base))
+
+    def residual_reference(self, t_mid_s, first=None):
+        return self._schedule(np.asarray(t_mid_s, dtype=np.float64)) if self.residual else None
 
     def kernel_gains(self, gains, members, n_interval):
         n = self.filter.n

@@ -38,7 +38,7 @@ import scipy.linalg as sla
 from .. import designs, kernel
 from ..designs import RPTC_MODES as MODES
 from ..designs import RPTCDesign, alpha_bounds
-from .base import BuildContext, Compensator, CompensatorSpec, Rule, broadcast_gain
+from .base import BuildContext, Compensator, CompensatorSpec, GainLaw, Rule, broadcast_gain
 from .registry import register
 
 __all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps",
@@ -171,6 +171,9 @@ class LearnMap:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         return np.stack([(a[..., 0] > 0).astype(np.float64), self.lo + (self.hi - self.lo) * (a[..., 1] + 1) / 2], -1)
 
+    def laws(self) -> tuple[GainLaw, ...]:
+        return GainLaw("switch"), GainLaw("linear", self.lo, self.hi)
+
     def clip(self, gains: np.ndarray) -> np.ndarray:
         G = np.asarray(gains, dtype=np.float64)
         return np.stack([(G[..., 0] > 0.5).astype(np.float64), np.clip(G[..., 1], self.lo, self.hi)], -1)
@@ -255,6 +258,15 @@ class RPTCCompensator(Compensator):
                              f"the residual box (the rule's {ref[i, 1]:.6g} ×{self.residual_range:g}^[-1, 1]): run "
                              "this rule with action_mode='absolute'")
         return np.stack([a_learn, np.clip(a_alpha, -1.0, 1.0)], -1)
+
+    def gain_laws(self) -> tuple[GainLaw, ...]:
+        if not self.residual:
+            return self.action_map.laws()
+        return GainLaw("toggle"), GainLaw("scale", self.action_map.lo, self.action_map.hi,
+                                          ratio=self.residual_range)
+
+    def residual_reference(self, t_mid_s, first=None):
+        return self._reference(t_mid_s, first) if self.residual else None
 
     def _revolution(self, t_s) -> np.ndarray:
         """The revolution (0, 1, …) since arrival an interval starting at ``t_s`` (s) lies in.

@@ -587,9 +587,16 @@ class BatchedCore:
         """Physical gains (B, n) of every member for ``action`` (B, act_dim) this interval, from
         the compensator (residual mode: relative to its rule at the middle of the interval,
         restarted at arrival and at each seek, on the first track or a later one)."""
-        dt = self.n_interval * self.drive.Ts
-        t_mid = self.since * self.drive.Ts + 0.5 * dt
-        return self.compensator.decide(action, t_mid, self.first_track())
+        return self.compensator.decide(action, self.interval_middle_s(), self.first_track())
+
+    def interval_middle_s(self) -> np.ndarray:
+        """Each member's time since arrival (or its last seek) at the middle of its next interval (s)."""
+        return self.since * self.drive.Ts + 0.5 * (self.n_interval * self.drive.Ts)
+
+    def residual_reference(self) -> np.ndarray | None:
+        """The rule's gains (B, n) that the next actions act around in residual mode (None in
+        absolute mode): what an exported decision path reads beside the observation."""
+        return self.compensator.residual_reference(self.interval_middle_s(), self.first_track())
 
     def first_track(self) -> np.ndarray:
         """Whether each member is on its episode's first track (no seek yet; the observation's

@@ -1,0 +1,71 @@
+"""An agent's decision path exported as ONNX and C: the same gains and J as the Python path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hdd_rro_env.agents.agent_files import read_agent
+from hdd_rro_env.agents.decision_path import decision_path
+from hdd_rro_env.agents.export import check_export, export_agent
+from hdd_rro_env.agents.load import resolve
+from hdd_rro_env.bench import PAPER_GROUPS
+from hdd_rro_env.cli import main
+from hdd_rro_env.compensators import registry
+from hdd_rro_env.evaluation import make_eval_env
+
+# each kind of decision path the zoo ships: SAC's squashed MLP on Thum's gain map; RecurrentPPO
+# around Thum's schedule (scale laws); RecurrentPPO around an FF-RPTC rule (a toggle and a scale);
+# RecurrentPPO on an RPTC's switch and learning weight (absolute)
+AGENTS = ["follow-sac-seed0", "follow-field-rppo-residual-seed0", "fujimoto-ff-field-rppo-residual-seed0",
+          "nishina-field-rppo-seed0"]
+
+
+@pytest.mark.parametrize(("name", "mode"), [(s.name, m) for s in registry.specs() for m in s.action_modes])
+def test_gain_laws_are_what_every_compensator_decides(name, mode):
+    group = next((x for x in PAPER_GROUPS if x.label == registry.get(name).home_group), None)
+    env_id, kw = (group.env_id, dict(group.kwargs)) if group else ("HDDTrackFollow-v0", {})
+    core = make_eval_env(env_id, 64, compensator=name, action_mode=mode, **kw).core
+    rng = np.random.default_rng(7)
+    action = rng.uniform(-1.3, 1.3, (64, core.act_dim))  # beyond the box too: the laws clip
+    core.since[:] = rng.integers(0, 40 * core.n_interval, 64)
+    laws = core.compensator.gain_laws()
+    ref = core.residual_reference()
+    assert (ref is not None) == (mode == "residual") == any(law.relative for law in laws)
+    expected = core.gains_for(action)
+    got = np.stack([law.apply(action[:, i], None if ref is None else ref[:, i]) for i, law in enumerate(laws)], -1)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("name", AGENTS)
+def test_onnx_and_c_exports_decide_as_the_python_path(name):
+    for c in check_export(name, episodes=3, time_c=False):
+        assert c.decisions >= 3 * 40
+        assert c.max_rel_gain_error <= 1e-5, c
+        assert c.switch_mismatches == 0, c
+        assert c.J_rel_diff <= 5e-4, c
+
+
+def test_the_cost_per_decision_counts_every_weight_of_the_actor():
+    path = decision_path("follow-field-rppo-residual-seed0")
+    sd = read_agent(resolve("follow-field-rppo-residual-seed0")).state_dict
+    actor = [k for k in sd if k.startswith(("lstm_actor.", "mlp_extractor.policy_net.", "action_net."))]
+    weights = sum(sd[k].numel() for k in actor if k.endswith("weight") or "weight_" in k)
+    cost = path.cost()
+    assert cost.macs == weights
+    assert cost.state_bytes == 4 * 2 * 64  # h and c of 64 float32 each
+    assert cost.weight_bytes >= 4 * sum(sd[k].numel() for k in actor)
+
+
+def test_an_export_never_overwrites_files_unasked(tmp_path, capsys):
+    assert main(["export", "follow-ppo-seed0", "--format", "c", "--out", str(tmp_path)]) == 0
+    assert "FLOPs" in capsys.readouterr().out
+    h = tmp_path / "follow_ppo_seed0.h"
+    before = h.read_text()
+    assert "#define FOLLOW_PPO_SEED0_N_GAINS 4" in before
+    assert main(["export", "follow-ppo-seed0", "--format", "c", "--out", str(tmp_path)]) == 2
+    assert "exists" in capsys.readouterr().err
+    with pytest.raises(FileExistsError):
+        export_agent("follow-ppo-seed0", "c", tmp_path)
+    assert main(["export", "follow-ppo-seed0", "--format", "c", "--out", str(tmp_path), "--overwrite"]) == 0
+    assert h.read_text() == before
