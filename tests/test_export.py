@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from hdd_rro_env.agents.agent_files import read_agent
 from hdd_rro_env.agents.decision_path import decision_path
 from hdd_rro_env.agents.export import check_export, export_agent
 from hdd_rro_env.agents.load import resolve
+
 from hdd_rro_env.bench import PAPER_GROUPS
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import registry
