@@ -108,7 +108,8 @@ RESULTS = {"bench": ("bench.md", "bench.csv", "bench.json", "bench_track*.png"),
            "bench-field": ("bench_field.md", "bench_field.json", "bench_field_*.png"),
            "train": ("model.zip", "train.json", "normalization.npz", "vecnormalize.pkl", "eval"),
            "population": ("population.json",),
-           "sweep": ("sweep", "results.md", "results.csv", "results.json", "best.json")}
+           "sweep": ("sweep", "results.md", "results.csv", "results.json", "best.json"),
+           "certify": ("certify_*.json", "certify_*.md", "certify_*.png")}
 
 
 def writable_dir(path: str | Path, flag: str, results=(), overwrite: bool = False) -> Path:
@@ -764,6 +765,77 @@ def _export(args) -> int:
     return 0
 
 
+def _args_certify(c) -> None:
+    c.add_argument("target", nargs="*", metavar="TARGET",
+                   help="field groups (--scenario field: trackfollow, trackseek, wu2007, ...) or drive presets "
+                   "(--scenario nominal); default: every one")
+    c.add_argument("--scenario", choices=("nominal", "field"), default="field",
+                   help="the plants certified on: the field population (default) or the nominal bench's plants")
+    c.add_argument("--min-gm-db", type=float, default=None, help="the least gain margin (default: the drive's "
+                   "design limit, hdd_rro_env.certify.DESIGN_LIMITS)")
+    c.add_argument("--min-pm-deg", type=float, default=None, help="the least phase margin (default: the drive's)")
+    c.add_argument("--out", default=None, help="write certify_<scenario>.md and .json, and a margin figure per "
+                   "certified target, into this folder")
+    _overwrite_arg(c)
+    c.add_argument("--format", choices=("table", "json"), default="table", help="a table (default) or JSON on stdout")
+    c.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _certify(args) -> int:
+    from .certify import MarginLimits, certify, format_certificates, margin_map, targets
+    from .results_io import write_atomic
+
+    known = targets(args.scenario)
+    labels = [t[0] for t in known]
+    bad = [t for t in args.target if t not in labels]
+    if bad:
+        raise ValueError(f"target must be one of {labels} with --scenario {args.scenario}, got {bad[0]!r}")
+    if args.out:
+        out = writable_dir(args.out, "--out", [f"certify_{args.scenario}.json", f"certify_{args.scenario}.md",
+                                              f"certify_*_{args.scenario}.png"], args.overwrite)
+    chosen = [t for t in known if not args.target or t[0] in args.target]
+    certs = []
+    from .bench import _progress_bar
+
+    bar = _progress_bar(not args.no_progress, 8 * len(chosen), "certify")  # 8 boxes tried per target
+    for k, (label, env_id, kw, comp) in enumerate(chosen):
+        limits = None
+        if args.min_gm_db is not None or args.min_pm_deg is not None:
+            from .certify import DEFAULT_LIMITS, DESIGN_LIMITS
+
+            d = DESIGN_LIMITS.get(kw.get("drive", "thum2009"), DEFAULT_LIMITS)
+            limits = MarginLimits(args.min_gm_db if args.min_gm_db is not None else d.gm_db,
+                                  args.min_pm_deg if args.min_pm_deg is not None else d.pm_deg)
+        c = certify(compensator=comp, env_id=env_id, scenario=args.scenario, env_kwargs=kw, limits=limits,
+                    progress=(lambda done, total, k=k: bar.update(8 * k + done)) if bar else None)
+        certs.append((label, c))
+        steady = c
+        if len(c.rule_times_s) > 1:  # a time-varying rule: also the box around the gains it settles to
+            steady = certify(compensator=comp, env_id=env_id, scenario=args.scenario, env_kwargs=kw, limits=limits,
+                             around="steady")
+            certs.append((label, steady))
+        if bar:
+            bar.update(8 * (k + 1))
+        if args.out and c.rule_times_s:
+            from .plots import certificate_plot
+
+            shown = [(c, "first")] + ([(steady, "last")] if steady is not c else [])
+            panels = {f"around the rule at t = {1e3 * (x.rule_times_s[0] if w == 'first' else x.rule_times_s[-1]):.3g}"
+                      f" ms": (*margin_map(c, env_id=env_id, env_kwargs=kw, which=w), x.ratio) for x, w in shown}
+            p = certificate_plot(panels, c, out / f"certify_{label}_{args.scenario}.png")
+            print(f"wrote {p}", file=sys.stderr)
+    if bar:
+        bar.close()
+    table = format_certificates(certs)
+    js = dumps([{"target": label, **c.as_dict()} for label, c in certs])
+    print(js if args.format == "json" else table)
+    if args.out:
+        write_atomic(out / f"certify_{args.scenario}.md", table + "\n")
+        write_atomic(out / f"certify_{args.scenario}.json", js + "\n")
+        print(f"wrote {out}/certify_{args.scenario}.md, certify_{args.scenario}.json", file=sys.stderr)
+    return 0
+
+
 def _args_zoo(z) -> None:
     z.add_argument("--format", choices=("table", "json"), default="table",
                    help="a table (default) or JSON on stdout")
@@ -804,6 +876,8 @@ COMMANDS = {
     "evaluate": ("score a reference policy or a trained agent on held-out episodes", _args_evaluate, _evaluate),
     "train": ("train an SB3 agent that schedules the compensator gains", _args_train, _train),
     "zoo": ("list the shipped agents and populations", _args_zoo, _zoo),
+    "certify": ("frozen-gain stability certificates: the gains that keep every plant of a scenario stable "
+                "with margins", _args_certify, _certify),
     "export": ("an agent's whole decision path as ONNX or C, with its cost per decision", _args_export, _export),
     "bench": ("every reference policy and shipped agent on the held-out scenario set", _args_bench, _bench),
     "headroom": ("a field group's headroom, measured before training: robust rule, oracle, hindsight bound",

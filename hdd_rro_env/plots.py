@@ -539,3 +539,40 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         axes[-1, 0].set_xlabel("time in the episode [ms]")
         paths.append(_save(fig, out_dir / f"bench_{tag}_gains.png"))
     return paths
+
+
+def certificate_plot(panels: dict[str, tuple[np.ndarray, np.ndarray, float | None]], cert, path: Path) -> Path:
+    """The worst margin slack over the plants (dB: min(GM − GM_min, (PM − PM_min)/10)) across
+    the scale factors of the K gains and of the ζ gains around the rule, one panel per rule time
+    (title → exponents, slack, the certified ratio there or None); unstable loops grey, the
+    limits' contour black, the certified box (if any) dashed."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.4), squeeze=False)
+    cap = cert.ratio_cap
+    for ax, (title, (e, S, r)) in zip(axes[0], panels.items()):
+        f = cap ** e
+        shown = np.where(S < -100, np.nan, S)
+        m = ax.pcolormesh(f, f, shown.T, shading="nearest", cmap="RdYlGn", vmin=-6, vmax=6)
+        ax.pcolormesh(f, f, np.where(S < -100, 1.0, np.nan).T, shading="nearest", cmap="Greys", vmin=0, vmax=2)
+        if np.nanmin(shown) < 0 < np.nanmax(shown):
+            ax.contour(f, f, shown.T, levels=[0.0], colors="k", linewidths=1.2)
+        if r:
+            ax.plot([1 / r, r, r, 1 / r, 1 / r], [1 / r, 1 / r, r, r, 1 / r], "k--", lw=1.5)
+            title += f"\ndashed: the certified box ×{r:.3g}^±1"
+        else:
+            title += "\nno certified box around it"
+        ax.plot([1], [1], "k+", ms=12, mew=2)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ticks = [t for t in (1 / 4, 1 / 2, 1, 2, 4) if 1 / cap <= t <= cap]
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_ticks(ticks, [f"×{t:g}" for t in ticks])
+            axis.set_minor_locator(plt.NullLocator())
+        ax.set_xlabel("K scale factor (all sub-filters)")
+        ax.set_ylabel("ζ scale factor (all sub-filters)")
+        ax.set_title(title, fontsize=9)
+        fig.colorbar(m, ax=ax, label="worst slack over the plants (dB)")
+    fig.suptitle(f"{cert.compensator} on {cert.drive}, {cert.scenario}: {len(cert.plants)} plants, GM ≥ "
+                 f"{cert.limits.gm_db:g} dB, PM ≥ {cert.limits.pm_deg:g}°; + the rule, grey unstable", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
