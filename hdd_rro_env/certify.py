@@ -273,9 +273,9 @@ def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, aroun
         cert.notes.append(f"{compensator} adapts a table: no LTI add-on at frozen gains; the loop without it")
         return cert
     dt = core.n_interval * core.drive.Ts
-    times, G = _rule_schedule(comp, rule, dt, max(core.cfg.episode_ms * 1e-3, 100 * dt))
-    if around == "steady":
-        times, G = times[-1:], G[-1:]
+    times, G = _rule_schedule(comp, rule, dt, core.steady_time_s())
+    if around == "steady":  # the env guard's centre
+        times, G = np.array([core.steady_time_s()]), core.steady_rule_gains()[None]
     P = range(len(plants))
 
     def worst_of(points) -> FrozenCheck:

@@ -320,6 +320,11 @@ class Compensator(ABC):
                                       "does not write itself as gain laws (ActionMap.laws)")
         return self.action_map.laws()
 
+    def steady_rule_gains(self, decision_s: float, horizon_s: float) -> np.ndarray:
+        """The paper's rule's gains (n,) for the interval starting ``horizon_s`` after arrival:
+        the LTI rule a time-varying schedule settles to (the guard's centre)."""
+        return self.rules[self.spec.reference](np.array([horizon_s]), np.ones(1, dtype=bool), decision_s)[0]
+
     def residual_reference(self, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray | None:
         """The rule's gains (B, n) that residual-mode actions act around at ``t_mid_s`` (and
         ``first``); None in absolute mode."""

@@ -163,6 +163,12 @@ class TrackFollowConfig:
     # the parameters of its fixed rule (Compensator.fixed_rule_params). None: the paper's rule
     residual_base: tuple[float, ...] | None = None
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
+    # the guard: every decision's gains projected into the box ĝ·guard_ratio^[-1, 1] around the
+    # paper's rule at its steady gains ĝ (the box `hdd-rro certify` certifies, around="steady"),
+    # and, with guard_step, each gain moving at most ×guard_step (or ÷) from one decision to the
+    # next (within an episode). None: no guard. Needs an add-on that is LTI at frozen gains.
+    guard_ratio: float | None = None
+    guard_step: float | None = None
 
     def _check_compensator_keywords(self, spec) -> None:
         """A keyword of one compensator family given with another is refused, not ignored. A value
@@ -238,6 +244,13 @@ class TrackFollowConfig:
         _check("action_mode", self.action_mode in ("absolute", "residual"), "'absolute' or 'residual'",
                self.action_mode)
         _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
+        if self.guard_ratio is not None:
+            _check("guard_ratio", math.isfinite(self.guard_ratio) and self.guard_ratio >= 1.0, ">= 1 (or None)",
+                   self.guard_ratio)
+        if self.guard_step is not None:
+            _check("guard_step", self.guard_ratio is not None, "None unless guard_ratio is set", self.guard_step)
+            _check("guard_step", math.isfinite(self.guard_step) and self.guard_step > 1.0, "> 1 (or None)",
+                   self.guard_step)
         base = self.residual_base
         if base is not None:
             _check("residual_base", self.action_mode == "residual", "None unless action_mode='residual'", base)

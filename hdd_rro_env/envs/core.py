@@ -185,6 +185,13 @@ class BatchedCore:
             self.n_window * np.sum(self._hann**2))
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
+        self.guard_box = None  # (lo, hi) of the guard (EnvConfig.guard_ratio), or None
+        if c.guard_ratio is not None:
+            if self.compensator.frozen_addon(self.compensator.nominal_gains) is None:
+                raise ValueError(f"guard_ratio: compensator {c.compensator!r} has no LTI add-on at frozen gains, so "
+                                 "no certified box to guard (hdd-rro certify); use guard_ratio=None")
+            g = self.steady_rule_gains()
+            self.guard_box = (g / c.guard_ratio, g * c.guard_ratio)
         self._alloc()
 
     # ---- state ---------------------------------------------------------------------------------
@@ -198,6 +205,7 @@ class BatchedCore:
         self.action = -np.ones((B, self.act_dim))
         self.sum_y = np.zeros(B)
         self.sum_y2 = np.zeros(B)
+        self.projected = np.zeros(B, dtype=np.int64)  # decisions the guard moved, this episode
         self.count = np.zeros(B, dtype=np.int64)
         self.tracks = np.zeros(B, dtype=np.int64)
         self.streams: list[RunoutStream | None] = [None] * B
@@ -367,7 +375,7 @@ class BatchedCore:
         the plan, plant and stream are :meth:`_plan_episode`'s)."""
         for a in (self.step_count, self.since, self.window, self.band_sum, self.band_count, self.sum_y, self.sum_y2,
                   self.count, self.stroke_nm, self.head_sum, self.head_sum2, self.head_count, self.last_seek,
-                  self.offset_nm, self.bias):
+                  self.offset_nm, self.bias, self.projected):
             a[rows] = 0
         self.action[rows] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
         self.gains_applied[rows] = self._initial_gains()
@@ -534,6 +542,8 @@ class BatchedCore:
         self.check_ready(sel)
         self.action[sel] = a[sel]
         G = self.gains_for(self.action)
+        if self.guard_box is not None:
+            G = self._guarded(G, sel)
         self.gains_applied[sel] = G[sel]
         n, N = self.n_interval, self.drive.N * self.drive.R
         d = np.zeros((self.B, n))
@@ -582,6 +592,33 @@ class BatchedCore:
         self.last_block = blk
         self.last_unstable, self.last_offtrack = unstable, offtrack
         return obs, reward, terminated, truncated, blk
+
+    def steady_rule_gains(self) -> np.ndarray:
+        """The paper's rule's steady gains, at :meth:`steady_time_s` (the guard's centre, and
+        ``hdd-rro certify``'s around="steady")."""
+        dt = self.n_interval * self.drive.Ts
+        return self.compensator.steady_rule_gains(dt, self.steady_time_s())
+
+    def steady_time_s(self) -> float:
+        """When the paper's rule counts as settled: 1 s after arrival (every schedule of the
+        presets settles within tens of ms), or 100 decisions if longer."""
+        return max(1.0, 100 * self.n_interval * self.drive.Ts)
+
+    def _guarded(self, G: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """``G`` projected into the guard's box and, with ``guard_step``, within ×guard_step of
+        the gains in force (after an episode's first decision); counts the members ``sel`` whose
+        gains moved."""
+        lo = np.broadcast_to(self.guard_box[0], G.shape).copy()
+        hi = np.broadcast_to(self.guard_box[1], G.shape).copy()
+        step = self.cfg.guard_step
+        if step is not None:
+            on = self.step_count > 0
+            lo[on] = np.maximum(lo[on], self.gains_applied[on] / step)
+            hi[on] = np.minimum(hi[on], self.gains_applied[on] * step)
+        P = np.clip(G, lo, hi)
+        moved = np.any(P != G, axis=1)
+        self.projected[sel] += moved[sel]
+        return P
 
     def gains_for(self, action: np.ndarray) -> np.ndarray:
         """Physical gains (B, n) of every member for ``action`` (B, act_dim) this interval, from
@@ -715,6 +752,7 @@ class BatchedCore:
             "gains": dict(zip(self.gain_names, G)),
             "unstable": bool(self.last_unstable[i]),
             "offtrack": bool(self.last_offtrack[i]),
+            **({"projected_decisions": int(self.projected[i])} if self.guard_box is not None else {}),
             "track": int(self.tracks[i]),
             "t_s": float(self.step_count[i] * self.n_interval * self.drive.Ts),
             **({"case": int(self.case[i])} if self.n_cases else {}),

@@ -1,0 +1,151 @@
+"""Frozen-gain certificates and the env's guard: certified gains keep every plant stable with
+margins, and switching between them keeps the PES bounded."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import hdd_rro_env  # noqa: F401  (registers the envs)
+from hdd_rro_env import analysis
+from hdd_rro_env.bench import _CASE_OPTIONS, PAPER_GROUPS
+from hdd_rro_env.certify import FrozenLoops, certify, grid_margins, scenario_plants
+from hdd_rro_env.cli import main
+from hdd_rro_env.evaluation import make_eval_env
+from hdd_rro_env.loop import load_drive
+
+
+@pytest.fixture(scope="module")
+def steady_nominal():
+    """The thum2009 group filter's certificate around its steady rule on the nominal bench's plants."""
+    return certify(scenario="nominal", around="steady")
+
+
+def _gf_core(**kw):
+    return make_eval_env("HDDTrackFollow-v0", 1, compensator="group-filter", **kw).core
+
+
+@pytest.mark.parametrize(("drive", "scenario"), [("thum2009", "nominal"), ("thum2009", "field"),
+                                                  ("ieej2022", "nominal")])
+def test_grid_margins_agree_with_the_bisection_margins(drive, scenario):
+    kw = dict(next(g for g in PAPER_GROUPS if g.label == "ieej2022").kwargs) if drive == "ieej2022" else {}
+    comp = _gf_core(**kw).compensator
+    plants = scenario_plants(drive, scenario, _CASE_OPTIONS)
+    loops = FrozenLoops(comp, drive, plants)
+    for p, v in list(enumerate(plants.values()))[::4]:
+        for scale in (0.5, 1.0, 1.5):
+            g = comp.nominal_gains * scale
+            F = comp.frozen_addon(g)
+            exact = load_drive(drive, v).margins(F)  # bisection on the exact response
+            c = loops.check(g, p)
+            assert c.rho == pytest.approx(analysis.spectral_radius(load_drive(drive, v).open_loop_ss(F)), abs=1e-6)
+            if c.stable:  # (an unstable loop's margins are not reported)
+                assert c.gm_db == pytest.approx(abs(exact.gm_db), abs=0.02)
+                assert c.pm_deg == pytest.approx(abs(exact.pm_deg), abs=0.05)
+    L = loops.L0[0]
+    assert grid_margins(loops.f, L) == pytest.approx(grid_margins(loops.f[::-1][::-1], L))
+
+
+def test_the_certified_box_is_certified_and_the_next_is_not(steady_nominal):
+    c = steady_nominal
+    assert c.around == "steady" and c.ratio is not None and 1.0 < c.ratio < c.ratio_cap
+    drive_of = dict(scenario_plants("thum2009", "nominal", _CASE_OPTIONS))
+    comp = _gf_core().compensator
+    lim = c.limits
+    inside = c.worst_inside
+    m = load_drive("thum2009", drive_of[inside.plant]).margins(comp.frozen_addon(np.array(inside.gains)))
+    assert abs(m.gm_db) >= lim.gm_db - 0.02 and abs(m.pm_deg) >= lim.pm_deg - 0.05
+    out = c.first_outside
+    d = load_drive("thum2009", drive_of[out.plant])
+    F = comp.frozen_addon(np.array(out.gains))
+    m = d.margins(F)
+    assert analysis.spectral_radius(d.open_loop_ss(F)) >= 1.0 or abs(m.gm_db) < lim.gm_db + 0.02 or \
+        abs(m.pm_deg) < lim.pm_deg + 0.05
+    # every corner of the certified box keeps the limits on every plant (an independent sweep)
+    g0 = _gf_core().steady_rule_gains()
+    for e in np.array(np.meshgrid(*[[-1.0, 1.0]] * 4)).reshape(4, -1).T[::3]:
+        F = comp.frozen_addon(g0 * c.ratio ** e)
+        for v in drive_of.values():
+            d = load_drive("thum2009", v)
+            assert analysis.is_stable(d.open_loop_ss(F))
+            assert abs(d.margins(F).gm_db) >= lim.gm_db - 0.02
+
+
+def test_the_papers_rule_at_arrival_is_unstable_frozen_on_the_plus_10_percent_plant():
+    c = certify(scenario="nominal")  # around the whole schedule: the rule itself fails, at t = 0
+    assert c.ratio is None and c.rule_worst.t_s == 0.0 and not c.rule_worst.stable
+    comp = _gf_core().compensator
+    d = load_drive("thum2009", scenario_plants("thum2009", "nominal", _CASE_OPTIONS)[c.rule_worst.plant])
+    assert analysis.spectral_radius(d.open_loop_ss(comp.frozen_addon(np.array(c.rule_worst.gains)))) > 1.0
+
+
+def _switch_corners(guard_ratio: float, decisions: int) -> tuple[np.ndarray, np.ndarray, object]:
+    """Adversarial switching: every decision a random corner of the action box (the guard
+    projects it onto a corner of its own box), on the nominal bench's three plants; returns the
+    PES peak and RMS per decision (3, decisions) and the core."""
+    T = decisions * 0.5  # ms: 0.5 ms decisions
+    ep = make_eval_env("HDDTrackFollow-v0", 3, episode_ms=T, guard_ratio=guard_ratio)
+    core = ep.core
+    ep.reset_members(range(3), [5, 6, 7], list(_CASE_OPTIONS))
+    rng = np.random.default_rng(0)
+    peak, rms = np.full((3, decisions), np.nan), np.full((3, decisions), np.nan)
+    for k in range(decisions):
+        _, _, te, _, blk = core.step(rng.choice([-1.0, 1.0], size=(3, core.act_dim)))
+        y = core.error_signal(blk)
+        peak[:, k], rms[:, k] = np.abs(y).max(axis=1), np.sqrt((y**2).mean(axis=1))
+        if te.any():
+            break
+    return peak, rms, core
+
+
+def test_switching_gains_adversarially_inside_the_certified_box_keeps_the_pes_bounded(steady_nominal):
+    decisions = 20_000  # 10 s: 1000 revolutions of the 6000 rpm disk
+    peak, rms, core = _switch_corners(steady_nominal.ratio, decisions)
+    assert not np.isnan(peak).any(), "an episode ended (unstable or off track)"
+    assert np.all(core.projected == decisions)  # every corner asked for lies outside the box
+    assert peak.max() < 0.5 * core.pitch
+    early, late = rms[:, :2000].mean(axis=1), rms[:, -2000:].mean(axis=1)
+    assert np.all(late < 1.1 * early)  # no growth over the 1000 revolutions
+    # the same switching in the whole ×4 box (which is not certified) leaves the track
+    peak4, _, _ = _switch_corners(4.0, 3000)
+    assert np.isnan(peak4).any()
+
+
+def test_the_guard_projects_and_counts_in_info(steady_nominal):
+    env = gym.make("HDDTrackFollow-v0", guard_ratio=steady_nominal.ratio, guard_step=1.2)
+    env.reset(seed=1)
+    core = env.unwrapped.core
+    lo, hi = core.guard_box
+    prev = None
+    for k in range(5):
+        _, _, _, _, info = env.step(np.ones(env.action_space.shape, dtype=np.float32))
+        g = np.array(list(info["gains"].values()))
+        assert np.all(g >= lo * (1 - 1e-12)) and np.all(g <= hi * (1 + 1e-12))
+        if prev is not None:
+            assert np.all(g <= prev * 1.2 * (1 + 1e-12)) and np.all(g >= prev / 1.2 * (1 - 1e-12))
+        prev = g
+        assert info["projected_decisions"] == k + 1
+
+
+@pytest.mark.parametrize(("kw", "field"), [(dict(guard_step=1.5), "guard_step"), (dict(guard_ratio=0.5), "guard_ratio"),
+                                           (dict(guard_ratio=2.0, guard_step=1.0), "guard_step"),
+                                           (dict(guard_ratio=2.0, compensator="afc-mfxlms"), "guard_ratio")])
+def test_guard_keywords_are_checked(kw, field):
+    with pytest.raises(ValueError, match=field):
+        gym.make("HDDTrackFollow-v0", **kw)
+
+
+def test_certify_cli_writes_its_table_and_refuses_to_overwrite(tmp_path, capsys):
+    argv = ["certify", "thum2009", "fujimoto2005", "--scenario", "nominal", "--format", "json", "--no-progress",
+            "--out", str(tmp_path)]
+    assert main(argv) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["target"] for r in rows] == ["thum2009", "thum2009", "fujimoto2005"]
+    assert rows[1]["around"] == "steady" and rows[1]["certified_ratio"] > 1
+    assert rows[2]["certified_ratio"] is None and rows[2]["rule_worst"]["gm_db"] > 1  # the RPTC: the bare loop
+    assert (tmp_path / "certify_thum2009_nominal.png").stat().st_size > 10_000
+    assert main(argv) == 2
+    assert "--overwrite" in capsys.readouterr().err
