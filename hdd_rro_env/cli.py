@@ -740,6 +740,9 @@ def _export(args) -> int:
 
     if args.name and len(args.model) > 1:
         raise ValueError("--name names the files of one MODEL; give one, or leave --name out")
+    rows = ["| agent | algo | FLOPs | weights | state | C per decision | decisions per revolution | a 100 MFLOP/s "
+            "DSP affords | format | decisions checked | gains: max relative error | switches differing | J Python | "
+            "J export | ΔJ |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for model in args.model:
         path = decision_path(model)
         written = [f for fmt in args.formats
@@ -747,21 +750,18 @@ def _export(args) -> int:
         for f in written:
             print(f"wrote {f}", file=sys.stderr)
         cost, m = path.cost(), path.meta
-        per_rev = 1.0 / (m["decision_s"] * m["spindle_hz"])
-        line = (f"{model}: {cost.flops:,} FLOPs ({cost.macs:,} multiply-adds, {cost.transcendentals} tanh/exp), "
-                f"{cost.weight_bytes / 1024:.1f} KiB weights, {cost.state_bytes} B state; "
-                f"{per_rev:g} per revolution")
         c_files = [f for f in written if f.suffix in (".h", ".c")]
-        if c_files:
-            line += f"; C {1e6 * time_per_decision(*c_files, decisions=5000):.2f} µs per decision on this machine"
-        dsp = 1e8 / cost.flops / m["spindle_hz"]
-        print(line + f"; a 100 MFLOP/s DSP affords {dsp:,.0f} decisions per revolution")
-        if args.check:
-            for c in check_export(model, args.formats, args.check, time_c=False):
-                ok = c.max_rel_gain_error <= 1e-5 and c.switch_mismatches == 0 and c.J_rel_diff <= 5e-4
-                print(f"  {c.format:4s} {c.decisions} decisions: gains within {c.max_rel_gain_error:.1e} relative, "
-                      f"{c.switch_mismatches} switches differ; J {c.J_export:.6f} vs {c.J_python:.6f} "
-                      f"({100 * c.J_rel_diff:.2g} %) {'ok' if ok else 'OUTSIDE 1e-5 / 0.05 %'}")
+        us = f"{1e6 * time_per_decision(*c_files, decisions=5000):.2f} µs" if c_files else "–"
+        head = (f"| {model} | {m['algo']} | {cost.flops:,} | {cost.weight_bytes / 1024:.1f} KiB | "
+                f"{cost.state_bytes} B | {us} | {1.0 / (m['decision_s'] * m['spindle_hz']):g} | "
+                f"{1e8 / cost.flops / m['spindle_hz']:,.0f} |")
+        if not args.check:
+            rows.append(head + " " + ", ".join(args.formats) + " | | | | | | |")
+            continue
+        for c in check_export(model, args.formats, args.check, time_c=False):
+            rows.append(f"{head} {c.format} | {c.decisions} | {c.max_rel_gain_error:.1e} | {c.switch_mismatches} | "
+                        f"{c.J_python:.6f} | {c.J_export:.6f} | {100 * c.J_rel_diff:.1e} % |")
+    print("\n".join(rows))
     return 0
 
 
@@ -779,6 +779,13 @@ def _args_certify(c) -> None:
     _overwrite_arg(c)
     c.add_argument("--format", choices=("table", "json"), default="table", help="a table (default) or JSON on stdout")
     c.add_argument("--no-progress", action="store_true", help="no progress bars")
+    c.add_argument("--agents", action="store_true",
+                   help="with --scenario field: also score every shipped population of each certified group on "
+                   "the field bench's scored episodes, as trained and with the guard at the certified steady box")
+    c.add_argument("--episodes", type=_count, default=64, help="--agents: scored episodes per member (default 64)")
+    c.add_argument("--guard-step", type=float, default=None,
+                   help="--agents: also limit each gain's move per decision to this factor (guard_step)")
+    _backend_args(c)
 
 
 def _certify(args) -> int:
@@ -827,7 +834,19 @@ def _certify(args) -> int:
     if bar:
         bar.close()
     table = format_certificates(certs)
-    js = dumps([{"target": label, **c.as_dict()} for label, c in certs])
+    rows = [{"target": label, **c.as_dict()} for label, c in certs]
+    if args.agents:
+        if args.scenario != "field":
+            raise ValueError("--agents scores the field groups' populations: use it with --scenario field")
+        from .guarded_agents import format_guarded, score_guarded
+        from .parallel import DEFAULT_BACKEND
+
+        scores = [s for label, c in certs if (c.around == "steady" or len(c.rule_times_s) == 1) and c.ratio
+                  for s in score_guarded(label, c.ratio, episodes=args.episodes, step=args.guard_step,
+                                         backend=args.backend or DEFAULT_BACKEND, workers=args.workers)]
+        table += "\n\n" + format_guarded(scores)
+        rows.append({"guarded_agents": [s.as_dict() for s in scores]})
+    js = dumps(rows)
     print(js if args.format == "json" else table)
     if args.out:
         write_atomic(out / f"certify_{args.scenario}.md", table + "\n")
