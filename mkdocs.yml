@@ -49,6 +49,7 @@ nav:
   - Benchmark table: bench.md
   - Field benchmark table: bench_field.md
   - Training: training.md
+  - Deploy: deploy.md
   - Speed: speed.md
   - Architecture: architecture.md
   - Reliability: reliability.md

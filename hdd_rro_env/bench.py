@@ -207,6 +207,15 @@ def shipped_agents(env_id: str, zoo: Path | None = None, compensator: str = "gro
     return out
 
 
+def without_populated(runs: list[Path], populations: dict[str, list[Path]]) -> list[Path]:
+    """``runs`` (shipped agents) less those a population stands for: an agent ``NAME-seedK`` whose
+    recipe ``NAME`` is among ``populations`` is one seed of that recipe, scored in its population's
+    row (a learned row is a population wherever one is shipped)."""
+    import re
+
+    return [r for r in runs if re.sub(r"-seed\d+$", "", r.name) not in populations]
+
+
 def populations_dir() -> Path:
     """Where the trained populations live (``agents/populations``): one folder per recipe, its
     members ``seed{N}`` (``hdd-rro train --seeds``)."""
@@ -369,7 +378,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
                   _CASE_OPTIONS) for p in references() + (BOUND,)]
         jobs += [(env_id, rule, False, None, env_id, {"compensator": c}, rule, _CASE_OPTIONS)
                  for c, rule in env_entries(env_id)]
-        runs = shipped_agents(env_id, zoo) + _members(trained_populations(env_id, root=populations))
+        pops = trained_populations(env_id, root=populations)
+        runs = without_populated(shipped_agents(env_id, zoo), pops) + _members(pops)
         jobs += [(env_id, _name(run), True, run, env_id, None, None, _CASE_OPTIONS) for run in runs]
     for g in groups:
         cases = g.case_options
@@ -379,8 +389,8 @@ def run_bench(episodes_per_case: int = 8, envs=ENVS, zoo: Path | None = None, pr
                          cases))
         for c in dict.fromkeys(c for c, _ in g.entries):
             drive = g.kwargs.get("drive", "thum2009")
-            runs = shipped_agents(g.env_id, zoo, c, drive) + _members(trained_populations(g.env_id, c, drive,
-                                                                                          root=populations))
+            pops = trained_populations(g.env_id, c, drive, root=populations)
+            runs = without_populated(shipped_agents(g.env_id, zoo, c, drive), pops) + _members(pops)
             jobs += [(g.env_label, _name(run), True, run, g.env_id, {**g.kwargs, "compensator": c}, None, cases)
                      for run in runs]
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())

@@ -753,7 +753,7 @@ def _export(args) -> int:
         c_files = [f for f in written if f.suffix in (".h", ".c")]
         us = f"{1e6 * time_per_decision(*c_files, decisions=5000):.2f} µs" if c_files else "–"
         head = (f"| {model} | {m['algo']} | {cost.flops:,} | {cost.weight_bytes / 1024:.1f} KiB | "
-                f"{cost.state_bytes} B | {us} | {1.0 / (m['decision_s'] * m['spindle_hz']):g} | "
+                f"{cost.state_bytes} B | {us} | {1.0 / (m['decision_s'] * m['spindle_hz']):.3g} | "
                 f"{1e8 / cost.flops / m['spindle_hz']:,.0f} |")
         if not args.check:
             rows.append(head + " " + ", ".join(args.formats) + " | | | | | | |")
@@ -827,8 +827,9 @@ def _certify(args) -> int:
             from .plots import certificate_plot
 
             shown = [(c, "first")] + ([(steady, "last")] if steady is not c else [])
-            panels = {f"around the rule at t = {1e3 * (x.rule_times_s[0] if w == 'first' else x.rule_times_s[-1]):.3g}"
-                      f" ms": (*margin_map(c, env_id=env_id, env_kwargs=kw, which=w), x.ratio) for x, w in shown}
+            title = {"first": "around the rule at arrival (t = 0)" if len(c.rule_times_s) > 1 else
+                     "around the rule's gains", "last": "around the rule's steady gains"}
+            panels = {title[w]: (*margin_map(c, env_id=env_id, env_kwargs=kw, which=w), x.ratio) for x, w in shown}
             p = certificate_plot(panels, c, out / f"certify_{label}_{args.scenario}.png")
             print(f"wrote {p}", file=sys.stderr)
     if bar:

@@ -32,7 +32,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import BenchRow, _cell, _progress_bar, _row, ci95, population_row, shipped_agents, trained_populations
+from .bench import (
+    BenchRow,
+    _cell,
+    _progress_bar,
+    _row,
+    ci95,
+    population_row,
+    shipped_agents,
+    trained_populations,
+    without_populated,
+)
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
@@ -119,8 +129,8 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
                      (f"oracle (knows the draw; {h.replicas} replay{'s' * (h.replicas != 1)})", "oracle",
                       h.oracle_actions),
                      ("hindsight (knows the noise too)", "hindsight", h.hindsight_actions)]
-            specs += [(run.name, "agent", str(run)) for run in field_agents(g, zoo)]
             pops = field_populations(g, populations)
+            specs += [(run.name, "agent", str(run)) for run in without_populated(field_agents(g, zoo), pops)]
             specs += [(f"{recipe}/{m.name}", "member", str(m)) for recipe, ms in pops.items() for m in ms]
             remote = backend != "serial" and workers > 1
             done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
