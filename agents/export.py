@@ -149,8 +149,9 @@ def check_export(model: str | Path, formats=FORMATS, episodes: int = 10, *,
     Python path on ``episodes`` held-out episodes of the conditions it was trained for (module
     docstring)."""
     from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.trained_episodes import trained_env
 
-    from .load import load_agent, trained_env
+    from .load import load_agent
 
     factory = load_agent(model)
     env_id, kwargs = trained_env(factory)

@@ -254,7 +254,7 @@ def _evaluate(args) -> int:
     trained = getattr(factory, "env_kwargs", {})  # a learned agent: the conditions it was trained for
     scenario = args.scenario or trained.get("scenario", "nominal")
     if args.model:
-        from hdd_rro_env.agents.load import trained_env
+        from .trained_episodes import trained_env
 
         if scenario != trained.get("scenario", "nominal"):
             print(f"hdd-rro: note: scoring {name} on {scenario} episodes; it was trained on "

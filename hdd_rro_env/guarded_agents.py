@@ -49,9 +49,10 @@ class GuardedScore:
 
 def _member_task(args: tuple) -> tuple[float, float, int, int, int, int]:
     run, episodes, ratio, step = args
-    from hdd_rro_env.agents.load import load_agent, trained_env
+    from hdd_rro_env.agents.load import load_agent
 
     from .evaluation import evaluate_policy
+    from .trained_episodes import trained_env
 
     factory = load_agent(run)
     env_id, kw = trained_env(factory)
