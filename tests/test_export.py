@@ -69,3 +69,35 @@ def test_an_export_never_overwrites_files_unasked(tmp_path, capsys):
         export_agent("follow-ppo-seed0", "c", tmp_path)
     assert main(["export", "follow-ppo-seed0", "--format", "c", "--out", str(tmp_path), "--overwrite"]) == 0
     assert h.read_text() == before
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "recurrentppo"])
+def test_the_decision_path_of_every_algorithm_is_its_deterministic_action(algo):
+    """A freshly initialised policy of each algorithm hdd-rro train builds (TD3's actor ends in its
+    own tanh, SAC's is squashed, RecurrentPPO carries an LSTM state): DecisionPath.action equals
+    SB3's deterministic predict, decision after decision."""
+    import torch
+    from hdd_rro_env.agents.config import algo_class
+    from hdd_rro_env.agents.decision_path import DecisionPath, network_layers
+
+    env = make_eval_env("HDDTrackFollow-v0", 1)
+    cls = algo_class(algo).policy_aliases["MlpLstmPolicy" if algo == "recurrentppo" else "MlpPolicy"]
+    torch.manual_seed(3)
+    kw = dict(net_arch=[32, 32]) | (dict(lstm_hidden_size=16) if algo == "recurrentppo" else {})
+    policy = cls(env.single_observation_space, env.single_action_space, lambda _: 1e-3, **kw)
+    policy.set_training_mode(False)
+    lstm, layers, squash = network_layers(policy)
+    laws = env.core.compensator.gain_laws()
+    path = DecisionPath("fresh", env.single_observation_space.shape[0], None, None, np.inf, lstm, tuple(layers),
+                        squash, laws, env.core.gain_names)
+    rng = np.random.default_rng(0)
+    state, sb3_state = path.zero_state(), None
+    for k in range(5):
+        obs = rng.uniform(0, 1, (1, path.obs_dim)).astype(np.float32)
+        a, state = path.action(obs[0], state)
+        if algo == "recurrentppo":
+            expected, sb3_state = policy.predict(obs, state=sb3_state, episode_start=np.array([k == 0]),
+                                                 deterministic=True)
+        else:
+            expected, _ = policy.predict(obs, deterministic=True)
+        np.testing.assert_allclose(a, expected[0], rtol=1e-5, atol=1e-6)
