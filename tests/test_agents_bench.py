@@ -187,11 +187,13 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
                    ("HDDTrackFollow-v0 [fujimoto2005]", "rptc-paper: rptc-ff"),
                    ("HDDTrackSeek-v0 [nishina2009]", "rptc-no-relearn: rptc-relearn"),
                    ("HDDTrackSeek-v0 [nishina2009]", "nishina-ppo (10 seeds)"),
-                   ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0"),
+                   ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo (5 seeds)"),
                    ("HDDTrackFollow-v0 [ieej2022]", "thum-ltv: group-filter"),
                    ("HDDTrackFollow-v0 [ieej2022]", "afc-paper: afc-mfxlms-kalman"),
-                   ("HDDTrackFollow-v0 [ieej2022]", "ieej2022-ppo-residual-seed0")):
+                   ("HDDTrackFollow-v0 [ieej2022]", "ieej2022-ppo-residual (5 seeds)")):
         assert (env, p) in seen
+    # a shipped seed whose recipe's population is shipped is scored in the population's row only
+    assert ("HDDTrackFollow-v0 [wu2007]", "wu-mfxlms-ppo-seed0") not in seen
 
 
 def test_the_process_backend_gives_the_serial_table():
