@@ -337,9 +337,9 @@ def _env_figures(task: tuple) -> list[Path]:
     for_rule: dict[str, list] = {}
     for p in (r for r in env_rows if r.seeds):
         for_rule.setdefault(p.robust_rule, []).append(p)
-    for k, (robust, pops) in enumerate(for_rule.items()):
-        paths.append(population_profile_plot(env_id, robust, pops[0].reference, pops, results,
-                                             out_dir / f"bench_{tag}_profile{'_' + str(k) if k else ''}.png"))
+    for k, (robust, pops) in enumerate(for_rule.items()):  # the first rule's unnamed, a group's others by compensator
+        name = f"bench_{tag}_profile{'_' + pops[0].compensator if k else ''}.png"
+        paths.append(population_profile_plot(env_id, robust, pops[0].reference, pops, results, out_dir / name))
     if "[" in env_id:
         # paper groups: the agents' schedules of the add-on's gains against their papers'
         # rules; an adaptive table has no frozen |S|
