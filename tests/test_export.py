@@ -101,3 +101,16 @@ def test_the_decision_path_of_every_algorithm_is_its_deterministic_action(algo):
         else:
             expected, _ = policy.predict(obs, deterministic=True)
         np.testing.assert_allclose(a, expected[0], rtol=1e-5, atol=1e-6)
+
+
+def test_a_compensator_whose_action_map_has_no_laws_is_refused_with_its_name():
+    env = make_eval_env("HDDTrackFollow-v0", 1)
+    comp = env.core.compensator
+
+    class Opaque:  # an action map of a user's that does not write itself as laws
+        names = comp.action_map.names
+        n = comp.action_map.n
+
+    comp.action_map = Opaque()
+    with pytest.raises(ValueError, match="group-filter.*does not write itself as gain laws"):
+        comp.gain_laws()

@@ -314,10 +314,11 @@ class Compensator(ABC):
         computes). Absolute mode: the action map's laws; a family with a residual mode overrides
         both."""
         if getattr(self, "residual", False):
-            raise NotImplementedError(f"{type(self).__name__} has a residual mode but no gain laws for it")
+            raise ValueError(f"{type(self).__name__} has a residual mode but no gain laws for it (it must override "
+                             "gain_laws to be exported)")
         if not hasattr(self.action_map, "laws"):
-            raise NotImplementedError(f"compensator {self.name!r}: its action map {type(self.action_map).__name__} "
-                                      "does not write itself as gain laws (ActionMap.laws)")
+            raise ValueError(f"compensator {self.name!r}: its action map {type(self.action_map).__name__} "
+                             "does not write itself as gain laws (ActionMap.laws)")
         return self.action_map.laws()
 
     def steady_rule_gains(self, decision_s: float, horizon_s: float) -> np.ndarray:

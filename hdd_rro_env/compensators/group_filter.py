@@ -289,7 +289,7 @@ class GroupFilterCompensator(Compensator):
 
     def gain_laws(self) -> tuple[GainLaw, ...]:
         if not self.residual:
-            return self.action_map.laws()
+            return super().gain_laws()
         return tuple(GainLaw("scale", law.lo, law.hi, base=float(b), ratio=self.residual_range)
                      for law, b in zip(self.action_map.laws(), self.residual_base))
 

@@ -261,7 +261,7 @@ class RPTCCompensator(Compensator):
 
     def gain_laws(self) -> tuple[GainLaw, ...]:
         if not self.residual:
-            return self.action_map.laws()
+            return super().gain_laws()
         return GainLaw("toggle"), GainLaw("scale", self.action_map.lo, self.action_map.hi,
                                           ratio=self.residual_range)
 
