@@ -31,7 +31,7 @@ from .drives import spec as drive_spec
 from .loop import load_drive
 
 __all__ = ["MarginLimits", "DESIGN_LIMITS", "FrozenCheck", "Certificate", "FrozenLoops", "grid_margins",
-           "certify", "scenario_plants", "targets", "margin_map", "format_certificates"]
+           "certify", "scenario_plants", "bench_plants", "targets", "margin_map", "format_certificates"]
 
 
 @dataclass(frozen=True)
@@ -125,6 +125,15 @@ def scenario_plants(drive: str, scenario: str, nominal_cases: tuple[dict, ...] =
     if sc.plant is None:
         return {"nominal": PlantVariation()}
     return {f"freq×{p.freq:g} ζ×{p.damping:g} gain×{p.gain:g}": p for p in scenarios.plant_pool(drive, sc.plant)}
+
+
+def bench_plants(drive: str, scenario: str) -> dict[str, object]:
+    """:func:`scenario_plants` with the nominal plant cases of ``drive``'s bench group (its own
+    cases, or the bench's three)."""
+    from .bench import _CASE_OPTIONS, PAPER_GROUPS
+
+    group = next((g for g in PAPER_GROUPS if g.kwargs.get("drive") == drive), None)
+    return scenario_plants(drive, scenario, group.case_options if group is not None else _CASE_OPTIONS)
 
 
 class FrozenLoops:
@@ -257,11 +266,7 @@ def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, aroun
     comp = core.compensator
     lti_addon = comp.frozen_addon(comp.nominal_gains) is not None
     drive = core.cfg.drive
-    from .bench import _CASE_OPTIONS, PAPER_GROUPS
-
-    group = next((g for g in PAPER_GROUPS if g.kwargs.get("drive") == drive), None)
-    cases = group.case_options if group is not None else _CASE_OPTIONS
-    plants = scenario_plants(drive, scenario, cases)
+    plants = bench_plants(drive, scenario)
     loops = FrozenLoops(comp, drive, plants)
     limits = limits or DESIGN_LIMITS.get(drive, DEFAULT_LIMITS)
     rule = comp.spec.reference
@@ -388,11 +393,7 @@ def margin_map(cert: Certificate, *, env_id: str, env_kwargs: dict | None = None
         is_k = np.array([nm.startswith("K") for nm in names])
         if is_k.all() or not is_k.any():
             raise ValueError(f"margin_map needs K gains and others; {cert.compensator} has {list(names)}")
-        from .bench import _CASE_OPTIONS, PAPER_GROUPS
-
-        group = next((g for g in PAPER_GROUPS if g.kwargs.get("drive") == cert.drive), None)
-        loops = FrozenLoops(comp, cert.drive, scenario_plants(cert.drive, cert.scenario,
-                                                              group.case_options if group else _CASE_OPTIONS))
+        loops = FrozenLoops(comp, cert.drive, bench_plants(cert.drive, cert.scenario))
         dt = core.n_interval * core.drive.Ts
         t = cert.rule_times_s[0 if which == "first" else -1]
         g0 = comp.rules[cert.rule](np.array([t]), np.ones(1, dtype=bool), dt)[0]
