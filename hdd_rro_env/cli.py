@@ -456,9 +456,15 @@ def _bench(args) -> int:
     from .bench import format_markdown, run_bench, write_outputs
     from .parallel import DEFAULT_BACKEND
 
+    if args.scenario == "nominal" and (args.group or args.update):
+        raise ValueError("--group and --update choose field groups: use them with --scenario field")
+    if args.update and not args.group:
+        raise ValueError("--update replaces the rows of the groups given with --group in an earlier table; "
+                         "give --group")
     if args.out:
+        # --update consents to replacing the given groups' rows and figures (the others are kept)
         writable_dir(args.out, "--out", RESULTS["bench" if args.scenario == "nominal" else "bench-field"],
-                     args.overwrite)
+                     args.overwrite or args.update)
     if args.scenario != "nominal":
         return _field_bench(args)
     per_case = args.episodes or (4 if args.quick else 50)
@@ -658,15 +664,20 @@ def _sweep(args) -> int:
 
 
 def _field_bench(args) -> int:
-    from .field_bench import format_field_markdown, run_field_bench, write_field_outputs
+    from . import headroom
+    from .field_bench import format_field_markdown, merge_field_rows, run_field_bench, write_field_outputs
     from .parallel import DEFAULT_BACKEND
 
     n = args.episodes or (16 if args.quick else 96)
-    rows, results, _ = run_field_bench(n, n, progress=not args.no_progress, backend=args.backend or DEFAULT_BACKEND,
-                                       workers=args.workers, replicas=args.replays)
+    groups = tuple(headroom.field_group(g) for g in args.group) if args.group else headroom.FIELD_GROUPS
+    rows, results, _ = run_field_bench(n, n, groups=groups, progress=not args.no_progress,
+                                       backend=args.backend or DEFAULT_BACKEND, workers=args.workers,
+                                       replicas=args.replays)
     print(dumps([r.as_dict() for r in rows]) if args.format == "json" else format_field_markdown(rows))
     if args.out:
-        for p in write_field_outputs(rows, results, Path(args.out), plots=not args.no_plots):
+        earlier = Path(args.out, "bench_field.json")
+        table = merge_field_rows(rows, earlier) if args.update and earlier.is_file() else rows
+        for p in write_field_outputs(table, results, Path(args.out), plots=not args.no_plots, drawn=rows):
             print(f"wrote {p}", file=sys.stderr)
     return 0
 
@@ -868,6 +879,8 @@ def _args_zoo(z) -> None:
 
 
 def _args_bench(b) -> None:
+    from .headroom import FIELD_GROUPS
+
     b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
     b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick; "
                    "--scenario field: scored and tuning episodes per group, default 96, --quick 16)")
@@ -875,9 +888,16 @@ def _args_bench(b) -> None:
                    help="nominal: the papers' conditions (every paper group); field: the field groups with the "
                    "none / paper / robust / oracle / hindsight / agent rows and the headroom (docs/scenarios.md)")
     _replays_arg(b)
+    labels = [g.label for g in FIELD_GROUPS]
+    b.add_argument("--group", nargs="+", default=None, choices=labels, metavar="G",
+                   help="with --scenario field: score only these field groups (" + ", ".join(labels) +
+                   "; default all)")
     b.add_argument("--out", default="bench_out", help="directory for the table (md, csv, json) and plots "
                    "(default bench_out)")
     _overwrite_arg(b)
+    b.add_argument("--update", action="store_true",
+                   help="with --group: replace those groups' rows and figures in the field table already in "
+                   "--out and keep the other groups' (the full field bench one group at a time)")
     b.add_argument("--format", choices=("table", "json"), default="table",
                    help="a table (default) or JSON on stdout")
     _backend_args(b)

@@ -27,6 +27,7 @@ re-run as policies and give exactly the grid's costs.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,7 +50,7 @@ from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
 from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents",
-           "field_populations"]
+           "field_populations", "merge_field_rows"]
 
 
 @dataclass
@@ -188,8 +189,32 @@ def format_field_markdown(rows: list[FieldRow]) -> str:
     return "\n".join(lines) + "\n\n" + FIELD_LEGEND
 
 
-def write_field_outputs(rows: list[FieldRow], results: dict, out: Path, plots: bool = True) -> list[Path]:
-    """bench_field.md / .json (every column) and the field figures."""
+def merge_field_rows(rows: list[FieldRow], earlier: Path) -> list[FieldRow]:
+    """``rows`` (the groups just scored) merged into the table of the bench_field.json ``earlier``:
+    its rows of every other group kept, the groups of ``rows`` replaced, in the order of
+    :data:`~hdd_rro_env.headroom.FIELD_GROUPS`, so the full field bench can be run one group at a
+    time. ValueError when ``earlier`` was scored on another number of episodes (its rows would not
+    be paired with the new ones) or is not a field table."""
+    try:
+        kept = json.loads(Path(earlier).read_text())
+        old = [FieldRow(**{k: (float("nan") if v is None else tuple(v) if isinstance(v, list) else v)
+                           for k, v in d.items()}) for d in kept]
+    except (OSError, ValueError, TypeError, AttributeError) as e:
+        raise ValueError(f"--update: {earlier} is not a field table of hdd-rro bench --scenario field ({e})") from None
+    new_groups = {r.group for r in rows}
+    episodes = {r.episodes for r in rows} | {r.episodes for r in old if r.group not in new_groups}
+    if len(episodes) > 1:
+        raise ValueError(f"--update: {earlier} holds rows scored on {sorted(episodes)} episodes; score every group "
+                         "on the same episodes (--episodes) or write a new table")
+    order = {g.label: i for i, g in enumerate(FIELD_GROUPS)}
+    merged = [r for r in old if r.group not in new_groups] + list(rows)
+    return sorted(merged, key=lambda r: order.get(r.group, len(order)))  # stable: rows keep their order
+
+
+def write_field_outputs(rows: list[FieldRow], results: dict, out: Path, plots: bool = True,
+                        drawn: list[FieldRow] | None = None) -> list[Path]:
+    """bench_field.md / .json (every column) of ``rows`` and the figures of the groups of ``drawn``
+    (default ``rows``; those scored in this run, whose per-episode ``results`` are at hand)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "bench_field.md", out / "bench_field.json"]
@@ -198,5 +223,5 @@ def write_field_outputs(rows: list[FieldRow], results: dict, out: Path, plots: b
     if plots:
         from . import plots as P
 
-        paths += P.field_plots(rows, results, out)
+        paths += P.field_plots(rows if drawn is None else drawn, results, out)
     return paths

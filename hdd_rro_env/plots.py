@@ -495,11 +495,11 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             paper = next((r.policy for r in rs if r.kind == "paper"), None)
             paths.append(population_profile_plot(env, robust, paper, pops, results,
                                                  out_dir / f"bench_{tag}_profile.png"))
-        agents = [r for r in rs if r.kind == "agent"]
+        agents = [r for r in rs if r.kind in ("agent", "population")]
         if not agents:
             continue
         refs = [r for r in rs if r.kind in ("paper", "robust")]
-        core = results[(env, agents[0].policy)].core  # the compensator's (the none row may run another)
+        core = _members(env, agents[0], results)[0].core  # the compensator's (the none row may run another)
         names = core.gain_names
         # a learn switch and its weight (RPTC) are drawn as one trace: the weight learned with
         # per decision, learn · α (α means nothing while not learning)
@@ -508,19 +508,21 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
         fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels) + 0.6), sharex=True, squeeze=False)
         k = 0
         for r in refs + agents:
-            res = results[(env, r.policy)]
-            t = np.arange(res.gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
-            groups = [("", np.ones(res.episodes, dtype=bool))]
-            if r.kind == "agent" and core.field is not None and core.field.zone_lines is not None:
-                off = _line_offsets(res)
+            runs = _members(env, r, results)  # a population: its members' episodes side by side
+            all_gains = np.concatenate([m.gains for m in runs])
+            lengths = np.concatenate([m.lengths for m in runs])
+            t = np.arange(all_gains.shape[1]) * core.n_interval * core.drive.Ts * 1e3
+            groups = [("", np.ones(len(lengths), dtype=bool))]
+            if r.kind in ("agent", "population") and core.field is not None and core.field.zone_lines is not None:
+                off = np.tile(_line_offsets(runs[0]), len(runs))  # members replay the same episodes
                 groups = [(", line on the filter", off == 0), (", line ±1 harmonic", off != 0)]
-            running = np.arange(res.gains.shape[1])[None, :] * core.n_interval < res.lengths[:, None]
+            running = np.arange(all_gains.shape[1])[None, :] * core.n_interval < lengths[:, None]
             for label, sel in groups:
                 if not sel.any():
                     continue
                 # mean over the episodes still running (an ended episode's gains are zero-filled)
                 w = running[sel][:, :, None]
-                gains = res.gains[sel][:, :, :1] * res.gains[sel][:, :, 1:2] if switch else res.gains[sel]
+                gains = all_gains[sel][:, :, :1] * all_gains[sel][:, :, 1:2] if switch else all_gains[sel]
                 g = (gains * w).sum(axis=0) / np.maximum(w.sum(axis=0), 1)
                 for j in range(len(panels)):  # the paper's and the robust rule thick, over the agents
                     axes[j, 0].step(t, g[:, j], where="post", label=_field_label(r) + label,
@@ -530,7 +532,7 @@ def field_plots(rows, results: dict, out_dir: Path) -> list[Path]:
             a.set(ylabel=f"{n} (mean)", yscale="linear" if switch else "log")
             a.grid(True, which="both", alpha=0.3)
         _legend(axes[0, 0], fontsize=7)
-        title = f"{env}: what the agents schedule"
+        title = f"{env}: what the agents schedule (populations: mean over seeds)"
         if switch:  # one decision per revolution: the first 30 show the pattern, which then repeats
             dt = core.n_interval * core.drive.Ts * 1e3
             axes[0, 0].set_xlim(-0.5 * dt, 30.5 * dt)

@@ -200,6 +200,38 @@ def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
     assert any(p.name.endswith("_vs_robust.png") for p in paths)
 
 
+def _table_row(group: str, policy: str, episodes: int = 96) -> field_bench.FieldRow:
+    return field_bench.FieldRow(env=f"HDDTrackFollow-v0 [{group}, field]", compensator="group-filter", policy=policy,
+                                learned=False, episodes=episodes, mean_return=-1.5, return_ci95=0.1,
+                                sigma3_pct_pitch=12.0, sigma_rpes_nm=1.0, sigma_nrpes_nm=2.0, gm_db=5.0, pm_deg=40.0,
+                                settle_ms=float("nan"), scenario="field", group=group, kind="paper",
+                                seeds=(0, 1), iqm_J_ci95=(1.0, 2.0))
+
+
+def test_a_groups_rerun_replaces_its_rows_and_keeps_the_other_groups_in_the_bench_order(tmp_path):
+    from hdd_rro_env.results_io import dumps
+
+    earlier = [_table_row("trackfollow", "a"), _table_row("trackfollow", "b"), _table_row("ieej2022", "c")]
+    path = tmp_path / "bench_field.json"
+    path.write_text(dumps([r.as_dict() for r in earlier]))
+    merged = field_bench.merge_field_rows([_table_row("trackseek", "d"), _table_row("trackfollow", "e")], path)
+    assert [(r.group, r.policy) for r in merged] == [("trackfollow", "e"), ("trackseek", "d"), ("ieej2022", "c")]
+    assert dumps(merged[2].as_dict()) == dumps(earlier[2].as_dict())  # read back as written, tuples and NaN too
+    with pytest.raises(ValueError, match="64, 96"):  # rows on other episodes would not be paired
+        field_bench.merge_field_rows([_table_row("trackseek", "d", episodes=64)], path)
+    path.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a field table"):
+        field_bench.merge_field_rows([_table_row("trackseek", "d")], path)
+
+
+@pytest.mark.parametrize("argv, said", [(["--scenario", "field", "--update"], "give --group"),
+                                        (["--group", "wu2007"], "--scenario field")])
+def test_cli_bench_group_and_update_are_refused_in_one_line_where_they_mean_nothing(capsys, argv, said):
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert said in err and err.count("\n") == 1
+
+
 def test_the_condition_rule_lies_between_the_robust_rule_and_the_hindsight_bound_and_is_robust_for_one_class():
     h = headroom.measure(SMALL, 6, 6, replicas=1, backend="serial")
     assert np.array_equal(h.J_grid[:, np.argmin(h.J_tuning_mean)], h.J_robust)
