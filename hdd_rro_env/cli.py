@@ -230,7 +230,6 @@ def _perf(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .bench import group_for
     from .compensators import registry
     from .evaluation import EVAL_SEED0, evaluate
 
@@ -247,7 +246,6 @@ def _evaluate(args) -> int:
         factory = lambda env: make_policy(args.policy, env)  # noqa: E731
         name = args.policy
         comp = args.compensator or "group-filter"
-        args.env = args.env or "HDDTrackFollow-v0"
     registry.get(comp)  # a name, or a plug-in (its rules join the registry's)
     if args.policy is not None and args.policy not in registry.rule_names():
         raise ValueError(f"--policy must be one of {registry.rule_names()}, got {args.policy!r}")
@@ -261,10 +259,9 @@ def _evaluate(args) -> int:
                   f"{trained.get('scenario', 'nominal')} episodes", file=sys.stderr)
         kw = {**trained_env(factory, scenario)[1], "compensator": comp}
     else:
-        g = group_for(comp)
-        if g is not None and g.env_id != args.env:
-            raise ValueError(f"compensator {comp!r} runs on {g.env_id} (its paper's episodes); pass --env {g.env_id}")
-        kw = {**(dict(g.kwargs) if g is not None else {}), "compensator": comp, "scenario": scenario}
+        from .trained_episodes import reference_env
+
+        args.env, kw = reference_env(args.env, comp, scenario)
     if args.drive is not None:
         if args.model and args.drive != kw.get("drive", "thum2009"):
             print(f"hdd-rro: note: scoring {name} on drive {args.drive}; it was trained on "

@@ -223,7 +223,10 @@ def evaluate(env_id: str, episodes: int, *, policy: str | None = None, model: st
     order, each computed as in one serial batch. ``backend`` None: processes when the run is long
     enough to pay the workers' start (a few seconds: more than ``AUTO_PROCESS_SUBSTEPS`` plant
     substeps in all), else this process. From a script, a run on processes needs the
-    ``if __name__ == "__main__":`` guard (as any multiprocessing code)."""
+    ``if __name__ == "__main__":`` guard (as any multiprocessing code). The episodes are exactly
+    those of ``env_id`` and ``env_kwargs``; a paper's own (what ``hdd-rro evaluate --policy``
+    runs): ``env_id, kw = trained_episodes.reference_env(None, compensator)``, then
+    ``evaluate(env_id, episodes, policy=rule, **kw)``."""
     from .parallel import DEFAULT_BACKEND, backend_for, cap_workers, default_workers, run_tasks
 
     if (policy is None) == (model is None):

@@ -41,10 +41,9 @@ import numpy as np
 from . import drives
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .parallel import DEFAULT_BACKEND, default_workers, run_tasks
-from .pes import third_octave_bands
 
-__all__ = ["FieldGroup", "FIELD_GROUPS", "TUNING_SEED0", "REPLAY_SEED0", "Headroom", "ConstantPolicy", "rule_costs",
-           "measure", "field_group", "hidden_draws", "condition_value", "identifiability"]
+__all__ = ["FieldGroup", "FIELD_GROUPS", "field_groups", "TUNING_SEED0", "REPLAY_SEED0", "Headroom", "ConstantPolicy",
+           "rule_costs", "measure", "field_group", "hidden_draws", "condition_value", "identifiability"]
 
 #: tuning episodes of the robust rule: seeds TUNING_SEED0 + i (disjoint from EVAL_SEED0 + i and
 #: from training's seeds, which start at 2**32)
@@ -107,79 +106,42 @@ class FieldGroup:
         return ", ".join(f"{n} = {x:.3g}" for n, x in zip(self.rule_params, point))
 
 
-def _paper_kwargs(label: str, **extra) -> dict:
-    """The nominal bench group ``label``'s env keywords (its episodes, its runout) with ``extra``."""
+def field_groups() -> tuple[FieldGroup, ...]:
+    """Every field group, in registration order: those the compensator specs declare (their
+    ``field``, :class:`~hdd_rro_env.compensators.base.FieldGrid`: the grids and why they are what
+    they are sit beside each family), on the env keywords of the nominal bench group each names,
+    with the compensator and the scenario. Installed plug-ins' included."""
     from .bench import PAPER_GROUPS
+    from .compensators import registry
+    from .envs.config import TrackFollowConfig
 
-    return {**next(g for g in PAPER_GROUPS if g.label == label).kwargs, **extra}
+    paper = {g.label: g.kwargs for g in PAPER_GROUPS}
+    default = TrackFollowConfig.compensator  # the environments' own add-on: not named in the keywords
+    out = []
+    for spec in registry.specs():
+        for fg in spec.field:
+            kw = {**(paper[fg.paper_group] if fg.paper_group else {}),
+                  **({"compensator": spec.name} if spec.name != default else {}), "scenario": fg.scenario, **fg.env}
+            out.append(FieldGroup(fg.label, fg.env_id, kw, fg.paper, fg.levels, fg.other_rules,
+                                  rule_params=fg.rule_params, unused_when_zero=fg.unused_when_zero))
+    return tuple(out)
 
 
-_FINE, _COARSE = (-1.0, -0.5, 0.0, 0.5, 1.0), (-0.5, 0.0, 0.5)
-_NINE, _THIRTEEN = tuple(np.linspace(-1.0, 1.0, 9)), tuple(np.linspace(-1.0, 1.0, 13))
-_RPTC_RULE = ("settle", "k_first", "weight_first", "k_later", "alpha_later", "repeat", "alpha_repeat",
-              "decay_repeat")
-# no alpha_later without a later window, no alpha_repeat or decay_repeat without repeats
-_RPTC_UNUSED = ((3, 4), (5, 6), (5, 7))
-_IEEJ22_FS = 1.0 / drives.spec("ieej2022").Ts  # Hz: its servo sample rate
-_IEEJ22_DEC = 50 / _IEEJ22_FS * 1e3  # ms: 50 samples
-
-#: the field groups. The action is [K_1, K_2, ζ_1, ζ_2] (the group filter's gain order) in residual
-#: mode: a scales the paper's schedule by 4^a. The Thum environments (700 Hz and 2 kHz): every gain
-#: and damping on the fine grid ×1/4 … ×4, the whole action box (625 points). As a rule for every
-#: episode a gain ×1/4 or ×4 costs more (J 17.2-32.6 against 13.9 on the track-follow group's 96
-#: scored episodes, with the robust dampings), but for one episode it can be the best fixed setting
-#: (K_2 ×4: a strong, wide notch for a line one harmonic off, on a plant with the margin for it):
-#: with the gains on ×1/2 … ×2 only, the oracle's headroom on the 96 scored episodes was 14.6 % and
-#: 9.0 % instead of 20.1 % and 12.4 %, the robust rules the same. ieej2022's fan-line filter
-#: (5850 and 6660 Hz; the nominal group's 100 ms episodes of 100 decisions): the 5850 Hz line's gain
-#: and damping, where the robust rule sits at the edge of a ×1/2 … ×2 grid, on the fine grid, the
-#: 6660 Hz line's on ×1/2 … ×2 (225 points; the whole box would nearly triple the group's 37 min,
-#: the longest of the bench, and raised the oracle's headroom on 8 episodes, robust rule tuned on
-#: 8 others, from 1.89 % to 1.91 % only); its observation adds the PES's one-third-octave band powers
-#: from 2 kHz to the Nyquist frequency, where the nine cases' sensitivities differ (the PZT gain
-#: moves the 11-14 kHz hump and the 2-4 kHz crossover region, the temperature the modes and the fan
-#: lines; docs/results.md). The AFC and adaptive-repetitive groups run their nominal bench episodes
-#: (absolute mode) with their step sizes on grids over the whole log map: wu2007 MFX-LMS + Kalman's
-#: μ and r (9 × 5), perez2008 the LMS μ of the adaptive Q (13). The RPTC groups' grid points are
-#: learning rules (RPTCCompensator.fixed_rule): settling (the papers' 2 revolutions, or none),
-#: the first track's average (fujimoto2005: its length and weight; nishina2009: weight 1, as eq. 17
-#: bounds the weight per revolution to [1/6, 5/6]), each later track's window (nishina2009) and
-#: re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules
-#: on 48 tuning episodes: re-learning every other revolution); on fujimoto2005 the re-learning
-#: weight also fixed or decaying as a running mean (decay_repeat 0 or 1: the running mean is the
-#: robust rule there; on nishina2009 the robust rule stayed the same and the hindsight rule took it on 2
-#: of 96 episodes, so that grid keeps the fixed weight).
-FIELD_GROUPS = (
-    FieldGroup("trackfollow", "HDDTrackFollow-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_FINE,) * 4, ("thum-lti1", "thum-lti2")),
-    FieldGroup("trackseek", "HDDTrackSeek-v0", dict(scenario="field", action_mode="residual"), "thum-ltv",
-               (_FINE,) * 4, ("thum-lti1", "thum-lti2")),
-    FieldGroup("wu2007", "HDDTrackFollow-v0",
-               _paper_kwargs("wu2007", compensator="afc-mfxlms-kalman", scenario="field"), "afc-paper", (_NINE, _FINE)),
-    FieldGroup("perez2008", "HDDTrackFollow-v0",
-               _paper_kwargs("perez2008", compensator="arc-lms128", scenario="field"), "arc-paper", (_THIRTEEN,)),
-    FieldGroup("fujimoto2005", "HDDTrackFollow-v0",
-               _paper_kwargs("fujimoto2005", compensator="rptc-ff", scenario="field"), "rptc-paper",
-               ((0, 2), (1, 3, 5, 10, 15), (0.6, 0.8, 1.0), (0,), (0.4,), (0, 2, 4), (0.02, 0.05, 0.1), (0, 1)),
-               rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
-    FieldGroup("nishina2009", "HDDTrackSeek-v0",
-               _paper_kwargs("nishina2009", compensator="rptc-relearn", scenario="field"), "rptc-paper",
-               ((0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6), (0,)),
-               ("rptc-no-relearn",), rule_params=_RPTC_RULE, unused_when_zero=_RPTC_UNUSED),
-    FieldGroup("ieej2022", "HDDTrackFollow-v0",
-               dict(drive="ieej2022", scenario="field", action_mode="residual", episode_ms=100 * _IEEJ22_DEC,
-                    decision_ms=_IEEJ22_DEC, harmonic_window_ms=2 * _IEEJ22_DEC,
-                    pes_bands_hz=third_octave_bands(2000.0, _IEEJ22_FS / 2)), "thum-ltv",
-               (_FINE, _COARSE, _FINE, _COARSE)),
-)
+#: the package's field groups (:func:`field_groups`, at import): on the Thum environments every gain
+#: and damping ×1/4 … ×4 around the paper's schedule (group_filter.py), ieej2022's fan-line filter,
+#: the AFC's and the adaptive-repetitive compensator's step sizes over their whole log maps (afc.py,
+#: adaptive_repetitive.py), the RPTCs' learning rules (rptc.py)
+FIELD_GROUPS = field_groups()
 
 
 def field_group(label: str) -> FieldGroup:
-    """The field group ``label``; ValueError naming the groups otherwise."""
-    for g in FIELD_GROUPS:
+    """The field group ``label`` (the package's or a plug-in's); ValueError naming the groups
+    otherwise."""
+    groups = FIELD_GROUPS + tuple(g for g in field_groups() if g not in FIELD_GROUPS)
+    for g in groups:
         if g.label == label:
             return g
-    raise ValueError(f"field group must be one of {[g.label for g in FIELD_GROUPS]}, got {label!r}")
+    raise ValueError(f"field group must be one of {[g.label for g in groups]}, got {label!r}")
 
 
 class ConstantPolicy:

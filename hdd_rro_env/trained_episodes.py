@@ -1,10 +1,39 @@
-"""The episodes a learned agent is scored on: the conditions it was trained for, on its paper
-group's (or field group's) episodes. One function for the CLI, the export checks and the guarded
-scores, above both benches in the layers (it reads their groups)."""
+"""The episodes a policy is scored on. A reference policy of a compensator: its paper group's
+episodes (or, under a field scenario, its field group's) — :func:`reference_env`, for
+``hdd-rro evaluate --policy`` and ``evaluation.evaluate(policy=...)`` alike. A learned agent: the
+conditions it was trained for, on the same groups' episodes — :func:`trained_env`, for the CLI,
+the export checks and the guarded scores. Above both benches in the layers (it reads their
+groups)."""
 
 from __future__ import annotations
 
-__all__ = ["trained_env"]
+__all__ = ["reference_env", "trained_env"]
+
+
+def reference_env(env_id: str | None, compensator: str = "group-filter",
+                  scenario: str = "nominal") -> tuple[str, dict]:
+    """The env id and keywords the reference policies of ``compensator`` are scored on: its paper
+    group's episodes (the drive, runout and episode length the paper's numbers come from; a
+    compensator without a group, such as Thum's group filter or a user's, on the env's defaults)
+    or, under a field ``scenario``, the field group's of that env and drive (``hdd-rro bench
+    --scenario field``) in absolute action mode (a rule sets physical gains). ``env_id`` None: the
+    group's (default HDDTrackFollow-v0); ValueError when it names another than the group's."""
+    from .bench import group_for
+    from .headroom import FIELD_GROUPS
+
+    g = group_for(compensator)
+    if g is not None and env_id is not None and g.env_id != env_id:
+        raise ValueError(f"compensator {compensator!r} runs on {g.env_id} (its paper's episodes); "
+                         f"pass --env {g.env_id}")
+    env_id = env_id or (g.env_id if g is not None else "HDDTrackFollow-v0")
+    kw = dict(g.kwargs) if g is not None else {}
+    if scenario != "nominal":
+        drive = kw.get("drive", "thum2009")
+        f = next((x for x in FIELD_GROUPS if x.scenario == scenario and x.env_id == env_id
+                  and x.kwargs.get("drive", "thum2009") == drive), None)
+        if f is not None:
+            kw = {**f.kwargs, "action_mode": "absolute"}
+    return env_id, {**kw, "compensator": compensator, "scenario": scenario}
 
 
 def trained_env(factory, scenario: str | None = None) -> tuple[str, dict]:

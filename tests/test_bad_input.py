@@ -8,6 +8,7 @@ import json
 import pickle
 import shutil
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -335,22 +336,28 @@ def test_a_keyword_the_compensator_does_not_read_is_refused_not_ignored(kw, name
         gym.make("HDDTrackFollow-v0", **kw)
 
 
-def test_a_spec_that_declares_residual_without_implementing_it_is_refused():
+def test_a_spec_that_declares_residual_without_a_positive_rule_to_scale_is_refused_at_construction():
     from hdd_rro_env import compensators
     from hdd_rro_env.compensators.linear import linear_spec
 
-    plain = linear_spec("declares-residual", system=lambda d: _one_pole(d), gain_names=("g",),
-                        gain_ranges=((0.0, 1.0),), nominal_gains=(0.5,))
-    from dataclasses import replace
+    zero = compensators.register(linear_spec("zero-rule", system=lambda d: _one_pole(d), gain_names=("g",),
+                                             gain_ranges=((0.0, 1.0),), nominal_gains=(0.0,), residual=True))
 
-    compensators.register(replace(plain, action_modes=("absolute", "residual")))
+    def no_rule(spec, ctx):  # the same add-on with no rule to act around
+        comp = zero.build(spec, ctx)
+        comp.residual_schedule = lambda t_mid_s, first=None: None
+        return comp
+
+    compensators.register(replace(zero, name="no-rule", build=no_rule))
     try:
-        gym.make("HDDTrackFollow-v0", compensator="declares-residual")  # absolute: fine
-        with pytest.raises(ValueError, match="action_mode='residual': compensator 'declares-residual' declares it "
-                                             "but does not implement it"):
-            gym.make("HDDTrackFollow-v0", compensator="declares-residual", action_mode="residual")
+        gym.make("HDDTrackFollow-v0", compensator="no-rule")  # absolute: fine
+        with pytest.raises(ValueError, match="compensator 'no-rule' declares it but has no rule to act around"):
+            gym.make("HDDTrackFollow-v0", compensator="no-rule", action_mode="residual")
+        with pytest.raises(ValueError, match="'zero-rule'.s rule must give 1 positive gains"):
+            gym.make("HDDTrackFollow-v0", compensator="zero-rule", action_mode="residual")
     finally:
-        compensators.unregister("declares-residual")
+        compensators.unregister("zero-rule")
+        compensators.unregister("no-rule")
 
 
 def _one_pole(drive):

@@ -1,6 +1,6 @@
-"""What a newcomer meets: the README's Python example runs, the documentation site builds with
-``--strict``, and a (non-editable) install adds only ``hdd_rro_env`` to site-packages, from which
-a shipped agent evaluates by name."""
+"""What a newcomer meets: the README's Python example and the architecture page's code run, the
+documentation site builds with ``--strict``, and a (non-editable) install adds only
+``hdd_rro_env`` to site-packages, from which a shipped agent evaluates by name."""
 
 from __future__ import annotations
 
@@ -21,6 +21,19 @@ def test_the_readme_python_example_runs(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     assert "3σ PES" in out.stdout and "Thum better on" in out.stdout
+
+
+def test_the_architecture_pages_code_blocks_run_in_order(tmp_path):
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", page, re.S)
+    assert len(blocks) >= 3
+    out = subprocess.run([sys.executable, "-c", "\n".join(blocks)], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr
+    without, filtered = (re.search(rf"PES at 700 Hz and 2 kHz {w} the group filter: \[([\d.]+) +([\d.]+)\]", out.stdout)
+                         for w in ("without", "with"))
+    assert float(filtered.group(1)) < 0.2 * float(without.group(1))  # the filter takes the 700 Hz line down
+    assert "'scale', 'scale', 'scale', 'scale'" in out.stdout and "5 grid points" in out.stdout
 
 
 def test_the_site_builds_strictly_and_works_opened_from_disk(tmp_path):

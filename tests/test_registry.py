@@ -161,6 +161,36 @@ def test_the_linear_add_on_equals_the_group_filter_it_was_built_from():
     assert np.max(np.abs(ya - yb)) < 1e-9 * np.max(np.abs(yb))
 
 
+def test_a_users_compensator_gets_the_residual_mode_from_its_rule_alone():
+    registry.register(linear_spec("test-peak-res", system=_peak, gain_names=("g",), gain_ranges=((0.05, 0.75),),
+                                         nominal_gains=(0.3,), residual=True))
+    try:
+        env = gym.make("HDDTrackFollow-v0", compensator="test-peak-res", action_mode="residual", residual_range=2.0)
+        comp = env.unwrapped.core.compensator
+        t = np.array([0.0, 1e-3, 5e-3])
+        a = np.array([[0.0], [1.0], [-0.5]])
+        g = comp.decide(a, t)  # the rule's 0.3 scaled by 2^a, inside the box
+        assert np.allclose(g[:, 0], [0.3, 0.6, 0.3 / math.sqrt(2)], rtol=1e-15)
+        assert np.allclose(comp.action_for(g, t), a, atol=1e-12)
+        (law,) = comp.gain_laws()
+        assert law.kind == "scale" and np.allclose(law.apply(a[:, 0], comp.residual_reference(t)[:, 0]), g[:, 0])
+        obs, _ = env.reset(seed=3)
+        obs, _, te, tr, info = env.step(np.zeros(1, dtype=np.float32))
+        assert info["gains"]["g"] == pytest.approx(0.3, rel=1e-15) and not te
+        with pytest.raises(ValueError, match="outside the residual box"):
+            comp.action_for(np.array([[0.7]]), t[:1])
+        with pytest.raises(ValueError, match="residual_base must have 1 entries"):
+            gym.make("HDDTrackFollow-v0", compensator="test-peak-res", action_mode="residual", residual_base=(0.0, 0.0))
+        with pytest.raises(ValueError, match="not available with compensator='test-peak'"):
+            registry.register(linear_spec("test-peak", system=_peak, gain_names=("g",), gain_ranges=((0.0, 0.75),),
+                                          nominal_gains=(0.5,)))
+            gym.make("HDDTrackFollow-v0", compensator="test-peak", action_mode="residual")
+    finally:
+        registry.unregister("test-peak-res")
+        if "test-peak" in registry.names():
+            registry.unregister("test-peak")
+
+
 def test_a_users_compensator_runs_through_gym_make_evaluate_and_a_bench_group(user_peak, capsys, tmp_path):
     env = gym.make("HDDTrackFollow-v0", compensator="test-peak")
     obs, _ = env.reset(seed=1)

@@ -234,3 +234,15 @@ def test_cli_evaluates_a_reference_policy_on_its_papers_episodes(capsys):
     assert main(["evaluate", "--policy", "rptc-paper", "--env", "HDDTrackFollow-v0", "--compensator", "rptc-relearn",
                  "--episodes", "1"]) == 2
     assert "pass --env HDDTrackSeek-v0" in capsys.readouterr().err
+
+
+def test_a_reference_policy_runs_on_its_papers_episodes_or_its_field_groups_in_cli_and_python():
+    from hdd_rro_env.headroom import field_group
+    from hdd_rro_env.trained_episodes import reference_env
+
+    env_id, kw = reference_env(None, "rptc-relearn")  # the env follows the paper group
+    assert env_id == "HDDTrackSeek-v0" and kw["drive"] == "nishina2009" and kw["scenario"] == "nominal"
+    env_id, kw = reference_env("HDDTrackFollow-v0", "afc-mfxlms", "field")  # the field bench's wu2007 episodes
+    assert kw == {**field_group("wu2007").kwargs, "compensator": "afc-mfxlms", "action_mode": "absolute"}
+    assert reference_env(None, "group-filter", "field")[1] == {**field_group("trackfollow").kwargs,
+                                                               "compensator": "group-filter", "action_mode": "absolute"}

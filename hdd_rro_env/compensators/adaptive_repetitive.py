@@ -45,7 +45,7 @@ from ..designs import ARCDesign
 from ..kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
 from ..lti import StateSpace
 from .afc import AFCCompensator, input_to_pes_system
-from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
+from .base import BuildContext, Compensator, CompensatorSpec, FieldGrid, LogGainMap, broadcast_gain
 from .registry import register
 
 __all__ = ["ARCDesign", "ARC", "ARCCompensator", "ARCOptions", "tuning_record", "G2Factor", "STAGES",
@@ -481,12 +481,19 @@ def _arc_afc(spec: CompensatorSpec, ctx: BuildContext) -> AFCCompensator:
     return comp
 
 
+#: the adaptive-repetitive field group: perez2008's nominal bench episodes under field conditions,
+#: absolute mode, the LMS μ of the adaptive Q on a grid over its whole log map (13 points)
+_FIELD = {"arc-lms128": (FieldGrid("perez2008", "HDDTrackFollow-v0", "arc-paper", (tuple(np.linspace(-1.0, 1.0, 13)),),
+                                   paper_group="perez2008"),)}
+
+
 def _arc_spec(name: str, design: str, summary: str) -> CompensatorSpec:
     def build(spec, ctx):
         return ARCCompensator(spec, ctx, designs.ARC_DESIGNS[design])
 
     return CompensatorSpec(name, "adaptive-repetitive", summary, f"design {design} (hdd_rro_env.designs)", build,
-                           rules=("arc-paper",), options=ARCOptions, bench={"perez2008": ("arc-paper",)})
+                           rules=("arc-paper",), options=ARCOptions, bench={"perez2008": ("arc-paper",)},
+                           field=_FIELD.get(name, ()))
 
 
 for _name, _design, _summary in (

@@ -39,7 +39,7 @@ from ..designs import AFC_METHODS as METHODS
 from ..designs import AFCDesign
 from ..kernel import ADAPT_FX, ADAPT_MFX, INJECT_INPUT, INJECT_REFERENCE, KALMAN_ESTIMATOR, KALMAN_INJECTED, KALMAN_NONE
 from ..lti import StateSpace
-from .base import BuildContext, Compensator, CompensatorSpec, LogGainMap, broadcast_gain
+from .base import FINE_LEVELS, BuildContext, Compensator, CompensatorSpec, FieldGrid, LogGainMap, broadcast_gain
 from .registry import register
 
 __all__ = ["AFCDesign", "AFC", "AFCCompensator", "MFXCondition", "METHODS", "harmonic_freqs_hz", "sensitivity_system",
@@ -397,7 +397,13 @@ def _afc_spec(name: str, design: str, summary: str, groups: tuple[str, ...]) -> 
 
     return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,
                            rules=("afc-paper",), bench={g: ("afc-paper",) for g in groups},
-                           identical_to=_IDENTICAL.get(name, {}))
+                           identical_to=_IDENTICAL.get(name, {}), field=_FIELD.get(name, ()))
+
+
+# The AFC's field group: wu2007's nominal bench episodes under field conditions, absolute mode,
+# MFX-LMS + Kalman's μ and r on grids over the whole log map (9 × 5)
+_FIELD = {"afc-mfxlms-kalman": (FieldGrid("wu2007", "HDDTrackFollow-v0", "afc-paper",
+                                          (tuple(np.linspace(-1.0, 1.0, 9)), FINE_LEVELS), paper_group="wu2007"),)}
 
 
 # On the IEEJ 2022 dual-stage drive the AFC sits at the reference: the table is subtracted from

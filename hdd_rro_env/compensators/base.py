@@ -19,6 +19,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -190,6 +191,49 @@ class LinearGainMap(_BoxMap):
         return G - lo
 
 
+class ScaledResidual:
+    """The residual action mode of any compensator whose rule sets positive gains: the action
+    scales the rule's gains r (at the middle of each interval, :meth:`Compensator.residual_schedule`)
+    by factors, g = clip_box(r · ratio^clip(base + clip(a, -1, 1), -1, 1)), so a = 0 plays the rule
+    (``base`` 0) and the agent reaches ×ratio^±1 around it (``residual_range``); ``base``
+    (``residual_base``) moves the origin, e.g. to a robust rule found before training. Written
+    once here for every family with a rule schedule (Thum's group filter, a user's linear add-on)."""
+
+    def __init__(self, action_map: ActionMap, ratio: float, base=None) -> None:
+        n = action_map.n
+        b = np.zeros(n) if base is None else np.asarray(base, dtype=np.float64)
+        if b.shape != (n,):
+            raise ValueError(f"residual_base must have {n} entries (one per gain {list(action_map.names)}), "
+                             f"got {len(b)}")
+        if np.any(np.abs(b) > 1.0):
+            raise ValueError(f"residual_base must be a tuple of actions in [-1, 1], got {tuple(b.tolist())}")
+        self.action_map, self.ratio, self.base = action_map, float(ratio), b
+
+    def gains(self, action: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """The gains (B, n) for ``action`` (B, n) around the rule's ``ref`` (B, n)."""
+        scale = self.ratio ** np.clip(self.base + np.clip(action, -1.0, 1.0), -1.0, 1.0)
+        return self.action_map.clip(ref * scale)
+
+    def action(self, gains: np.ndarray, ref: np.ndarray, t_mid_s: np.ndarray) -> np.ndarray:
+        """The action that gives ``gains`` around ``ref`` (ValueError where they lie outside the
+        residual box, which no action reaches; ``t_mid_s`` names the interval)."""
+        g = np.asarray(gains, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = np.log(g / ref) / math.log(self.ratio) - self.base
+        bad = np.any(~np.isfinite(a) | (np.abs(a) > 1.0 + 1e-9), axis=-1)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            gi, ti = np.atleast_2d(g)[i].round(6).tolist(), 1e3 * np.ravel(t_mid_s)[i]
+            raise ValueError(f"gains {gi} at t = {ti:.3g} ms are outside the residual box (the rule ×{self.ratio:g}"
+                             "^[-1, 1]): run this rule with action_mode='absolute'")
+        return np.clip(a, -1.0, 1.0)
+
+    def laws(self) -> tuple[GainLaw, ...]:
+        """The map as data: one ``scale`` law per gain, within the action map's box."""
+        return tuple(GainLaw("scale", law.lo, law.hi, base=float(b), ratio=self.ratio)
+                     for law, b in zip(self.action_map.laws(), self.base))
+
+
 @runtime_checkable
 class KernelStage(Protocol):
     """A built mechanism in one slot of the compiled loop (``slot`` ∈ kernel.SLOTS).
@@ -284,11 +328,51 @@ class Compensator(ABC):
     def gain_names(self) -> tuple[str, ...]:
         return self.action_map.names
 
+    #: True where the family writes its residual mode itself (an RPTC's learn switch is an event,
+    #: no gain to scale) and overrides :meth:`decide`, :meth:`action_for`, :meth:`gain_laws` and
+    #: :meth:`residual_reference`; otherwise residual mode is :class:`ScaledResidual` around
+    #: :meth:`residual_schedule`
+    own_residual_mode: bool = False
+
+    @property
+    def residual(self) -> bool:
+        """Whether actions act relative to a rule (the env's ``action_mode='residual'``)."""
+        return getattr(self.ctx.config, "action_mode", "absolute") == "residual"
+
+    def residual_schedule(self, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray | None:
+        """The rule's gains (B, n) that residual-mode actions scale, at the middle ``t_mid_s`` of
+        each member's interval (and ``first``: on its first track): the paper's schedule, or
+        constant gains. None (the default): the compensator has no rule to act around, and
+        ``action_mode='residual'`` is refused at construction."""
+        return None
+
+    def check_action_mode(self) -> None:
+        """Refuse, at construction, a residual mode the compensator cannot play: no rule to act
+        around, a rule whose gains are not positive (factors cannot move a zero gain), or a
+        ``residual_base`` that is no action."""
+        if not self.residual or self.own_residual_mode:
+            return
+        ref = self.residual_schedule(np.zeros(1), np.ones(1, dtype=bool))
+        if ref is None:
+            raise ValueError(f"action_mode='residual': compensator {self.name!r} declares it but has no rule to act "
+                             "around (its residual_schedule gives None); use action_mode='absolute'")
+        ref = np.asarray(ref, dtype=np.float64)
+        if ref.shape != (1, self.action_map.n) or not np.all(ref > 0):
+            raise ValueError(f"action_mode='residual': compensator {self.name!r}'s rule must give {self.action_map.n} "
+                             f"positive gains {list(self.action_map.names)} to scale, got {ref.tolist()}")
+        self._scaled_residual  # noqa: B018  (built now: a bad residual_base is refused at construction)
+
+    @cached_property
+    def _scaled_residual(self) -> ScaledResidual:
+        return ScaledResidual(self.action_map, self.ctx.config.residual_range, self.ctx.config.residual_base)
+
     def decide(self, action: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """Physical gains (B, n) for ``action`` (B, n); ``t_mid_s`` is each member's time since
         arrival (or the last seek) at the middle of the interval and ``first`` whether it is on
         its episode's first track (None: all are), for actions relative to a rule (residual
-        mode)."""
+        mode: :class:`ScaledResidual` around :meth:`residual_schedule`)."""
+        if self.residual:
+            return self._scaled_residual.gains(action, self.residual_schedule(t_mid_s, first))
         return self.action_map.gains(action)
 
     #: the parameters of :meth:`fixed_rule` (empty: the family's fixed rules are its constant
@@ -306,16 +390,20 @@ class Compensator(ABC):
     def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
         """The action (B, n) that :meth:`decide` turns into ``gains`` (B, n) at ``t_mid_s`` (and
         ``first``): the inverse a reference policy acts through, in the env's action mode."""
+        if self.residual:
+            return self._scaled_residual.action(gains, self.residual_schedule(t_mid_s, first), t_mid_s)
         return self.action_map.action(gains)
 
     def gain_laws(self) -> tuple[GainLaw, ...]:
         """:meth:`decide` written as data, one :class:`GainLaw` per gain: g_i =
         law_i(a_i, r_i) with r = :meth:`residual_reference` (what an exported decision path
-        computes). Absolute mode: the action map's laws; a family with a residual mode overrides
-        both."""
-        if getattr(self, "residual", False):
-            raise ValueError(f"{type(self).__name__} has a residual mode but no gain laws for it (it must override "
-                             "gain_laws to be exported)")
+        computes). Absolute mode: the action map's laws; residual mode: :class:`ScaledResidual`'s
+        (a family with its own residual mode overrides this)."""
+        if self.residual:
+            if self.own_residual_mode:
+                raise ValueError(f"{type(self).__name__} has its own residual mode but no gain laws for it (it must "
+                                 "override gain_laws to be exported)")
+            return self._scaled_residual.laws()
         if not hasattr(self.action_map, "laws"):
             raise ValueError(f"compensator {self.name!r}: its action map {type(self.action_map).__name__} "
                              "does not write itself as gain laws (ActionMap.laws)")
@@ -329,6 +417,8 @@ class Compensator(ABC):
     def residual_reference(self, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray | None:
         """The rule's gains (B, n) that residual-mode actions act around at ``t_mid_s`` (and
         ``first``); None in absolute mode."""
+        if self.residual:
+            return np.asarray(self.residual_schedule(np.asarray(t_mid_s, dtype=np.float64), first), dtype=np.float64)
         return None
 
     @abstractmethod
@@ -370,6 +460,42 @@ class BuildContext:
     num_envs: int = 1
 
 
+#: grid levels of the field groups: a residual action's ×1/4 … ×4 in five steps, or ×1/2 … ×2
+FINE_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+COARSE_LEVELS = (-0.5, 0.0, 0.5)
+
+
+@dataclass(frozen=True)
+class FieldGrid:
+    """A compensator's field group (data; ``hdd-rro bench --scenario field`` and its headroom):
+    the environment ``env_id`` under ``scenario``, on the env keywords of the nominal bench group
+    ``paper_group`` (None: the env's defaults) with ``env`` on top; the paper's rule ``paper`` and
+    its ``other_rules`` scored beside it; the grid of fixed rules, ``levels[i]`` the values of
+    component i of a constant action or, with ``rule_params``, of the parameters of the
+    compensator's fixed-rule family (``Compensator.fixed_rule``: for decisions that are events a
+    constant action cannot time); ``unused_when_zero`` (i, j): component j has no effect where
+    component i is 0 (the grid keeps j's first level there, not copies of one rule). Declared in
+    the compensator's spec, beside its family; ``headroom.FIELD_GROUPS`` is built from them."""
+
+    label: str
+    env_id: str
+    paper: str
+    levels: tuple[tuple[float, ...], ...]
+    other_rules: tuple[str, ...] = ()
+    paper_group: str | None = None
+    env: Mapping[str, Any] = field(default_factory=dict)
+    scenario: str = "field"
+    rule_params: tuple[str, ...] = ()
+    unused_when_zero: tuple[tuple[int, int], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.levels or any(not lv for lv in self.levels):
+            raise ValueError(f"FieldGrid {self.label!r}: levels must give at least one value per component")
+        if self.rule_params and len(self.rule_params) != len(self.levels):
+            raise ValueError(f"FieldGrid {self.label!r}: {len(self.rule_params)} rule_params for "
+                             f"{len(self.levels)} levels")
+
+
 @dataclass(frozen=True)
 class CompensatorSpec:
     """A registered compensator (data).
@@ -385,7 +511,7 @@ class CompensatorSpec:
     identical_to: another compensator's name → why this one gives the same loop under the same
     gains (the benchmark then says so beside the identical rows). reads: the environment keywords
     of :data:`COMPENSATOR_KEYWORDS` its build reads (a value given for one it does not read is
-    refused, rather than silently ignored).
+    refused, rather than silently ignored). field: its field groups (:class:`FieldGrid`).
     """
 
     name: str
@@ -400,6 +526,7 @@ class CompensatorSpec:
     identical_to: Mapping[str, str] = field(default_factory=dict)
     home: str | None = "first"
     reads: tuple[str, ...] = ()
+    field: tuple[FieldGrid, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name or any(c.isspace() for c in self.name):
@@ -418,6 +545,17 @@ class CompensatorSpec:
             if unknown:
                 raise ValueError(f"CompensatorSpec {self.name!r}: bench group {g!r} names unknown rules "
                                  f"{sorted(unknown)}")
+        for fg in self.field:
+            unknown = {fg.paper, *fg.other_rules} - set(self.rules)
+            if unknown:
+                raise ValueError(f"CompensatorSpec {self.name!r}: field group {fg.label!r} names unknown rules "
+                                 f"{sorted(unknown)}")
+
+    @property
+    def keywords_read(self) -> tuple[str, ...]:
+        """:attr:`reads`, and the residual mode's keywords where the spec offers that mode."""
+        extra = ("residual_range", "residual_base") if "residual" in self.action_modes else ()
+        return tuple(dict.fromkeys((*self.reads, *extra)))
 
     @property
     def reference(self) -> str:

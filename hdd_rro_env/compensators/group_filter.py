@@ -20,10 +20,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import designs, kernel
+from .. import designs, drives, kernel
 from ..designs import GroupFilterDesign, SubFilterSchedule
 from ..lti import StateSpace
-from .base import BuildContext, Compensator, CompensatorSpec, GainLaw, broadcast_gain
+from ..pes import third_octave_bands
+from .base import (
+    COARSE_LEVELS,
+    FINE_LEVELS,
+    BuildContext,
+    Compensator,
+    CompensatorSpec,
+    FieldGrid,
+    GainLaw,
+    broadcast_gain,
+)
 from .registry import register
 
 __all__ = [
@@ -243,15 +253,6 @@ class GroupFilterCompensator(Compensator):
         self.off_gains = np.concatenate([np.zeros(n), np.full(n, self.action_map.zeta_lo)])
         self.nominal_gains = np.concatenate(self.design.gains_at(0.0))
         self.initial_gains = self.off_gains
-        self.residual = c.action_mode == "residual"
-        self.residual_range = c.residual_range
-        base = np.zeros(self.action_map.n) if c.residual_base is None else np.asarray(c.residual_base, dtype=np.float64)
-        if base.shape != (self.action_map.n,):
-            raise ValueError(f"residual_base must have {self.action_map.n} entries (one per gain "
-                             f"{list(self.action_map.names)}), got {len(base)}")
-        if np.any(np.abs(base) > 1.0):
-            raise ValueError(f"residual_base must be a tuple of actions in [-1, 1], got {tuple(base.tolist())}")
-        self.residual_base = base
         self.rules = {"thum-ltv": lambda t, first, dt: self._schedule(t + 0.5 * dt),
                       "thum-lti1": lambda t, first, dt: self._schedule(np.zeros(len(t))),
                       "thum-lti2": lambda t, first, dt: self._schedule(np.ones(len(t)))}
@@ -259,42 +260,9 @@ class GroupFilterCompensator(Compensator):
     def _schedule(self, t: np.ndarray) -> np.ndarray:
         return np.concatenate(self.design.gains_at(t), axis=-1)
 
-    def decide(self, action: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
-        """Absolute mode: the :class:`GainMap`. Residual mode: the design's schedule at
-        ``t_mid_s`` times residual_range^a, in the box."""
-        if not self.residual:
-            return self.action_map.gains(action)
-        Kr, Zr = self.design.gains_at(t_mid_s)
-        n = self.filter.n
-        scale = self.residual_range ** np.clip(self.residual_base + np.clip(action, -1.0, 1.0), -1.0, 1.0)
-        return self.action_map.clip(np.concatenate([Kr * scale[:, :n], Zr * scale[:, n:]], axis=-1))
-
-    def action_for(self, gains: np.ndarray, t_mid_s: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
-        """Residual mode: a = log(gains / schedule(t_mid)) / log(residual_range) (ValueError
-        where the gains lie outside the residual box, which no action reaches)."""
-        if not self.residual:
-            return self.action_map.action(gains)
-        ref = np.concatenate(self.design.gains_at(np.asarray(t_mid_s, dtype=np.float64)), axis=-1)
-        g = np.asarray(gains, dtype=np.float64)
-        with np.errstate(divide="ignore"):
-            a = np.log(g / ref) / math.log(self.residual_range) - self.residual_base
-        bad = np.any(~np.isfinite(a) | (np.abs(a) > 1.0 + 1e-9), axis=-1)
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            gi, ti = np.atleast_2d(g)[i].round(6).tolist(), 1e3 * np.ravel(t_mid_s)[i]
-            raise ValueError(f"gains {gi} at t = {ti:.3g} ms "
-                             f"are outside the residual box (the schedule ×{self.residual_range:g}^[-1, 1]): run this "
-                             "rule with action_mode='absolute'")
-        return np.clip(a, -1.0, 1.0)
-
-    def gain_laws(self) -> tuple[GainLaw, ...]:
-        if not self.residual:
-            return super().gain_laws()
-        return tuple(GainLaw("scale", law.lo, law.hi, base=float(b), ratio=self.residual_range)
-                     for law, b in zip(self.action_map.laws(), self.residual_base))
-
-    def residual_reference(self, t_mid_s, first=None):
-        return self._schedule(np.asarray(t_mid_s, dtype=np.float64)) if self.residual else None
+    def residual_schedule(self, t_mid_s, first=None):
+        """Residual mode scales the design's schedule at the middle of the interval (eqs. 33-34)."""
+        return self._schedule(np.asarray(t_mid_s, dtype=np.float64))
 
     def kernel_gains(self, gains, members, n_interval):
         n = self.filter.n
@@ -309,8 +277,37 @@ class GroupFilterCompensator(Compensator):
         return 1.0 / min(self.design.freqs_hz)
 
 
+def _ieej2022_field() -> FieldGrid:
+    """ieej2022's fan-line filter (5850 and 6660 Hz) under field conditions, on the nominal
+    group's 100 ms episodes of 100 decisions: the 5850 Hz line's gain and damping on the fine
+    grid (the robust rule sits at the edge of a ×1/2 … ×2 grid), the 6660 Hz line's on
+    ×1/2 … ×2 (225 points; the whole box would nearly triple the group's time and raised the
+    oracle's headroom on 8 episodes, robust rule tuned on 8 others, from 1.89 % to 1.91 % only).
+    Its observation adds the PES's one-third-octave band powers from 2 kHz to the Nyquist
+    frequency, where the nine cases' sensitivities differ (the PZT gain moves the 11-14 kHz hump and
+    the 2-4 kHz crossover region, the temperature the modes and the fan lines; docs/results.md)."""
+    fs = 1.0 / drives.spec("ieej2022").Ts  # Hz: its servo sample rate
+    dec = 50 / fs * 1e3  # ms: 50 samples
+    return FieldGrid("ieej2022", "HDDTrackFollow-v0", "thum-ltv", (FINE_LEVELS, COARSE_LEVELS) * 2,
+                     env=dict(drive="ieej2022", action_mode="residual", episode_ms=100 * dec, decision_ms=dec,
+                              harmonic_window_ms=2 * dec, pes_bands_hz=third_octave_bands(2000.0, fs / 2)))
+
+
+# The Thum environments' field groups (700 Hz and 2 kHz), in residual mode: the action
+# [K_1, K_2, ζ_1, ζ_2] scales the paper's schedule by 4^a, every gain and damping on the fine grid
+# ×1/4 … ×4, the whole action box (625 points). As a rule for every episode a gain ×1/4 or ×4 costs
+# more (J 17.2-32.6 against 13.9 on the track-follow group's 96 scored episodes, with the robust
+# dampings), but for one episode it can be the best fixed setting (K_2 ×4: a strong, wide notch for a
+# line one harmonic off, on a plant with the margin for it): with the gains on ×1/2 … ×2 only, the
+# oracle's headroom on the 96 scored episodes was 14.6 % and 9.0 % instead of 20.1 % and 12.4 %, the
+# robust rules the same.
+_THUM_FIELD = tuple(FieldGrid(label, env_id, "thum-ltv", (FINE_LEVELS,) * 4, ("thum-lti1", "thum-lti2"),
+                              env=dict(action_mode="residual"))
+                    for label, env_id in (("trackfollow", "HDDTrackFollow-v0"), ("trackseek", "HDDTrackSeek-v0")))
+
 register(CompensatorSpec(
     "group-filter", "group-filter", "Thum et al.'s LTV group filter: K and ζ of each sub-filter",
     "Thum et al. 2009, eqs. 9-14, 28-34", GroupFilterCompensator, rules=("thum-ltv", "thum-lti1", "thum-lti2"),
     action_modes=("absolute", "residual"), bench={"ieej2022": ("thum-ltv",)}, home=None,
-    reads=("design", "phase", "k_max_scale", "zeta_range", "residual_range", "residual_base")))
+    reads=("design", "phase", "k_max_scale", "zeta_range", "residual_range", "residual_base"),
+    field=(*_THUM_FIELD, _ieej2022_field())))

@@ -104,6 +104,13 @@ class LinearCompensator(Compensator):
         self.harmonics_hz = harmonics_hz
         paper = rule or (lambda t, first, dt: np.tile(self.nominal_gains, (len(t), 1)))
         self.rules = {spec.reference: paper}
+        self.decision_s = ctx.config.samples_per_decision * ctx.drive.Ts
+
+    def residual_schedule(self, t_mid_s, first=None):
+        """Residual mode scales the rule's gains over the interval whose middle is ``t_mid_s``."""
+        t = np.asarray(t_mid_s, dtype=np.float64)
+        first = np.ones(len(t), dtype=bool) if first is None else np.asarray(first, dtype=bool)
+        return self.rules[self.spec.reference](t - 0.5 * self.decision_s, first, self.decision_s)
 
     def kernel_gains(self, gains, members, n_interval):
         return {"linear": {n: gains[:, None, i] for i, n in enumerate(self.stage.gain_names)}}
@@ -120,13 +127,16 @@ def linear_spec(name: str, *, system: StateSpace | Callable[[object], StateSpace
                 gain_ranges: tuple[tuple[float, float], ...], nominal_gains: tuple[float, ...],
                 inject: str = "reference", scale: str = "linear", rule_name: str | None = None,
                 rule: Callable | None = None, harmonics_hz: tuple[float, ...] = (), summary: str = "",
-                source: str = "user-defined linear add-on", bench: dict | None = None) -> CompensatorSpec:
+                source: str = "user-defined linear add-on", bench: dict | None = None,
+                residual: bool = False) -> CompensatorSpec:
     """A registrable compensator from a discrete filter (or a function of the env's nominal
     :class:`~hdd_rro_env.loop.Drive` that returns one, at its Ts): ``gain_names`` one per
     output, each scheduled within its ``gain_ranges`` entry (``scale`` ``linear`` or ``log``);
     ``nominal_gains`` the fixed rule ``rule_name`` (default ``<name>-nominal``) plays, or
     ``rule(t_s, first_track, dt) -> gains (B, p)``; ``harmonics_hz``: frequencies whose PES
-    phasors the observation carries; ``bench``: paper group label → rule names."""
+    phasors the observation carries; ``bench``: paper group label → rule names; ``residual``:
+    offer ``action_mode='residual'`` too (actions scale the rule's gains,
+    :class:`~hdd_rro_env.compensators.base.ScaledResidual`; the rule's gains must be positive)."""
     if scale not in ("linear", "log"):
         raise ValueError(f"scale must be 'linear' or 'log', got {scale!r}")
     names = tuple(gain_names)
@@ -143,4 +153,5 @@ def linear_spec(name: str, *, system: StateSpace | Callable[[object], StateSpace
                                  tuple(harmonics_hz))
 
     return CompensatorSpec(name, "linear", summary or f"linear add-on {name}: {', '.join(names)}", source, build,
-                           rules=(rname,), bench=dict(bench or {}))
+                           rules=(rname,), bench=dict(bench or {}),
+                           action_modes=("absolute", "residual") if residual else ("absolute",))

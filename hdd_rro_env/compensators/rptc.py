@@ -38,7 +38,7 @@ import scipy.linalg as sla
 from .. import designs, kernel
 from ..designs import RPTC_MODES as MODES
 from ..designs import RPTCDesign, alpha_bounds
-from .base import BuildContext, Compensator, CompensatorSpec, GainLaw, Rule, broadcast_gain
+from .base import BuildContext, Compensator, CompensatorSpec, FieldGrid, GainLaw, Rule, broadcast_gain
 from .registry import register
 
 __all__ = ["RPTCDesign", "RPTC", "RPTCCompensator", "LearnMap", "MODES", "lifted_plant", "q_filter_taps",
@@ -196,6 +196,8 @@ class RPTCCompensator(Compensator):
     fixed rules is :meth:`fixed_rule`; in ``residual`` action mode the action acts around one of
     them (:meth:`decide`)."""
 
+    own_residual_mode = True  # the learn switch is an event: kept or forced, not scaled
+
     def __init__(self, spec: CompensatorSpec, ctx: BuildContext, design: RPTCDesign) -> None:
         super().__init__(spec, ctx)
         self.design = design
@@ -210,7 +212,6 @@ class RPTCCompensator(Compensator):
         self.rules = {"rptc-paper": lambda t, first, dt: self._paper(t, first, True),
                       "rptc-no-relearn": lambda t, first, dt: self._paper(t, first, False)}
         c = ctx.config
-        self.residual = c.action_mode == "residual"
         self.residual_range = c.residual_range
         self.decision_s = c.samples_per_decision * ctx.drive.Ts
         self.residual_rule = self.rules["rptc-paper"]
@@ -356,19 +357,42 @@ class RPTCCompensator(Compensator):
         return {"rptc": {"learn": out}}
 
 
-def _rptc_spec(name: str, design: str, summary: str, bench: dict) -> CompensatorSpec:
+def _rptc_spec(name: str, design: str, summary: str, bench: dict, field: tuple = ()) -> CompensatorSpec:
     def build(spec, ctx):
         return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
 
     return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,
                            rules=("rptc-paper", "rptc-no-relearn"), bench=bench, action_modes=("absolute", "residual"),
-                           reads=("residual_range", "residual_base"))
+                           reads=("residual_range", "residual_base"), field=field)
+
+
+def _rule_grid(label: str, env_id: str, levels: tuple, other_rules: tuple = ()) -> FieldGrid:
+    """An RPTC field group: the paper group ``label``'s episodes under field conditions, absolute
+    mode, its grid points learning rules (:meth:`RPTCCompensator.fixed_rule`)."""
+    # no alpha_later without a later window, no alpha_repeat or decay_repeat without repeats
+    return FieldGrid(label, env_id, "rptc-paper", levels, other_rules, paper_group=label,
+                     rule_params=RPTCCompensator.fixed_rule_params, unused_when_zero=((3, 4), (5, 6), (5, 7)))
+
+
+# The RPTC groups' grid points are learning rules: settling (the papers' 2 revolutions, or none),
+# the first track's average (fujimoto2005: its length and weight; nishina2009: weight 1, as eq. 17
+# bounds the weight per revolution to [1/6, 5/6]), each later track's window (nishina2009) and
+# re-learning every m revolutions, spanning the best region of a wider search (546 and 540 rules on
+# 48 tuning episodes: re-learning every other revolution); on fujimoto2005 the re-learning weight
+# also fixed or decaying as a running mean (decay_repeat 0 or 1: the running mean is the robust rule
+# there; on nishina2009 the robust rule stayed the same and the hindsight rule took it on 2 of 96
+# episodes, so that grid keeps the fixed weight).
+_FUJIMOTO_FIELD = _rule_grid("fujimoto2005", "HDDTrackFollow-v0", (
+    (0, 2), (1, 3, 5, 10, 15), (0.6, 0.8, 1.0), (0,), (0.4,), (0, 2, 4), (0.02, 0.05, 0.1), (0, 1)))
+_NISHINA_FIELD = _rule_grid("nishina2009", "HDDTrackSeek-v0", (
+    (0, 2), (2, 5), (1.0,), (0, 1, 2), (0.4, 5 / 6), (0, 2, 3), (0.5, 5 / 6), (0,)), ("rptc-no-relearn",))
 
 
 # with NRRO in the loop, the experiments' versions: FB-RPTC with its Q filter, FF-RPTC storing an average
 register(_rptc_spec("rptc-ff", "fujimoto2005-ff-avg", "Fujimoto's FF-RPTC (stored period average): learn, alpha",
-                    {"fujimoto2005": ("rptc-paper",)}))
+                    {"fujimoto2005": ("rptc-paper",)}, (_FUJIMOTO_FIELD,)))
 register(_rptc_spec("rptc-fb", "fujimoto2005-fb-q", "Fujimoto's FB-RPTC with its Q filter (eqs. 13, 16-17): "
                     "learn, alpha", {"fujimoto2005": ("rptc-paper",)}))
 register(_rptc_spec("rptc-relearn", "nishina2009-relearn", "Nishina & Fujimoto's RPTC with re-learning "
-                    "(eqs. 14-17, 28): learn, alpha", {"nishina2009": ("rptc-paper", "rptc-no-relearn")}))
+                    "(eqs. 14-17, 28): learn, alpha", {"nishina2009": ("rptc-paper", "rptc-no-relearn")},
+                    (_NISHINA_FIELD,)))

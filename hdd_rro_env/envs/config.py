@@ -180,8 +180,8 @@ class TrackFollowConfig:
         defaults = {f.name: f.default for f in fields(self)}
         for k in COMPENSATOR_KEYWORDS:
             v = getattr(self, k)
-            if k not in spec.reads and v != defaults[k] and v != resolved.get(k, defaults[k]):
-                readers = [s.name for s in registry.specs() if k in s.reads]
+            if k not in spec.keywords_read and v != defaults[k] and v != resolved.get(k, defaults[k]):
+                readers = [s.name for s in registry.specs() if k in s.keywords_read]
                 raise ValueError(f"{k}: compensator {self.compensator!r} does not read it (it is read by "
                                  f"{', '.join(readers) or 'no compensator'}); leave it out, got {v!r}")
 
@@ -256,8 +256,8 @@ class TrackFollowConfig:
             _check("residual_base", self.action_mode == "residual", "None unless action_mode='residual'", base)
         if self.action_mode not in spec.action_modes:
             raise ValueError(f"action_mode={self.action_mode!r} is not available with compensator={self.compensator!r} "
-                             f"(its action modes: {list(spec.action_modes)}; 'residual' acts around a rule that varies "
-                             "in time, which only the group filter's schedule and an RPTC's learning rules are)")
+                             f"(its action modes: {list(spec.action_modes)}; 'residual' acts around the paper's rule, "
+                             "which the compensator's spec must offer)")
 
     def _check_scenario(self) -> None:
         """The scenario exists on the drive, and no keyword it replaces is set as well."""

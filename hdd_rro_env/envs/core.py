@@ -65,7 +65,7 @@ from scipy import signal as sg
 from .. import drives, runout, scenarios
 from ..blas_threads import one_thread
 from ..compensators import registry
-from ..compensators.base import BuildContext, Compensator
+from ..compensators.base import BuildContext
 from ..drives import PlantVariation
 from ..loop import load_drive
 from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
@@ -128,9 +128,7 @@ class BatchedCore:
             self.compensator = spec.build(spec, ctx)
         except ValueError as exc:
             raise ValueError(f"compensator={c.compensator!r} cannot be built on drive={c.drive!r}: {exc}") from None
-        if c.action_mode == "residual" and type(self.compensator).decide is Compensator.decide:
-            raise ValueError(f"action_mode='residual': compensator {c.compensator!r} declares it but does not "
-                             "implement it (its Compensator keeps the absolute decide); use action_mode='absolute'")
+        self.compensator.check_action_mode()
         self.gain_map = self.compensator.action_map
         self.harmonics_hz = tuple(self.compensator.harmonics_hz)
         pitch = self.pitch = self.drive.spec.track_pitch_nm
