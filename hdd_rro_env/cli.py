@@ -126,9 +126,15 @@ def _drives(args) -> int:
     from .loop import load_drive
 
     names = args.drive or drives.names()
+    if args.fit_frf is not None and (args.write is None or args.modes is None):
+        raise ValueError("--fit-frf needs --modes M (the resonances to fit) and --write FILE (the drive file)")
+    if args.fit_frf is None and args.modes is not None:
+        raise ValueError("--modes goes with --fit-frf")
     if args.write:
         from .data_files import is_data_file
 
+        if args.fit_frf is not None:
+            names = args.drive or ["thum2009"]  # the base drive: its controller, rates and runout
         if len(names) != 1:
             raise ValueError(f"--write: give one drive to write, got {len(names)}")
         out = Path(args.write)
@@ -136,8 +142,20 @@ def _drives(args) -> int:
             raise ValueError(f"--write: the file name must end in .toml or .json, got {args.write!r}")
         if out.exists() and not args.overwrite:
             raise ValueError(f"--write: {out} exists; pass --overwrite to replace it")
-        drives.write_file(names[0], out)
-        print(f"wrote {out} (drive {names[0]}); use it as drive={str(out)!r}", file=sys.stderr)
+        if args.fit_frf is not None:
+            from . import modal_fit
+
+            fit = modal_fit.fit_modal_plant(modal_fit.read_frf(args.fit_frf), modes=args.modes,
+                                            input_unit=drives.spec(names[0]).plant.input_unit)
+            print(fit.summary(), file=sys.stderr)
+            drives.write_file(modal_fit.fitted_drive(fit, drives.spec(names[0]), name=out.stem,
+                                                     source=f"modal fit of {Path(args.fit_frf).name}"), out)
+            print(f"wrote {out} ({names[0]}'s controller on the fitted plant); use it as drive={str(out)!r}",
+                  file=sys.stderr)
+            names = [str(out)]
+        else:
+            drives.write_file(names[0], out)
+            print(f"wrote {out} (drive {names[0]}); use it as drive={str(out)!r}", file=sys.stderr)
     rows = []
     for name in names:
         d = load_drive(name)
@@ -486,6 +504,11 @@ def _args_drives(d) -> None:
                    help="write the one DRIVE given as a drive file (.toml or .json by the name), to edit into "
                    "your own")
     d.add_argument("--overwrite", action="store_true", help="with --write: replace an existing file")
+    d.add_argument("--fit-frf", metavar="CSV", default=None,
+                   help="fit a modal plant (the rigid body and --modes resonances, a dead time) to a measured "
+                   "frequency response (CSV: f_hz, magnitude in nm per input unit or magnitude_db, phase_deg) and "
+                   "write it with the controller of the one DRIVE given (default thum2009) as --write FILE")
+    d.add_argument("--modes", type=int, default=None, metavar="M", help="with --fit-frf: the resonances to fit")
     d.add_argument("--format", choices=("table", "json"), default="table",
                    help="a table (default) or JSON on stdout")
 

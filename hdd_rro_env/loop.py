@@ -18,7 +18,7 @@ from .blas_threads import one_thread
 from .drives import ActuatorPath, ControllerModel, DiscreteModel, DriveSpec, PlantModel, PlantVariation, Section
 from .lti import StateSpace
 
-__all__ = ["Drive", "Actuator", "load_drive", "closed_loop_noise_variances"]
+__all__ = ["Drive", "Actuator", "load_drive", "closed_loop_noise_variances", "plant_response"]
 
 
 def _continuous_plant(p: PlantModel) -> StateSpace:
@@ -59,6 +59,16 @@ def _discrete_chain(secs: tuple[Section, ...], T: float, gain: float) -> StateSp
 def _section_response(secs: tuple[Section, ...], s: np.ndarray, modal: bool) -> np.ndarray:
     parts = [np.polyval(x.num, s) / np.polyval(x.den, s) for x in secs]
     return np.sum(parts, axis=0) if modal else np.prod(parts, axis=0)
+
+
+def plant_response(p: PlantModel, f_hz) -> np.ndarray:
+    """The continuous plant model's response at ``f_hz`` (nm per input unit, its dead time
+    included): what a measurement of the printed plant would show."""
+    s = 2j * np.pi * np.asarray(f_hz, dtype=np.float64)
+    k = p.gain * p.output_nm
+    if p.unit_dc_gain:
+        k /= abs(complex(_section_response(p.sections, np.zeros(1), p.form == "modal")[0]))
+    return k * _section_response(p.sections, s, p.form == "modal") * np.exp(-s * p.dead_time_s)
 
 
 @lru_cache(maxsize=64)
@@ -251,11 +261,9 @@ class Drive:
         if self.n_paths > 1 or self.spec.controller.discrete is not None:
             raise ValueError(f"drive {self.name!r}: its controller is published in discrete time only; "
                              "use open_loop_response")
-        p, c = self.plant_model, self.spec.controller
-        P = p.gain * p.output_nm * _section_response(p.sections, s, p.form == "modal")
-        P = P * np.exp(-s * p.dead_time_s)
+        c = self.spec.controller
         C = c.gain / c.input_nm * _section_response(c.sections + c.fast_sections, s, False)
-        return C * P
+        return C * plant_response(self.plant_model, f)
 
     def T0_phase_deg(self, f_hz: float, continuous: bool = True) -> float:
         """φ = arg T0(jω) in (-180°, 180°] (Thum et al. eq. 12); from the continuous loop as the

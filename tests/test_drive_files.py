@@ -124,3 +124,63 @@ def test_the_presets_are_the_shipped_files():
     assert files == set(drives.names()) - {"ieej2022"}  # ieej2022: from its benchmark's own data files
     for n in files:
         assert drives.read_file(folder / f"{n}.toml") == drives.spec(n)
+
+
+def _frf_csv(path: Path, noise: float = 0.0, points: int = 240) -> Path:
+    """thum2009's plant as a measurement would show it (1 % magnitude and 0.5° phase noise if
+    ``noise``), written as f_hz, magnitude_db, phase_deg."""
+    from hdd_rro_env.loop import plant_response
+
+    f = np.geomspace(50.0, 20_000.0, points)
+    H = plant_response(drives.spec("thum2009").plant, f)
+    rng = np.random.default_rng(7)
+    gain, phase = 1 + noise * rng.standard_normal(points), np.radians(50 * noise * rng.standard_normal(points))
+    H = H * gain * np.exp(1j * phase)
+    rows = "\n".join(f"{float(a)!r},{20 * math.log10(abs(h))!r},{math.degrees(np.angle(h))!r}" for a, h in zip(f, H))
+    path.write_text("# a swept-sine measurement\nf_hz,magnitude_db,phase_deg\n" + rows + "\n")
+    return path
+
+
+def test_a_modal_fit_of_a_measured_response_recovers_the_plant_and_closes_the_same_loop(tmp_path):
+    from hdd_rro_env.modal_fit import fit_modal_plant, fitted_drive, read_frf
+
+    fit = fit_modal_plant(read_frf(_frf_csv(tmp_path / "m.csv", noise=0.01)), modes=5)
+    truth = [100.0, 3950.0, 4350.0, 5800.0, 6500.0, 15000.0]  # Hz: eqs. 35-40's ω (the pivot, P1..P5)
+    assert np.allclose(fit.freq_hz, truth, rtol=2e-3)
+    assert np.allclose(fit.damping, [0.9, 0.02, 0.02, 0.008, 0.02, 0.03], rtol=0.05)
+    assert fit.rms_relative_error < 0.02 and fit.max_mag_error_db < 0.5  # the noise's size, no more
+    d = Drive(fitted_drive(fit, drives.spec("thum2009"), name="thum-fitted"))
+    m, m0 = d.margins(), load_drive("thum2009").margins()
+    assert abs(m.gm_db - m0.gm_db) < 0.2 and abs(m.pm_deg - m0.pm_deg) < 1.0
+    exact = fit_modal_plant(read_frf(_frf_csv(tmp_path / "e.csv")), modes=5)  # no noise: the model itself
+    assert exact.max_mag_error_db < 1e-3 and exact.max_phase_error_deg < 1e-2
+
+
+def test_the_cli_fits_a_response_writes_a_drive_file_and_the_env_runs_on_it(tmp_path, capsys):
+    from hdd_rro_env.cli import main
+
+    out = tmp_path / "my-drive.toml"
+    assert main(["drives", "--fit-frf", str(_frf_csv(tmp_path / "m.csv")), "--modes", "5", "--write", str(out)]) == 0
+    said = capsys.readouterr()
+    assert "fit error" in said.err and "| 8.67 | 50.3 |" in said.out  # thum2009's own margins
+    env = gym.make("HDDTrackFollow-v0", drive=str(out))
+    env.reset(seed=0)
+    assert np.isfinite(env.step(np.zeros(4, dtype=np.float32))[1])
+    assert main(["drives", "--fit-frf", str(tmp_path / "m.csv"), "--modes", "5", "--write", str(out)]) == 2
+    assert "exists; pass --overwrite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content, argv, message", [
+    ("f_hz,magnitude\n1,2\n", ["--modes", "2"], "the header must name f_hz, magnitude"),
+    ("f_hz,magnitude,phase_deg\n1,x,3\n", ["--modes", "2"], "line 2: three numbers expected"),
+    (None, ["--modes", "9"], "fewer than the 9 asked for"),
+    (None, [], "--fit-frf needs --modes M"),
+])
+def test_a_bad_measured_response_is_refused_in_one_line_naming_what_is_wrong(content, argv, message, tmp_path, capsys):
+    from hdd_rro_env.cli import main
+
+    csv = tmp_path / "m.csv"
+    _frf_csv(csv) if content is None else csv.write_text(content)
+    assert main(["drives", "--fit-frf", str(csv), *argv, "--write", str(tmp_path / "d.toml")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
