@@ -111,13 +111,19 @@ def shipped_populations(rows: list[dict] | None = None) -> list[dict]:
 class LearnedPolicy:
     """An SB3 policy with its saved observation normalization, behind ``predict``.
 
-    Each observation row goes through the network on its own (a batch of one): a batched matmul
-    rounds differently with the batch size (actions moved by ~1e-8 between 1 and 64 rows), and an
-    episode's actions must not depend on how the episodes are batched, on any backend."""
+    The network runs from its weights in float32, every observation row on its own in a fixed
+    order (:func:`~hdd_rro_env.agents.decision_path.forward_rows`, the arithmetic of the C export),
+    then SB3's clip or unscale to the action box: an episode's actions do not depend on how the
+    episodes are batched, on any backend (a batched matmul rounds differently with the batch size),
+    and a batch costs one pass instead of one network call per row. The actions are SB3's
+    deterministic ``predict``'s to float32 rounding (within 1e-5, tested for every algorithm)."""
 
     def __init__(self, policy, normalization: dict | None = None, name: str = "agent"):
+        from .decision_path import network_layers
+
         self.policy, self.normalization, self.name = policy, normalization, name
         self.recurrent = hasattr(policy, "lstm_actor")
+        self._net = network_layers(policy)  # (LSTM or None, dense layers, tanh squash): float32 weights
         self._state = None  # a recurrent policy's LSTM state, carried from call to call
 
     def normalize(self, obs):
@@ -132,64 +138,55 @@ class LearnedPolicy:
                        -n["clip_obs"], n["clip_obs"]).astype(np.float32)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's predict on the normalized ``obs``, one row at a time. A recurrent policy carries
-        its own state when none is given: the first call after construction (or :meth:`reset`)
-        starts every episode of the batch, later calls continue them (the evaluation harness steps
-        its episodes in lockstep from their resets); pass ``state``/``episode_start`` to manage it
-        yourself."""
+        """The deterministic action of the normalized ``obs`` (one row or a batch). A recurrent
+        policy carries its own state when none is given: the first call after construction (or
+        :meth:`reset`) starts every episode of the batch, later calls continue them (the
+        evaluation harness steps its episodes in lockstep from their resets); pass
+        ``state``/``episode_start`` (SB3's form: h and c, each (1, n, hidden)) to manage it
+        yourself. Only deterministic actions are served (the policy's mean action)."""
         import numpy as np
 
+        from .decision_path import forward_rows
+
+        if not deterministic:
+            raise ValueError(f"{self.name}: a loaded agent acts deterministically (its mean action); "
+                             "sample from agent.policy for stochastic actions")
         o = self.normalize(obs)
         single = o.ndim == 1
-        rows = o[None] if single else o
+        rows = (o[None] if single else o).reshape(-1, *self.policy.observation_space.shape)
         n = len(rows)
+        lstm, layers, squash = self._net
         if not self.recurrent:
-            act = self._act_rows(rows, deterministic)
+            y, _, _ = forward_rows(lstm, layers, squash, rows)
+            act = self._to_box(y)
             return (act[0] if single else act), state
         own = state is None and episode_start is None
         if own:
             state, episode_start = self._state, np.full(n, self._state is None)
-        if state is None:
-            zero = np.zeros((self.policy.lstm_actor.num_layers, n, self.policy.lstm_actor.hidden_size), np.float32)
-            state = (zero, zero)
-        if episode_start is None:
-            episode_start = np.zeros(n, dtype=bool)
-        start = np.asarray(episode_start, dtype=bool).reshape(n)
-        acts, hs, cs = [], [], []
-        for i in range(n):
-            a, (h, c) = self.policy.predict(rows[i:i + 1], state=(state[0][:, i:i + 1], state[1][:, i:i + 1]),
-                                            episode_start=start[i:i + 1], deterministic=deterministic)
-            acts.append(a)
-            hs.append(h)
-            cs.append(c)
-        new = (np.concatenate(hs, axis=1), np.concatenate(cs, axis=1))
-        act = np.concatenate(acts)
+        H = lstm.hidden
+        h, c = ((np.zeros((n, H), np.float32),) * 2 if state is None else
+                (np.asarray(state[0], np.float32)[0].copy(), np.asarray(state[1], np.float32)[0].copy()))
+        start = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
+        h[start], c[start] = 0.0, 0.0  # a new episode starts from h = c = 0 (as SB3's episode_starts)
+        y, h, c = forward_rows(lstm, layers, squash, rows, h, c)
+        act = self._to_box(y)
         act = act[0] if single else act
+        new = (h[None], c[None])
         if own:
             self._state = new
             return act, None
         return act, new
 
-    def _act_rows(self, rows, deterministic: bool):
-        """SB3's ``predict`` for each row of ``rows`` on its own (its network pass, then the clip
-        or unscale to the action box), without its per-call work that changes nothing here (eval
-        mode is set once; the checks of a raw observation): the same actions, bit for bit."""
+    def _to_box(self, y):
+        """SB3's last step of ``predict``: a squashed policy's output unscaled to the action box
+        (SAC, TD3), the others clipped to it."""
         import numpy as np
-        import torch as th
 
-        p = self.policy
-        shape = p.action_space.shape
-        if not len(rows):
-            return np.zeros((0, *shape))
-        if p.training:
-            p.set_training_mode(False)
-        x = th.as_tensor(np.ascontiguousarray(rows).reshape((-1, *p.observation_space.shape)), device=p.device)
-        with th.no_grad():
-            act = th.cat([p._predict(x[i:i + 1], deterministic=deterministic) for i in range(len(x))])
-        act = act.cpu().numpy().reshape((-1, *shape))
-        if p.squash_output:
-            return p.unscale_action(act)
-        return np.clip(act, p.action_space.low, p.action_space.high)
+        space = self.policy.action_space
+        y = y.reshape((-1, *space.shape))
+        if self.policy.squash_output:
+            return space.low + (0.5 * (y + 1.0) * (space.high - space.low))
+        return np.clip(y, space.low, space.high)
 
     def reset(self) -> None:
         """Forget a recurrent policy's state: the next call starts new episodes."""

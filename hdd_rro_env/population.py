@@ -64,7 +64,17 @@ def stratified_bootstrap_ci(statistic: Callable[..., float], *populations, repli
     if len(E) != 1:
         raise ValueError(f"every population must be scored on the same episodes, got {sorted(E)} episodes")
     g = np.random.default_rng(seed)
-    vals = np.array([statistic(*(_resample(p, g) for p in pops)) for _ in range(replicates)])
+    batched = _BATCHED.get(statistic)
+    if batched is None:
+        vals = np.array([statistic(*(_resample(p, g) for p in pops)) for _ in range(replicates)])
+    else:  # the same draws in the same order, the statistic over a block of replicates at once
+        vals = np.empty(replicates)
+        cols = [np.arange(p.shape[1])[None, None, :] for p in pops]
+        for start in range(0, replicates, _BLOCK):
+            n = min(_BLOCK, replicates - start)
+            rows = [[g.integers(0, p.shape[0], size=p.shape) for p in pops] for _ in range(n)]
+            vals[start:start + n] = batched(*(p[np.stack([r[k] for r in rows]), c]
+                                              for k, (p, c) in enumerate(zip(pops, cols))))
     a = (1.0 - level) / 2
     lo, hi = np.quantile(vals, [a, 1.0 - a])
     return float(lo), float(hi)
@@ -80,6 +90,25 @@ def probability_of_improvement(J_a, J_b) -> float:
     less = (a[:, None, :] < b[None, :, :]).mean(axis=(0, 1))
     ties = (a[:, None, :] == b[None, :, :]).mean(axis=(0, 1))
     return float(np.mean(less + 0.5 * ties))
+
+
+def _iqm_each(x: np.ndarray) -> np.ndarray:
+    """:func:`iqm` of each replicate of ``x`` (R, seeds, episodes), the same arithmetic."""
+    flat = np.sort(x.reshape(len(x), -1), axis=1)
+    cut = int(0.25 * flat.shape[1])
+    return np.mean(flat[:, cut:flat.shape[1] - cut], axis=1)
+
+
+def _improvement_each(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`probability_of_improvement` of each replicate pair of ``a``, ``b`` (R, seeds, episodes)."""
+    less = (a[:, :, None, :] < b[:, None, :, :]).mean(axis=(1, 2))
+    ties = (a[:, :, None, :] == b[:, None, :, :]).mean(axis=(1, 2))
+    return np.mean(less + 0.5 * ties, axis=1)
+
+
+#: statistics the bootstrap evaluates a block of replicates at a time (bit for bit the same values)
+_BATCHED = {iqm: _iqm_each, probability_of_improvement: _improvement_each}
+_BLOCK = 200  # replicates per block: (200, 10 seeds, 450 episodes) is 7 MB
 
 
 def performance_profile(J, reference, taus) -> np.ndarray:

@@ -74,8 +74,9 @@ def test_an_export_never_overwrites_files_unasked(tmp_path, capsys):
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "recurrentppo"])
 def test_the_decision_path_of_every_algorithm_is_its_deterministic_action(algo):
     """A freshly initialised policy of each algorithm hdd-rro train builds (TD3's actor ends in its
-    own tanh, SAC's is squashed, RecurrentPPO carries an LSTM state): DecisionPath.action equals
-    SB3's deterministic predict, decision after decision."""
+    own tanh, SAC's is squashed, RecurrentPPO carries an LSTM state): DecisionPath.action and a
+    loaded agent's batched predict equal SB3's deterministic predict, decision after decision,
+    and a batch's rows are each row's actions alone."""
     import torch
     from hdd_rro_env.agents.config import algo_class
     from hdd_rro_env.agents.decision_path import DecisionPath, network_layers
@@ -101,6 +102,22 @@ def test_the_decision_path_of_every_algorithm_is_its_deterministic_action(algo):
         else:
             expected, _ = policy.predict(obs, deterministic=True)
         np.testing.assert_allclose(a, expected[0], rtol=1e-5, atol=1e-6)
+    # the loaded agent's batched predict: each row as alone, bit for bit, and SB3's actions
+    from hdd_rro_env.agents.load import LearnedPolicy
+
+    rows = rng.uniform(0, 1, (7, 3, path.obs_dim)).astype(np.float32)  # 3 decisions of 7 episodes
+    batch, alone = LearnedPolicy(policy), [LearnedPolicy(policy) for _ in range(7)]
+    sb3 = [None] * 7
+    for k in range(3):
+        acts, _ = batch.predict(rows[:, k])
+        for i in range(7):
+            assert np.array_equal(alone[i].predict(rows[i, k])[0], acts[i])
+            if algo == "recurrentppo":
+                expected, sb3[i] = policy.predict(rows[i, k][None], state=sb3[i], episode_start=np.array([k == 0]),
+                                                  deterministic=True)
+            else:
+                expected, _ = policy.predict(rows[i, k][None], deterministic=True)
+            np.testing.assert_allclose(acts[i], expected[0], rtol=1e-5, atol=1e-6)
 
 
 def test_a_compensator_whose_action_map_has_no_laws_is_refused_with_its_name():

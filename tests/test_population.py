@@ -34,6 +34,17 @@ def test_the_interval_holds_the_estimate_and_a_deterministic_rule_has_none():
     assert pop.stratified_bootstrap_ci(pop.iqm, rule, replicates=50) == (3.0, 3.0)
 
 
+@pytest.mark.parametrize("shape", [(10, 96), (3, 7), (1, 12)])
+def test_the_blocked_bootstrap_gives_the_replicate_by_replicate_interval_bit_for_bit(shape, monkeypatch):
+    rng = np.random.default_rng(3)
+    J, R = rng.gamma(2.0, 1.0, shape), rng.gamma(2.0, 1.0, (1, shape[1]))
+    J[0, :3] = R[0, :3]  # ties count a half
+    cases = ((pop.iqm, (J,)), (pop.probability_of_improvement, (J, R)))
+    blocked = [pop.stratified_bootstrap_ci(f, *p, replicates=450) for f, p in cases]
+    monkeypatch.setattr(pop, "_BATCHED", {})
+    assert blocked == [pop.stratified_bootstrap_ci(f, *p, replicates=450) for f, p in cases]
+
+
 def test_the_probability_of_improvement_counts_lower_costs_and_half_the_ties():
     a = np.array([[1.0, 1.0], [2.0, 2.0]])
     b = np.array([[3.0, 3.0]])

@@ -270,7 +270,7 @@ class AFC:
             x = regressor_pattern(S, design.regressor, design.rect_n1)
             fpat = filtered_pattern(x, s_hat)
             if m == "mfxlms":
-                cond = mfx_condition(drive, s_hat)
+                cond = mfx_condition(drive, s_hat, n_dense=0)  # eq. 28 at the harmonics: what the regressor holds
                 if not cond.holds:
                     msg = (f"MFX-LMS condition (Wu & Tomizuka eq. 28) fails for {design.name} on "
                            f"{drive.spec.name}: min Re[Ŝ/S] = {cond.min_re_harmonics:.3f} <= 0.5 at "
