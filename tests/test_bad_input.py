@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import pickle
+import re
 import shutil
 import sys
 from dataclasses import replace
@@ -358,6 +359,32 @@ def test_a_spec_that_declares_residual_without_a_positive_rule_to_scale_is_refus
     finally:
         compensators.unregister("zero-rule")
         compensators.unregister("no-rule")
+
+
+@pytest.mark.parametrize("break_it, said", [
+    (lambda c: setattr(c, "nominal_gains", np.array([0.5, 0.5])), "nominal_gains must be 1 finite gains ['g']"),
+    (lambda c: setattr(c, "action_map", object()), "action_map must be an ActionMap"),
+    (lambda c: setattr(c, "stages", ()), "stages must be one or more KernelStage objects"),
+    (lambda c: setattr(c, "rules", {}), "rules has no ['broken-nominal']"),
+])
+def test_a_compensator_that_leaves_a_required_member_unset_is_refused_at_construction(break_it, said):
+    from hdd_rro_env import compensators
+    from hdd_rro_env.compensators.linear import linear_spec
+
+    good = linear_spec("broken", system=lambda d: _one_pole(d), gain_names=("g",), gain_ranges=((0.0, 1.0),),
+                       nominal_gains=(0.5,))
+
+    def build(spec, ctx):
+        comp = good.build(spec, ctx)
+        break_it(comp)
+        return comp
+
+    compensators.register(replace(good, build=build))
+    try:
+        with pytest.raises(ValueError, match=r"compensator .broken. \(LinearCompensator\): .*" + re.escape(said)):
+            gym.make("HDDTrackFollow-v0", compensator="broken")
+    finally:
+        compensators.unregister("broken")
 
 
 def _one_pole(drive):

@@ -346,10 +346,36 @@ class Compensator(ABC):
         ``action_mode='residual'`` is refused at construction."""
         return None
 
+    def check_contract(self) -> None:
+        """Refuse, at construction, a compensator that breaks its contract, naming what is wrong:
+        the members a family must set in its constructor (``stages`` of :class:`KernelStage`, an
+        ``action_map``, ``nominal_gains`` and ``initial_gains``/``off_gains`` of one value per
+        gain, a rule for every rule its spec names), then a residual mode it cannot play
+        (:meth:`check_action_mode`)."""
+        who = f"compensator {self.name!r} ({type(self).__name__})"
+        if not self.stages or not all(isinstance(st, KernelStage) for st in self.stages):
+            raise ValueError(f"{who}: stages must be one or more KernelStage objects (slot, gain_names, params, "
+                             f"new_state, kernel_gains, check_loop), got {self.stages!r}")
+        am = getattr(self, "action_map", None)
+        if am is None or not isinstance(am, ActionMap):
+            raise ValueError(f"{who}: action_map must be an ActionMap (names, n, gains, action, clip, laws), "
+                             f"got {am!r}")
+        for name in ("nominal_gains", "initial_gains", "off_gains"):
+            g = getattr(self, name, None)
+            if g is None and name != "nominal_gains":
+                continue
+            if g is None or np.shape(g) != (am.n,) or not np.all(np.isfinite(g)):
+                raise ValueError(f"{who}: {name} must be {am.n} finite gains {list(am.names)}, got {g!r}")
+        missing = [r for r in self.spec.rules if r not in self.rules]
+        if missing:
+            raise ValueError(f"{who}: its spec names the rules {list(self.spec.rules)}, but rules has no "
+                             f"{missing}")
+        self.check_action_mode()
+
     def check_action_mode(self) -> None:
-        """Refuse, at construction, a residual mode the compensator cannot play: no rule to act
-        around, a rule whose gains are not positive (factors cannot move a zero gain), or a
-        ``residual_base`` that is no action."""
+        """Refuse a residual mode the compensator cannot play: no rule to act around, a rule whose
+        gains are not positive (factors cannot move a zero gain), or a ``residual_base`` that is no
+        action."""
         if not self.residual or self.own_residual_mode:
             return
         ref = self.residual_schedule(np.zeros(1), np.ones(1, dtype=bool))

@@ -128,7 +128,7 @@ class BatchedCore:
             self.compensator = spec.build(spec, ctx)
         except ValueError as exc:
             raise ValueError(f"compensator={c.compensator!r} cannot be built on drive={c.drive!r}: {exc}") from None
-        self.compensator.check_action_mode()
+        self.compensator.check_contract()
         self.gain_map = self.compensator.action_map
         self.harmonics_hz = tuple(self.compensator.harmonics_hz)
         pitch = self.pitch = self.drive.spec.track_pitch_nm
