@@ -112,14 +112,14 @@ class LearnedPolicy:
     """An SB3 policy with its saved observation normalization, behind ``predict``.
 
     The network runs from its weights in float32, every observation row on its own in a fixed
-    order (:func:`~hdd_rro_env.agents.decision_path.forward_rows`, the arithmetic of the C export),
+    order (:func:`~hdd_rro_env.agents.network.forward_rows`, the arithmetic of the C export),
     then SB3's clip or unscale to the action box: an episode's actions do not depend on how the
     episodes are batched, on any backend (a batched matmul rounds differently with the batch size),
     and a batch costs one pass instead of one network call per row. The actions are SB3's
     deterministic ``predict``'s to float32 rounding (within 1e-5, tested for every algorithm)."""
 
     def __init__(self, policy, normalization: dict | None = None, name: str = "agent"):
-        from .decision_path import network_layers
+        from .network import network_layers
 
         self.policy, self.normalization, self.name = policy, normalization, name
         self.recurrent = hasattr(policy, "lstm_actor")
@@ -146,7 +146,7 @@ class LearnedPolicy:
         yourself. Only deterministic actions are served (the policy's mean action)."""
         import numpy as np
 
-        from .decision_path import forward_rows
+        from .network import forward_rows
 
         if not deterministic:
             raise ValueError(f"{self.name}: a loaded agent acts deterministically (its mean action); "

@@ -47,6 +47,7 @@ from .bench import (
 from .evaluation import EVAL_SEED0, evaluate_policy
 from .headroom import FIELD_GROUPS, ConstantPolicy, FieldGroup, measure
 from .parallel import DEFAULT_BACKEND, cap_workers, default_workers, run_tasks
+from .population import iqm
 from .results_io import dumps, write_atomic
 
 __all__ = ["FieldRow", "run_field_bench", "format_field_markdown", "ConstantPolicy", "field_agents",
@@ -149,6 +150,8 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
                     results[(row.env, row.policy)] = r
                     continue
                 j = J[row.policy]
+                if row.kind != "population":  # a rule's or an agent's IQM over the episodes, beside the populations'
+                    row.iqm_J = iqm(j)
                 row.benefit = float(np.mean(none - j))
                 row.headroom_pct, row.hindsight_pct = h.headroom_pct, h.hindsight_pct
                 row.diff_vs_paper, row.diff_vs_paper_ci95 = float(np.mean(j - paper)), ci95(j - paper)
@@ -176,9 +179,9 @@ FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) 
                 "grid's rule best on replays of its hidden draw with fresh noise; hindsight = the same with each "
                 "episode's best rule on the episode itself (it knows the noise in advance: a bound); J − J(paper), "
                 "J − J(robust): paired per-episode differences with 95 % confidence intervals, negative = better; "
-                "a population row (N seeds): the means of its members, IQM J the interquartile mean over seeds × "
-                "episodes and P(J < J(robust)) the probability that a member beats the robust rule on an episode "
-                "(their stratified-bootstrap CIs in bench_field.json).")
+                "IQM J: the interquartile mean of J over the episodes (a population: over seeds × episodes); a "
+                "population row (N seeds): the means of its members, and P(J < J(robust)) the probability that a "
+                "member beats the robust rule on an episode (their stratified-bootstrap CIs in bench_field.json).")
 
 
 def format_field_markdown(rows: list[FieldRow]) -> str:

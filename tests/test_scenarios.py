@@ -193,6 +193,7 @@ def test_field_bench_rows_carry_kind_headroom_and_paired_differences(tmp_path):
         j = -results[(r.env, r.policy)].returns
         assert r.diff_vs_robust == pytest.approx(float(np.mean(j - J["robust"])))
         assert r.diff_vs_paper == pytest.approx(float(np.mean(j - J["paper"])))
+        assert r.iqm_J == pytest.approx(float(np.mean(np.sort(j)[len(j) // 4:len(j) - len(j) // 4])))
     paths = field_bench.write_field_outputs(rows, results, tmp_path, plots=True)
     data = json.loads((tmp_path / "bench_field.json").read_text())
     assert {"scenario", "group", "kind", "headroom_pct", "hindsight_pct", "diff_vs_paper", "diff_vs_paper_ci95",
