@@ -14,10 +14,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from hdd_rro_env.bench import PAPER_GROUPS, group_for
 from hdd_rro_env.compensators import registry
 from hdd_rro_env.evaluation import TRAIN_SEED0
 from hdd_rro_env.results_io import dumps, write_atomic
+from hdd_rro_env.trained_episodes import paper_group
 
 from .config import ALGOS, algo_class, hyperparams
 
@@ -36,15 +36,7 @@ def training_env(compensator: str, group: str | None = None) -> tuple[str | None
     the reference rows use, but on the training disk; with the group's plant cases drawn per
     episode when it has its own); a compensator without a group (Thum's group filter, a user's)
     on the env's defaults."""
-    if group is None:
-        g = group_for(compensator)
-    else:
-        g = next((x for x in PAPER_GROUPS if x.label == group), None)
-        if g is None:
-            raise ValueError(f"unknown group {group!r}; groups: {[x.label for x in PAPER_GROUPS]}")
-        if compensator not in {c for c, _ in g.entries}:
-            raise ValueError(f"group {group!r} has no compensator {compensator!r}; its compensators: "
-                             f"{sorted({c for c, _ in g.entries})}")
+    g = paper_group(compensator, group)
     if g is None:
         return None, {"compensator": compensator}
     kw = {**g.kwargs, "compensator": compensator, "disk_seed": TRAIN_DISK_SEED}
