@@ -246,3 +246,18 @@ def test_a_reference_policy_runs_on_its_papers_episodes_or_its_field_groups_in_c
     assert kw == {**field_group("wu2007").kwargs, "compensator": "afc-mfxlms", "action_mode": "absolute"}
     assert reference_env(None, "group-filter", "field")[1] == {**field_group("trackfollow").kwargs,
                                                                "compensator": "group-filter", "action_mode": "absolute"}
+
+
+def test_training_and_scoring_take_a_compensators_paper_group_from_one_lookup():
+    from hdd_rro_env.agents.train import TRAIN_DISK_SEED, training_env
+
+    from hdd_rro_env.trained_episodes import paper_group, reference_env
+
+    env_id, kw = training_env("rptc-relearn")
+    assert (env_id, kw["drive"], kw["disk_seed"]) == ("HDDTrackSeek-v0", "nishina2009", TRAIN_DISK_SEED)
+    assert {**kw, "scenario": "nominal"} == {**reference_env(None, "rptc-relearn")[1], "disk_seed": TRAIN_DISK_SEED}
+    assert paper_group("rptc-relearn").label == "nishina2009"
+    with pytest.raises(ValueError, match="group 'wu2007' has no compensator 'rptc-relearn'"):
+        training_env("rptc-relearn", "wu2007")
+    with pytest.raises(ValueError, match="unknown group 'mars'"):
+        training_env("rptc-relearn", "mars")
