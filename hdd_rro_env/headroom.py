@@ -106,11 +106,11 @@ class FieldGroup:
         return ", ".join(f"{n} = {x:.3g}" for n, x in zip(self.rule_params, point))
 
 
-def field_groups() -> tuple[FieldGroup, ...]:
+def field_groups(plugins: bool = True) -> tuple[FieldGroup, ...]:
     """Every field group, in registration order: those the compensator specs declare (their
     ``field``, :class:`~hdd_rro_env.compensators.base.FieldGrid`: the grids and why they are what
     they are sit beside each family), on the env keywords of the nominal bench group each names,
-    with the compensator and the scenario. Installed plug-ins' included."""
+    with the compensator and the scenario; ``plugins``: the installed plug-ins' too (loaded now)."""
     from .bench import PAPER_GROUPS
     from .compensators import registry
     from .envs.config import TrackFollowConfig
@@ -118,7 +118,7 @@ def field_groups() -> tuple[FieldGroup, ...]:
     paper = {g.label: g.kwargs for g in PAPER_GROUPS}
     default = TrackFollowConfig.compensator  # the environments' own add-on: not named in the keywords
     out = []
-    for spec in registry.specs():
+    for spec in (registry.specs() if plugins else registry.registered()):
         for fg in spec.field:
             kw = {**(paper[fg.paper_group] if fg.paper_group else {}),
                   **({"compensator": spec.name} if spec.name != default else {}), "scenario": fg.scenario, **fg.env}
@@ -131,7 +131,7 @@ def field_groups() -> tuple[FieldGroup, ...]:
 #: and damping ×1/4 … ×4 around the paper's schedule (group_filter.py), ieej2022's fan-line filter,
 #: the AFC's and the adaptive-repetitive compensator's step sizes over their whole log maps (afc.py,
 #: adaptive_repetitive.py), the RPTCs' learning rules (rptc.py)
-FIELD_GROUPS = field_groups()
+FIELD_GROUPS = field_groups(plugins=False)  # importing the package loads no plug-in
 
 
 def field_group(label: str) -> FieldGroup:

@@ -16,7 +16,7 @@ from dataclasses import replace as _replace
 from .. import plugins
 from .base import CompensatorSpec
 
-__all__ = ["register", "unregister", "get", "names", "specs", "rule_names", "mark_packaged", "portable"]
+__all__ = ["register", "unregister", "get", "names", "specs", "registered", "rule_names", "mark_packaged", "portable"]
 
 _REGISTRY: dict[str, CompensatorSpec] = {}
 _PORTABLE: set[str] = set()  # names every fresh process resolves to the same spec
@@ -65,6 +65,11 @@ def names() -> list[str]:
 def specs() -> list[CompensatorSpec]:
     """Every spec: the registered ones and the installed plug-ins' (loaded now)."""
     return [get(n) for n in names()]
+
+
+def registered() -> list[CompensatorSpec]:
+    """The specs registered so far, in registration order (no plug-in is loaded)."""
+    return list(_REGISTRY.values())
 
 
 def mark_packaged() -> None:
