@@ -12,8 +12,9 @@ applies, in four stages:
 4. the compensator's gain laws (:class:`hdd_rro_env.compensators.base.GainLaw`): the action map
    to physical gains, with the clipping and residual scaling of the env's ``decide``.
 
-:meth:`DecisionPath.run` computes it in float32 with numpy, the arithmetic the ONNX and C exports
-do; :meth:`DecisionPath.cost` counts its operations and bytes.
+:meth:`DecisionPath.run` computes it in float32, the network by
+:func:`~hdd_rro_env.agents.network.forward_rows` (the loaded agents' pass, in the C export's order
+of operations); :meth:`DecisionPath.cost` counts its operations and bytes.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 
 from hdd_rro_env.compensators.base import GainLaw
 
-from .network import ACTIVATIONS, Dense, LSTMLayer, network_layers  # noqa: F401  (part of the path's API)
+from .network import ACTIVATIONS, Dense, LSTMLayer, forward_rows, network_layers  # noqa: F401  (the path's API)
 
 __all__ = ["Dense", "LSTMLayer", "DecisionPath", "DecisionCost", "decision_path"]
 
@@ -93,21 +94,15 @@ class DecisionPath:
         if self.obs_mean is not None:
             x = np.clip((x - self.obs_mean) / self.obs_std, -self.clip_obs, self.clip_obs).astype(np.float32)
         new_state = self.zero_state()
-        if self.lstm is not None:
-            L, H = self.lstm, self.lstm.hidden
+        h = c = None
+        if self.lstm is not None:  # the network pass is the loaded agent's (network.forward_rows)
+            H = self.lstm.hidden
             s = self.zero_state() if state is None else np.asarray(state, dtype=np.float32)
-            h, c = s[:H], s[H:]
-            z = L.w_ih @ x + L.b_ih + L.w_hh @ h + L.b_hh
-            sig = lambda v: (1.0 / (1.0 + np.exp(-v))).astype(np.float32)  # noqa: E731
-            c = sig(z[H:2 * H]) * c + sig(z[:H]) * np.tanh(z[2 * H:3 * H])
-            h = sig(z[3 * H:]) * np.tanh(c)
-            x = h.astype(np.float32)
-            new_state = np.concatenate([h, c]).astype(np.float32)
-        for layer in self.layers:
-            x = layer.weight @ x + layer.bias
-            x = np.tanh(x) if layer.activation == "tanh" else np.maximum(x, 0) if layer.activation == "relu" else x
-        if self.squash:
-            x = np.tanh(x)
+            h, c = s[None, :H], s[None, H:]
+        y, h, c = forward_rows(self.lstm, self.layers, self.squash, x[None], h, c)
+        if self.lstm is not None:
+            new_state = np.concatenate([h[0], c[0]]).astype(np.float32)
+        x = y[0]
         return np.clip(x, -1.0, 1.0).astype(np.float32), new_state
 
     def gains(self, action: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
