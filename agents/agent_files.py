@@ -151,7 +151,7 @@ def read_normalization(path: Path) -> dict:
 def save_normalization(path: Path, obs_rms, clip_obs: float, epsilon: float, ret_rms=None) -> None:
     """Write normalization statistics as plain arrays (``ret_*`` too when given: a checkpoint
     that resumes training needs the return statistics)."""
-    from hdd_rro_env.results_io import write_atomic
+    from hdd_rro_env.data.results_io import write_atomic
 
     arrays = {"obs_mean": obs_rms.mean, "obs_var": obs_rms.var, "obs_count": np.float64(obs_rms.count),
               "clip_obs": np.float64(clip_obs), "epsilon": np.float64(epsilon)}

@@ -167,13 +167,13 @@ def decision_path(model: str | Path) -> DecisionPath:
     """The decision path of the agent ``model`` (a shipped name, an agent folder or its model.zip),
     read without executing anything from its files (:func:`hdd_rro_env.agents.load.load_agent`),
     with the gain laws of its compensator in the env it was trained for."""
-    from hdd_rro_env.trained_episodes import trained_env
+    from hdd_rro_env.harnesses.trained_episodes import trained_env
 
     from .load import load_agent
 
     factory = load_agent(model)
     env_id, kwargs = trained_env(factory)
-    from hdd_rro_env.evaluation import make_eval_env
+    from hdd_rro_env.harnesses.evaluation import make_eval_env
 
     ep = make_eval_env(env_id, 1, **kwargs)
     learned = factory(ep)

@@ -148,8 +148,8 @@ def check_export(model: str | Path, formats=FORMATS, episodes: int = 10, *,
     """Export ``model`` in each of ``formats`` into a temporary folder and check it against the
     Python path on ``episodes`` held-out episodes of the conditions it was trained for (module
     docstring)."""
-    from hdd_rro_env.evaluation import evaluate_policy
-    from hdd_rro_env.trained_episodes import trained_env
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.trained_episodes import trained_env
 
     from .load import load_agent
 

@@ -1,4 +1,4 @@
-"""Load a trained agent as a policy factory for :func:`hdd_rro_env.evaluation.evaluate_policy`."""
+"""Load a trained agent as a policy factory for :func:`hdd_rro_env.harnesses.evaluation.evaluate_policy`."""
 
 from __future__ import annotations
 

@@ -22,8 +22,8 @@ import math
 import tempfile
 from pathlib import Path
 
-from hdd_rro_env.parallel import ray_session
-from hdd_rro_env.results_io import dumps, write_atomic
+from hdd_rro_env.data.results_io import dumps, write_atomic
+from hdd_rro_env.harnesses.parallel import ray_session
 
 __all__ = ["sweep", "trainable", "SCHEDULERS"]
 

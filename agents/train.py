@@ -15,9 +15,9 @@ import time
 from pathlib import Path
 
 from hdd_rro_env.compensators import registry
-from hdd_rro_env.evaluation import TRAIN_SEED0
-from hdd_rro_env.results_io import dumps, write_atomic
-from hdd_rro_env.trained_episodes import paper_group
+from hdd_rro_env.data.results_io import dumps, write_atomic
+from hdd_rro_env.harnesses.evaluation import TRAIN_SEED0
+from hdd_rro_env.harnesses.trained_episodes import paper_group
 
 from .config import ALGOS, algo_class, hyperparams
 
@@ -47,8 +47,8 @@ def training_env(compensator: str, group: str | None = None) -> tuple[str | None
 
 def field_training_env(env_id: str, group: str | None, scenario: str) -> dict:
     """The env keywords of the field group an agent trains on under ``scenario``: ``group`` (a
-    label of hdd_rro_env.headroom.FIELD_GROUPS) or the group of ``env_id`` on thum2009."""
-    from hdd_rro_env.headroom import FIELD_GROUPS
+    label of hdd_rro_env.harnesses.headroom.FIELD_GROUPS) or the group of ``env_id`` on thum2009."""
+    from hdd_rro_env.harnesses.headroom import FIELD_GROUPS
 
     cands = [g for g in FIELD_GROUPS if g.scenario == scenario and g.env_id == env_id
              and (g.label == group if group else g.kwargs.get("drive", "thum2009") == "thum2009")]
@@ -208,9 +208,9 @@ def train_population(seeds, out: str | Path, *, backend: str = "process", worker
     members on ``backend`` with ``workers`` (default: every core; a member is computed exactly as
     a single ``train`` of its seed, on one torch thread). Writes ``out/population.json`` (the
     recipe, the members, each member's retraining command) and returns the member directories."""
-    from hdd_rro_env.bench import _progress_bar
     from hdd_rro_env.envs.config import check_seed
-    from hdd_rro_env.parallel import run_tasks
+    from hdd_rro_env.harnesses.bench import _progress_bar
+    from hdd_rro_env.harnesses.parallel import run_tasks
 
     seeds = [check_seed(s, "seeds") for s in seeds]
     if not seeds or len(set(seeds)) != len(seeds):

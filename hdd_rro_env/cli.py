@@ -17,7 +17,7 @@ import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
-from .results_io import dumps
+from .data.results_io import dumps
 
 #: which extra installs a module the optional commands import
 EXTRAS = {"torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train", "rich": "train",
@@ -72,7 +72,7 @@ def _compensator(text: str) -> str:
 
 def _drive(text: str) -> str:
     """A drive preset, a drive file, or a plug-in's import path or entry point name."""
-    from . import drives
+    from .data import drives
 
     return _resolves(text, drives.spec)
 
@@ -116,14 +116,14 @@ def writable_dir(path: str | Path, flag: str, results=(), overwrite: bool = Fals
     """``path`` created if needed and checked writable before a long run, so a run never fails
     at its end for want of a place to write, and refused when it holds earlier ``results``
     (file names or patterns) unless ``overwrite`` (ValueError naming ``flag`` either way)."""
-    from .results_io import claim_output
+    from .data.results_io import claim_output
 
     return claim_output(path, flag, results, overwrite)
 
 
 def _drives(args) -> int:
-    from . import drives
-    from .loop import load_drive
+    from .data import drives
+    from .simulation.loop import load_drive
 
     names = args.drive or drives.names()
     if args.fit_frf is not None and (args.write is None or args.modes is None):
@@ -131,7 +131,7 @@ def _drives(args) -> int:
     if args.fit_frf is None and args.modes is not None:
         raise ValueError("--modes goes with --fit-frf")
     if args.write:
-        from .data_files import is_data_file
+        from .data.dataclass_files import is_data_file
 
         if args.fit_frf is not None:
             names = args.drive or ["thum2009"]  # the base drive: its controller, rates and runout
@@ -143,7 +143,7 @@ def _drives(args) -> int:
         if out.exists() and not args.overwrite:
             raise ValueError(f"--write: {out} exists; pass --overwrite to replace it")
         if args.fit_frf is not None:
-            from . import modal_fit
+            from .harnesses import modal_fit
 
             fit = modal_fit.fit_modal_plant(modal_fit.read_frf(args.fit_frf), modes=args.modes,
                                             input_unit=drives.spec(names[0]).plant.input_unit)
@@ -177,7 +177,7 @@ def _drives(args) -> int:
 
 
 def _reproduce(args) -> int:
-    from .reproduce import PAPERS, format_table, run, run_many, to_json
+    from .harnesses.reproduce import PAPERS, format_table, run, run_many, to_json
 
     papers = list(PAPERS) if "all" in args.paper else list(dict.fromkeys(args.paper))
     if args.out:
@@ -200,7 +200,7 @@ def _reproduce(args) -> int:
 
 
 def _perf(args) -> int:
-    from .perf import benchmark
+    from .harnesses.perf import benchmark
 
     r = benchmark(args.seconds, env_batches=tuple(args.env_batches), training_steps=args.training_steps)
     if args.format == "json":
@@ -232,7 +232,7 @@ def _perf(args) -> int:
     print("evaluate_policy (a constant policy) against the compiled loop's own rate in the same run; time shares")
     print(f"  {'workload':<18} {'B':>4} {'env samples/s':>14} {'loop samples/s':>15} {'ratio':>6}   "
           "reset  draws  loop  python")
-    from .perf import ENV_WORKLOADS
+    from .harnesses.perf import ENV_WORKLOADS
 
     for name in ENV_WORKLOADS:
         for B in args.env_batches:
@@ -249,7 +249,7 @@ def _perf(args) -> int:
 
 def _evaluate(args) -> int:
     from .compensators import registry
-    from .evaluation import EVAL_SEED0, evaluate
+    from .harnesses.evaluation import EVAL_SEED0, evaluate
 
     if args.model:
         from hdd_rro_env.agents.load import load_agent
@@ -270,14 +270,14 @@ def _evaluate(args) -> int:
     trained = getattr(factory, "env_kwargs", {})  # a learned agent: the conditions it was trained for
     scenario = args.scenario or trained.get("scenario", "nominal")
     if args.model:
-        from .trained_episodes import trained_env
+        from .harnesses.trained_episodes import trained_env
 
         if scenario != trained.get("scenario", "nominal"):
             print(f"hdd-rro: note: scoring {name} on {scenario} episodes; it was trained on "
                   f"{trained.get('scenario', 'nominal')} episodes", file=sys.stderr)
         kw = {**trained_env(factory, scenario)[1], "compensator": comp}
     else:
-        from .trained_episodes import reference_env
+        from .harnesses.trained_episodes import reference_env
 
         args.env, kw = reference_env(args.env, comp, scenario)
     if args.drive is not None:
@@ -291,7 +291,7 @@ def _evaluate(args) -> int:
         r = evaluate(args.env, args.episodes, policy=None if args.model else args.policy, model=args.model,
                      seed0=seed0, backend=args.backend, workers=args.workers, **kw)
     out = r.summary()
-    from .bench import ci95
+    from .harnesses.bench import ci95
 
     out["return_ci95"] = ci95(r.returns)
     if args.against:
@@ -426,7 +426,7 @@ def _overrides(pairs) -> dict | None:
 def _train(args) -> int:
     from hdd_rro_env.agents.train import train, train_population
 
-    from .parallel import DEFAULT_BACKEND
+    from .harnesses.parallel import DEFAULT_BACKEND
 
     if args.residual_base and not args.residual:
         raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
@@ -468,8 +468,8 @@ def _validation_said(runs) -> str:
 
 
 def _bench(args) -> int:
-    from .bench import format_markdown, run_bench, write_outputs
-    from .parallel import DEFAULT_BACKEND
+    from .harnesses.bench import format_markdown, run_bench, write_outputs
+    from .harnesses.parallel import DEFAULT_BACKEND
 
     if args.scenario == "nominal" and (args.group or args.update):
         raise ValueError("--group and --update choose field groups: use them with --scenario field")
@@ -514,7 +514,7 @@ def _args_drives(d) -> None:
 
 
 def _args_reproduce(r) -> None:
-    from .reproduce import PAPERS
+    from .harnesses.reproduce import PAPERS
 
     r.add_argument("paper", nargs="+", choices=PAPERS + ("all",),
                    help="one or more papers, or all; several run as one task each on --backend")
@@ -537,8 +537,8 @@ def _args_perf(f) -> None:
 
 
 def _args_evaluate(e) -> None:
-    from . import drives
     from .compensators import registry
+    from .data import drives
 
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--policy", metavar="POLICY",
@@ -576,7 +576,7 @@ def _args_train(t) -> None:
     t.add_argument("--compensator", default="group-filter", type=_compensator, metavar="COMPENSATOR",
                    help="the add-on whose gains the agent schedules (the papers' on their drives and episodes): "
                    + ", ".join(registry.names()) + ", or a plug-in's module:attribute")
-    from .bench import PAPER_GROUPS
+    from .harnesses.bench import PAPER_GROUPS
 
     t.add_argument("--group", default=None, choices=[g.label for g in PAPER_GROUPS],
                    help="train on this bench group's drive and episodes (default: the compensator's own group, "
@@ -632,7 +632,7 @@ def _overwrite_arg(p) -> None:
 
 
 def _backend_args(p) -> None:
-    from .parallel import BACKENDS, DEFAULT_BACKEND
+    from .harnesses.parallel import BACKENDS, DEFAULT_BACKEND
 
     p.add_argument("--backend", choices=BACKENDS, default=None,
                    help=f"{DEFAULT_BACKEND} (default; an evaluation too short to pay the workers' start stays in this "
@@ -684,9 +684,9 @@ def _sweep(args) -> int:
 
 
 def _field_bench(args) -> int:
-    from . import headroom
-    from .field_bench import format_field_markdown, merge_field_rows, run_field_bench, write_field_outputs
-    from .parallel import DEFAULT_BACKEND
+    from .harnesses import headroom
+    from .harnesses.field_bench import format_field_markdown, merge_field_rows, run_field_bench, write_field_outputs
+    from .harnesses.parallel import DEFAULT_BACKEND
 
     n = args.episodes or (16 if args.quick else 96)
     groups = tuple(headroom.field_group(g) for g in args.group) if args.group else headroom.FIELD_GROUPS
@@ -703,9 +703,9 @@ def _field_bench(args) -> int:
 
 
 def _headroom(args) -> int:
-    from . import headroom
-    from .bench import ci95
-    from .parallel import DEFAULT_BACKEND
+    from .harnesses import headroom
+    from .harnesses.bench import ci95
+    from .harnesses.parallel import DEFAULT_BACKEND
 
     g = headroom.field_group(args.group)
     n = args.episodes or (16 if args.quick else 96)
@@ -731,7 +731,7 @@ def _headroom(args) -> int:
 
 
 def _args_headroom(h) -> None:
-    from .headroom import FIELD_GROUPS
+    from .harnesses.headroom import FIELD_GROUPS
 
     labels = [g.label for g in FIELD_GROUPS]
     h.add_argument("group", choices=labels, metavar="GROUP",
@@ -803,7 +803,7 @@ def _args_certify(c) -> None:
     c.add_argument("--scenario", choices=("nominal", "field"), default="field",
                    help="the plants certified on: the field population (default) or the nominal bench's plants")
     c.add_argument("--min-gm-db", type=float, default=None, help="the least gain margin (default: the drive's "
-                   "design limit, hdd_rro_env.certify.DESIGN_LIMITS)")
+                   "design limit, hdd_rro_env.harnesses.certify.DESIGN_LIMITS)")
     c.add_argument("--min-pm-deg", type=float, default=None, help="the least phase margin (default: the drive's)")
     c.add_argument("--out", default=None, help="write certify_<scenario>.md and .json, and a margin figure per "
                    "certified target, into this folder")
@@ -820,8 +820,8 @@ def _args_certify(c) -> None:
 
 
 def _certify(args) -> int:
-    from .certify import MarginLimits, certify, format_certificates, margin_map, targets
-    from .results_io import write_atomic
+    from .data.results_io import write_atomic
+    from .harnesses.certify import MarginLimits, certify, format_certificates, margin_map, targets
 
     known = targets(args.scenario)
     labels = [t[0] for t in known]
@@ -833,13 +833,13 @@ def _certify(args) -> int:
                                               f"certify_*_{args.scenario}.png"], args.overwrite)
     chosen = [t for t in known if not args.target or t[0] in args.target]
     certs = []
-    from .bench import _progress_bar
+    from .harnesses.bench import _progress_bar
 
     bar = _progress_bar(not args.no_progress, 8 * len(chosen), "certify")  # 8 boxes tried per target
     for k, (label, env_id, kw, comp) in enumerate(chosen):
         limits = None
         if args.min_gm_db is not None or args.min_pm_deg is not None:
-            from .certify import DEFAULT_LIMITS, DESIGN_LIMITS
+            from .harnesses.certify import DEFAULT_LIMITS, DESIGN_LIMITS
 
             d = DESIGN_LIMITS.get(kw.get("drive", "thum2009"), DEFAULT_LIMITS)
             limits = MarginLimits(args.min_gm_db if args.min_gm_db is not None else d.gm_db,
@@ -855,7 +855,7 @@ def _certify(args) -> int:
         if bar:
             bar.update(8 * (k + 1))
         if args.out and c.rule_times_s:
-            from .plots import certificate_plot
+            from .harnesses.plots import certificate_plot
 
             shown = [(c, "first")] + ([(steady, "last")] if steady is not c else [])
             title = {"first": "around the rule at arrival (t = 0)" if len(c.rule_times_s) > 1 else
@@ -870,8 +870,8 @@ def _certify(args) -> int:
     if args.agents:
         if args.scenario != "field":
             raise ValueError("--agents scores the field groups' populations: use it with --scenario field")
-        from .guarded_agents import format_guarded, score_guarded
-        from .parallel import DEFAULT_BACKEND
+        from .harnesses.guarded_agents import format_guarded, score_guarded
+        from .harnesses.parallel import DEFAULT_BACKEND
 
         scores = [s for label, c in certs if (c.around == "steady" or len(c.rule_times_s) == 1) and c.ratio
                   for s in score_guarded(label, c.ratio, episodes=args.episodes, step=args.guard_step,
@@ -899,7 +899,7 @@ def _args_zoo(z) -> None:
 
 
 def _args_bench(b) -> None:
-    from .headroom import FIELD_GROUPS
+    from .harnesses.headroom import FIELD_GROUPS
 
     b.add_argument("--quick", action="store_true", help="4 episodes per plant case instead of 50")
     b.add_argument("--episodes", type=_count, default=None, help="episodes per plant case (overrides --quick; "
@@ -1006,7 +1006,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hdd-rro: error: {e}", file=sys.stderr)
         return 2
     except Exception as e:  # a worker that died: exit status 1, not a user error
-        from .parallel import WorkerDied
+        from .processes import WorkerDied
 
         if args.debug or not isinstance(e, WorkerDied):
             raise

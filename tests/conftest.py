@@ -3,7 +3,7 @@ import os
 import pytest
 from hypothesis import settings
 
-from hdd_rro_env.loop import load_drive
+from hdd_rro_env.simulation.loop import load_drive
 
 
 @pytest.fixture(scope="session")
@@ -24,7 +24,7 @@ def distinct_lines(monkeypatch):
     (colour, line style). Yields the names of the files saved."""
     from matplotlib.colors import to_hex
 
-    from hdd_rro_env import plots
+    from hdd_rro_env.harnesses import plots
 
     seen, save = [], plots._save
 

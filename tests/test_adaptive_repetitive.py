@@ -11,8 +11,6 @@ import numpy as np
 import pytest
 import scipy.signal as sg
 
-from hdd_rro_env import designs, drives, lti
-from hdd_rro_env.adaptive_filters import inverse_qr_rls_update, lms_update, rls_fit
 from hdd_rro_env.compensators.adaptive_repetitive import (
     ARC,
     ARCDesign,
@@ -22,15 +20,18 @@ from hdd_rro_env.compensators.adaptive_repetitive import (
     g2_exact,
 )
 from hdd_rro_env.compensators.afc import sensitivity_system
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.runout import NRROModel, TrackRunout
-from hdd_rro_env.simulate import RunoutStream, ServoLoop, simulate
+from hdd_rro_env.data import designs, drives
+from hdd_rro_env.simulation import lti
+from hdd_rro_env.simulation.adaptive_filters import inverse_qr_rls_update, lms_update, rls_fit
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.runout import NRROModel, TrackRunout
+from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop, simulate
 
 
 @pytest.fixture(scope="module")
 def perez():
     """The nominal perez2008 drive and 40 revolutions of its PES under C (the U1 tuning data)."""
-    from hdd_rro_env.reproduce import perez2008 as P
+    from hdd_rro_env.harnesses.reproduce import perez2008 as P
 
     d = load_drive("perez2008")
     rro = TrackRunout(d, P.RRO, seed=5)
@@ -136,8 +137,8 @@ def test_design_rejects_bad_fields_by_name():
 def test_c_u1_stays_stable_when_the_resonances_move_10_percent(perez):
     """The robustness weighting of the F_o tuning: C - U1, designed on the nominal model, keeps
     every closed-loop pole inside the unit circle on the bench's ±10 % plant cases."""
-    from hdd_rro_env.analysis import spectral_radius
-    from hdd_rro_env.drives import PlantVariation
+    from hdd_rro_env.data.drives import PlantVariation
+    from hdd_rro_env.simulation.analysis import spectral_radius
 
     d, rec = perez
     arc = ARC.for_drive(d, designs.PEREZ2008_CU1, rec)
@@ -210,7 +211,7 @@ def test_arc_loop_is_block_exact_and_deterministic(perez):
 def test_adaptive_q_lowers_the_pes_below_c_u1_u2(perez):
     """LMS-128 on K = K_o + Q D after the repetitive part: the adapted Q takes inter-notch NRRO
     that K_o alone leaves (and amplifies), same disturbance."""
-    from hdd_rro_env.reproduce import perez2008 as P
+    from hdd_rro_env.harnesses.reproduce import perez2008 as P
 
     d, rec = perez
     rro = TrackRunout(d, P.RRO, seed=11)
@@ -257,7 +258,7 @@ def test_arc_env_same_seed_same_trajectory(comp):
 def test_arc_paper_policy_beats_no_compensation():
     from hdd_rro_env.baselines import make_policy
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     kw = {**ENV_KW, "episode_ms": 40 * _DEC}
     none = evaluate_policy(lambda e: make_policy("none", e), "HDDTrackFollow-v0", 2, **kw)
@@ -281,7 +282,7 @@ def test_g2_exact_is_g1_times_one_plus_g1_fo(arc_u2):
 
 # ---- Table I ----------------------------------------------------------------------------------
 def test_reproduce_perez2008_meets_table_i_orderings():
-    from hdd_rro_env.reproduce import perez2008 as P
+    from hdd_rro_env.harnesses.reproduce import perez2008 as P
 
     r = {row.quantity: row for row in P.rows()}
     s = {k: r[f"sigma3_{k}_pct"].ours for k in P.METHODS}

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import scipy.signal as sg
 
-from hdd_rro_env import designs, drives, kernel, lti
 from hdd_rro_env.compensators import afc as A
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.simulate import RunoutStream, ServoLoop
+from hdd_rro_env.data import designs, drives
+from hdd_rro_env.simulation import kernel, lti
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop
 
 
 def test_fxlms_update_matches_hand_computation():
@@ -215,7 +216,7 @@ def test_a_loaded_table_of_the_true_rro_puts_the_head_on_the_ideal_track():
 
 
 def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
-    from hdd_rro_env.reproduce import wu2007 as W
+    from hdd_rro_env.harnesses.reproduce import wu2007 as W
 
     scn = W.scenario(W.TUNING_SEED, n_tracks=4)
     ratios = W.measured_ratios(scn, revs=32)
@@ -230,7 +231,7 @@ def test_wu2007_scenario_is_calibrated_and_mfx_kalman_reduces_rpes():
 def test_rectangular_regressor_leaves_the_rro_above_5khz_out_of_the_estimate():
     """Wu & Tomizuka Fig. 19: with the rectangular wave the harmonics beyond 5 kHz hardly show up
     in d̂; the impulse train estimates them."""
-    from hdd_rro_env.reproduce import wu2007 as W
+    from hdd_rro_env.harnesses.reproduce import wu2007 as W
 
     scn = W.scenario(W.TUNING_SEED, n_tracks=3)
     hf = {}
@@ -243,7 +244,7 @@ def test_rectangular_regressor_leaves_the_rro_above_5khz_out_of_the_estimate():
 
 
 def test_revolutions_to_a_level_interpolates_between_revolution_ends():
-    from hdd_rro_env.reproduce import wu2007 as W
+    from hdd_rro_env.harnesses.reproduce import wu2007 as W
 
     assert W.revolutions_to(np.array([-20.0, -40.0, -60.0]), -50.0) == pytest.approx(2.5)
     assert W.revolutions_to(np.array([-55.0, -60.0]), -50.0) == 1.0
@@ -251,7 +252,7 @@ def test_revolutions_to_a_level_interpolates_between_revolution_ends():
 
 
 def test_paired_difference_is_the_mean_and_standard_error_of_track_differences():
-    from hdd_rro_env.reproduce import wu2007 as W
+    from hdd_rro_env.harnesses.reproduce import wu2007 as W
 
     m, se = W.paired_difference([-50.0, -52.0, -57.0], [-49.0, -50.0, -52.0])
     assert m == pytest.approx(-8.0 / 3) and se == pytest.approx(np.std([-1, -2, -5], ddof=1) / np.sqrt(3))
@@ -301,7 +302,7 @@ def test_afc_env_is_deterministic_and_its_gains_follow_the_action():
 def test_paper_gains_policy_beats_no_compensation_with_mfxlms_kalman():
     from hdd_rro_env.baselines import make_policy
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     kw = {**AFC_ENV, "episode_ms": 100 * _DEC}
     none = evaluate_policy(lambda e: make_policy("none", e), "HDDTrackFollow-v0", 6, **kw)

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from hdd_rro_env.bench import BenchRow, format_markdown, summarize, write_outputs
 from hdd_rro_env.cli import main
-from hdd_rro_env.evaluation import EvalResult, evaluate_policy
+from hdd_rro_env.harnesses.bench import BenchRow, format_markdown, summarize, write_outputs
+from hdd_rro_env.harnesses.evaluation import EvalResult, evaluate_policy
 
 pytest.importorskip("stable_baselines3")
 
@@ -197,7 +197,7 @@ def test_bench_quick_json_covers_references_on_both_envs(capsys, tmp_path):
 
 
 def test_the_process_backend_gives_the_serial_table():
-    from hdd_rro_env.bench import PAPER_GROUPS, run_bench
+    from hdd_rro_env.harnesses.bench import PAPER_GROUPS, run_bench
 
     # wu2007: the reference rows and two agents (whose actions must not depend on the process's threads)
     kw = dict(envs=(), groups=[PAPER_GROUPS[0]], progress=False)
@@ -209,8 +209,8 @@ def test_the_process_backend_gives_the_serial_table():
 
 
 def test_the_bench_figures_drawn_by_workers_are_those_drawn_here(tmp_path):
-    from hdd_rro_env.bench import PAPER_GROUPS, run_bench
-    from hdd_rro_env.plots import bench_plots
+    from hdd_rro_env.harnesses.bench import PAPER_GROUPS, run_bench
+    from hdd_rro_env.harnesses.plots import bench_plots
 
     rows, results = run_bench(1, envs=(), groups=[PAPER_GROUPS[0]], progress=False, backend="serial")
     here = bench_plots(rows, results, tmp_path / "here")
@@ -220,8 +220,8 @@ def test_the_bench_figures_drawn_by_workers_are_those_drawn_here(tmp_path):
 
 
 def test_no_two_lines_of_a_bench_figure_look_alike(tmp_path, distinct_lines):
-    from hdd_rro_env import plots
-    from hdd_rro_env.bench import PAPER_GROUPS, run_bench
+    from hdd_rro_env.harnesses import plots
+    from hdd_rro_env.harnesses.bench import PAPER_GROUPS, run_bench
 
     groups = [g for g in PAPER_GROUPS if g.label == "wu2007"]
     rows, results = run_bench(1, envs=("HDDTrackFollow-v0",), groups=groups, progress=False, backend="serial")

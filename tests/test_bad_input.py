@@ -20,13 +20,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
-from hdd_rro_env import drives
-from hdd_rro_env.bench import PAPER_GROUPS
 from hdd_rro_env.cli import main
+from hdd_rro_env.data import drives
 from hdd_rro_env.envs.config import TrackFollowConfig, TrackSeekConfig
 from hdd_rro_env.envs.track_follow import HDDTrackFollowEnv
 from hdd_rro_env.envs.vector import HDDTrackFollowVectorEnv, SB3VecEnv
-from hdd_rro_env.runout import load_recorded
+from hdd_rro_env.harnesses.bench import PAPER_GROUPS
+from hdd_rro_env.simulation.runout import load_recorded
 
 ZOO = Path(__file__).resolve().parents[1] / "agents" / "zoo"
 
@@ -388,6 +388,6 @@ def test_a_compensator_that_leaves_a_required_member_unset_is_refused_at_constru
 
 
 def _one_pole(drive):
-    from hdd_rro_env.lti import StateSpace
+    from hdd_rro_env.simulation.lti import StateSpace
 
     return StateSpace(np.array([[0.5]]), np.array([[1.0]]), np.array([[0.1]]), np.array([[0.0]]), dt=drive.Ts)

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
-from hdd_rro_env import analysis
-from hdd_rro_env.bench import _CASE_OPTIONS, PAPER_GROUPS
-from hdd_rro_env.certify import FrozenLoops, certify, grid_margins, scenario_plants
 from hdd_rro_env.cli import main
-from hdd_rro_env.evaluation import make_eval_env
-from hdd_rro_env.loop import load_drive
+from hdd_rro_env.harnesses.bench import _CASE_OPTIONS, PAPER_GROUPS
+from hdd_rro_env.harnesses.certify import FrozenLoops, certify, grid_margins, scenario_plants
+from hdd_rro_env.harnesses.evaluation import make_eval_env
+from hdd_rro_env.simulation import analysis
+from hdd_rro_env.simulation.loop import load_drive
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from hdd_rro_env import drives
-from hdd_rro_env.loop import Drive, load_drive
+from hdd_rro_env.data import drives
+from hdd_rro_env.simulation.loop import Drive, load_drive
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".json"])
@@ -119,7 +119,7 @@ def test_a_preset_file_holds_the_design_its_comments_document(name):
 
 
 def test_the_presets_are_the_shipped_files():
-    folder = Path(drives.__file__).with_name("data") / "drives"
+    folder = Path(drives.__file__).with_name("files") / "drives"
     files = {p.stem for p in folder.glob("*.toml")}
     assert files == set(drives.names()) - {"ieej2022"}  # ieej2022: from its benchmark's own data files
     for n in files:
@@ -129,7 +129,7 @@ def test_the_presets_are_the_shipped_files():
 def _frf_csv(path: Path, noise: float = 0.0, points: int = 240) -> Path:
     """thum2009's plant as a measurement would show it (1 % magnitude and 0.5° phase noise if
     ``noise``), written as f_hz, magnitude_db, phase_deg."""
-    from hdd_rro_env.loop import plant_response
+    from hdd_rro_env.simulation.loop import plant_response
 
     f = np.geomspace(50.0, 20_000.0, points)
     H = plant_response(drives.spec("thum2009").plant, f)
@@ -142,7 +142,7 @@ def _frf_csv(path: Path, noise: float = 0.0, points: int = 240) -> Path:
 
 
 def test_a_modal_fit_of_a_measured_response_recovers_the_plant_and_closes_the_same_loop(tmp_path):
-    from hdd_rro_env.modal_fit import fit_modal_plant, fitted_drive, read_frf
+    from hdd_rro_env.harnesses.modal_fit import fit_modal_plant, fitted_drive, read_frf
 
     fit = fit_modal_plant(read_frf(_frf_csv(tmp_path / "m.csv", noise=0.01)), modes=5)
     truth = [100.0, 3950.0, 4350.0, 5800.0, 6500.0, 15000.0]  # Hz: eqs. 35-40's ω (the pivot, P1..P5)

@@ -10,12 +10,13 @@ import pytest
 import scipy.signal as sg
 from gymnasium.utils.env_checker import check_env
 
-from hdd_rro_env import analysis, ieej2022, lti
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.perf import _numpy_substep_loop
-from hdd_rro_env.reproduce import ieej2022 as rep
-from hdd_rro_env.simulate import ServoLoop
-from hdd_rro_env.substep_disturbance import SubstepStream
+from hdd_rro_env.data import ieej2022
+from hdd_rro_env.harnesses.perf import _numpy_substep_loop
+from hdd_rro_env.harnesses.reproduce import ieej2022 as rep
+from hdd_rro_env.simulation import analysis, lti
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.simulate import ServoLoop
+from hdd_rro_env.simulation.substep_disturbance import SubstepStream
 
 CASES = range(1, 10)
 

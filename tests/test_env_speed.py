@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hdd_rro_env.evaluation import make_eval_env
-from hdd_rro_env.loop import load_drive
+from hdd_rro_env.harnesses.evaluation import make_eval_env
+from hdd_rro_env.simulation.loop import load_drive
 
 CONFIGS = [("HDDTrackFollow-v0", {}), ("HDDTrackFollow-v0", {"scenario": "field"}),
            ("HDDTrackSeek-v0", {"scenario": "field"}),
@@ -46,7 +46,7 @@ def test_a_batched_reset_with_replayed_seeds_gives_each_member_its_single_episod
 
 
 def test_members_replaying_a_seed_draw_its_noise_once(monkeypatch):
-    from hdd_rro_env.simulate import RunoutStream
+    from hdd_rro_env.simulation.simulate import RunoutStream
 
     calls = []
     draw = RunoutStream.draw
@@ -59,7 +59,7 @@ def test_members_replaying_a_seed_draw_its_noise_once(monkeypatch):
 
 
 def test_drawing_a_whole_episode_ahead_changes_no_number():
-    from hdd_rro_env.simulate import RunoutStream, ServoLoop
+    from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop
 
     d = load_drive("thum2009")
     runs = []
@@ -72,7 +72,7 @@ def test_drawing_a_whole_episode_ahead_changes_no_number():
 
 
 def test_a_kept_rro_table_is_the_computed_one_and_read_only():
-    from hdd_rro_env import runout
+    from hdd_rro_env.simulation import runout
 
     d = load_drive("thum2009")
     surf = runout.surface(d, seed=4)
@@ -102,9 +102,9 @@ def test_an_autoreset_vector_env_resets_ended_members_in_one_call_as_single_rese
 
 @pytest.mark.parametrize("kind", ["runout", "substep"])
 def test_twin_streams_drawn_once_give_what_independent_streams_of_the_seed_give(kind):
-    from hdd_rro_env import ieej2022
-    from hdd_rro_env.simulate import RunoutStream, ServoLoop
-    from hdd_rro_env.substep_disturbance import SubstepStream
+    from hdd_rro_env.data import ieej2022
+    from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop
+    from hdd_rro_env.simulation.substep_disturbance import SubstepStream
 
     if kind == "runout":
         d = load_drive("thum2009")
@@ -126,7 +126,7 @@ def test_twin_streams_drawn_once_give_what_independent_streams_of_the_seed_give(
 
 
 def _paper(label: str, **extra) -> dict:
-    from hdd_rro_env.bench import PAPER_GROUPS
+    from hdd_rro_env.harnesses.bench import PAPER_GROUPS
 
     return {**next(g for g in PAPER_GROUPS if g.label == label).kwargs, **extra}
 
@@ -135,7 +135,7 @@ def _linear_peak(drive):
     """A 700 Hz resonator as a user's linear add-on (the first sub-filter of Thum et al.'s group
     filter at K = 1, ζ = 0.02)."""
     from hdd_rro_env.compensators import GroupFilter
-    from hdd_rro_env.designs import THUM2009
+    from hdd_rro_env.data.designs import THUM2009
 
     gf = GroupFilter.for_drive(drive, THUM2009)
     return GroupFilter(gf.freqs_hz[:1], gf.phis[:1], drive.Ts).discrete(np.ones(1), np.full(1, 0.02))
@@ -169,7 +169,7 @@ def linear_peak():
 def test_the_batch_innermost_loop_gives_the_member_by_member_numbers(loop, linear_peak, monkeypatch):
     """19 members: the tiled loop runs full vectors and a remainder; the same episodes with every
     member stepped one after another (kernel.run_loop) give the same numbers bit for bit."""
-    from hdd_rro_env import kernel
+    from hdd_rro_env.simulation import kernel
 
     env_id, kw = LOOPS[loop]
     B = 19

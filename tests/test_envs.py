@@ -8,12 +8,13 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from hdd_rro_env.baselines import make_policy
 
 import hdd_rro_env  # noqa: F401  (registers the ids)
-from hdd_rro_env import analysis, drives
 from hdd_rro_env.cli import main
+from hdd_rro_env.data import drives
 from hdd_rro_env.envs.config import TrackFollowConfig, TrackSeekConfig
 from hdd_rro_env.envs.core import BatchedCore
 from hdd_rro_env.envs.vector import HDDTrackFollowVectorEnv, SB3VecEnv
-from hdd_rro_env.evaluation import evaluate_policy
+from hdd_rro_env.harnesses.evaluation import evaluate_policy
+from hdd_rro_env.simulation import analysis
 
 IDS = ["HDDTrackFollow-v0", "HDDTrackSeek-v0"]
 
@@ -144,7 +145,7 @@ def test_bad_config_names_the_field_and_range(field, value, msg):
 def test_pes_band_features_are_the_running_mean_of_hann_periodograms_since_arrival():
     from scipy import signal
 
-    from hdd_rro_env.pes import third_octave_bands
+    from hdd_rro_env.simulation.pes import third_octave_bands
 
     bands = ((500.0, 1000.0), *third_octave_bands(2000.0, 8000.0))
     # JSON gives the bands as lists (a saved agent's env_kwargs): the same environment

@@ -9,10 +9,10 @@ from hdd_rro_env.agents.decision_path import decision_path
 from hdd_rro_env.agents.export import check_export, export_agent
 from hdd_rro_env.agents.load import resolve
 
-from hdd_rro_env.bench import PAPER_GROUPS
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import registry
-from hdd_rro_env.evaluation import make_eval_env
+from hdd_rro_env.harnesses.bench import PAPER_GROUPS
+from hdd_rro_env.harnesses.evaluation import make_eval_env
 
 # each kind of decision path the zoo ships: SAC's squashed MLP on Thum's gain map; RecurrentPPO
 # around Thum's schedule (scale laws); RecurrentPPO around an FF-RPTC rule (a toggle and a scale);

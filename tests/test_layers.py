@@ -6,6 +6,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 #: where each installed package's source lives (agents/ and baselines/ install inside the package)
 SOURCES = {"hdd_rro_env": ROOT / "hdd_rro_env", "hdd_rro_env.agents": ROOT / "agents",
@@ -54,7 +56,8 @@ def _graph() -> dict[str, set[str]]:
 
 def test_no_module_of_the_package_imports_itself_through_others():
     graph = _graph()
-    assert {"hdd_rro_env.drives", "hdd_rro_env.loop", "hdd_rro_env.designs", "hdd_rro_env.agents.load"} <= set(graph)
+    assert {"hdd_rro_env.data.drives", "hdd_rro_env.simulation.loop", "hdd_rro_env.data.designs",
+            "hdd_rro_env.agents.load"} <= set(graph)
     state, path, circles = {}, [], []
 
     def visit(u):
@@ -72,3 +75,49 @@ def test_no_module_of_the_package_imports_itself_through_others():
         if u not in state:
             visit(u)
     assert not circles, circles
+
+
+#: the layers, in order: a module imports only from its own layer and those before it. agents/
+#: holds a policy (a loaded agent) and the harnesses that make and ship one (training, sweeps,
+#: exports), where the repository's layout puts them
+AGENT_HARNESSES = tuple(f"hdd_rro_env.agents.{m}" for m in ("train", "sweep", "decision_path", "export", "export_c",
+                                                             "export_onnx"))
+LAYERS = (("hdd_rro_env.data", "hdd_rro_env.plugins", "hdd_rro_env.processes"), ("hdd_rro_env.simulation",),
+          ("hdd_rro_env.compensators",), ("hdd_rro_env.envs",), ("hdd_rro_env.baselines", "hdd_rro_env.agents"),
+          ("hdd_rro_env.harnesses", *AGENT_HARNESSES), ("hdd_rro_env.cli",))
+
+
+def _layer(module: str) -> int:
+    """The layer of ``module``: the one whose prefix it matches most closely (the package's
+    ``__init__`` is the top: it registers the environments and names the layers)."""
+    if module == "hdd_rro_env":
+        return len(LAYERS) - 1
+    best = max(((len(p), i) for i, prefixes in enumerate(LAYERS) for p in prefixes
+                if module == p or module.startswith(p + ".")), default=None)
+    assert best is not None, f"{module} is in no layer"
+    return best[1]
+
+
+def test_each_layer_imports_only_from_the_layers_before_it():
+    graph = _graph()
+    assert "hdd_rro_env.simulation.loop" in graph["hdd_rro_env.envs.core"]
+    upward = [f"{u} -> {v}" for u, deps in sorted(graph.items()) for v in sorted(deps) if _layer(v) > _layer(u)]
+    assert not upward, upward
+
+
+def test_a_flat_module_name_of_an_earlier_release_imports_the_moved_module_with_a_warning():
+    import importlib
+
+    from hdd_rro_env.harnesses.reproduce import thum2009
+    from hdd_rro_env.simulation import loop
+
+    with pytest.warns(DeprecationWarning, match=r"hdd_rro_env\.loop is now hdd_rro_env\.simulation\.loop"):
+        old = importlib.import_module("hdd_rro_env.loop")
+    assert old is loop and old.__spec__.name == "hdd_rro_env.simulation.loop"
+    with pytest.warns(DeprecationWarning, match="is now hdd_rro_env.harnesses.reproduce"):
+        assert importlib.import_module("hdd_rro_env.reproduce.thum2009") is thum2009
+    import hdd_rro_env
+    from hdd_rro_env.harnesses import certify
+
+    with pytest.warns(DeprecationWarning, match="hdd_rro_env.certify is now hdd_rro_env.harnesses.certify"):
+        assert hdd_rro_env.certify is certify

@@ -8,7 +8,6 @@ import pytest
 import scipy.linalg as sla
 import scipy.signal as sg
 
-from hdd_rro_env import analysis, drives, lti
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators.group_filter import (
     GroupFilter,
@@ -17,9 +16,11 @@ from hdd_rro_env.compensators.group_filter import (
     initial_gain_for_bandwidth,
     settling_bandwidth,
 )
-from hdd_rro_env.designs import THUM2009
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.reproduce import thum2009 as rep
+from hdd_rro_env.data import drives
+from hdd_rro_env.data.designs import THUM2009
+from hdd_rro_env.harnesses.reproduce import thum2009 as rep
+from hdd_rro_env.simulation import analysis, lti
+from hdd_rro_env.simulation.loop import load_drive
 
 
 @pytest.fixture(scope="module")

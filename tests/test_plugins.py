@@ -41,7 +41,7 @@ BY_PATH = """
 import gymnasium as gym, numpy as np
 import hdd_rro_env
 from gymnasium.utils.env_checker import check_env
-from hdd_rro_env import evaluation, parallel
+from hdd_rro_env.harnesses import evaluation, parallel
 kw = dict(compensator="hdd_rro_peak_filter:PEAK_700", drive="hdd_rro_peak_filter:thum2009_spinning")
 check_env(gym.make("HDDTrackFollow-v0", **kw).unwrapped, skip_render_check=True)
 assert parallel.backend_for("process", {kw["compensator"]}) == "process"  # every worker resolves it

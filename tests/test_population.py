@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hdd_rro_env import population as pop
+from hdd_rro_env.harnesses import population as pop
 
 
 def test_the_iqm_is_the_quarter_trimmed_mean_of_every_run():
@@ -147,7 +147,7 @@ def test_a_field_agent_is_scored_on_field_episodes_from_the_cli_and_from_python(
     from hdd_rro_env.agents.load import load_agent
 
     from hdd_rro_env.cli import main
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     name = "follow-field-ppo-residual-seed0"
     assert main(["evaluate", "--model", name, "--episodes", "2", "--backend", "serial", "--format", "json"]) == 0
@@ -189,8 +189,8 @@ def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_pat
 
     from hdd_rro_env.agents.train import train_population
 
-    from hdd_rro_env import field_bench, headroom
-    from hdd_rro_env.plots import field_plots
+    from hdd_rro_env.harnesses import field_bench, headroom
+    from hdd_rro_env.harnesses.plots import field_plots
 
     group = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)))
     train_population([0, 1], tmp_path / "pops" / "tiny-field", backend="serial", progress=False, scenario="field",
@@ -219,8 +219,8 @@ def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_pat
 def test_a_nominal_population_is_one_row_against_the_paper_and_the_best_fixed_rule(tmp_path, distinct_lines):
     from hdd_rro_env.agents.train import train_population
 
-    from hdd_rro_env import bench
-    from hdd_rro_env.plots import bench_plots
+    from hdd_rro_env.harnesses import bench
+    from hdd_rro_env.harnesses.plots import bench_plots
 
     train_population([0, 1], tmp_path / "pops" / "tiny", backend="serial", progress=False, **TINY)
     (tmp_path / "zoo").mkdir()

@@ -14,15 +14,15 @@ import pytest
 from hdd_rro_env.baselines import make_policy
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
-from hdd_rro_env import kernel
-from hdd_rro_env.bench import PaperGroup, run_bench
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import GroupFilter, linear_spec, registry
-from hdd_rro_env.designs import THUM2009
-from hdd_rro_env.evaluation import evaluate_policy
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.reproduce import PAPERS
-from hdd_rro_env.simulate import RunoutStream, ServoLoop
+from hdd_rro_env.data.designs import THUM2009
+from hdd_rro_env.harnesses.bench import PaperGroup, run_bench
+from hdd_rro_env.harnesses.evaluation import evaluate_policy
+from hdd_rro_env.harnesses.reproduce import PAPERS
+from hdd_rro_env.simulation import kernel
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop
 
 FIXTURES = Path(__file__).parent / "fixtures"
 ENV_IDS = ("HDDTrackFollow-v0", "HDDTrackSeek-v0")
@@ -105,7 +105,7 @@ def test_none_policy_refuses_a_compensator_that_cannot_be_switched_off():
 
 
 def test_every_registered_rule_builds_a_policy_on_its_home_group():
-    from hdd_rro_env.bench import group_for
+    from hdd_rro_env.harnesses.bench import group_for
 
     for spec in registry.specs():
         g = group_for(spec.name)

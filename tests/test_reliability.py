@@ -58,7 +58,7 @@ def test_a_normalization_pickle_with_a_payload_is_refused_and_never_run(tmp_path
 def test_a_model_zip_whose_serialized_entries_carry_a_payload_loads_safely(tmp_path):
     from hdd_rro_env.agents.load import load_agent
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     run = _agent_copy(tmp_path)
     marker = tmp_path / "pwned"
@@ -194,7 +194,7 @@ def test_train_over_an_earlier_agent_exits_2_and_leaves_it_intact(tmp_path, caps
 
 
 def test_results_are_written_atomically_and_as_strict_json(tmp_path):
-    from hdd_rro_env.results_io import dumps, write_atomic
+    from hdd_rro_env.data.results_io import dumps, write_atomic
 
     path = write_atomic(tmp_path / "r.json", dumps({"a": float("nan"), "b": [1.0, float("inf")]}))
     assert json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}")) == \
@@ -268,14 +268,15 @@ def _children(pid: int) -> list[int]:
 
 
 def test_a_worker_killed_mid_run_is_named_with_its_signal():
-    from hdd_rro_env.parallel import WorkerDied, run_tasks
+    from hdd_rro_env.harnesses.parallel import run_tasks
+    from hdd_rro_env.processes import WorkerDied
 
     with pytest.raises(WorkerDied, match=r"worker process \d+ was killed by SIGKILL"):
         run_tasks(signal.raise_signal, [signal.SIGKILL, 0, 0, 0], "process", 2)
 
 
 def test_a_dead_worker_ends_the_command_with_one_line_and_status_1(monkeypatch, capsys):
-    from hdd_rro_env import parallel
+    from hdd_rro_env.harnesses import parallel
 
     def die(*args, **kwargs):
         raise parallel.WorkerDied("worker process 123 was killed by SIGKILL; the run was stopped, nothing written")
@@ -297,7 +298,7 @@ def test_an_unreachable_ray_address_fails_within_seconds(monkeypatch, capsys):
 
 
 def test_workers_beyond_the_cores_are_capped_with_a_note(capsys):
-    from hdd_rro_env.parallel import cap_workers, default_workers
+    from hdd_rro_env.processes import cap_workers, default_workers
 
     assert cap_workers(1000) == default_workers()
     assert "capped at the" in capsys.readouterr().err
@@ -327,7 +328,7 @@ def test_an_agent_scores_byte_identical_json_on_the_serial_and_the_process_backe
 def test_an_agents_actions_do_not_depend_on_the_batch():
     from hdd_rro_env.agents.load import load_agent
 
-    from hdd_rro_env.evaluation import make_eval_env
+    from hdd_rro_env.harnesses.evaluation import make_eval_env
 
     for name in ("follow-ppo-seed0", "follow-sac-seed0", "follow-field-rppo-residual-seed0"):
         factory = load_agent(name)
@@ -368,7 +369,7 @@ def test_bad_env_input_is_named_before_anything_is_allocated(make, msg):
 
 
 def test_a_recording_with_a_bad_pitch_or_a_folder_is_named(tmp_path):
-    from hdd_rro_env.runout import load_recorded
+    from hdd_rro_env.simulation.runout import load_recorded
 
     np.savez(tmp_path / "r.npz", rro=np.zeros((2, 8)))
     for pitch in (float("nan"), -5.0, 0.0):

@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hdd_rro_env import designs, kernel
 from hdd_rro_env.compensators.rptc import RPTC, RPTCDesign, alpha_bounds, learning_schedule, lifted_plant, q_filter_taps
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.runout import TrackRunout
-from hdd_rro_env.simulate import RunoutStream, ServoLoop
+from hdd_rro_env.data import designs
+from hdd_rro_env.simulation import kernel
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.runout import TrackRunout
+from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop
 
 
 def test_lifted_plant_matches_a_direct_simulation_of_the_multirate_plant():
@@ -132,7 +133,7 @@ def test_learn_gain_out_of_range_is_refused():
 
 # ---- the papers' results ----------------------------------------------------------------------
 def test_fujimoto2005_ff_improves_fb_worsens_and_only_fb_goes_unstable():
-    from hdd_rro_env.reproduce import fujimoto2005 as F
+    from hdd_rro_env.harnesses.reproduce import fujimoto2005 as F
 
     r = {row.quantity: row.ours for row in F.rows()}
     assert r["dsigma_ff_rptc_pct"] < 0 < r["dsigma_fb_rptc_pct"]
@@ -143,7 +144,7 @@ def test_fujimoto2005_ff_improves_fb_worsens_and_only_fb_goes_unstable():
 
 
 def test_nishina2009_relearning_is_at_least_ten_percent_better():
-    from hdd_rro_env.reproduce import nishina2009 as N
+    from hdd_rro_env.harnesses.reproduce import nishina2009 as N
 
     r = {row.quantity: row.ours for row in N.rows()}
     assert r["relearn_gain_pct"] >= 10.0
@@ -152,7 +153,7 @@ def test_nishina2009_relearning_is_at_least_ten_percent_better():
 
 # ---- environments -----------------------------------------------------------------------------
 def _group(label):
-    from hdd_rro_env.bench import PAPER_GROUPS
+    from hdd_rro_env.harnesses.bench import PAPER_GROUPS
 
     return next(g for g in PAPER_GROUPS if g.label == label)
 
@@ -216,7 +217,7 @@ def test_rptc_env_same_seed_same_trajectory():
 def test_relearning_policy_beats_keeping_the_first_tracks_signal():
     from hdd_rro_env.baselines import make_policy
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     g = _group("nishina2009")
     kw = {**g.kwargs, "compensator": "rptc-relearn"}
@@ -237,8 +238,8 @@ def test_cli_evaluates_a_reference_policy_on_its_papers_episodes(capsys):
 
 
 def test_a_reference_policy_runs_on_its_papers_episodes_or_its_field_groups_in_cli_and_python():
-    from hdd_rro_env.headroom import field_group
-    from hdd_rro_env.trained_episodes import reference_env
+    from hdd_rro_env.harnesses.headroom import field_group
+    from hdd_rro_env.harnesses.trained_episodes import reference_env
 
     env_id, kw = reference_env(None, "rptc-relearn")  # the env follows the paper group
     assert env_id == "HDDTrackSeek-v0" and kw["drive"] == "nishina2009" and kw["scenario"] == "nominal"
@@ -251,7 +252,7 @@ def test_a_reference_policy_runs_on_its_papers_episodes_or_its_field_groups_in_c
 def test_training_and_scoring_take_a_compensators_paper_group_from_one_lookup():
     from hdd_rro_env.agents.train import TRAIN_DISK_SEED, training_env
 
-    from hdd_rro_env.trained_episodes import paper_group, reference_env
+    from hdd_rro_env.harnesses.trained_episodes import paper_group, reference_env
 
     env_id, kw = training_env("rptc-relearn")
     assert (env_id, kw["drive"], kw["disk_seed"]) == ("HDDTrackSeek-v0", "nishina2009", TRAIN_DISK_SEED)

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hdd_rro_env.bench import PAPER_GROUPS, run_bench
 from hdd_rro_env.cli import main
-from hdd_rro_env.parallel import DEFAULT_BACKEND, run_tasks
+from hdd_rro_env.harnesses.bench import PAPER_GROUPS, run_bench
+from hdd_rro_env.harnesses.parallel import DEFAULT_BACKEND, run_tasks
 
 
 def _square(x: int) -> int:

@@ -1,4 +1,4 @@
-"""Scenario sets (hdd_rro_env.scenarios), the bumpless head switch, headroom and the field bench."""
+"""Scenario sets (hdd_rro_env.envs.scenarios), the bumpless head switch, headroom and the field bench."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from hdd_rro_env import field_bench, headroom, scenarios
 from hdd_rro_env.cli import main
-from hdd_rro_env.drives import PlantVariation
-from hdd_rro_env.evaluation import make_eval_env
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.runout import TrackRunout
+from hdd_rro_env.data.drives import PlantVariation
+from hdd_rro_env.envs import scenarios
+from hdd_rro_env.harnesses import field_bench, headroom
+from hdd_rro_env.harnesses.evaluation import make_eval_env
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.runout import TrackRunout
 
 FIELD = dict(scenario="field", action_mode="residual")
 
@@ -210,7 +211,7 @@ def _table_row(group: str, policy: str, episodes: int = 96) -> field_bench.Field
 
 
 def test_a_groups_rerun_replaces_its_rows_and_keeps_the_other_groups_in_the_bench_order(tmp_path):
-    from hdd_rro_env.results_io import dumps
+    from hdd_rro_env.data.results_io import dumps
 
     earlier = [_table_row("trackfollow", "a"), _table_row("trackfollow", "b"), _table_row("ieej2022", "c")]
     path = tmp_path / "bench_field.json"
@@ -305,7 +306,7 @@ def test_recurrent_agent_trains_saves_and_scores_with_its_own_state(tmp_path):
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     out = train("recurrentppo", "HDDTrackFollow-v0", timesteps=16 * 80, out=tmp_path / "r", progress_bar=False,
                 env_kwargs={"action_mode": "residual", "pes_bands_hz": ((1500.0, 2500.0),)}, scenario="field",
@@ -373,7 +374,7 @@ def test_the_thum_field_grids_span_the_whole_action_box_and_hold_the_paper_rule(
 
 
 def test_a_paper_rule_in_residual_mode_sets_the_same_gains_as_in_absolute_mode():
-    from hdd_rro_env.evaluation import evaluate
+    from hdd_rro_env.harnesses.evaluation import evaluate
 
     kw = dict(episodes=4, backend="serial", scenario="field")
     a = evaluate("HDDTrackFollow-v0", policy="thum-ltv", action_mode="residual", **kw)
@@ -385,7 +386,7 @@ def test_a_paper_rule_in_residual_mode_sets_the_same_gains_as_in_absolute_mode()
 
 
 def test_residual_base_moves_the_origin_of_residual_actions():
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     base = (0.5, -0.5, 1.0, 0.0)
     kw = dict(scenario="field", action_mode="residual")
@@ -417,7 +418,7 @@ def test_the_wu2007_field_group_scores_its_paper_rule_and_no_compensation_on_the
 
 
 def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(tmp_path):
-    from hdd_rro_env import plots
+    from hdd_rro_env.harnesses import plots
 
     g = headroom.field_group("wu2007")
     agent = field_bench.field_agents(g)[0]
@@ -437,7 +438,7 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
 def test_the_rptc_rule_family_holds_the_papers_rules_exactly(label, paper, no_relearn):
     from hdd_rro_env.baselines import make_policy
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     g = headroom.field_group(label)
     for rule, point in (("rptc-paper", paper), ("rptc-no-relearn", no_relearn)):
@@ -510,7 +511,7 @@ def test_a_decaying_rptc_repeat_rule_continues_a_running_mean_down_to_the_design
 def test_rptc_residual_mode_acts_around_its_rule_on_first_and_later_tracks():
     from hdd_rro_env.baselines import make_policy
 
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     zero = lambda e: field_bench.ConstantPolicy([0.0, 0.0])  # noqa: E731
     for label, rule in (("fujimoto2005", (0, 5, 0.6, 0, 0.4, 2, 0.05)), ("nishina2009", (2, 5, 1.0, 1, 0.4, 0, 0.5))):
@@ -553,7 +554,7 @@ def test_rptc_residual_mode_refuses_a_bad_rule_and_rules_outside_its_box():
 
 
 def test_a_rule_read_from_the_float32_observation_counts_every_revolution_as_it_starts():
-    from hdd_rro_env.evaluation import evaluate_policy
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
 
     g = headroom.field_group("fujimoto2005")  # 100 revolutions: float32 t_since falls short of 20 of them
     point = np.array([0, 5, 0.6, 0, 0.4, 2, 0.05])

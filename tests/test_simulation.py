@@ -7,14 +7,15 @@ import numpy as np
 import pytest
 import scipy.signal as sg
 
-from hdd_rro_env import drives, pes
 from hdd_rro_env.cli import main
 from hdd_rro_env.compensators import GroupFilter
-from hdd_rro_env.designs import THUM2009
-from hdd_rro_env.loop import load_drive
-from hdd_rro_env.reproduce import thum2009 as rep
-from hdd_rro_env.runout import NRROModel, NRROSpec, RROSpec, TrackRunout, load_recorded
-from hdd_rro_env.simulate import RunoutStream, ServoLoop, simulate
+from hdd_rro_env.data import drives
+from hdd_rro_env.data.designs import THUM2009
+from hdd_rro_env.harnesses.reproduce import thum2009 as rep
+from hdd_rro_env.simulation import pes
+from hdd_rro_env.simulation.loop import load_drive
+from hdd_rro_env.simulation.runout import NRROModel, NRROSpec, RROSpec, TrackRunout, load_recorded
+from hdd_rro_env.simulation.simulate import RunoutStream, ServoLoop, simulate
 
 
 def _inputs(drive, n, seed=0):
@@ -232,7 +233,7 @@ def test_recorded_runout_rejects_unknown_format(tmp_path):
 def test_perf_cli_reports_the_ratios_as_json(capsys):
     assert main(["perf", "--seconds", "0.2", "--env-batches", "4", "--training-steps", "1", "--format", "json"]) == 0
     r = json.loads(capsys.readouterr().out)
-    from hdd_rro_env.perf import ENV_WORKLOADS
+    from hdd_rro_env.harnesses.perf import ENV_WORKLOADS
 
     for name in ENV_WORKLOADS:  # the env against its own loop, in the same run, and where the rest goes
         k = f"env_{name}_B4"

@@ -1,7 +1,7 @@
 """Adaptive-repetitive control (Pérez Arancibia, Lin, Tsao & Gibson, CDC 2007).
 
 Three add-on stages on top of the drive's classical controller C (u = -C·PES), each run per
-sample in :func:`hdd_rro_env.kernel.arc_step`:
+sample in :func:`hdd_rro_env.simulation.kernel.arc_step`:
 
 * U1 = F_o(1 + F_o Ĝ1)⁻¹ (Figs. 1-2): F_o an FIR (order 36) tuned by RLS for minimum PES
   variance on a recorded PES of the loop under C (their ref. [2]); Ĝ1 = P/(1 + PC) the map
@@ -15,7 +15,7 @@ sample in :func:`hdd_rro_env.kernel.arc_step`:
   R_o D w2 - Q G2 D w2 has minimum variance: LMS (eq. 9) or inverse QR-RLS, desired value
   δ = R_o D ŵ2 and regressor φ = Ĝ2 D ŵ2.
 
-Design choices the paper leaves open (all in :class:`ARCDesign`, values in :mod:`hdd_rro_env.designs`):
+Design choices the paper leaves open (all in :class:`ARCDesign`, values in :mod:`hdd_rro_env.data.designs`):
 the models Ĝ1, Ĝ2 are the nominal drive's (each head's plant differs from them); zeros of Ĝ2
 with |z| < 0.999 are cancellable (G_o), the rest (C's integrator zero at z = 1, the ZOH/dead-time
 zero outside the circle) and the plant gain form G_i = z^-d B⁻, so |G_i|² is smooth and one γ
@@ -38,12 +38,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal as sg
 
-from .. import designs, kernel, lti
-from ..adaptive_filters import rls_fit
-from ..designs import ARC_STAGES as STAGES
-from ..designs import ARCDesign
-from ..kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
-from ..lti import StateSpace
+from ..data import designs
+from ..data.designs import ARC_STAGES as STAGES
+from ..data.designs import ARCDesign
+from ..simulation import kernel, lti
+from ..simulation.adaptive_filters import rls_fit
+from ..simulation.kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
+from ..simulation.lti import StateSpace
 from .afc import AFCCompensator, input_to_pes_system
 from .base import BuildContext, Compensator, CompensatorSpec, FieldGrid, LogGainMap, broadcast_gain
 from .registry import register
@@ -261,7 +262,7 @@ def bezout_residual(arc: ARC, f_hz) -> np.ndarray:
 @dataclass
 class ARC:
     """An :class:`ARCDesign` built for a drive and a record of its PES under C: the models, the
-    tuned F_o, the repetitive pieces and the parameter bundle :func:`~hdd_rro_env.kernel.arc_step`
+    tuned F_o, the repetitive pieces and the parameter bundle :func:`~hdd_rro_env.simulation.kernel.arc_step`
     runs (shared by all members of a loop). The kernel stage of the ``arc`` slot; its one gain is
     named after the stage (:data:`STAGES`). ``period``: samples per revolution, the delay of the
     internal model D = 1 - q z^-period (the paper's N)."""
@@ -446,7 +447,7 @@ class ARCOptions:
 def tuning_record(ctx: BuildContext, revs: int) -> np.ndarray:
     """PES (nm) under C alone on the env's nominal drive, ``revs`` revolutions on the tuning track:
     the recorded disturbance data an adaptive-repetitive U1 is tuned on."""
-    from ..simulate import RunoutStream, simulate
+    from ..simulation.simulate import RunoutStream, simulate
 
     o = ctx.options or ARCOptions()
     st = RunoutStream(ctx.drive, ctx.rro, ctx.nrro, seed=o.tuning_seed, track=o.tuning_track)
@@ -491,7 +492,7 @@ def _arc_spec(name: str, design: str, summary: str) -> CompensatorSpec:
     def build(spec, ctx):
         return ARCCompensator(spec, ctx, designs.ARC_DESIGNS[design])
 
-    return CompensatorSpec(name, "adaptive-repetitive", summary, f"design {design} (hdd_rro_env.designs)", build,
+    return CompensatorSpec(name, "adaptive-repetitive", summary, f"design {design} (hdd_rro_env.data.designs)", build,
                            rules=("arc-paper",), options=ARCOptions, bench={"perez2008": ("arc-paper",)},
                            field=_FIELD.get(name, ()))
 

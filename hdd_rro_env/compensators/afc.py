@@ -1,6 +1,6 @@
 """Adaptive feedforward cancellation (AFC) of RRO and the estimators compared with it.
 
-One mechanism covers them all (run per sample in :mod:`hdd_rro_env.kernel`): a table ``w`` of
+One mechanism covers them all (run per sample in :mod:`hdd_rro_env.simulation.kernel`): a table ``w`` of
 one revolution (S coefficients, one per servo sector) whose output is injected into the loop, and
 an LMS-type update of the table from the error the controller sees.
 
@@ -34,11 +34,20 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .. import designs, kernel, lti
-from ..designs import AFC_METHODS as METHODS
-from ..designs import AFCDesign
-from ..kernel import ADAPT_FX, ADAPT_MFX, INJECT_INPUT, INJECT_REFERENCE, KALMAN_ESTIMATOR, KALMAN_INJECTED, KALMAN_NONE
-from ..lti import StateSpace
+from ..data import designs
+from ..data.designs import AFC_METHODS as METHODS
+from ..data.designs import AFCDesign
+from ..simulation import kernel, lti
+from ..simulation.kernel import (
+    ADAPT_FX,
+    ADAPT_MFX,
+    INJECT_INPUT,
+    INJECT_REFERENCE,
+    KALMAN_ESTIMATOR,
+    KALMAN_INJECTED,
+    KALMAN_NONE,
+)
+from ..simulation.lti import StateSpace
 from .base import FINE_LEVELS, BuildContext, Compensator, CompensatorSpec, FieldGrid, LogGainMap, broadcast_gain
 from .registry import register
 
@@ -395,7 +404,7 @@ def _afc_spec(name: str, design: str, summary: str, groups: tuple[str, ...]) -> 
     def build(spec, ctx):
         return AFCCompensator(spec, ctx, designs.AFC_DESIGNS[design])
 
-    return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.designs)", build,
+    return CompensatorSpec(name, "afc", summary, f"design {design} (hdd_rro_env.data.designs)", build,
                            rules=("afc-paper",), bench={g: ("afc-paper",) for g in groups},
                            identical_to=_IDENTICAL.get(name, {}), field=_FIELD.get(name, ()))
 

@@ -3,7 +3,7 @@
 Three layers meet here (``docs/architecture.md``):
 
 * a :class:`KernelStage` is a built mechanism that runs in one slot of the compiled loop
-  (:data:`hdd_rro_env.kernel.SLOTS`): it packs its parameters and per-member state as the
+  (:data:`hdd_rro_env.simulation.kernel.SLOTS`): it packs its parameters and per-member state as the
   kernel's named bundles and turns gains given by name into the kernel's gain array;
 * an :class:`ActionMap` turns an agent's action in [-1, 1]ⁿ into the physical gains and back;
 * a :class:`Compensator` is what an environment holds: its stages, its action map, its nominal
@@ -25,7 +25,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = ["ActionMap", "LogGainMap", "LinearGainMap", "GainLaw", "KernelStage", "Compensator", "CompensatorSpec",
-           "BuildContext", "Rule", "broadcast_gain", "reset_members"]
+           "BuildContext", "Rule", "broadcast_gain"]
 
 
 #: the forms a gain's law may take (:class:`GainLaw`)
@@ -279,13 +279,6 @@ def broadcast_gain(name: str, value, shape: tuple[int, ...], lo: float = -np.inf
     return a
 
 
-def reset_members(state: tuple, fresh: tuple, members) -> None:
-    """Overwrite ``members`` of every array of the state bundle ``state`` with ``fresh`` (a
-    new state of len(members) members)."""
-    for a, f in zip(state, fresh):
-        a[members] = f
-
-
 #: a paper rule: (time since arrival or the last seek at the start of each member's interval (s),
 #: first-track flags, interval length (s)) → physical gains (B, n)
 Rule = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
@@ -473,9 +466,9 @@ class Compensator(ABC):
 
 @dataclass(frozen=True)
 class BuildContext:
-    """What a compensator is built from: the env's nominal ``drive`` (a :class:`~hdd_rro_env.loop.Drive`),
-    its ``config``, the disk's ``rro`` (:class:`~hdd_rro_env.runout.TrackRunout`) and ``nrro``
-    (:class:`~hdd_rro_env.runout.NRROModel`), the validated ``options`` (the spec's options
+    """What a compensator is built from: the env's nominal ``drive`` (a :class:`~hdd_rro_env.simulation.loop.Drive`),
+    its ``config``, the disk's ``rro`` (:class:`~hdd_rro_env.simulation.runout.TrackRunout`) and ``nrro``
+    (:class:`~hdd_rro_env.simulation.runout.NRROModel`), the validated ``options`` (the spec's options
     dataclass, or None) and the number of members ``num_envs``."""
 
     drive: Any

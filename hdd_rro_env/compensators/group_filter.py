@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import designs, drives, kernel
-from ..designs import GroupFilterDesign, SubFilterSchedule
-from ..lti import StateSpace
-from ..pes import third_octave_bands
+from ..data import designs, drives
+from ..data.designs import GroupFilterDesign, SubFilterSchedule
+from ..simulation import kernel
+from ..simulation.lti import StateSpace
+from ..simulation.pes import third_octave_bands
 from .base import (
     COARSE_LEVELS,
     FINE_LEVELS,

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import kernel
-from ..kernel import INJECT_INPUT, INJECT_REFERENCE
-from ..lti import StateSpace
+from ..simulation import kernel
+from ..simulation.kernel import INJECT_INPUT, INJECT_REFERENCE
+from ..simulation.lti import StateSpace
 from .base import BuildContext, Compensator, CompensatorSpec, LinearGainMap, LogGainMap, broadcast_gain
 
 __all__ = ["LinearAddOn", "LinearCompensator", "linear_spec"]
@@ -130,7 +130,7 @@ def linear_spec(name: str, *, system: StateSpace | Callable[[object], StateSpace
                 source: str = "user-defined linear add-on", bench: dict | None = None,
                 residual: bool = False) -> CompensatorSpec:
     """A registrable compensator from a discrete filter (or a function of the env's nominal
-    :class:`~hdd_rro_env.loop.Drive` that returns one, at its Ts): ``gain_names`` one per
+    :class:`~hdd_rro_env.simulation.loop.Drive` that returns one, at its Ts): ``gain_names`` one per
     output, each scheduled within its ``gain_ranges`` entry (``scale`` ``linear`` or ``log``);
     ``nominal_gains`` the fixed rule ``rule_name`` (default ``<name>-nominal``) plays, or
     ``rule(t_s, first_track, dt) -> gains (B, p)``; ``harmonics_hz``: frequencies whose PES

@@ -16,7 +16,7 @@ one revolution (the desired position per sector); x_d = [p_d, (p_d[i+1] - p_d[i-
 optionally through the zero-phase Q filter ((z + γ + z⁻¹)/(γ + 2))^Nq (eqs. 16-17, Nishina eq.
 28), whose Nq-sample preview comes from the stored period.
 
-Learning (per sample, :func:`hdd_rro_env.kernel.rptc_learn`): P[s] ← P[s] - g·y at the sample of
+Learning (per sample, :func:`hdd_rro_env.simulation.kernel.rptc_learn`): P[s] ← P[s] - g·y at the sample of
 sector s. FB-RPTC (switch always on, g = 1) writes P in place: r[i] = r[i-N_d] - y[i+1-N_d],
 the internal model of eq. 13. FF-RPTC and re-learning write a copy that replaces P when the
 learning stops: one revolution at g = 1 stores the period (FF-RPTC, Fig. 4), N0 revolutions at
@@ -35,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .. import designs, kernel
-from ..designs import RPTC_MODES as MODES
-from ..designs import RPTCDesign, alpha_bounds
+from ..data import designs
+from ..data.designs import RPTC_MODES as MODES
+from ..data.designs import RPTCDesign, alpha_bounds
+from ..simulation import kernel
 from .base import BuildContext, Compensator, CompensatorSpec, FieldGrid, GainLaw, Rule, broadcast_gain
 from .registry import register
 
@@ -361,7 +362,7 @@ def _rptc_spec(name: str, design: str, summary: str, bench: dict, field: tuple =
     def build(spec, ctx):
         return RPTCCompensator(spec, ctx, designs.RPTC_DESIGNS[design])
 
-    return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.designs)", build,
+    return CompensatorSpec(name, "rptc", summary, f"design {design} (hdd_rro_env.data.designs)", build,
                            rules=("rptc-paper", "rptc-no-relearn"), bench=bench, action_modes=("absolute", "residual"),
                            reads=("residual_range", "residual_base"), field=field)
 

@@ -10,11 +10,11 @@ __all__ = ["read_json", "read_text"]
 
 
 def read_text(folder: str, name: str) -> str:
-    """The text of ``name`` in the data folder ``folder`` (e.g. "ieej2022")."""
-    return (resources.files(__package__) / folder / name).read_text()
+    """The text of ``name`` in the data folder ``files/<folder>`` (e.g. "ieej2022")."""
+    return (resources.files(__package__) / "files" / folder / name).read_text()
 
 
 @cache
 def read_json(folder: str, name: str) -> dict:
-    """The parsed JSON file ``name`` in the data folder ``folder`` (read once)."""
+    """The parsed JSON file ``name`` in the data folder ``files/<folder>`` (read once)."""
     return json.loads(read_text(folder, name))

@@ -14,9 +14,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .. import designs, drives, scenarios
 from ..compensators import registry
 from ..compensators.base import COMPENSATOR_KEYWORDS
+from ..data import designs, drives
+from . import scenarios
 
 __all__ = ["TrackFollowConfig", "TrackSeekConfig"]
 
@@ -110,8 +111,8 @@ class TrackFollowConfig:
     registered one: :func:`hdd_rro_env.compensators.names`) starts from rest; the agent sets its
     gains once per decision interval."""
 
-    drive: str = "thum2009"  # a preset of hdd_rro_env.drives
-    # the conditions episodes are drawn from (hdd_rro_env.scenarios): 'nominal' (the keywords
+    drive: str = "thum2009"  # a preset of hdd_rro_env.data.drives
+    # the conditions episodes are drawn from (hdd_rro_env.envs.scenarios): 'nominal' (the keywords
     # below decide every draw) or a set registered for the drive, e.g. 'field' (hidden plant of a
     # population, NRRO level, RRO line by zone, head switches; docs/scenarios.md)
     scenario: str = "nominal"

@@ -2,8 +2,8 @@
 
 Single environments (B = 1), the Gymnasium vector environment and the SB3 VecEnv adapter all
 run this class, so a member of a batch reproduces the single environment of the same seed bit
-for bit. Decisions → gains (the compensator's action map), the loop (:class:`~hdd_rro_env.simulate.ServoLoop`),
-signals → observation and reward.
+for bit. Decisions → gains (the compensator's action map), the loop
+(:class:`~hdd_rro_env.simulation.simulate.ServoLoop`), signals → observation and reward.
 
 The add-on compensator is any registered one (``compensator=``, :mod:`hdd_rro_env.compensators`):
 Thum et al.'s group filter, the AFC family, Pérez Arancibia et al.'s adaptive-repetitive stages,
@@ -35,10 +35,10 @@ Observation (float32, ``obs_names`` lists them in order):
 Everything is measurable on a drive: the true RRO never enters (and the plant case only when
 ``observe_case`` asks for it: by default a scheduler has to infer it from what it observes).
 
-A scenario set other than ``nominal`` (``scenario=``, :mod:`hdd_rro_env.scenarios`) adds hidden
+A scenario set other than ``nominal`` (``scenario=``, :mod:`hdd_rro_env.envs.scenarios`) adds hidden
 draws from their own stream of the episode seed: the plant of each head, the NRRO level, the RRO
 line's harmonic by zone (each head its own disk surface), head switches at seeks (the plant
-switched without a jump, :meth:`~hdd_rro_env.simulate.ServoLoop.switch_drive`); ``info`` reports
+switched without a jump, :meth:`~hdd_rro_env.simulation.simulate.ServoLoop.switch_drive`); ``info`` reports
 them (``variation`` at reset, ``head``, ``line_offset_harmonics``, ``nrro_level``), the
 observation does not.
 
@@ -62,16 +62,18 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 from scipy import signal as sg
 
-from .. import drives, runout, scenarios
-from ..blas_threads import one_thread
 from ..compensators import registry
 from ..compensators.base import BuildContext
-from ..drives import PlantVariation
-from ..loop import load_drive
-from ..runout import NRROModel, NRROSpec, RROSpec, TrackRunout
-from ..simulate import RunoutStream, ServoLoop
-from ..substep_disturbance import SubstepStream
-from ..substep_disturbance import model as substep_model
+from ..data import drives
+from ..data.drives import PlantVariation
+from ..simulation import runout
+from ..simulation.blas_threads import one_thread
+from ..simulation.loop import load_drive
+from ..simulation.runout import NRROModel, NRROSpec, RROSpec, TrackRunout
+from ..simulation.simulate import RunoutStream, ServoLoop
+from ..simulation.substep_disturbance import SubstepStream
+from ..simulation.substep_disturbance import model as substep_model
+from . import scenarios
 from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real, check_seed
 
 __all__ = ["BatchedCore"]

@@ -7,7 +7,7 @@ a member in a shard runs exactly as in one serial core, bit for bit. The shards 
 and write their rows of the outputs and of the per-member state the vector envs read (tracks,
 running PES sums, flags, gains) into arrays shared with the parent, in member order; only the
 commands and a one-word answer go through the pipes. Workers come from the package's fork server
-(:mod:`hdd_rro_env.parallel`: single-threaded, the compiled loop preloaded).
+(:mod:`hdd_rro_env.harnesses.parallel`: single-threaded, the compiled loop preloaded).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def _recv_soon(conn, poll_s: float = POLL_S):
 def _serve(conn, config, lo: int, hi: int, shared: _Shared) -> None:
     import signal
 
-    from ..parallel import die_with_parent
+    from ..processes import die_with_parent
 
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
@@ -158,7 +158,7 @@ class ShardedCore:
     ``reset_member``, ``step``, ``error_signal``, ``sigma3_pct`` and the per-member state."""
 
     def __init__(self, config, num_envs: int, workers: int) -> None:
-        from ..parallel import forkserver
+        from ..processes import forkserver
 
         self.template = BatchedCore(config, 1)  # spaces, drive, timing: shared by every member
         self.cfg, self.B = config, num_envs
@@ -208,12 +208,12 @@ class ShardedCore:
         return value
 
     def _died(self, k: int):
-        from ..parallel import WorkerDied, _describe_exit
+        from ..processes import WorkerDied, describe_exit
 
         p = self.procs[k - 1]  # shard 0 is this process's own
         p.join(timeout=1.0)
         raise WorkerDied(f"the vector env's worker process {p.pid} (members {self.shards[k][0]}-"
-                         f"{self.shards[k][1] - 1}) {_describe_exit(p.exitcode)}") from None
+                         f"{self.shards[k][1] - 1}) {describe_exit(p.exitcode)}") from None
 
     def _check_open(self) -> None:
         if not self.conns:

@@ -11,9 +11,9 @@ pyproject.toml), so that worker processes, Ray workers and every ``hdd-rro`` com
 
 from pathlib import Path
 
-from hdd_rro_env import drives
 from hdd_rro_env.compensators import GroupFilter, linear_spec
-from hdd_rro_env.designs import THUM2009
+from hdd_rro_env.data import drives
+from hdd_rro_env.data.designs import THUM2009
 
 
 def _peak_700hz(drive):
@@ -31,5 +31,5 @@ PEAK_700 = linear_spec("peak-700", system=_peak_700hz, gain_names=("g",), gain_r
 
 
 def thum2009_spinning():
-    """The drive of the file beside this module (hdd_rro_env.drives.read_file)."""
+    """The drive of the file beside this module (hdd_rro_env.data.drives.read_file)."""
     return drives.read_file(Path(__file__).with_name("thum2009_spinning.toml"))

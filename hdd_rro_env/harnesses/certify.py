@@ -1,0 +1,435 @@
+"""Frozen-gain stability certificates: which gains keep every plant a scenario can draw stable,
+with margins.
+
+For a compensator whose add-on is an LTI system at frozen gains
+(:meth:`~hdd_rro_env.compensators.base.Compensator.frozen_addon`), each frozen loop
+L = (1 + F)·C·P is checked on every plant of the scenario (the field population is a finite set:
+:func:`hdd_rro_env.envs.scenarios.plant_pool`; the IEEJ 2022 drive's nine cases; the nominal bench's
+plant cases): closed-loop spectral radius ρ < 1 (the lifted loop's poles, exact for multirate
+drives) and gain and phase margins at least the drive's design limits (:data:`DESIGN_LIMITS`).
+
+The box certified is the one the residual action mode scales: gains g_i = ĝ_i(t)·r^(e_i),
+e ∈ [-1, 1]ⁿ, around the paper's rule ĝ(t) at every time of its schedule. The largest ratio r*
+(up to the env's residual range) for which every grid point of the box (3ⁿ points for n ≤ 4,
+else the corners, the axes and the centre), and a local search from the worst of them, is
+certified on every plant is found by bisection on log r. A frozen-gain certificate is a
+statement about each frozen loop; that switching between certified gains keeps the PES bounded
+is shown by simulation (``tests/test_certify.py``), not proved.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..data.drives import PlantVariation
+from ..data.drives import spec as drive_spec
+from ..envs import scenarios
+from ..simulation.loop import load_drive
+
+__all__ = ["MarginLimits", "DESIGN_LIMITS", "FrozenCheck", "Certificate", "FrozenLoops", "grid_margins",
+           "certify", "scenario_plants", "bench_plants", "targets", "margin_map", "format_certificates"]
+
+
+@dataclass(frozen=True)
+class MarginLimits:
+    """The least gain margin (dB, either direction) and phase margin (deg) a frozen loop must keep."""
+
+    gm_db: float
+    pm_deg: float
+
+
+#: Each preset's design limits. No paper of the presets states the margins its add-on must keep.
+#: GM ≥ 1 dB: the thum2009 loop without add-on keeps only 2.6-2.7 dB on its bench plant cases and
+#: its field population (screened at 2 dB, :data:`hdd_rro_env.envs.scenarios.THUM_SPREAD`), and its
+#: paper's steady rule 1.3-1.4 dB there, so a narrow-band add-on may spend at most about half of
+#: the loop's own margin. PM ≥ 20°: the sensitivity peak then stays below 1/(2 sin 10°) ≈ 2.9
+#: (+9 dB). The same on every preset, so certificates compare; kept here, one place per drive.
+DESIGN_LIMITS: dict[str, MarginLimits] = {
+    name: MarginLimits(1.0, 20.0)
+    for name in ("thum2009", "wu2007", "perez2008", "fujimoto2005", "nishina2009", "ieej2007", "ieej2022")}
+#: for a drive not in the table (a user's drive file)
+DEFAULT_LIMITS = MarginLimits(1.0, 20.0)
+
+
+def grid_margins(f_hz: np.ndarray, L: np.ndarray) -> tuple[float, float]:
+    """(GM dB, PM deg) of the open loop ``L`` sampled on the increasing grid ``f_hz``: the
+    smallest |−20 log10 |L|| over the phase crossings (Im L changes sign with Re L < 0) and the
+    smallest |180° + ∠L| over the gain crossings (|L| = 1), each located by linear
+    interpolation of L between grid points (inf where there is no crossing). Agrees with
+    :func:`hdd_rro_env.simulation.analysis.margins` (bisection on the exact response) to ~0.01 dB and ~0.01°
+    on a 20 000-point grid (tested)."""
+    mag = np.abs(L)
+    i = np.nonzero(np.signbit(mag[:-1] - 1.0) != np.signbit(mag[1:] - 1.0))[0]
+    w = (1.0 - mag[i]) / (mag[i + 1] - mag[i])
+    Lc = L[i] + w * (L[i + 1] - L[i])
+    pm = 180.0 + np.degrees(np.angle(Lc))
+    pm = (pm + 180.0) % 360.0 - 180.0
+    im = L.imag
+    j = np.nonzero(np.signbit(im[:-1]) != np.signbit(im[1:]))[0]
+    v = im[j] / (im[j] - im[j + 1])
+    Lp = L[j] + v * (L[j + 1] - L[j])
+    Lp = Lp[Lp.real < 0]
+    if L[-1].real < 0 and abs(L[-1].imag) < 1e-9 * abs(L[-1]):  # a crossing at Nyquist
+        Lp = np.append(Lp, L[-1])
+    gm = -20.0 * np.log10(np.abs(Lp))
+    return (float(np.min(np.abs(gm))) if gm.size else math.inf, float(np.min(np.abs(pm))) if pm.size else math.inf)
+
+
+@dataclass(frozen=True)
+class FrozenCheck:
+    """One frozen loop: its plant (label), gains, the rule's time t (s) the box was centred at,
+    closed-loop spectral radius, gain and phase margins."""
+
+    plant: str
+    gains: tuple[float, ...]
+    t_s: float
+    rho: float
+    gm_db: float
+    pm_deg: float
+
+    @property
+    def stable(self) -> bool:
+        return self.rho < 1.0
+
+    def slack(self, limits: MarginLimits) -> float:
+        """How far inside the limits (dB; PM counted 10° per dB): negative outside them, below
+        -1000 when unstable."""
+        if not self.stable:
+            return -1000.0 - (self.rho - 1.0)
+        return min(self.gm_db - limits.gm_db, (self.pm_deg - limits.pm_deg) / 10.0)
+
+
+def scenario_plants(drive: str, scenario: str, nominal_cases: tuple[dict, ...] = ()) -> dict[str, object]:
+    """The plants ``scenario`` can draw on ``drive``, by label: the field population, or the
+    drive's plant cases; for ``nominal`` the nominal plant and the bench's plant-case variations
+    ``nominal_cases`` (reset options ``{"variation": {...}}``)."""
+    s = drive_spec(drive)
+    cases = {k: v for k, v in s.variants.items() if k.startswith("case")}
+    if scenario == "nominal":
+        if cases:
+            return dict(cases)
+        out = {"nominal": PlantVariation()}
+        for c in nominal_cases:
+            v = c.get("variation")
+            if v:
+                p = PlantVariation(**v)
+                out[f"freq×{p.freq:g} ζ×{p.damping:g} gain×{p.gain:g}"] = p
+        return out
+    sc = scenarios.get(scenario, drive)
+    if sc.plant_cases:
+        return dict(cases)
+    if sc.plant is None:
+        return {"nominal": PlantVariation()}
+    return {f"freq×{p.freq:g} ζ×{p.damping:g} gain×{p.gain:g}": p for p in scenarios.plant_pool(drive, sc.plant)}
+
+
+def bench_plants(drive: str, scenario: str) -> dict[str, object]:
+    """:func:`scenario_plants` with the nominal plant cases of ``drive``'s bench group (its own
+    cases, or the bench's three)."""
+    from .bench import _CASE_OPTIONS, PAPER_GROUPS
+
+    group = next((g for g in PAPER_GROUPS if g.kwargs.get("drive") == drive), None)
+    return scenario_plants(drive, scenario, group.case_options if group is not None else _CASE_OPTIONS)
+
+
+class FrozenLoops:
+    """The frozen loops of ``compensator`` (built in an env core) on ``plants`` (label → a
+    PlantVariation or a variant's tuple), on a log grid of ``n_grid`` frequencies from 1 Hz to
+    the PES rate's Nyquist frequency."""
+
+    def __init__(self, compensator, drive: str, plants: dict, n_grid: int = 20_000):
+        self.compensator, self.labels = compensator, list(plants)
+        self.drives = [load_drive(drive, v) for v in plants.values()]
+        Ts = self.drives[0].Ts
+        self.f = np.geomspace(1.0, 0.5 / Ts * (1 - 1e-9), n_grid)
+        self.z = np.exp(2j * np.pi * self.f * Ts)
+        self.L0 = [d.open_loop_response(self.f) for d in self.drives]
+        self.evaluations = 0
+
+    def _addon_response(self, F) -> np.ndarray:
+        lam, V = np.linalg.eig(F.A)
+        if np.linalg.cond(V) > 1e8:  # not safely diagonalizable: the general solve
+            from ..simulation.lti import freqresp
+
+            return freqresp(F, self.f)
+        cb = (F.C @ V)[0] * np.linalg.solve(V, F.B)[:, 0]
+        return (cb[None, :] / (self.z[:, None] - lam[None, :])).sum(axis=1) + F.D[0, 0]
+
+    def check(self, gains: np.ndarray | None, plant: int, t_s: float = 0.0) -> FrozenCheck:
+        """The frozen loop at ``gains`` (clipped to what the action map reaches; None: the loop
+        without add-on) on plant ``plant``."""
+        if gains is None:
+            g, F = (), None
+        else:
+            g = self.compensator.action_map.clip(np.asarray(gains, dtype=np.float64))
+            F = self.compensator.frozen_addon(g)
+        self.evaluations += 1
+        d = self.drives[plant]
+        rho = float(np.max(np.abs(np.linalg.eigvals(d.closed_loop(F).A))))
+        if rho >= 1.0:
+            return FrozenCheck(self.labels[plant], tuple(map(float, g)), t_s, rho, math.nan, math.nan)
+        L = self.L0[plant] if F is None else self.L0[plant] * (1.0 + self._addon_response(F))
+        gm, pm = grid_margins(self.f, L)
+        return FrozenCheck(self.labels[plant], tuple(map(float, g)), t_s, rho, gm, pm)
+
+
+@dataclass
+class Certificate:
+    """The certificate of ``compensator`` on ``drive`` under ``scenario``: the plants, the limits,
+    the paper's rule ``rule`` and its worst frozen loop over its schedule (``rule_worst``; ``around``
+    ``steady``: its last time only), the
+    certified ratio ``ratio`` (None: the rule itself is not certified; ``ratio_cap`` when the
+    whole box up to the env's residual range is), the worst loop found inside that box and the
+    first failing one just beyond it, and the frozen loops evaluated."""
+
+    compensator: str
+    drive: str
+    scenario: str
+    plants: list[str]
+    limits: MarginLimits
+    rule: str
+    rule_times_s: tuple[float, ...]
+    rule_worst: FrozenCheck
+    ratio: float | None
+    ratio_cap: float
+    worst_inside: FrozenCheck | None
+    first_outside: FrozenCheck | None
+    evaluations: int = 0
+    notes: list[str] = field(default_factory=list)
+    around: str = "schedule"
+
+    def as_dict(self) -> dict:
+        def fc(c):
+            return None if c is None else {"plant": c.plant, "gains": list(c.gains), "t_s": c.t_s, "rho": c.rho,
+                                           "gm_db": c.gm_db, "pm_deg": c.pm_deg}
+
+        return {"compensator": self.compensator, "drive": self.drive, "scenario": self.scenario, "around": self.around,
+                "plants": self.plants, "limits": {"gm_db": self.limits.gm_db, "pm_deg": self.limits.pm_deg},
+                "rule": self.rule, "rule_times_s": list(self.rule_times_s), "rule_worst": fc(self.rule_worst),
+                "certified_ratio": self.ratio, "ratio_cap": self.ratio_cap, "worst_inside": fc(self.worst_inside),
+                "first_outside": fc(self.first_outside), "frozen_loops_evaluated": self.evaluations}
+
+
+def _box_points(n: int) -> np.ndarray:
+    """Exponents e ∈ [-1, 1]ⁿ of the box's grid: 3ⁿ points for n ≤ 4, else the corners, the
+    axes and the centre."""
+    if n <= 4:
+        return np.array(list(itertools.product((-1.0, 0.0, 1.0), repeat=n)))
+    pts = [np.zeros(n), *np.eye(n), *-np.eye(n), *itertools.product((-1.0, 1.0), repeat=n)]
+    return np.array(pts, dtype=np.float64)
+
+
+def _rule_schedule(compensator, rule: str, decision_s: float, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(times, gains): the rule's gains at t = 0 and on a geometric grid to ``horizon_s`` (the
+    schedule's start and its steady end), distinct gain vectors only."""
+    t = np.concatenate([[0.0], np.geomspace(decision_s, horizon_s, 12)])
+    G = compensator.rules[rule](t, np.ones(len(t), dtype=bool), decision_s)
+    _, keep = np.unique(np.round(G, 12), axis=0, return_index=True)
+    keep = np.sort(keep)
+    return t[keep], G[keep]
+
+
+def certify(*, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-v0", scenario: str = "field",
+            env_kwargs: dict | None = None, limits: MarginLimits | None = None, ratio_cap: float | None = None,
+            around: str = "schedule", iterations: int = 7, progress=None) -> Certificate:
+    """The certificate (:class:`Certificate`) of ``compensator`` in ``env_id`` with
+    ``env_kwargs`` (its drive and rule) under ``scenario``: the rule's frozen loops over its
+    schedule, then the largest ratio r ≤ ``ratio_cap`` (default the env's residual range) of the
+    box ĝ(t)·r^[-1, 1] certified on every plant (``iterations`` bisection steps on log r).
+    ``around``: ``schedule`` (every time of the rule's schedule) or ``steady`` (its last: the
+    LTI rule a time-varying schedule settles to, which :class:`~hdd_rro_env.envs.guard.Guard`
+    projects into).
+    ``progress(done, total)`` is called after each box tried. A compensator without an LTI
+    add-on at frozen gains (one that adapts a table: AFC, ARC, RPTC) gets the certificate of
+    the loop without its add-on, and a note saying so. Every BLAS call runs on one thread (the
+    numbers do not depend on the machine's cores)."""
+    from ..simulation.blas_threads import one_thread
+
+    if around not in ("schedule", "steady"):
+        raise ValueError(f"around must be 'schedule' or 'steady', got {around!r}")
+    with one_thread():
+        return _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, around, iterations, progress)
+
+
+def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, around, iterations,
+             progress) -> Certificate:
+    from .evaluation import make_eval_env
+
+    kw = dict(env_kwargs or {})
+    kw.pop("scenario", None)
+    kw.pop("compensator", None)
+    core = make_eval_env(env_id, 1, compensator=compensator, **kw).core
+    comp = core.compensator
+    lti_addon = comp.frozen_addon(comp.nominal_gains) is not None
+    drive = core.cfg.drive
+    plants = bench_plants(drive, scenario)
+    loops = FrozenLoops(comp, drive, plants)
+    limits = limits or DESIGN_LIMITS.get(drive, DEFAULT_LIMITS)
+    rule = comp.spec.reference
+    cap = float(ratio_cap if ratio_cap is not None else core.cfg.residual_range)
+    if not lti_addon:
+        base = min((loops.check(None, p) for p in range(len(plants))), key=lambda c: c.slack(limits))
+        cert = Certificate(compensator, drive, scenario, list(plants), limits, rule, (), base, None, cap, None, None,
+                           loops.evaluations)
+        cert.notes.append(f"{compensator} adapts a table: no LTI add-on at frozen gains; the loop without it")
+        return cert
+    dt = core.n_interval * core.drive.Ts
+    times, G = _rule_schedule(comp, rule, dt, core.steady_time_s())
+    if around == "steady":  # the env guard's centre
+        times, G = np.array([core.steady_time_s()]), core.steady_rule_gains()[None]
+    P = range(len(plants))
+
+    def worst_of(points) -> FrozenCheck:
+        worst = None
+        for t, g in points:
+            for p in P:
+                c = loops.check(g, p, t)
+                if worst is None or c.slack(limits) < worst.slack(limits):
+                    worst = c
+                if c.slack(limits) < 0:
+                    return c  # a failure: nothing more is needed to refuse this box
+        return worst
+
+    rule_worst = worst_of(zip(times, G))
+    cert = Certificate(compensator, drive, scenario, list(plants), limits, rule, tuple(float(t) for t in times),
+                       rule_worst, None, cap, None, None, around=around)
+    E = _box_points(comp.action_map.n)
+
+    def box(r: float) -> FrozenCheck:
+        pts = [(t, g * r ** e) for t, g in zip(times, G) for e in E]
+        w = worst_of(pts)
+        if w.slack(limits) < 0:
+            return w
+        # local search from the worst grid point, on its plant and its rule time
+        p = loops.labels.index(w.plant)
+        t = w.t_s
+        g0 = G[int(np.argmin(np.abs(times - t)))]
+        e = np.log(np.maximum(np.asarray(w.gains), 1e-300) / np.maximum(g0, 1e-300)) / math.log(r)
+        e = np.clip(np.nan_to_num(e), -1, 1)
+        best = w
+        for step in (0.5, 0.25, 0.125):
+            moved = True
+            while moved:
+                moved = False
+                for i in range(len(e)):
+                    for s in (-step, step):
+                        e2 = e.copy()
+                        e2[i] = np.clip(e2[i] + s, -1, 1)
+                        c = loops.check(g0 * r ** e2, p, t)
+                        if c.slack(limits) < best.slack(limits):
+                            best, e, moved = c, e2, True
+                            if c.slack(limits) < 0:
+                                return c
+        return best
+
+    done = 0
+    total = iterations + 1
+    if rule_worst.slack(limits) < 0:
+        cert.notes.append("the paper's rule itself is outside the limits on some plant: no box around it")
+    else:
+        lo, hi = 0.0, math.log(cap)
+        at_cap = box(cap)
+        done += 1
+        if progress:
+            progress(done, total)
+        if at_cap.slack(limits) >= 0:
+            cert.ratio, cert.worst_inside = cap, at_cap
+        else:
+            cert.first_outside, cert.worst_inside = at_cap, rule_worst
+            for _ in range(iterations):
+                mid = 0.5 * (lo + hi)
+                c = box(math.exp(mid))
+                done += 1
+                if progress:
+                    progress(done, total)
+                if c.slack(limits) >= 0:
+                    lo, cert.worst_inside = mid, c
+                else:
+                    hi, cert.first_outside = mid, c
+            cert.ratio = math.exp(lo)
+    cert.evaluations = loops.evaluations
+    return cert
+
+
+def targets(scenario: str) -> list[tuple[str, str, dict, str]]:
+    """(label, env id, env keywords, compensator) of the certificates ``hdd-rro certify --all``
+    makes: every field group (``field``) or every drive preset with its own rule (``nominal``:
+    the compensator its paper group and field group score; the group filter on the Thum drives)."""
+    from ..data import drives
+    from .bench import PAPER_GROUPS
+    from .headroom import FIELD_GROUPS
+
+    if scenario == "field":
+        return [(g.label, g.env_id, dict(g.kwargs), g.kwargs.get("compensator", "group-filter")) for g in FIELD_GROUPS]
+    field_comp = {g.label: g.kwargs.get("compensator", "group-filter") for g in FIELD_GROUPS}
+    out = []
+    for name in drives.names():
+        g = next((x for x in PAPER_GROUPS if x.kwargs.get("drive") == name), None)
+        if g is None:
+            out.append((name, "HDDTrackFollow-v0", {} if name == "thum2009" else {"drive": name}, "group-filter"))
+        else:
+            out.append((name, g.env_id, dict(g.kwargs), field_comp.get(g.label, g.entries[0][0])))
+    return out
+
+
+def margin_map(cert: Certificate, *, env_id: str, env_kwargs: dict | None = None, n: int = 21,
+               which: str = "first") -> tuple[np.ndarray, np.ndarray]:
+    """The worst slack (:meth:`FrozenCheck.slack`, dB) over the plants on an n × n grid of
+    common scale exponents of the K gains and of the other gains, e ∈ [-1, 1]² (factors
+    ratio_cap^e), around the rule's gains at its first (``which="first"``) or last schedule
+    time. Returns (e, slack[i_K, i_other])."""
+    from ..simulation.blas_threads import one_thread
+    from .evaluation import make_eval_env
+
+    kw = {k: v for k, v in (env_kwargs or {}).items() if k not in ("scenario", "compensator")}
+    with one_thread():
+        core = make_eval_env(env_id, 1, compensator=cert.compensator, **kw).core
+        comp = core.compensator
+        names = comp.gain_names
+        is_k = np.array([nm.startswith("K") for nm in names])
+        if is_k.all() or not is_k.any():
+            raise ValueError(f"margin_map needs K gains and others; {cert.compensator} has {list(names)}")
+        loops = FrozenLoops(comp, cert.drive, bench_plants(cert.drive, cert.scenario))
+        dt = core.n_interval * core.drive.Ts
+        t = cert.rule_times_s[0 if which == "first" else -1]
+        g0 = comp.rules[cert.rule](np.array([t]), np.ones(1, dtype=bool), dt)[0]
+        e = np.linspace(-1.0, 1.0, n)
+        out = np.zeros((n, n))
+        for i, ek in enumerate(e):
+            for j, eo in enumerate(e):
+                g = g0 * cert.ratio_cap ** np.where(is_k, ek, eo)
+                out[i, j] = min(loops.check(g, p, t).slack(cert.limits) for p in range(len(loops.labels)))
+    return e, out
+
+
+def _loop_text(c: FrozenCheck | None) -> str:
+    if c is None:
+        return "–"
+    if not c.stable:
+        return f"unstable (ρ = {c.rho:.5f}), {c.plant}"
+    return f"GM {c.gm_db:.2f} dB, PM {c.pm_deg:.1f}°, ρ {c.rho:.5f}, {c.plant}"
+
+
+def format_certificates(certs: list[tuple[str, Certificate]]) -> str:
+    """A markdown table of (target label, certificate) pairs."""
+    lines = ["| target | compensator | plants | limits | around the rule's | its worst frozen loop | certified box | "
+             "worst loop in the box | first loop beyond it |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for label, c in certs:
+        if not c.rule_times_s:
+            box = "no LTI add-on: the loop without it"
+        elif c.ratio is None:
+            box = "none (the rule itself is outside)"
+        else:
+            box = f"×{c.ratio:.3g}^±1" + (" (the whole residual box)" if c.ratio >= c.ratio_cap else "")
+        t = f" at t = {1e3 * c.rule_worst.t_s:.3g} ms" if c.rule_times_s and len(c.rule_times_s) > 1 else ""
+        where = "–" if not c.rule_times_s else ("steady gains" if c.around == "steady" or len(c.rule_times_s) == 1
+                                                 else "whole schedule")
+        lines.append(f"| {label} | {c.compensator} | {len(c.plants)} | GM ≥ {c.limits.gm_db:g} dB, PM ≥ "
+                     f"{c.limits.pm_deg:g}° | {where} | {_loop_text(c.rule_worst)}{t} | {box} | "
+                     f"{_loop_text(c.worst_inside)} | {_loop_text(c.first_outside)} |")
+    return "\n".join(lines)
