@@ -83,6 +83,28 @@ def test_unstable_loop_stops_with_flag_and_no_nan():
     assert np.all(np.isfinite(b.y)) and np.all(b.y[0, b.fail_step[0] + 1:] == 0)
 
 
+@pytest.mark.parametrize("members", [3, 40])  # member by member, and batch-innermost (tiled)
+def test_records_not_asked_for_are_none_and_the_others_unchanged(members):
+    drive = load_drive("thum2009")
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    n = 400
+    K, Z = THUM2009.gains_at(np.arange(n) * drive.Ts)
+    K = np.repeat(K[None], members, axis=0)
+    K[::3] *= 60.0  # every third member leaves the track: its records are zero from then on
+
+    def run(records=None):
+        loop = ServoLoop([drive] * members, gf, streams=[RunoutStream(drive, seed=s) for s in range(members)],
+                         offtrack_limit_nm=1e4)
+        return loop.run(n, records=records, group_filter={"K": K, "zeta": np.repeat(Z[None], members, axis=0)})
+
+    every, few = run(), run(records=("y", "rro"))
+    assert np.any(every.fail_step >= 0) and np.array_equal(every.fail_step, few.fail_step)
+    assert np.array_equal(every.y, few.y) and np.array_equal(every.rro, few.rro)
+    assert few.z is None and few.u is None and few.uf is None and few.nrro_out is None and few.a is None
+    with pytest.raises(ValueError, match=r"records: unknown \['pes'\]; the records are z, y, u"):
+        run(records=("y", "pes"))
+
+
 def test_default_runout_ratio_on_thum_is_inside_wu_tomizuka_range():
     rows = {r.quantity: r.ours for r in rep.runout_rows(load_drive("thum2009"))}
     assert 0.64 <= rows["rpes_nrpes_ratio"] <= 0.90

@@ -391,6 +391,8 @@ class AFCCompensator(Compensator):
             g["kalman_r"] = gains[:, 1:2]
         return {"afc": g}
 
+    records_read = ("y", "a")
+
     def error_signal(self, blk) -> np.ndarray:
         return blk.y - blk.a if self.afc.inject == INJECT_REFERENCE else blk.y
 

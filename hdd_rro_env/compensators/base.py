@@ -448,9 +448,14 @@ class Compensator(ABC):
     def reset(self, members: np.ndarray) -> None:  # noqa: B027  (most compensators keep no decision-level state)
         """Restart the decision-level state of ``members`` (new episodes)."""
 
+    #: the loop's records (``ServoLoop.run``'s ``records``) :meth:`error_signal` reads: an
+    #: environment keeps these and the runout parts it reports, and the compiled loop writes
+    #: nothing else
+    records_read: tuple[str, ...] = ("y",)
+
     def error_signal(self, blk) -> np.ndarray:
         """The PES the servo regulates (B, n): the measured PES, unless the compensator moves the
-        reference (an AFC at the reference: PES - a)."""
+        reference (an AFC at the reference: PES - a). Reads only :attr:`records_read`."""
         return blk.y
 
     def frozen_addon(self, gains: np.ndarray):

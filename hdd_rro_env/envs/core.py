@@ -185,6 +185,9 @@ class BatchedCore:
             self.n_window * np.sum(self._hann**2))
         self.reset_period_s = (c.revs_per_track / self.drive.spec.spindle_hz if self.seek
                                else c.episode_ms * 1e-3)
+        # the loop's records a step reads: the compensator's error signal and the runout parts
+        # info reports (the compiled loop skips the others)
+        self._records = (*self.compensator.records_read, "rro", "nrro_out")
         self.guard_box = None  # (lo, hi) of the guard (EnvConfig.guard_ratio), or None
         if c.guard_ratio is not None:
             if self.compensator.frozen_addon(self.compensator.nominal_gains) is None:
@@ -552,7 +555,8 @@ class BatchedCore:
         self.loop.active[:] = False
         self.loop.active[sel] = active[sel]
         moving = self._seek_inputs(sel, d, w) if self.seek else np.zeros(self.B, dtype=bool)
-        blk = self.loop.run(n, hold=n, d=d, w=w, fine=self.dual, **self.compensator.kernel_gains(G, sel, n))
+        blk = self.loop.run(n, hold=n, d=d, w=w, fine=self.dual, records=self._records,
+                            **self.compensator.kernel_gains(G, sel, n))
         self.loop.active[:] = np.where(np.isin(np.arange(self.B), sel), self.loop.active, active)
         y = self.error_signal(blk)
         unstable = blk.fail_step >= 0

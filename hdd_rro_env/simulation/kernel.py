@@ -528,22 +528,63 @@ def _load_chunk(lanes, k0, m, NR, inputs, has_dfine, ibuf, wbuf):
 
 @njit(cache=True, inline="always")
 def _store_chunk(lanes, k0, m, NR, out, rbuf, ubuf, fbuf, has_lin):
-    """Samples k0 … k0+m-1 of each lane's records from the chunk buffers into its rows."""
+    """Samples k0 … k0+m-1 of each lane's records from the chunk buffers into its rows (the
+    records asked for: a record of width 0 is not written)."""
     rec_fine = fbuf.shape[0] > 0
+    rec_u = out.u.shape[1] > 0
+    rec = _recorded(out)
+    rec[3] = rec[3] and has_lin
+    for i in range(8):
+        if not rec[i]:
+            continue
+        r = _record(out, i)
+        for ln in range(lanes.shape[0]):
+            b = lanes[ln]
+            for kk in range(m):
+                r[b, k0 + kk] = rbuf[i, kk, ln]
+    if not (rec_u or rec_fine):
+        return
     for ln in range(lanes.shape[0]):
         b = lanes[ln]
-        for kk in range(m):
-            k = k0 + kk
-            out.z[b, k], out.y[b, k], out.uf[b, k] = rbuf[0, kk, ln], rbuf[1, kk, ln], rbuf[2, kk, ln]
-            if has_lin:
-                out.ul[b, k] = rbuf[3, kk, ln]
-            out.rro[b, k], out.nrro[b, k] = rbuf[4, kk, ln], rbuf[5, kk, ln]
-            out.a[b, k], out.ar[b, k] = rbuf[6, kk, ln], rbuf[7, kk, ln]
         for i in range(m * NR):
-            out.u[b, k0 * NR + i] = ubuf[i, ln]
+            if rec_u:
+                out.u[b, k0 * NR + i] = ubuf[i, ln]
             if rec_fine:
                 for iq in range(fbuf.shape[1]):
                     out.fine[b, k0 * NR + i, iq] = fbuf[i, iq, ln]
+
+
+#: the per-sample records in the order of the tiled loop's record buffer
+_PER_SAMPLE = ("z", "y", "uf", "ul", "rro", "nrro", "a", "ar")
+
+
+@njit(cache=True, inline="always")
+def _record(out, i):
+    """The per-sample record number ``i`` of :data:`_PER_SAMPLE`."""
+    if i == 0:
+        return out.z
+    if i == 1:
+        return out.y
+    if i == 2:
+        return out.uf
+    if i == 3:
+        return out.ul
+    if i == 4:
+        return out.rro
+    if i == 5:
+        return out.nrro
+    if i == 6:
+        return out.a
+    return out.ar
+
+
+@njit(cache=True, inline="always")
+def _recorded(out):
+    """Which per-sample records (:data:`_PER_SAMPLE`) were asked for: those of nonzero width."""
+    rec = np.empty(8, dtype=np.bool_)
+    for i in range(8):
+        rec[i] = _record(out, i).shape[1] > 0
+    return rec
 
 
 @njit(cache=True, inline="always")
@@ -1089,6 +1130,8 @@ def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_
     nh = plant.Ah.shape[1]
     nq = plant.Cq.shape[1]
     rec_fine = out.fine.shape[1] > 0
+    rec_u = out.u.shape[1] > 0
+    rec = _recorded(out)
     has_dfine = inputs.dfine.shape[1] > 0
     xf, xc, xh_all, sector, xm, active = loop.xf, loop.xc, loop.xh, loop.sector, loop.xm, loop.active
     nf = xf.shape[1]
@@ -1343,7 +1386,8 @@ def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_
                     if blk2:
                         for jb in range(cu_lo // 2, (cu_hi + 1) // 2):
                             u += cu[2 * jb] * s0[jb] + cu[2 * jb + 1] * s1[jb]
-                        out.u[b, idx] = u
+                        if rec_u:
+                            out.u[b, idx] = u
                         for iq in range(grp.shape[0] - 1):
                             f = 0.0
                             for jb in range(grp[iq], grp[iq + 1]):
@@ -1363,7 +1407,8 @@ def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_
                         continue
                     for i in range(cu_lo, cu_hi):
                         u += cu[i] * x[i]
-                    out.u[b, idx] = u
+                    if rec_u:
+                        out.u[b, idx] = u
                     for i in range(nf):
                         acc = bv[i, 0] * c0 + bw[i] * wj
                         for p in range(1, P):
@@ -1378,15 +1423,22 @@ def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_
                         tmpf[i] = acc
                     for i in range(nf):
                         x[i] = tmpf[i]
-            out.z[b, k] = zk
-            out.y[b, k] = yk
-            out.uf[b, k] = uf
-            if has_lin:
+            if rec[0]:
+                out.z[b, k] = zk
+            if rec[1]:
+                out.y[b, k] = yk
+            if rec[2]:
+                out.uf[b, k] = uf
+            if has_lin and rec[3]:
                 out.ul[b, k] = ul
-            out.rro[b, k] = rk
-            out.nrro[b, k] = mk
-            out.a[b, k] = ak
-            out.ar[b, k] = ar
+            if rec[4]:
+                out.rro[b, k] = rk
+            if rec[5]:
+                out.nrro[b, k] = mk
+            if rec[6]:
+                out.a[b, k] = ak
+            if rec[7]:
+                out.ar[b, k] = ar
             cnt += 1
             if cnt == hold:
                 cnt = 0
@@ -1458,21 +1510,17 @@ def plant_layout(A, lo, hi, cu, Ah, cq, cu_span, Ah_lo, Ah_hi, a2, grp) -> bool:
 
 @njit(cache=True)
 def _zero_from(k0, b, N, out):
-    for k in range(k0, out.z.shape[1]):
-        out.a[b, k] = 0.0
-        out.ar[b, k] = 0.0
-        out.z[b, k] = 0.0
-        out.y[b, k] = 0.0
-        out.uf[b, k] = 0.0
-        out.ul[b, k] = 0.0
-        out.rro[b, k] = 0.0
-        out.nrro[b, k] = 0.0
-        for j in range(N):
-            out.u[b, k * N + j] = 0.0
-        if out.fine.shape[1] > 0:
-            for j in range(N):
-                for iq in range(out.fine.shape[2]):
-                    out.fine[b, k * N + j, iq] = 0.0
+    """Zero member ``b``'s records from sample ``k0`` on (N substeps per sample), each record
+    asked for over its own width."""
+    for i in range(8):
+        r = _record(out, i)
+        for k in range(k0, r.shape[1]):
+            r[b, k] = 0.0
+    for i in range(k0 * N, out.u.shape[1]):
+        out.u[b, i] = 0.0
+    for i in range(k0 * N, out.fine.shape[1]):
+        for iq in range(out.fine.shape[2]):
+            out.fine[b, i, iq] = 0.0
 
 
 # ---- empty stages (a slot without a compensator) ------------------------------------------------

@@ -20,7 +20,10 @@ from . import kernel
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
-__all__ = ["ServoLoop", "RunoutStream", "Block", "simulate"]
+__all__ = ["ServoLoop", "RunoutStream", "Block", "simulate", "RECORDS"]
+
+#: the per-sample records of a :class:`Block` that :meth:`ServoLoop.run` may skip (``records``)
+RECORDS = ("z", "y", "u", "uf", "rro", "nrro_out", "a", "ar", "ul")
 
 
 def reset_members(state: tuple, fresh: tuple, members) -> None:
@@ -42,14 +45,15 @@ class Block:
     plant input); ``ar`` the adaptive-repetitive add-on's plant-input signal (input unit);
     ``ul`` the linear add-on's output (nm at the reference, or input unit at the plant input);
     ``fail_step`` (B,) is the sample of this block where a member left the off-track limit or
-    went non-finite (-1: none)."""
+    went non-finite (-1: none). A record not asked for (:meth:`ServoLoop.run`'s ``records``) is
+    None."""
 
-    z: np.ndarray
-    y: np.ndarray
-    u: np.ndarray
-    uf: np.ndarray
-    rro: np.ndarray
-    nrro_out: np.ndarray
+    z: np.ndarray | None
+    y: np.ndarray | None
+    u: np.ndarray | None
+    uf: np.ndarray | None
+    rro: np.ndarray | None
+    nrro_out: np.ndarray | None
     sensor: np.ndarray
     fail_step: np.ndarray
     a: np.ndarray | None = None
@@ -414,7 +418,7 @@ class ServoLoop:
         return out
 
     def run(self, n_steps: int, *, hold: int = 1, d=None, w=None, sensor=None, fine: bool = False,
-            **gains) -> Block:
+            records=None, **gains) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``gains``: per kernel slot, the stage's gains by name (each broadcastable to (B, rows)
@@ -426,12 +430,18 @@ class ServoLoop:
         disturbance in nm, ``w`` (B, n·N·R) extra plant-input signal (feedforward) in the primary
         input unit, ``sensor`` (B, n) extra measurement noise in nm; all optional. ``fine``: also
         record the head position and each path's output at every plant substep (``Block.fine``).
+        ``records``: the names of the :class:`Block` records to keep (of :data:`RECORDS`; default
+        all); the others are None, and the compiled loop does not write them (the same numbers
+        otherwise: records are outputs only).
         """
         B, N = self.B, self.N * self.R
         hold = int(hold)
         if hold < 1:
             raise ValueError(f"hold must be >= 1 sample, got {hold}")
         rows = -(-n_steps // hold)
+        keep = set(RECORDS) if records is None else set(records)
+        if not keep <= set(RECORDS):
+            raise ValueError(f"records: unknown {sorted(keep - set(RECORDS))}; the records are {', '.join(RECORDS)}")
         bundles = self._stage_bundles(gains, B, rows, n_steps)
         self._sync()
         em, sen, frc, dfine = self._draw_inputs(n_steps)
@@ -439,11 +449,13 @@ class ServoLoop:
         ww = frc if w is None else frc + np.asarray(w, dtype=np.float64).reshape(B, n_steps * N)
         if sensor is not None:
             sen = sen + np.asarray(sensor, dtype=np.float64).reshape(B, n_steps)
+        def record(name, width=n_steps, fill=np.empty):  # a record not kept: width 0, not written
+            return fill((B, width if name in keep else 0))
+
         # ul is zeros: only a linear add-on writes it
-        out = Block(*(np.empty((B, n_steps)) for _ in range(2)), np.empty((B, n_steps * N)),
-                    *(np.empty((B, n_steps)) for _ in range(3)), sen, np.full(B, -1, dtype=np.int64),
-                    np.empty((B, n_steps)), np.empty((B, n_steps)), np.zeros((B, n_steps)),
-                    np.empty((B, n_steps * N if fine else 0, self.nq)))
+        out = Block(record("z"), record("y"), record("u", n_steps * N), record("uf"), record("rro"),
+                    record("nrro_out"), sen, np.full(B, -1, dtype=np.int64), record("a"), record("ar"),
+                    record("ul", fill=np.zeros), np.empty((B, n_steps * N if fine else 0, self.nq)))
         plant = kernel.Plant(self.N, self.R, self.Af, self.Af_lo, self.Af_hi, self.Bv, self.Bw, self.Cy, self.Cu,
                              self.Du0, self.Du1, self.Cq, self.Ac, self.Bc, self.Cc, self.Dc, self.Ah, self.Bh,
                              self.Ch, self.Dh, self.umax, self.cu_span, self.Ah_lo, self.Ah_hi, self.blk, self.a2,
@@ -465,6 +477,8 @@ class ServoLoop:
             out.fine = np.concatenate([head[:, :, None], out.fine], axis=2) if self.P > 1 else head[:, :, None]
         else:
             out.fine = None
+        for name in set(RECORDS) - keep:
+            setattr(out, name, None)
         return out
 
 
