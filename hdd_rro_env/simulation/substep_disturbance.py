@@ -3,8 +3,9 @@ RRO revolution, played block by block into :class:`~hdd_rro_env.simulation.simul
 
 A benchmark that defines its disturbances as continuous filters driven by white noise at the
 plant's substep rate (the IEEJ 2022 dual-stage benchmark: rotational vibration at the VCM input,
-fan-induced resonances at the head) gives them here as data (:class:`ShapedNoise`,
-:class:`SubstepDisturbanceModel`); :class:`SubstepStream` discretizes each filter by ZOH at the
+fan-induced resonances at the head) gives them as data (:class:`ShapedNoise`,
+:class:`SubstepDisturbanceModel`, in :mod:`hdd_rro_env.data.substep_models`, re-exported here);
+:class:`SubstepStream` discretizes each filter by ZOH at the
 substep period Tc, drives it with its own uniform noise in [-0.5, 0.5) and returns, per block,
 the plant-input force (primary input unit) and the output disturbance (nm) per substep. The
 filters are open loop (nothing feeds back into them), so generating them before the loop runs is
