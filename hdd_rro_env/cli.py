@@ -223,6 +223,8 @@ def _perf(args) -> int:
         print(f"  {w:<10} {r[k + '_B128_samples_per_s_tiled']:>12,.0f} vs "
               f"{r[k + '_B128_samples_per_s_member_by_member']:>12,.0f} samples/s  {r[k + '_tiled_speedup']:.2f}×  "
               f"same numbers: {'yes' if r[k + '_tiled_identical'] == 1.0 else 'NO'}")
+        print(f"  {'':<10} {r[k + '_B128_samples_per_s_tiled_env_records']:>12,.0f} samples/s batch-innermost with "
+              f"the env's records only  {r[k + '_tiled_env_records_speedup']:.2f}× member by member with all")
     print("ieej2022 dual-stage benchmark (VCM + PZT, plants and disturbances at Ts/20 = 0.99 µs), case 2")
     print(f"  samples/s (whole simulation)   {r['ieej2022_samples_per_s']:,.0f}  "
           f"({r['ieej2022_realtime_factor']:.1f}× real time)")

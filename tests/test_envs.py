@@ -346,3 +346,31 @@ def test_residual_actions_scale_the_schedule_within_the_box():
     assert np.all(Kmax <= np.asarray(core.gain_map.k_max) + 1e-12)
     with pytest.raises(ValueError, match="action_mode must be"):
         TrackFollowConfig(action_mode="delta")
+
+
+def test_a_reset_restarts_every_field_of_the_episode_state():
+    from dataclasses import fields
+
+    from hdd_rro_env.envs.episode_state import EpisodeState
+
+    cfg = TrackSeekConfig(scenario="field")
+    core = BatchedCore(cfg, 2)
+    core.reset_members([0, 1], [3, 4])
+    rng = np.random.default_rng(0)
+    steps_after_seek = 0
+    while steps_after_seek < 3:  # a seek, a few decisions after it: the fields away from their start
+        core.step(rng.uniform(-1, 1, (2, core.act_dim)))
+        steps_after_seek += core.last_seek[0] > 0
+    start = BatchedCore(cfg, 2).episode
+    moved = {f.name for f in fields(EpisodeState) if f.name != "profile"
+             and not np.array_equal(getattr(core.episode, f.name)[0], getattr(start, f.name)[0])}
+    assert {"step_count", "since", "window", "sum_y", "count", "last_seek", "offset_nm", "bias", "action",
+            "gains_applied"} <= moved
+    core.reset_members([0], [5])
+    fresh = BatchedCore(cfg, 1)
+    fresh.reset_members([0], [5])
+    for f in fields(EpisodeState):
+        a, b = getattr(core.episode, f.name), getattr(fresh.episode, f.name)
+        assert (a[0] is None and b[0] is None) if f.name == "profile" else np.array_equal(a[0], b[0]), f.name
+    with pytest.raises(AttributeError):
+        core.sum_y = np.zeros(2)  # a field is restarted in place, never rebound

@@ -75,6 +75,7 @@ from ..simulation.substep_disturbance import SubstepStream
 from ..simulation.substep_disturbance import model as substep_model
 from . import scenarios
 from .config import TrackFollowConfig, TrackSeekConfig, _is_int, _is_real, check_seed
+from .episode_state import EpisodeState
 
 __all__ = ["BatchedCore"]
 
@@ -84,6 +85,7 @@ PREFETCH_BYTES = 256 * 2**20
 
 #: the range of a band-power feature, log10(RMS / pes_obs_scale)
 _BAND_LOG_RANGE = (-6.0, 2.0)
+
 
 
 def _options_key(options: dict | None):
@@ -202,37 +204,20 @@ class BatchedCore:
         B, W = self.B, self.n_window
         # episode state: a member steps only between a successful reset and the end of its episode
         self.needs_reset = np.ones(B, dtype=bool)
-        self.step_count = np.zeros(B, dtype=np.int64)
-        self.since = np.zeros(B, dtype=np.int64)  # samples since arrival / last seek
-        self.window = np.zeros((B, W))
-        self.action = -np.ones((B, self.act_dim))
-        self.sum_y = np.zeros(B)
-        self.sum_y2 = np.zeros(B)
-        self.projected = np.zeros(B, dtype=np.int64)  # decisions the guard moved, this episode
-        self.count = np.zeros(B, dtype=np.int64)
+        # what starts over with each episode (its fields read as the core's own, e.g. self.sum_y)
+        self.episode = EpisodeState.new(B, window=W, bands=len(self.cfg.pes_bands_hz), act_dim=self.act_dim,
+                                        gains=self._initial_gains())
+        # the episode's plan: drawn at each reset (_plan_episode, _replay_episode)
         self.tracks = np.zeros(B, dtype=np.int64)
         self.streams: list[RunoutStream | None] = [None] * B
         self.seek_plan: list[list[tuple[int, int, int]]] = [[] for _ in range(B)]  # (step, new track, head)
-        self.last_seek = np.zeros(B)
-        self.offset_nm = np.zeros(B)  # accumulated target move since the episode's first track
-        self.bias = np.zeros(B)  # holding feedforward for offset_nm (input unit)
-        self.profile: list[tuple[np.ndarray, np.ndarray] | None] = [None] * B  # (d, w) left to play
-        self.playing = np.zeros(B, dtype=bool)  # profile is not None
         self.next_seek = np.full(B, -1, dtype=np.int64)  # the step of the next planned seek (-1: none)
         self.variation: list = [PlantVariation()] * B  # a PlantVariation, or one per actuator path
         self.case = np.zeros(B, dtype=np.int64)  # the episode's plant case (0: none)
-        self.stroke_nm = np.zeros(B)  # max |secondary actuator output| over the last interval
-        self.head_sum = np.zeros(B)  # head position at the substeps: running sums for its 3σ
-        self.head_sum2 = np.zeros(B)
-        self.head_count = np.zeros(B, dtype=np.int64)
-        # the physical gains in force (last interval), in the compensator's gain order
-        self.gains_applied = np.tile(self._initial_gains(), (B, 1))
         self.nrro_level = np.ones(B)
         self.head = np.zeros(B, dtype=np.int64)  # the head in use (field scenarios with head switches)
         self.head_plants: list[tuple] = [(PlantVariation(),)] * B  # the episode's plant of each head
         self.line_offset = np.zeros(B, dtype=np.int64)  # the zone's RRO line offset (harmonics)
-        self.band_sum = np.zeros((B, len(self.cfg.pes_bands_hz)))  # Σ band mean squares since arrival (nm²)
-        self.band_count = np.zeros(B, dtype=np.int64)  # windows summed in band_sum
 
     def _initial_gains(self) -> np.ndarray:
         comp = self.compensator
@@ -374,17 +359,10 @@ class BatchedCore:
         self.tracks[i] = track
 
     def _restart(self, rows: np.ndarray) -> None:
-        """Restart the per-episode records of ``rows`` (every field that lives for one episode;
-        the plan, plant and stream are :meth:`_plan_episode`'s)."""
-        for a in (self.step_count, self.since, self.window, self.band_sum, self.band_count, self.sum_y, self.sum_y2,
-                  self.count, self.stroke_nm, self.head_sum, self.head_sum2, self.head_count, self.last_seek,
-                  self.offset_nm, self.bias, self.projected):
-            a[rows] = 0
-        self.action[rows] = -1.0 if self.cfg.action_mode == "absolute" else 0.0
-        self.gains_applied[rows] = self._initial_gains()
-        self.playing[rows] = False
-        for i in rows:
-            self.profile[i] = None
+        """Restart the per-episode state of ``rows`` (:class:`EpisodeState`: every field that
+        lives for one episode; the plan, plant and stream are :meth:`_plan_episode`'s)."""
+        self.episode.restart(rows, action=-1.0 if self.cfg.action_mode == "absolute" else 0.0,
+                             gains=self._initial_gains())
 
     def _replay_episode(self, src: int, i: int) -> None:
         """Member ``i`` replays member ``src``'s freshly planned episode (same seed and options):
@@ -766,3 +744,11 @@ class BatchedCore:
                 "head_sigma3_pct_pitch": self._sigma3(self.head_sum[i], self.head_sum2[i], self.head_count[i])}
                if self.dual else {}),
         }
+
+
+def _episode_field(name: str) -> property:
+    return property(lambda self: getattr(self.episode, name), doc=f"``self.episode.{name}`` (:class:`EpisodeState`)")
+
+
+for _name in EpisodeState.field_names():  # read-only: a field is restarted in place, never rebound
+    setattr(BatchedCore, _name, _episode_field(_name))

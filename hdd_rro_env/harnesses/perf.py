@@ -107,13 +107,19 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
             "ieej2022_max_abs_diff_vs_numpy_nm": float(np.max(np.abs(check - head)))}
 
 
+#: the records an environment's step keeps with a compensator that reads the PES alone
+ENV_RECORDS = ("y", "rro", "nrro_out")
+
+
 def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) -> dict:
     """The compiled loop alone on ``batch`` members (thum2009 with the group filter at its t = 0
     gains, each member its own runout and noise) and on the IEEE 2022 dual-stage loop (case 2,
     its disturbances at Ts/20; a tenth of the samples): samples/s batch-innermost
     (``kernel.run_tiled``, tiles of :data:`~hdd_rro_env.simulation.kernel.TILE`) against one member after
     another (``kernel.run_loop``), alternated, each the best of ``repeat``; and whether both gave
-    the same numbers bit for bit."""
+    the same numbers bit for bit. Also the tiled loop writing only the records an environment's
+    step reads (:data:`ENV_RECORDS`), against member by member writing every record (the loop as
+    it ran before both)."""
     from ..data import ieej2022
     from ..simulation import kernel
     from ..simulation.substep_disturbance import SubstepStream
@@ -132,7 +138,7 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
                              int(round(seconds / dual.Ts / 10)), {}),
     }
 
-    def run(workload: str, tiled: bool):
+    def run(workload: str, tiled: bool, records=None):
         """Seconds in the compiled loop for one block, and the block."""
         loop, n, gains = workloads[workload]()
         spent, run_tiled = [], kernel.run_tiled
@@ -145,19 +151,21 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
         threshold = kernel.TILED_FROM
         kernel.run_tiled, kernel.TILED_FROM = timed, 1  # whatever the batch
         try:
-            return loop.run(n, hold=n, **gains), n, sum(spent)
+            return loop.run(n, hold=n, records=records, **gains), n, sum(spent)
         finally:
             kernel.run_tiled, kernel.TILED_FROM = run_tiled, threshold
 
     out = {}
     for name in workloads:
         a, b = run(name, True), run(name, False)
-        turns = [(run(name, True)[2], run(name, False)[2]) for _ in range(repeat)]
-        t_tiled, t_single = min(t for t, _ in turns), min(t for _, t in turns)
+        turns = [(run(name, True)[2], run(name, False)[2], run(name, True, ENV_RECORDS)[2]) for _ in range(repeat)]
+        t_tiled, t_single, t_env = (min(t[i] for t in turns) for i in range(3))
         n = a[1]
         out[f"kernel_{name}_B{batch}_samples_per_s_tiled"] = batch * n / t_tiled
         out[f"kernel_{name}_B{batch}_samples_per_s_member_by_member"] = batch * n / t_single
+        out[f"kernel_{name}_B{batch}_samples_per_s_tiled_env_records"] = batch * n / t_env
         out[f"kernel_{name}_tiled_speedup"] = t_single / t_tiled
+        out[f"kernel_{name}_tiled_env_records_speedup"] = t_single / t_env
         out[f"kernel_{name}_tiled_identical"] = float(all(np.array_equal(getattr(a[0], f), getattr(b[0], f))
                                                           for f in ("z", "y", "u", "uf", "fail_step")))
     return out
