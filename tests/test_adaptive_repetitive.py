@@ -39,6 +39,15 @@ def perez():
     return d, simulate(d, 40 * 78, st).y[0]
 
 
+def test_filter_ss_is_scipy_dlsim(perez):
+    from hdd_rro_env.compensators.afc import input_to_pes_system
+
+    d, w1 = perez
+    for sys in (input_to_pes_system(d), sensitivity_system(d)):
+        _, ref, _ = sg.dlsim(sg.StateSpace(sys.A, sys.B, sys.C, sys.D, dt=sys.dt), w1)
+        assert np.allclose(filter_ss(sys, w1), ref[:, 0], rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
 @pytest.fixture(scope="module")
 def arc_u2(perez):
     d, rec = perez

@@ -42,7 +42,7 @@ from ..data import designs
 from ..data.designs import ARC_STAGES as STAGES
 from ..data.designs import ARCDesign
 from ..simulation import kernel, lti
-from ..simulation.adaptive_filters import rls_fit
+from ..simulation.adaptive_filters import rls_fit, ss_response
 from ..simulation.kernel import ARC_FROZEN, ARC_LMS, ARC_RLS, ARC_ROLE_FORGET, ARC_ROLE_KO, ARC_ROLE_MU, ARC_ROLE_U1
 from ..simulation.lti import StateSpace
 from .afc import AFCCompensator, input_to_pes_system
@@ -84,9 +84,12 @@ def _fir_ss(taps: np.ndarray, dt: float) -> StateSpace:
 
 
 def filter_ss(sys: StateSpace, x: np.ndarray) -> np.ndarray:
-    """Response of a SISO discrete system from rest to ``x`` (scipy.signal.dlsim)."""
-    _, y, _ = sg.dlsim(sg.StateSpace(sys.A, sys.B, sys.C, sys.D, dt=sys.dt), np.asarray(x, dtype=np.float64))
-    return y[:, 0]
+    """Response of a SISO discrete system from rest to ``x`` (compiled; scipy.signal.dlsim's
+    result, tested)."""
+    A = np.ascontiguousarray(sys.A, dtype=np.float64)
+    return ss_response(A, np.ascontiguousarray(np.reshape(sys.B, -1), dtype=np.float64),
+                       np.ascontiguousarray(np.reshape(sys.C, -1), dtype=np.float64), float(np.reshape(sys.D, -1)[0]),
+                       np.ascontiguousarray(x, dtype=np.float64))
 
 
 def tune_fo(g1: StateSpace, w1: np.ndarray, order: int = 36, forget: float = 1.0, hf_hz: float = 3000.0,

@@ -1,4 +1,5 @@
-"""Compiled adaptive FIR updates (numba): LMS and inverse QR-RLS.
+"""Compiled adaptive FIR updates (numba): LMS and inverse QR-RLS, and the response of the
+filters they are tuned through.
 
 Both estimate θ in the linear model δ(k) ≈ ψ(k)ᵀθ from a regressor ψ and a desired value δ
 (Pérez Arancibia et al. eq. 9; Sayed, *Fundamentals of Adaptive Filtering*, 2003, ch. 14). The
@@ -13,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["ring_dot", "lms_update", "inverse_qr_rls_update", "rls_fit"]
+__all__ = ["ring_dot", "lms_update", "inverse_qr_rls_update", "rls_fit", "ss_response"]
 
 
 @njit(cache=True, inline="always")
@@ -113,3 +114,26 @@ def rls_fit(regressor, desired, theta, Ls, lam):
         buf[p] = regressor[k]
         inverse_qr_rls_update(theta, Ls, buf, p, lam, desired[k], work)
     return theta
+
+
+@njit(cache=True)
+def ss_response(A, B, C, D, u):
+    """The response y of the SISO discrete system x ← A x + B u, y = C x + D u from rest to the
+    signal ``u`` (A (n, n), B and C (n,), D a scalar): what ``scipy.signal.dlsim`` computes, the
+    sums in a fixed order and no Python loop over the samples (the records an adaptive filter is
+    tuned on are thousands of samples long)."""
+    n = A.shape[0]
+    x, nx = np.zeros(n), np.empty(n)
+    y = np.empty(u.shape[0])
+    for k in range(u.shape[0]):
+        acc = D * u[k]
+        for i in range(n):
+            acc += C[i] * x[i]
+        y[k] = acc
+        for i in range(n):
+            a = B[i] * u[k]
+            for j in range(n):
+                a += A[i, j] * x[j]
+            nx[i] = a
+        x, nx = nx, x
+    return y
