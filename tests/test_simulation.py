@@ -132,6 +132,18 @@ def test_simulated_nrpes_variance_matches_lyapunov():
     assert np.var(b.y[0, 4000:]) == pytest.approx(model.nrpes_variance(), rel=0.05)
 
 
+def test_fast_cos_is_within_two_ulp_of_the_c_library():
+    from hdd_rro_env.simulation.runout import _FAST_COS_MAX, fast_cos
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-4, 4, 10**5), rng.uniform(-1e7, 1e7, 10**5),
+                        rng.standard_cauchy(10**5) * 3e5,  # a feature's phases, the far tail included
+                        np.arange(-50, 50) * (np.pi / 2), [0.0, -0.0, _FAST_COS_MAX, -_FAST_COS_MAX, 1e300]])
+    out = np.empty_like(x)
+    fast_cos(x, out)
+    assert np.max(np.abs(out - np.cos(x))) <= 2 * np.finfo(float).eps / 2 * 1.0000001
+
+
 def test_track_runout_is_deterministic_and_periodic():
     drive = load_drive("thum2009")
     a, b = TrackRunout(drive, seed=9), TrackRunout(drive, seed=9)

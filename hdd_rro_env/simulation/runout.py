@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.linalg as sla
+from numba import njit
 
 from . import lti
 from .loop import closed_loop_noise_variances, dlyap_doubling
@@ -35,6 +36,61 @@ from .loop import closed_loop_noise_variances, dlyap_doubling
 __all__ = ["RROSpec", "NRROSpec", "TrackRunout", "NRROModel", "RecordedRunout", "load_recorded"]
 
 N_FEATURES = 32  # random Fourier features per coefficient: ρ(Δ) is exact in expectation
+
+# cos of a feature's phase ω·track + θ, |ω·track| up to ~10⁷ rad: the argument reduced by
+# n = round(x·2/π) with π/2 in three parts of 30 significant bits (n·part is exact for |n| < 2²³),
+# then the minimax polynomials of fdlibm's k_cos.c and k_sin.c (Sun Microsystems) on
+# [-π/4, π/4]: within 2 ulp of the C library's cos (tested), in a loop numba vectorizes. libm's
+# cos takes ~10-25 ns an element; a track's table needs 12 736 of them (25-45 % of a
+# track-following episode's time before).
+_PIO2 = (1.570796325802803, 9.920935791635221e-10, 5.170182981794105e-19)
+_2_OVER_PI = 0.6366197723675814
+#: beyond it the reduction is not exact (|n| ≥ 2²²): the C library's cos there
+_FAST_COS_MAX = 2.0**22 * 1.5707963267948966
+_COS = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+        -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)
+_SIN = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+        2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+
+
+@njit(cache=True)
+def fast_cos(x: np.ndarray, out: np.ndarray) -> None:
+    """out = cos(x) elementwise (1-D), within 2 ulp of ``np.cos`` (the reduction above)."""
+    p1, p2, p3 = _PIO2
+    c1, c2, c3, c4, c5, c6 = _COS
+    s1, s2, s3, s4, s5, s6 = _SIN
+    for i in range(x.shape[0]):
+        v = x[i]
+        n = math.floor(v * _2_OVER_PI + 0.5)
+        r = ((v - n * p1) - n * p2) - n * p3
+        z = r * r
+        c = 1.0 - 0.5 * z + z * z * (c1 + z * (c2 + z * (c3 + z * (c4 + z * (c5 + z * c6)))))
+        sn = r + r * z * (s1 + z * (s2 + z * (s3 + z * (s4 + z * (s5 + z * s6)))))
+        q = n - 4.0 * math.floor(n * 0.25)  # the quadrant: cos(r + qπ/2) = c, -s, -c, s
+        val = sn if (q == 1.0 or q == 3.0) else c
+        out[i] = -val if (q == 1.0 or q == 2.0) else val
+    for i in range(x.shape[0]):  # rare: a feature frequency far in the Cauchy tail
+        if not abs(x[i]) < _FAST_COS_MAX:
+            out[i] = math.cos(x[i])
+
+
+@njit(cache=True)
+def _feature_sums(om: np.ndarray, th: np.ndarray, track: float) -> np.ndarray:
+    """Σ_j cos(ω_ij·track + θ_ij) for each row i (the features summed in order)."""
+    n, m = om.shape
+    arg = np.empty(n * m)
+    for i in range(n):
+        for j in range(m):
+            arg[i * m + j] = om[i, j] * track + th[i, j]
+    c = np.empty(n * m)
+    fast_cos(arg, c)
+    out = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(m):
+            acc += c[i * m + j]
+        out[i] = acc
+    return out
 
 
 @dataclass(frozen=True)
@@ -187,7 +243,7 @@ class TrackRunout:
     @staticmethod
     def _gp(feat, track: float) -> np.ndarray:
         om, th = feat
-        return math.sqrt(2.0 / N_FEATURES) * np.cos(om * track + th).sum(axis=1)
+        return math.sqrt(2.0 / N_FEATURES) * _feature_sums(om, th, float(track))
 
     def coefficients(self, track: int) -> np.ndarray:
         """[a_1..a_H, b_1..b_H] in nm for ``track`` (any integer ≥ 0)."""
