@@ -554,13 +554,10 @@ def _store_chunk(lanes, k0, m, NR, out, rbuf, ubuf, fbuf, has_lin):
                     out.fine[b, k0 * NR + i, iq] = fbuf[i, iq, ln]
 
 
-#: the per-sample records in the order of the tiled loop's record buffer
-_PER_SAMPLE = ("z", "y", "uf", "ul", "rro", "nrro", "a", "ar")
-
-
 @njit(cache=True, inline="always")
 def _record(out, i):
-    """The per-sample record number ``i`` of :data:`_PER_SAMPLE`."""
+    """Per-sample record number ``i`` of z, y, uf, ul, rro, nrro, a, ar (the order of the tiled
+    loop's record buffer)."""
     if i == 0:
         return out.z
     if i == 1:
@@ -580,7 +577,7 @@ def _record(out, i):
 
 @njit(cache=True, inline="always")
 def _recorded(out):
-    """Which per-sample records (:data:`_PER_SAMPLE`) were asked for: those of nonzero width."""
+    """Which per-sample records (:func:`_record`'s order) were asked for: those of nonzero width."""
     rec = np.empty(8, dtype=np.bool_)
     for i in range(8):
         rec[i] = _record(out, i).shape[1] > 0
