@@ -87,7 +87,6 @@ PREFETCH_BYTES = 256 * 2**20
 _BAND_LOG_RANGE = (-6.0, 2.0)
 
 
-
 def _options_key(options: dict | None):
     """A hashable key of reset ``options`` (equal keys: equal episodes), or None when they hold
     something without a faithful text form (such a member computes its own episode)."""

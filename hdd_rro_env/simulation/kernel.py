@@ -97,8 +97,8 @@ LoopState = namedtuple("LoopState", "xf xc xh sector xm active")
 #: sensor noise (nm), w (B,n·N·R) plant-input signal per substep (path 0's input unit), dfine
 #: (B,n·N·R) output disturbance per substep (nm; (B,0): none)
 Inputs = namedtuple("Inputs", "table mPhi mG mC mse em d n w dfine")
-#: per-sample outputs (B,n) — u (B,n·N·R), fine (B,n·N·R,nq) or (B,0,nq) when not recorded — and
-#: fail_step (B,) int (-1: none)
+#: per-sample outputs (B,n) — u (B,n·N·R), fine (B,n·N·R,nq) — and fail_step (B,) int (-1: none);
+#: a record of width 0 ((B,0), fine (B,0,nq)) was not asked for and is not written
 Records = namedtuple("Records", "z y u uf ul rro nrro a ar fine fail_step")
 #: one compensator slot: its params, per-member state and this block's gains
 Stage = namedtuple("Stage", "params state gains")
