@@ -21,7 +21,7 @@ import time
 from contextlib import contextmanager
 
 __all__ = ["PRELOAD", "THREAD_VARS", "WorkerDied", "cap_workers", "default_workers", "describe_exit",
-           "die_with_parent", "forkserver"]
+           "die_with_parent", "forkserver", "init_pool_worker", "single_threaded"]
 
 #: what the fork server imports once, so every worker starts with it (hdd_rro_env.harnesses.worker_start)
 PRELOAD = ["hdd_rro_env.harnesses.worker_start"]
@@ -43,7 +43,7 @@ class WorkerDied(RuntimeError):
     """A worker process ended while it had work (killed by a signal, or out of memory)."""
 
 
-def _single_threaded() -> None:
+def single_threaded() -> None:
     """A worker uses one thread (the pool supplies the parallelism)."""
     for var in THREAD_VARS:
         os.environ[var] = "1"
@@ -80,10 +80,10 @@ def die_with_parent() -> None:
     threading.Thread(target=watch, name="hdd-rro-parent-watch", daemon=True).start()
 
 
-def _worker_start() -> None:
+def init_pool_worker() -> None:
     """A process-backend worker: one thread, ends with its parent, and leaves Ctrl-C to the
     parent (which ends the workers itself)."""
-    _single_threaded()
+    single_threaded()
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -118,7 +118,7 @@ def forkserver():
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(PRELOAD)
     saved = {v: os.environ.get(v) for v in THREAD_VARS}
-    _single_threaded()
+    single_threaded()
     try:
         yield ctx
     finally:

@@ -85,6 +85,8 @@ PREFETCH_BYTES = 256 * 2**20
 
 #: the range of a band-power feature, log10(RMS / pes_obs_scale)
 _BAND_LOG_RANGE = (-6.0, 2.0)
+#: the runout records a step's ``info`` reports (kept beside the compensator's ``records_read``)
+INFO_RECORDS = ("rro", "nrro_out")
 
 
 def _options_key(options: dict | None):
@@ -188,7 +190,7 @@ class BatchedCore:
                                else c.episode_ms * 1e-3)
         # the loop's records a step reads: the compensator's error signal and the runout parts
         # info reports (the compiled loop skips the others)
-        self._records = (*self.compensator.records_read, "rro", "nrro_out")
+        self._records = (*self.compensator.records_read, *INFO_RECORDS)
         self.guard_box = None  # (lo, hi) of the guard (EnvConfig.guard_ratio), or None
         if c.guard_ratio is not None:
             if self.compensator.frozen_addon(self.compensator.nominal_gains) is None:

@@ -41,13 +41,13 @@ from contextlib import contextmanager
 
 from ..processes import (
     WorkerDied,
-    _single_threaded,
-    _worker_start,
     cap_workers,
     default_workers,
     describe_exit,
     die_with_parent,
     forkserver,
+    init_pool_worker,
+    single_threaded,
 )
 
 __all__ = ["BACKENDS", "DEFAULT_BACKEND", "run_tasks", "default_workers", "backend_for", "WorkerDied",
@@ -92,7 +92,7 @@ def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int
     the next free worker."""
     out: list = [None] * len(tasks)
     with forkserver() as ctx:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_start)
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_pool_worker)
         procs: dict = {}  # the workers the submissions start, kept to name a dead one
         try:
             futures = {}
@@ -249,7 +249,7 @@ def _run_ray(fn: Callable, tasks: Sequence, order: list[int], workers: int, prog
         @ray.remote(num_cpus=1)
         class _Worker:
             def __init__(self) -> None:
-                _single_threaded()
+                single_threaded()
 
             def run(self, f, task):
                 return f(task)

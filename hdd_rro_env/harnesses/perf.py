@@ -17,8 +17,10 @@ from contextlib import contextmanager
 import numpy as np
 import scipy.signal as sg
 
+from ..compensators.base import Compensator
 from ..compensators.group_filter import GroupFilter
 from ..data.designs import THUM2009
+from ..envs.core import INFO_RECORDS
 from ..simulation.loop import load_drive
 from ..simulation.simulate import RunoutStream, ServoLoop
 
@@ -108,7 +110,7 @@ def dual_stage_speed(seconds: float = 0.2, repeat: int = 5) -> dict:
 
 
 #: the records an environment's step keeps with a compensator that reads the PES alone
-ENV_RECORDS = ("y", "rro", "nrro_out")
+ENV_RECORDS = (*Compensator.records_read, *INFO_RECORDS)
 
 
 def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) -> dict:
