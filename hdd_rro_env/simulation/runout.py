@@ -41,8 +41,8 @@ N_FEATURES = 32  # random Fourier features per coefficient: ρ(Δ) is exact in e
 # n = round(x·2/π) with π/2 in three parts of 30 significant bits (n·part is exact for |n| < 2²³),
 # then the minimax polynomials of fdlibm's k_cos.c and k_sin.c (Sun Microsystems) on
 # [-π/4, π/4]: within 2 ulp of the C library's cos (tested), in a loop numba vectorizes. libm's
-# cos takes ~10-25 ns an element; a track's table needs 12 736 of them (25-45 % of a
-# track-following episode's time before).
+# cos takes ~10-25 ns an element; a track's table needs 12 736 of them (20-35 % of a
+# track-following or seeking episode's time at B = 256 before, profiled).
 _PIO2 = (1.570796325802803, 9.920935791635221e-10, 5.170182981794105e-19)
 _2_OVER_PI = 0.6366197723675814
 #: beyond it the reduction is not exact (|n| ≥ 2²²): the C library's cos there
