@@ -377,7 +377,7 @@ MIN_TILE = 4
 #: below it the tiled loop was not reliably faster (``perf.tiled_kernel_speed`` on a busy 2-core
 #: machine: thum2009 with the group filter 0.66–0.94× member by member's speed at 8 members, 0.84×
 #: at 16, 1.37× at 32; the dual-stage loop 0.68–2.0× at 8, 1.5× at 16, 1.8× at 32)
-TILED_FROM = 32
+TILED_FROM = 16
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
 
@@ -720,24 +720,63 @@ def _plant_input(u, cmd, Du0, Du1, wj):
 
 
 @njit(cache=True, inline="always")
-def _step_blocks(s0, s1, f, iq, j0, j1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, wj):
-    """One substep of the blocks j0:j1 (those feeding fine output ``iq``; its value into f):
-    [s0, s1] ← a2·[s0, s1] + gin + Bw·w."""
-    for ln in range(f.shape[0]):
-        f[ln] = 0.0
-    for jb in range(j0, j1):
-        for ln in range(f.shape[0]):
-            x0 = s0[jb, ln]
-            x1 = s1[jb, ln]
-            f[ln] += Cq0[iq, jb, ln] * x0 + Cq1[iq, jb, ln] * x1
-            acc0 = gin0[jb, ln] + Bw0[jb, ln] * wj[ln]
-            acc1 = gin1[jb, ln] + Bw1[jb, ln] * wj[ln]
-            acc0 += a2[0, jb, ln] * x0
-            acc0 += a2[1, jb, ln] * x1
-            acc1 += a2[2, jb, ln] * x0
-            acc1 += a2[3, jb, ln] * x1
-            s0[jb, ln] = acc0
-            s1[jb, ln] = acc1
+def _block_substeps(i0, R, s0, s1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, Cu, Du0, Du1, cmd, wbuf, u0j, has_rptc, wR,
+                    ubuf, fbuf, rec_u, rec_fine, cu_lo, cu_hi, grp):
+    """The R substeps i0 … i0+R-1 of a plant in 2×2 blocks, the commands held: each block
+    [s0, s1] ← a2·[s0, s1] + gin + Bw·w_r, one block through all R substeps before the next (the
+    blocks are uncoupled, so each block's coefficients stay in the first-level cache). The plant
+    input u_r = Du0·c_0 + Du1·w_r + Σ Cu·x_r and each fine output f_r = Σ Cq·x_r (taken before the
+    substep) are accumulated block after block in the order of :func:`_run_members`, so the same
+    numbers bit for bit; neither is computed when not recorded."""
+    T = s0.shape[1]
+    for r in range(R):
+        for ln in range(T):
+            wR[r, ln] = wbuf[i0 + r, ln]
+            if has_rptc:
+                wR[r, ln] += u0j[ln]
+        if rec_u:
+            _plant_input(ubuf[i0 + r], cmd, Du0, Du1, wR[r])
+    jb_u0, jb_u1 = (cu_lo // 2, (cu_hi + 1) // 2) if rec_u else (0, 0)
+    for iq in range(grp.shape[0] - 1):
+        if rec_fine:
+            for r in range(R):
+                for ln in range(T):
+                    fbuf[i0 + r, iq, ln] = 0.0
+        for jb in range(grp[iq], grp[iq + 1]):
+            in_u = jb_u0 <= jb < jb_u1
+            r0 = 0
+            # two substeps a pass while no output of the block is recorded between them: its
+            # coefficients and state are read once for both
+            while r0 + 1 < R and not (in_u or rec_fine):
+                for ln in range(T):
+                    g0, g1, b0, b1 = gin0[jb, ln], gin1[jb, ln], Bw0[jb, ln], Bw1[jb, ln]
+                    c0, c1, c2, c3 = a2[0, jb, ln], a2[1, jb, ln], a2[2, jb, ln], a2[3, jb, ln]
+                    x0, x1 = _block_update(s0[jb, ln], s1[jb, ln], g0, g1, b0, b1, c0, c1, c2, c3, wR[r0, ln])
+                    s0[jb, ln], s1[jb, ln] = _block_update(x0, x1, g0, g1, b0, b1, c0, c1, c2, c3, wR[r0 + 1, ln])
+                r0 += 2
+            for r in range(r0, R):
+                for ln in range(T):
+                    x0 = s0[jb, ln]
+                    x1 = s1[jb, ln]
+                    if in_u:
+                        ubuf[i0 + r, ln] += Cu[2 * jb, ln] * x0 + Cu[2 * jb + 1, ln] * x1
+                    if rec_fine:
+                        fbuf[i0 + r, iq, ln] += Cq0[iq, jb, ln] * x0 + Cq1[iq, jb, ln] * x1
+                    s0[jb, ln], s1[jb, ln] = _block_update(x0, x1, gin0[jb, ln], gin1[jb, ln], Bw0[jb, ln],
+                                                           Bw1[jb, ln], a2[0, jb, ln], a2[1, jb, ln], a2[2, jb, ln],
+                                                           a2[3, jb, ln], wR[r, ln])
+
+
+@njit(cache=True, inline="always")
+def _block_update(x0, x1, g0, g1, b0, b1, a00, a01, a10, a11, w):
+    """One substep of one 2×2 block: [x0, x1] ← a·[x0, x1] + g + b·w (g: the commands' part)."""
+    acc0 = g0 + b0 * w
+    acc1 = g1 + b1 * w
+    acc0 += a00 * x0
+    acc0 += a01 * x1
+    acc1 += a10 * x0
+    acc1 += a11 * x1
+    return acc0, acc1
 
 
 @njit(cache=True, inline="always")
@@ -792,6 +831,7 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
     h_lo, h_hi = plant.Ah_lo[b0], plant.Ah_hi[b0]
     grp = plant.grp[b0]
     rec_fine = out.fine.shape[1] > 0
+    rec_u = out.u.shape[1] > 0
     has_dfine = inputs.dfine.shape[1] > 0
     # gathered, member-last
     s0, s1 = np.empty((nb2, T)), np.empty((nb2, T))
@@ -815,15 +855,16 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
     dirty = np.empty(T, dtype=np.int64)
     alive = np.ones(T, dtype=np.bool_)
     bad = np.zeros(T, dtype=np.int64)
-    for ln in range(T):
-        b = lanes[ln]
-        if blk:
-            _gather_blocks(ln, b, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1)
-        else:
-            _gather_rows(ln, b, plant, loop, x, A, Bw, Cy, Cq)
-        _gather_drive(ln, b, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh)
-        _gather_states(ln, b, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec,
-                       azi, tb, dirty)
+    # each bundle is handed to a helper once per tile, not once per member: numba counts a
+    # reference to every array of a bundle each time one is passed (an atomic add and subtract
+    # per array), which per member cost more than the members' samples of a decision interval
+    if blk:
+        _gather_blocks(lanes, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1)
+    else:
+        _gather_rows(lanes, plant, loop, x, A, Bw, Cy, Cq)
+    _gather_drive(lanes, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh)
+    _gather_states(lanes, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec, azi,
+                   tb, dirty)
     # per-sample work arrays
     sk = np.empty(T, dtype=np.int64)
     rk, mk, ek, zk, yk, uf, e = np.empty(T), np.empty(T), np.empty(T), np.empty(T), np.empty(T), np.empty(T), \
@@ -840,6 +881,7 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
     fbuf = np.empty((_CHUNK * NR if rec_fine else 0, nq, T))
     v, cmd = np.empty((P, T)), np.empty((P, T))
     gin0, gin1 = np.empty((nb2, T)), np.empty((nb2, T))
+    wR = np.empty((R if blk else 0, T))
     tmpf, tmpc, tmph = np.empty((nr, T)), np.empty((nc, T)), np.empty((nh, T))
     u0 = np.zeros((T, max(N, 2)))
     lp = linear.params
@@ -929,13 +971,16 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
             _saturate(cmd, umax)
             if blk:
                 _block_command_inputs(gin0, gin1, Bv, cmd)
+                _block_substeps((kk * N + j) * R, R, s0, s1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, Cu, Du0, Du1, cmd,
+                                wbuf, u0[:, j], has_rptc, wR, ubuf, fbuf, rec_u, rec_fine, cu_lo, cu_hi, grp)
+                continue
             for r in range(R):
                 idx = (kk * N + j) * R + r  # the substep within the chunk
                 for ln in range(T):
                     wj[ln] = wbuf[idx, ln]
                     if has_rptc:
                         wj[ln] += u0[ln, j]
-                if rec_fine and not blk:
+                if rec_fine:
                     for iq in range(nq):
                         for ln in range(T):
                             f[ln] = 0.0
@@ -943,24 +988,12 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
                         for ln in range(T):
                             fbuf[idx, iq, ln] = f[ln]
                 _plant_input(u, cmd, Du0, Du1, wj)
-                if blk:
-                    for jb in range(cu_lo // 2, (cu_hi + 1) // 2):
-                        for ln in range(T):
-                            u[ln] += Cu[2 * jb, ln] * s0[jb, ln] + Cu[2 * jb + 1, ln] * s1[jb, ln]
-                else:
-                    for i in range(cu_lo, cu_hi):
-                        for ln in range(T):
-                            u[ln] += Cu[i, ln] * x[i, ln]
+                for i in range(cu_lo, cu_hi):
+                    for ln in range(T):
+                        u[ln] += Cu[i, ln] * x[i, ln]
                 for ln in range(T):
                     ubuf[idx, ln] = u[ln]
-                if blk:
-                    for iq in range(grp.shape[0] - 1):
-                        _step_blocks(s0, s1, f, iq, grp[iq], grp[iq + 1], gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, wj)
-                        if rec_fine:
-                            for ln in range(T):
-                                fbuf[idx, iq, ln] = f[ln]
-                else:
-                    _step_rows(x, tmpf, A, lo, hi, Bv, Bw, cmd, wj)
+                _step_rows(x, tmpf, A, lo, hi, Bv, Bw, cmd, wj)
         for ln in range(T):
             rbuf[0, kk, ln], rbuf[1, kk, ln], rbuf[2, kk, ln], rbuf[3, kk, ln] = zk[ln], yk[ln], uf[ln], ul[ln]
             rbuf[4, kk, ln], rbuf[5, kk, ln], rbuf[6, kk, ln], rbuf[7, kk, ln] = rk[ln], mk[ln], ak[ln], ar[ln]
@@ -977,141 +1010,155 @@ def _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filte
         if n_bad == 0:
             continue
         for ln in range(T):
-            if alive[ln] and bad[ln]:
+            bad[ln] = 1 if alive[ln] and bad[ln] != 0 else 0  # the members failing now
+            if bad[ln]:
                 b = lanes[ln]
                 alive[ln] = False
                 n_alive -= 1
                 loop.active[b] = False
                 out.fail_step[b] = k
-                _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi,
-                                tb, dirty)
-                _rest_lane(ln, s0, s1, x, xc, xh, xm, gp)
+        _scatter_lanes(lanes, bad, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb,
+                       dirty)
+        _rest_lanes(bad, s0, s1, x, xc, xh, xm, gp)
         if n_alive == 0:
             if kk != _CHUNK - 1 and k != n_steps - 1:
                 _store_chunk(lanes, k - kk, kk + 1, NR, out, rbuf, ubuf, fbuf, has_lin)
             break
+    _scatter_lanes(lanes, alive, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb,
+                   dirty)
     for ln in range(T):
+        if not alive[ln]:  # its lane went on writing after the failure
+            _zero_from(out.fail_step[lanes[ln]] + 1, lanes[ln], NR, out)
+
+
+@njit(cache=True, inline="always")
+def _gather_blocks(lanes, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1):
+    """Each lane's member's plant in 2×2 blocks (state and coefficients) into its lane."""
+    for ln in range(lanes.shape[0]):
         b = lanes[ln]
-        if alive[ln]:
-            _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb,
-                            dirty)
-        else:  # its lane went on writing after the failure
-            _zero_from(out.fail_step[b] + 1, b, NR, out)
-
-
-@njit(cache=True, inline="always")
-def _gather_blocks(ln, b, plant, loop, s0, s1, a2, Bw0, Bw1, Cy0, Cy1, Cq0, Cq1):
-    """Member ``b``'s plant in 2×2 blocks (state and coefficients) into lane ``ln``."""
-    xf = loop.xf[b]
-    for jb in range(s0.shape[0]):
-        i0 = 2 * jb
-        s0[jb, ln], s1[jb, ln] = xf[i0], xf[i0 + 1]
-        for c in range(4):
-            a2[c, jb, ln] = plant.a2[b, c, jb]
-        Bw0[jb, ln], Bw1[jb, ln] = plant.Bw[b, i0], plant.Bw[b, i0 + 1]
-        Cy0[jb, ln], Cy1[jb, ln] = plant.Cy[b, i0], plant.Cy[b, i0 + 1]
-        for iq in range(Cq0.shape[0]):
-            Cq0[iq, jb, ln], Cq1[iq, jb, ln] = plant.Cq[b, iq, i0], plant.Cq[b, iq, i0 + 1]
-
-
-@njit(cache=True, inline="always")
-def _gather_rows(ln, b, plant, loop, x, A, Bw, Cy, Cq):
-    """Member ``b``'s plant in rows (state, each row's nonzero span of A) into lane ``ln``."""
-    for i in range(x.shape[0]):
-        x[i, ln] = loop.xf[b, i]
-        for m in range(plant.Af_lo[b, i], plant.Af_hi[b, i]):
-            A[i, m, ln] = plant.Af[b, i, m]
-        Bw[i, ln], Cy[i, ln] = plant.Bw[b, i], plant.Cy[b, i]
-        for iq in range(Cq.shape[0]):
-            Cq[iq, i, ln] = plant.Cq[b, iq, i]
-
-
-@njit(cache=True, inline="always")
-def _gather_drive(ln, b, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh):
-    """Member ``b``'s plant inputs and outputs, controller and command filters into lane ``ln``."""
-    P = Dc.shape[0]
-    for i in range(Cu.shape[0]):
-        Cu[i, ln] = plant.Cu[b, i]
-        for p in range(P):
-            Bv[i, p, ln] = plant.Bv[b, i, p]
-    for p in range(P):
-        Du0[p, ln], umax[p, ln], Dc[p, ln] = plant.Du0[b, p], plant.umax[b, p], plant.Dc[b, p]
-        for i in range(Cc.shape[1]):
-            Cc[p, i, ln] = plant.Cc[b, p, i]
-        for i in range(Ch.shape[1]):
-            Ch[p, i, ln] = plant.Ch[b, p, i]
-        for i in range(P):
-            Dh[p, i, ln] = plant.Dh[b, p, i]
-    Du1[ln] = plant.Du1[b]
-    for i in range(Bc.shape[0]):
-        Bc[i, ln] = plant.Bc[b, i]
-        for j in range(Bc.shape[0]):
-            Ac[i, j, ln] = plant.Ac[b, i, j]
-    for i in range(Bh.shape[0]):
-        for m in range(plant.Ah_lo[b, i], plant.Ah_hi[b, i]):
-            Ah[i, m, ln] = plant.Ah[b, i, m]
-        for p in range(P):
-            Bh[i, p, ln] = plant.Bh[b, i, p]
-
-
-@njit(cache=True, inline="always")
-def _gather_states(ln, b, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec, azi,
-                   tb, dirty):
-    """Member ``b``'s controller, filter and mode states, its NRRO modes, group-filter state and
-    slot counters into lane ``ln``."""
-    for i in range(xc.shape[0]):
-        xc[i, ln] = loop.xc[b, i]
-    for i in range(xh.shape[0]):
-        xh[i, ln] = loop.xh[b, i]
-    for m in range(xm.shape[0]):
-        for r in range(2):
-            xm[m, r, ln] = loop.xm[b, m, r]
-            mG[m, r, ln], mC[m, r, ln] = inputs.mG[b, m, r], inputs.mC[b, m, r]
-            for c in range(2):
-                mPhi[m, r, c, ln] = inputs.mPhi[b, m, r, c]
-    mse[ln] = inputs.mse[b]
-    for i in range(gp.shape[0]):
-        gp[i, 0, ln], gp[i, 1, ln] = group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1]
-    sec[ln] = loop.sector[b]
-    azi[ln] = afc.state.zi[b]
-    tb[ln] = arc.state.t[b]
-    dirty[ln] = rptc.state.dirty[b]
-
-
-@njit(cache=True, inline="always")
-def _scatter_member(ln, b, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb, dirty):
-    """Lane ``ln``'s carried states back into member ``b``'s."""
-    xf = loop.xf[b]
-    if blk:
         for jb in range(s0.shape[0]):
-            xf[2 * jb], xf[2 * jb + 1] = s0[jb, ln], s1[jb, ln]
-    else:
-        for i in range(x.shape[0]):
-            xf[i] = x[i, ln]
-    for i in range(xc.shape[0]):
-        loop.xc[b, i] = xc[i, ln]
-    for i in range(xh.shape[0]):
-        loop.xh[b, i] = xh[i, ln]
-    for m in range(xm.shape[0]):
-        loop.xm[b, m, 0], loop.xm[b, m, 1] = xm[m, 0, ln], xm[m, 1, ln]
-    for i in range(gp.shape[0]):
-        group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1] = gp[i, 0, ln], gp[i, 1, ln]
-    loop.sector[b] = sec[ln]
-    afc.state.zi[b] = azi[ln]
-    arc.state.t[b] = tb[ln]
-    rptc.state.dirty[b] = dirty[ln]
+            i0 = 2 * jb
+            s0[jb, ln], s1[jb, ln] = loop.xf[b, i0], loop.xf[b, i0 + 1]
+            for c in range(4):
+                a2[c, jb, ln] = plant.a2[b, c, jb]
+            Bw0[jb, ln], Bw1[jb, ln] = plant.Bw[b, i0], plant.Bw[b, i0 + 1]
+            Cy0[jb, ln], Cy1[jb, ln] = plant.Cy[b, i0], plant.Cy[b, i0 + 1]
+            for iq in range(Cq0.shape[0]):
+                Cq0[iq, jb, ln], Cq1[iq, jb, ln] = plant.Cq[b, iq, i0], plant.Cq[b, iq, i0 + 1]
 
 
 @njit(cache=True, inline="always")
-def _rest_lane(ln, s0, s1, x, xc, xh, xm, gp):
-    """A stopped member's lane at rest: it keeps computing, on zeros, until the tile ends."""
-    for a in (s0, s1, x, xc, xh):
-        for i in range(a.shape[0]):
-            a[i, ln] = 0.0
-    for m in range(xm.shape[0]):
-        xm[m, 0, ln], xm[m, 1, ln] = 0.0, 0.0
-    for i in range(gp.shape[0]):
-        gp[i, 0, ln], gp[i, 1, ln] = 0.0, 0.0
+def _gather_rows(lanes, plant, loop, x, A, Bw, Cy, Cq):
+    """Each lane's member's plant in rows (state, each row's nonzero span of A) into its lane."""
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        for i in range(x.shape[0]):
+            x[i, ln] = loop.xf[b, i]
+            for m in range(plant.Af_lo[b, i], plant.Af_hi[b, i]):
+                A[i, m, ln] = plant.Af[b, i, m]
+            Bw[i, ln], Cy[i, ln] = plant.Bw[b, i], plant.Cy[b, i]
+            for iq in range(Cq.shape[0]):
+                Cq[iq, i, ln] = plant.Cq[b, iq, i]
+
+
+@njit(cache=True, inline="always")
+def _gather_drive(lanes, plant, Bv, Cu, Du0, Du1, umax, Ac, Bc, Cc, Dc, Ah, Bh, Ch, Dh):
+    """Each lane's member's plant inputs and outputs, controller and command filters into its lane."""
+    P = Dc.shape[0]
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        for i in range(Cu.shape[0]):
+            Cu[i, ln] = plant.Cu[b, i]
+            for p in range(P):
+                Bv[i, p, ln] = plant.Bv[b, i, p]
+        for p in range(P):
+            Du0[p, ln], umax[p, ln], Dc[p, ln] = plant.Du0[b, p], plant.umax[b, p], plant.Dc[b, p]
+            for i in range(Cc.shape[1]):
+                Cc[p, i, ln] = plant.Cc[b, p, i]
+            for i in range(Ch.shape[1]):
+                Ch[p, i, ln] = plant.Ch[b, p, i]
+            for i in range(P):
+                Dh[p, i, ln] = plant.Dh[b, p, i]
+        Du1[ln] = plant.Du1[b]
+        for i in range(Bc.shape[0]):
+            Bc[i, ln] = plant.Bc[b, i]
+            for j in range(Bc.shape[0]):
+                Ac[i, j, ln] = plant.Ac[b, i, j]
+        for i in range(Bh.shape[0]):
+            for m in range(plant.Ah_lo[b, i], plant.Ah_hi[b, i]):
+                Ah[i, m, ln] = plant.Ah[b, i, m]
+            for p in range(P):
+                Bh[i, p, ln] = plant.Bh[b, i, p]
+
+
+@njit(cache=True, inline="always")
+def _gather_states(lanes, loop, inputs, group_filter, afc, arc, rptc, xc, xh, xm, mPhi, mG, mC, mse, gp, sec, azi,
+                   tb, dirty):
+    """Each lane's member's controller, filter and mode states, its NRRO modes, group-filter
+    state and slot counters into its lane."""
+    for ln in range(lanes.shape[0]):
+        b = lanes[ln]
+        for i in range(xc.shape[0]):
+            xc[i, ln] = loop.xc[b, i]
+        for i in range(xh.shape[0]):
+            xh[i, ln] = loop.xh[b, i]
+        for m in range(xm.shape[0]):
+            for r in range(2):
+                xm[m, r, ln] = loop.xm[b, m, r]
+                mG[m, r, ln], mC[m, r, ln] = inputs.mG[b, m, r], inputs.mC[b, m, r]
+                for c in range(2):
+                    mPhi[m, r, c, ln] = inputs.mPhi[b, m, r, c]
+        mse[ln] = inputs.mse[b]
+        for i in range(gp.shape[0]):
+            gp[i, 0, ln], gp[i, 1, ln] = group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1]
+        sec[ln] = loop.sector[b]
+        azi[ln] = afc.state.zi[b]
+        tb[ln] = arc.state.t[b]
+        dirty[ln] = rptc.state.dirty[b]
+
+
+@njit(cache=True, inline="always")
+def _scatter_lanes(lanes, which, blk, loop, group_filter, afc, arc, rptc, s0, s1, x, xc, xh, xm, gp, sec, azi, tb,
+                   dirty):
+    """The carried states of the lanes ``which`` marks back into their members'."""
+    for ln in range(lanes.shape[0]):
+        if not which[ln]:
+            continue
+        b = lanes[ln]
+        if blk:
+            for jb in range(s0.shape[0]):
+                loop.xf[b, 2 * jb], loop.xf[b, 2 * jb + 1] = s0[jb, ln], s1[jb, ln]
+        else:
+            for i in range(x.shape[0]):
+                loop.xf[b, i] = x[i, ln]
+        for i in range(xc.shape[0]):
+            loop.xc[b, i] = xc[i, ln]
+        for i in range(xh.shape[0]):
+            loop.xh[b, i] = xh[i, ln]
+        for m in range(xm.shape[0]):
+            loop.xm[b, m, 0], loop.xm[b, m, 1] = xm[m, 0, ln], xm[m, 1, ln]
+        for i in range(gp.shape[0]):
+            group_filter.state.gp[b, i, 0], group_filter.state.gp[b, i, 1] = gp[i, 0, ln], gp[i, 1, ln]
+        loop.sector[b] = sec[ln]
+        afc.state.zi[b] = azi[ln]
+        arc.state.t[b] = tb[ln]
+        rptc.state.dirty[b] = dirty[ln]
+
+
+@njit(cache=True, inline="always")
+def _rest_lanes(which, s0, s1, x, xc, xh, xm, gp):
+    """Stopped members' lanes (``which``) at rest: they keep computing, on zeros, until the tile
+    ends."""
+    for ln in range(which.shape[0]):
+        if not which[ln]:
+            continue
+        for a in (s0, s1, x, xc, xh):
+            for i in range(a.shape[0]):
+                a[i, ln] = 0.0
+        for m in range(xm.shape[0]):
+            xm[m, 0, ln], xm[m, 1, ln] = 0.0, 0.0
+        for i in range(gp.shape[0]):
+            gp[i, 0, ln], gp[i, 1, ln] = 0.0, 0.0
 
 
 @njit(cache=True, fastmath=_FASTMATH)
