@@ -225,6 +225,9 @@ def _perf(args) -> int:
               f"same numbers: {'yes' if r[k + '_tiled_identical'] == 1.0 else 'NO'}")
         print(f"  {'':<10} {r[k + '_B128_samples_per_s_tiled_env_records']:>12,.0f} samples/s batch-innermost with "
               f"the env's records only  {r[k + '_tiled_env_records_speedup']:.2f}× member by member with all")
+    k = "kernel_thum2009_B128_samples_per_s_decision_calls"
+    print(f"  {'':<10} {r[k + '_tiled_env_records']:>12,.0f} vs {r[k + '_member_by_member']:>12,.0f} samples/s in "
+          f"calls of one decision interval (as an env step)  {r['kernel_thum2009_decision_calls_speedup']:.2f}×")
     print("ieej2022 dual-stage benchmark (VCM + PZT, plants and disturbances at Ts/20 = 0.99 µs), case 2")
     print(f"  samples/s (whole simulation)   {r['ieej2022_samples_per_s']:,.0f}  "
           f"({r['ieej2022_realtime_factor']:.1f}× real time)")

@@ -286,6 +286,7 @@ def test_perf_cli_reports_the_ratios_as_json(capsys):
     for w in ("thum2009", "ieej2022"):  # batch-innermost and member by member: the same numbers
         assert r[f"kernel_{w}_tiled_identical"] == 1.0 and r[f"kernel_{w}_tiled_speedup"] > 0
         assert r[f"kernel_{w}_tiled_env_records_speedup"] > 0
+    assert r["kernel_thum2009_decision_calls_speedup"] > 0
     assert r["vector_env_parallel_speedup"] > 0 and r["vector_env_parallel_ceiling"] > 0
 
 

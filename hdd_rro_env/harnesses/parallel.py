@@ -28,6 +28,7 @@ tasks. A worker that dies raises :class:`WorkerDied` naming it and its signal.
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -178,8 +179,10 @@ def ray_session(cpus: int | None, env_vars: Sequence[str] = ("NUMBA_CACHE_DIR",)
     --block`` under a keeper (:mod:`hdd_rro_env.harnesses.ray_head`) in a session of its own, a child that
     gets SIGTERM when this process ends however it ends (SIGKILL included) and then ends every
     process of the cluster: a cluster that ``ray.init`` starts itself leaves two of its helpers
-    running for a minute when the driver is killed. ``env_vars`` go to the workers in the runtime
-    environment."""
+    running for a minute when the driver is killed. The local cluster requires a token of its
+    own (Ray's token authentication, on by default from Ray 2.61): a random one, given to the head
+    and to this process only for the block, so nothing else on the machine can use the cluster.
+    ``env_vars`` go to the workers in the runtime environment."""
     try:
         import ray
     except ImportError:
@@ -188,10 +191,11 @@ def ray_session(cpus: int | None, env_vars: Sequence[str] = ("NUMBA_CACHE_DIR",)
         yield ray
         return
     runtime_env = {"env_vars": {k: os.environ[k] for k in env_vars if k in os.environ}}
-    address, head = os.environ.get("RAY_ADDRESS"), None
+    address, head, token = os.environ.get("RAY_ADDRESS"), None, {}
     if address:
         check_ray_address(address)
     else:
+        token = {"RAY_AUTH_TOKEN": secrets.token_hex(32)}
         port = _free_port()
         exe = os.path.join(os.path.dirname(sys.executable), "ray")
         keeper = os.path.join(os.path.dirname(__file__), "ray_head.py")
@@ -200,8 +204,11 @@ def ray_session(cpus: int | None, env_vars: Sequence[str] = ("NUMBA_CACHE_DIR",)
         if cpus:
             cmd += ["--num-cpus", str(cpus)]
         head = subprocess.Popen(cmd, start_new_session=True, preexec_fn=_end_with_this_process,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                env={**os.environ, **token}, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE)
         address = f"127.0.0.1:{port}"
+    saved = {k: os.environ.get(k) for k in token}
+    os.environ.update(token)  # for ray.init and the driver's calls to the cluster
     try:
         if head is not None:
             _wait_for_head(head, port, start_timeout_s)
@@ -215,6 +222,11 @@ def ray_session(cpus: int | None, env_vars: Sequence[str] = ("NUMBA_CACHE_DIR",)
         finally:
             ray.shutdown()
     finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
         if head is not None:
             head.terminate()
             try:

@@ -121,7 +121,8 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
     another (``kernel.run_loop``), alternated, each the best of ``repeat``; and whether both gave
     the same numbers bit for bit. Also the tiled loop writing only the records an environment's
     step reads (:data:`ENV_RECORDS`), against member by member writing every record (the loop as
-    it ran before both)."""
+    it ran before both), on long calls and, for thum2009, in calls of one decision interval (as
+    an environment step calls it; the fixed cost of a call counts there)."""
     from ..data import ieej2022
     from ..simulation import kernel
     from ..simulation.substep_disturbance import SubstepStream
@@ -140,8 +141,9 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
                              int(round(seconds / dual.Ts / 10)), {}),
     }
 
-    def run(workload: str, tiled: bool, records=None):
-        """Seconds in the compiled loop for one block, and the block."""
+    def run(workload: str, tiled: bool, records=None, calls: int = 1):
+        """Seconds in the compiled loop for ``n`` samples in ``calls`` equal calls, the last
+        call's block and ``n``."""
         loop, n, gains = workloads[workload]()
         spent, run_tiled = [], kernel.run_tiled
 
@@ -153,7 +155,10 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
         threshold = kernel.TILED_FROM
         kernel.run_tiled, kernel.TILED_FROM = timed, 1  # whatever the batch
         try:
-            return loop.run(n, hold=n, records=records, **gains), n, sum(spent)
+            m = n // calls
+            for _ in range(calls):
+                block = loop.run(m, hold=m, records=records, **gains)
+            return block, m * calls, sum(spent)
         finally:
             kernel.run_tiled, kernel.TILED_FROM = run_tiled, threshold
 
@@ -170,6 +175,18 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
         out[f"kernel_{name}_tiled_env_records_speedup"] = t_single / t_env
         out[f"kernel_{name}_tiled_identical"] = float(all(np.array_equal(getattr(a[0], f), getattr(b[0], f))
                                                           for f in ("z", "y", "u", "uf", "fail_step")))
+    # as HDDTrackFollow-v0 calls it: one call per decision interval (its default), its records only
+    from ..envs.config import TrackFollowConfig
+
+    per_call = int(round(TrackFollowConfig().decision_ms * 1e-3 / thum.Ts))
+    calls = int(round(seconds / thum.Ts)) // per_call
+    turns = [(run("thum2009", True, ENV_RECORDS, calls)[2], run("thum2009", False, None, calls)[2])
+             for _ in range(repeat)]
+    t_env, t_single = (min(t[i] for t in turns) for i in range(2))
+    n = calls * per_call
+    out[f"kernel_thum2009_B{batch}_samples_per_s_decision_calls_tiled_env_records"] = batch * n / t_env
+    out[f"kernel_thum2009_B{batch}_samples_per_s_decision_calls_member_by_member"] = batch * n / t_single
+    out["kernel_thum2009_decision_calls_speedup"] = t_single / t_env
     return out
 
 

@@ -368,16 +368,17 @@ def _linear_step(lp, g, x, y, tmp):
 
 #: members per tile of the batch-innermost loop: a tile's states and coefficients stay in the
 #: first cache levels (thum2009: 12 plant states × 64 members × 8 B = 6 kB a state vector) and its
-#: loops over members run on contiguous lanes (4 doubles a vector with AVX2)
+#: loops over members run on contiguous lanes (4 doubles a vector with AVX2, 8 with AVX-512)
 TILE = 64
 #: a tile of fewer members runs one member after another (:func:`_run_members`): the lanes' loops
 #: would not fill a vector
 MIN_TILE = 4
 #: the batch size from which :class:`~hdd_rro_env.simulation.simulate.ServoLoop` takes :func:`run_tiled`:
-#: below it the tiled loop was not reliably faster (``perf.tiled_kernel_speed`` on a busy 2-core
-#: machine: thum2009 with the group filter 0.66–0.94× member by member's speed at 8 members, 0.84×
-#: at 16, 1.37× at 32; the dual-stage loop 0.68–2.0× at 8, 1.5× at 16, 1.8× at 32)
-TILED_FROM = 16
+#: below it the tiled loop was not faster (calls of 20 samples, as an env step makes them, two
+#: runs on the 2-core machine: thum2009 with the group filter 0.80–0.83× member by member's
+#: speed at 4 members, 0.96–0.97× at 8, 1.08–1.09× at 12, 1.22–1.23× at 16, 1.76–1.78× at 32;
+#: the dual-stage loop 1.07–1.09× at 4, 1.50–1.51× at 8, 1.72–1.73× at 12, 3.2–3.4× at 16)
+TILED_FROM = 12
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
 
