@@ -752,8 +752,22 @@ def _block_substeps(i0, R, s0, s1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, Cu, Du0, 
                 for ln in range(T):
                     g0, g1, b0, b1 = gin0[jb, ln], gin1[jb, ln], Bw0[jb, ln], Bw1[jb, ln]
                     c0, c1, c2, c3 = a2[0, jb, ln], a2[1, jb, ln], a2[2, jb, ln], a2[3, jb, ln]
-                    x0, x1 = _block_update(s0[jb, ln], s1[jb, ln], g0, g1, b0, b1, c0, c1, c2, c3, wR[r0, ln])
-                    s0[jb, ln], s1[jb, ln] = _block_update(x0, x1, g0, g1, b0, b1, c0, c1, c2, c3, wR[r0 + 1, ln])
+                    x0 = s0[jb, ln]
+                    x1 = s1[jb, ln]
+                    acc0 = g0 + b0 * wR[r0, ln]
+                    acc1 = g1 + b1 * wR[r0, ln]
+                    acc0 += c0 * x0
+                    acc0 += c1 * x1
+                    acc1 += c2 * x0
+                    acc1 += c3 * x1
+                    x0 = g0 + b0 * wR[r0 + 1, ln]
+                    x1 = g1 + b1 * wR[r0 + 1, ln]
+                    x0 += c0 * acc0
+                    x0 += c1 * acc1
+                    x1 += c2 * acc0
+                    x1 += c3 * acc1
+                    s0[jb, ln] = x0
+                    s1[jb, ln] = x1
                 r0 += 2
             for r in range(r0, R):
                 for ln in range(T):
@@ -763,21 +777,14 @@ def _block_substeps(i0, R, s0, s1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, Cu, Du0, 
                         ubuf[i0 + r, ln] += Cu[2 * jb, ln] * x0 + Cu[2 * jb + 1, ln] * x1
                     if rec_fine:
                         fbuf[i0 + r, iq, ln] += Cq0[iq, jb, ln] * x0 + Cq1[iq, jb, ln] * x1
-                    s0[jb, ln], s1[jb, ln] = _block_update(x0, x1, gin0[jb, ln], gin1[jb, ln], Bw0[jb, ln],
-                                                           Bw1[jb, ln], a2[0, jb, ln], a2[1, jb, ln], a2[2, jb, ln],
-                                                           a2[3, jb, ln], wR[r, ln])
-
-
-@njit(cache=True, inline="always")
-def _block_update(x0, x1, g0, g1, b0, b1, a00, a01, a10, a11, w):
-    """One substep of one 2×2 block: [x0, x1] ← a·[x0, x1] + g + b·w (g: the commands' part)."""
-    acc0 = g0 + b0 * w
-    acc1 = g1 + b1 * w
-    acc0 += a00 * x0
-    acc0 += a01 * x1
-    acc1 += a10 * x0
-    acc1 += a11 * x1
-    return acc0, acc1
+                    acc0 = gin0[jb, ln] + Bw0[jb, ln] * wR[r, ln]
+                    acc1 = gin1[jb, ln] + Bw1[jb, ln] * wR[r, ln]
+                    acc0 += a2[0, jb, ln] * x0
+                    acc0 += a2[1, jb, ln] * x1
+                    acc1 += a2[2, jb, ln] * x0
+                    acc1 += a2[3, jb, ln] * x1
+                    s0[jb, ln] = acc0
+                    s1[jb, ln] = acc1
 
 
 @njit(cache=True, inline="always")
