@@ -105,6 +105,12 @@ def _run_processes(fn: Callable, tasks: Sequence, order: list[int], workers: int
                 if progress:
                     progress(k + 1)
         except BrokenProcessPool:
+            # the pool's own thread joins every worker of a broken pool: read the exit codes once it
+            # has, since two threads reading a fork-server worker's status race (the loser reads
+            # 255 for a worker that was killed by a signal)
+            manager = getattr(pool, "_executor_manager_thread", None)
+            if manager is not None:
+                manager.join(timeout=5.0)
             pid, code = _first_dead(procs)
             _kill(pool)
             raise WorkerDied(f"worker process {pid} {describe_exit(code)}; the run was stopped, nothing written") \
