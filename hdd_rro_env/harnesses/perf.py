@@ -179,7 +179,7 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
     from ..envs.config import TrackFollowConfig
 
     per_call = int(round(TrackFollowConfig().decision_ms * 1e-3 / thum.Ts))
-    calls = int(round(seconds / thum.Ts)) // per_call
+    calls = int(round(seconds / thum.Ts)) // per_call // 4  # a quarter of the samples: 100 calls at 0.2 s
     turns = [(run("thum2009", True, ENV_RECORDS, calls)[2], run("thum2009", False, None, calls)[2])
              for _ in range(repeat)]
     t_env, t_single = (min(t[i] for t in turns) for i in range(2))

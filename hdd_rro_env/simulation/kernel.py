@@ -373,12 +373,14 @@ TILE = 64
 #: a tile of fewer members runs one member after another (:func:`_run_members`): the lanes' loops
 #: would not fill a vector
 MIN_TILE = 4
-#: the batch size from which :class:`~hdd_rro_env.simulation.simulate.ServoLoop` takes :func:`run_tiled`:
-#: below it the tiled loop was not faster (calls of 20 samples, as an env step makes them, two
-#: runs on the 2-core machine: thum2009 with the group filter 0.80–0.83× member by member's
-#: speed at 4 members, 0.96–0.97× at 8, 1.08–1.09× at 12, 1.22–1.23× at 16, 1.76–1.78× at 32;
-#: the dual-stage loop 1.07–1.09× at 4, 1.50–1.51× at 8, 1.72–1.73× at 12, 3.2–3.4× at 16)
-TILED_FROM = 12
+#: the batch size from which :class:`~hdd_rro_env.simulation.simulate.ServoLoop` takes :func:`run_tiled`.
+#: In calls of 20 samples (an env step's) the tiled loop is faster from 12 members (two runs on the
+#: 2-core machine: thum2009 with the group filter 0.96–0.97× member by member's speed at 8 members,
+#: 1.08–1.09× at 12, 1.22–1.23× at 16, 1.76–1.78× at 32; the dual-stage loop 1.50× at 8, 1.72× at
+#: 12, 3.2–3.4× at 16), but it compiles in ~70 s per combination of compensator slots on an empty
+#: cache, against ~30 s for the member-by-member loop: from 32 members, a single env, a 16-env
+#: training run and the quick bench's 12-episode batches never compile it
+TILED_FROM = 32
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
 
@@ -725,10 +727,10 @@ def _block_substeps(i0, R, s0, s1, gin0, gin1, a2, Bw0, Bw1, Cq0, Cq1, Cu, Du0, 
                     ubuf, fbuf, rec_u, rec_fine, cu_lo, cu_hi, grp):
     """The R substeps i0 … i0+R-1 of a plant in 2×2 blocks, the commands held: each block
     [s0, s1] ← a2·[s0, s1] + gin + Bw·w_r, one block through all R substeps before the next (the
-    blocks are uncoupled, so each block's coefficients stay in the first-level cache). The plant
-    input u_r = Du0·c_0 + Du1·w_r + Σ Cu·x_r and each fine output f_r = Σ Cq·x_r (taken before the
-    substep) are accumulated block after block in the order of :func:`_run_members`, so the same
-    numbers bit for bit; neither is computed when not recorded."""
+    blocks are uncoupled), two substeps a pass where nothing of the block is recorded between
+    them. The plant input u_r = Du0·c_0 + Du1·w_r + Σ Cu·x_r and each fine output f_r = Σ Cq·x_r
+    (taken before the substep) are accumulated block after block in the order of
+    :func:`_run_members`, so the same numbers bit for bit; neither is computed when not recorded."""
     T = s0.shape[1]
     for r in range(R):
         for ln in range(T):
