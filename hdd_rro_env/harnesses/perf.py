@@ -141,9 +141,9 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
                              int(round(seconds / dual.Ts / 10)), {}),
     }
 
-    def run(workload: str, tiled: bool, records=None, calls: int = 1):
-        """Seconds in the compiled loop for ``n`` samples in ``calls`` equal calls, the last
-        call's block and ``n``."""
+    def run(workload: str, tiled: bool, records=None, per_call: int | None = None, calls: int = 1):
+        """Seconds in the compiled loop for ``calls`` calls of ``per_call`` samples (default: one
+        call of the workload's samples), the last call's block and the samples."""
         loop, n, gains = workloads[workload]()
         spent, run_tiled = [], kernel.run_tiled
 
@@ -155,7 +155,7 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
         threshold = kernel.TILED_FROM
         kernel.run_tiled, kernel.TILED_FROM = timed, 1  # whatever the batch
         try:
-            m = n // calls
+            m = per_call or n
             for _ in range(calls):
                 block = loop.run(m, hold=m, records=records, **gains)
             return block, m * calls, sum(spent)
@@ -180,7 +180,7 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
 
     per_call = int(round(TrackFollowConfig().decision_ms * 1e-3 / thum.Ts))
     calls = int(round(seconds / thum.Ts)) // per_call // 4  # a quarter of the samples: 100 calls at 0.2 s
-    turns = [(run("thum2009", True, ENV_RECORDS, calls)[2], run("thum2009", False, None, calls)[2])
+    turns = [(run("thum2009", True, ENV_RECORDS, per_call, calls)[2], run("thum2009", False, None, per_call, calls)[2])
              for _ in range(repeat)]
     t_env, t_single = (min(t[i] for t in turns) for i in range(2))
     n = calls * per_call
