@@ -98,6 +98,25 @@ def test_the_compiled_loop_equals_a_numpy_substep_loop():
     assert np.max(np.abs(b.fine[0, :, 0] + dfine - head)) < 1e-10 * np.max(np.abs(head))
 
 
+@pytest.mark.parametrize("paths", [1, 2, 3])
+@pytest.mark.parametrize("with_disturbance", [False, True])
+def test_the_head_record_is_the_paths_summed_plus_the_substep_disturbance(paths, with_disturbance):
+    from hdd_rro_env.simulation import kernel
+
+    rng = np.random.default_rng(paths)
+    B, n, N = 5, 40, 4
+    fine = rng.standard_normal((B, n, paths))
+    dfine = rng.standard_normal((B, n if with_disturbance else 0))
+    fail = np.array([-1, 0, 3, -1, 9])
+    head = fine.sum(axis=2) + (dfine if with_disturbance else 0.0)
+    if with_disturbance:  # a stopped member's record is zero after its failing sample
+        for b in np.flatnonzero(fail >= 0):
+            head[b, (fail[b] + 1) * N:] = 0.0
+    out = kernel.head_position(fine, dfine, fail, N)
+    assert np.array_equal(out[:, :, 0], head)  # numpy's order of the sums, bit for bit
+    assert np.array_equal(out[:, :, 1:], fine if paths > 1 else fine[:, :, :0])
+
+
 def test_the_lifted_closed_loop_reproduces_the_simulated_pes():
     """closed_loop() (the LTI oracle the AFC designs use) against the kernel at the samples."""
     d = rep.case_drive(7)

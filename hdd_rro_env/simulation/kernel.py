@@ -1577,6 +1577,32 @@ def _zero_from(k0, b, N, out):
             out.fine[b, i, iq] = 0.0
 
 
+@njit(cache=True)
+def head_position(fine, dfine, fail_step, N):
+    """The fine record a caller sees (B, n·N, 1 + P paths, or 1 when P = 1): column 0 the head
+    position, every path's output (``fine`` (B, n·N, P), the loop's) plus the substep output
+    disturbance ``dfine`` (B, n·N, or width 0: none) — zero after a member's ``fail_step`` when
+    there is one — and then each path's own output. One pass over memory, where numpy's sum over
+    the short path axis and the concatenation took ~15× longer on the dual-stage records; the
+    same numbers as that sum (in order, as numpy sums fewer than 8 terms)."""
+    B, n, P = fine.shape
+    extra = P if P > 1 else 0
+    out = np.empty((B, n, 1 + extra))
+    has_d = dfine.shape[1] > 0
+    for b in range(B):
+        stop = n if fail_step[b] < 0 else min(n, (fail_step[b] + 1) * N)
+        for i in range(n):
+            h = fine[b, i, 0]
+            for p in range(1, P):
+                h += fine[b, i, p]
+            if has_d:
+                h = h + dfine[b, i] if i < stop else 0.0
+            out[b, i, 0] = h
+            for p in range(extra):
+                out[b, i, 1 + p] = fine[b, i, p]
+    return out
+
+
 # ---- empty stages (a slot without a compensator) ------------------------------------------------
 def _z(*shape, dtype=np.float64):
     return np.zeros(shape, dtype=dtype)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernel
+from .generators import Generators
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
@@ -78,8 +79,7 @@ class RunoutStream:
         self.nrro_level = float(nrro_level)  # multiplies every NRRO source of the model
         ss = np.random.SeedSequence([int(seed), 0x4E52_524F])  # "NRRO"
         # SFC64: the fastest of numpy's bit generators, and the noise draws dominate the run time
-        self._g_sensor, self._g_force, self._g_modes = (np.random.Generator(np.random.SFC64(s))
-                                                       for s in ss.spawn(3))
+        self._rngs = Generators(np.random.Generator(np.random.SFC64(s)) for s in ss.spawn(3))  # sensor, force, modes
         Phi, G, C, se = self.nrro.mode_innovations
         self.modes = (np.ascontiguousarray(Phi), np.ascontiguousarray(G), np.ascontiguousarray(C),
                       se * self.nrro_level)
@@ -91,16 +91,13 @@ class RunoutStream:
         """An independent copy whose draws from now on equal this stream's (the same episode
         replayed): the same table and models, generators in the same state."""
         t = copy.copy(self)
-        t._g_sensor, t._g_force, t._g_modes = (_generator_copy(g)
-                                               for g in (self._g_sensor, self._g_force, self._g_modes))
+        t._rngs = self._rngs.copy()
         return t
 
     def follow(self, other: RunoutStream, n: int) -> None:
         """Advance by ``n`` samples as ``other``, a twin at this stream's position, just did: its
         generators' states (so a twin's draws are computed once)."""
-        for mine, theirs in ((self._g_sensor, other._g_sensor), (self._g_force, other._g_force),
-                             (self._g_modes, other._g_modes)):
-            mine.bit_generator.state = theirs.bit_generator.state
+        self._rngs.take_states(other._rngs)
         self.drawn += n
 
     def set_track(self, track: int, table: np.ndarray | None = None) -> None:
@@ -118,9 +115,10 @@ class RunoutStream:
         samples) and no substep output
         disturbance (None; a stream of a substep-rate benchmark gives one, n·N·R samples)."""
         self.drawn += n
-        e = self._g_modes.standard_normal(n)
-        sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * self._g_sensor.standard_normal(n)
-        force = (self.nrro_level * self.nrro.force_sigma) * self._g_force.standard_normal(n * self.N)
+        g_sensor, g_force, g_modes = self._rngs.get()
+        e = g_modes.standard_normal(n)
+        sensor = (self.nrro_level * self.nrro.sensor_sigma_nm) * g_sensor.standard_normal(n)
+        force = (self.nrro_level * self.nrro.force_sigma) * g_force.standard_normal(n * self.N)
         return e, sensor, force, None
 
 
@@ -468,13 +466,8 @@ class ServoLoop:
             kernel.run_tiled(kernel.TILE, n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
         else:
             kernel.run_loop(n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
-        if fine:  # the head position: every path's output plus the substep output disturbance
-            head = out.fine.sum(axis=2) if self.P > 1 else out.fine[:, :, 0].copy()
-            if dfine.shape[1]:
-                head += dfine
-                for i in np.flatnonzero(out.fail_step >= 0):  # a stopped member records zeros
-                    head[i, (out.fail_step[i] + 1) * N:] = 0.0
-            out.fine = np.concatenate([head[:, :, None], out.fine], axis=2) if self.P > 1 else head[:, :, None]
+        if fine:  # the head position (every path's output plus the substep output disturbance), each path's
+            out.fine = kernel.head_position(out.fine, dfine, out.fail_step, N)
         else:
             out.fine = None
         for name in set(RECORDS) - keep:
@@ -541,13 +534,6 @@ class _DrawnAhead:
             o[~drawn] = 0.0
         self.pos += np.where(drawn, n, 0)
         return (*out[:3], out[3] if len(out) > 3 else np.zeros((len(pos), 0)))
-
-
-def _generator_copy(g: np.random.Generator) -> np.random.Generator:
-    """A generator of the same bit generator type in the same state."""
-    bg = type(g.bit_generator)()
-    bg.state = g.bit_generator.state
-    return np.random.Generator(bg)
 
 
 _EMPTY = {"group_filter": kernel.empty_group_filter, "linear": kernel.empty_linear, "afc": kernel.empty_afc,

@@ -30,6 +30,7 @@ from numba import njit
 
 from ..data.substep_models import MODELS, ShapedNoise, SubstepDisturbanceModel, model
 from . import lti
+from .generators import Generators
 from .loop import dlyap_doubling
 
 __all__ = ["ShapedNoise", "SubstepDisturbanceModel", "SubstepStream", "MODELS", "model"]
@@ -115,11 +116,11 @@ class SubstepStream:
         self._legacy = legacy
         if legacy:  # every filter at rest, each source its own legacy generator
             self._X = np.zeros((K, m))
-            self._rngs = [np.random.RandomState(src.seed) for src in model.sources]
+            self._rngs = Generators(np.random.RandomState(src.seed) for src in model.sources)
         else:  # each source its own stream of the seed
             ss = np.random.SeedSequence([int(seed), 0x5355_4253])  # "SUBS"
             *streams, init = ss.spawn(K + 1)
-            self._rngs = [np.random.Generator(np.random.SFC64(x)) for x in streams]
+            self._rngs = Generators(np.random.Generator(np.random.SFC64(x)) for x in streams)
             self._X = self.level * np.einsum("kij,kj->ki", L, np.random.default_rng(init).standard_normal((K, m)))
         self.modes = (np.zeros((0, 2, 2)), np.zeros((0, 2)), np.zeros((0, 2)), 0.0)
         self.version = 0
@@ -130,17 +131,13 @@ class SubstepStream:
         """An independent copy whose draws from now on equal this stream's (the same episode
         replayed): generators and filter states as they are now."""
         t = copy.copy(self)
-        t._rngs = [copy.deepcopy(r) for r in self._rngs]
+        t._rngs = self._rngs.copy()
         t._X = self._X.copy()
         return t
 
     def follow(self, other: SubstepStream, n: int) -> None:
         """Advance by ``n`` samples as ``other``, a twin at this stream's position, just did."""
-        for k, r in enumerate(other._rngs):
-            if self._legacy:
-                self._rngs[k].set_state(r.get_state())
-            else:
-                self._rngs[k].bit_generator.state = r.bit_generator.state
+        self._rngs.take_states(other._rngs)
         self._X[...] = other._X
         self.drawn += n
 
@@ -158,8 +155,9 @@ class SubstepStream:
         force and the output disturbance (nm), n·N·R substeps each."""
         self.drawn += n
         m = n * self.per_sample
-        U = np.empty((len(self._rngs), m))
-        for k, r in enumerate(self._rngs):
+        rngs = self._rngs.get()
+        U = np.empty((len(rngs), m))
+        for k, r in enumerate(rngs):
             if self._legacy:
                 U[k] = r.rand(m)
             else:
