@@ -60,6 +60,7 @@ from dataclasses import replace
 
 import numpy as np
 from gymnasium.error import ResetNeeded
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import signal as sg
 
 from ..compensators import registry
@@ -126,6 +127,7 @@ class BatchedCore:
         self._rro_spec = rro_spec
         self.field = scenarios.get(c.scenario, c.drive)
         self._surfaces = {(c.disk_seed, 0): self.rro}  # (surface seed, line offset) → its TrackRunout
+        self._seek_moves: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # distance (tracks) → _seek_profile
         self.nrro = NRROModel(self.drive, NRROSpec(rpes_nrpes_ratio=c.rpes_nrpes_ratio), self.rro)
         spec = registry.get(c.compensator)
         ctx = BuildContext(self.drive, c, self.rro, self.nrro, spec.parse_options(c.compensator_options), num_envs)
@@ -177,7 +179,12 @@ class BatchedCore:
         S = self.drive.spec.sectors
         harm_w = 2 * np.pi * np.asarray(self.harmonics_hz) * self.drive.Ts  # rad per sample
         sector = np.arange(S)
-        self._harm_tables = [(np.cos(wk * sector), np.sin(wk * sector)) for wk in harm_w]  # per sector
+        # per harmonic, the cosine and sine of every window of n_window sectors ending anywhere on
+        # the disk: row s (a view) holds sectors s, s+1, ... mod S, so a window starting at sector
+        # s is one row (the tables repeated around the disk; no modulo over the batch each step)
+        reps = -(-(S + self.n_window) // S)
+        self._harm_windows = [tuple(sliding_window_view(np.tile(f(wk * sector), reps), self.n_window)
+                                    for f in (np.cos, np.sin)) for wk in harm_w]
         self._S = S
         # band powers: a band's mean square = Σ over its bins of 2|X_k|² / (W Σ w²) (Hann window w)
         self._hann = sg.get_window("hann", self.n_window)
@@ -465,6 +472,18 @@ class BatchedCore:
         a1, a0 = (sec.den[1], sec.den[2]) if len(sec.den) == 3 else (0.0, 0.0)
         return g, a1, a0
 
+    def _seek_move(self, dist: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_seek_profile` of a move of ``dist`` tracks, computed once per distance (the
+        members replaying an episode all make its moves; read-only arrays)."""
+        hit = self._seek_moves.get(dist)
+        if hit is None:
+            if len(self._seek_moves) >= 1024:  # random distances: keep the cache bounded
+                self._seek_moves.clear()
+            hit = self._seek_moves[dist] = self._seek_profile(dist * self.pitch)
+            for a in hit:
+                a.setflags(write=False)
+        return hit
+
     def _seek_profile(self, dist_nm: float) -> tuple[np.ndarray, np.ndarray]:
         """Minimum-jerk move r(t) = D(10s³ - 15s⁴ + 6s⁵), s = t/T, and its feedforward through the
         nominal rigid-body model: u = (r'' + a1 r' + a0 r)/g. Returned as the extra output
@@ -644,7 +663,7 @@ class BatchedCore:
             self.band_count[i] = 0
             self.last_seek[i] = dist
             if self.cfg.seek_mode == "move":
-                dr, u = self._seek_profile(dist * self.pitch)
+                dr, u = self._seek_move(dist)
                 self.profile[i] = (dr - self.offset_nm[i], u + self.bias[i])
                 self.playing[i] = True
                 self.offset_nm[i] += dist * self.pitch
@@ -678,13 +697,12 @@ class BatchedCore:
         win = self.window[rows]
         o[:, 2] = np.sqrt(np.mean(win**2, axis=1)) / scale
         # harmonic phasors over the window, phase referred to the disk angle of each sample
-        sec_end = self.loop.sector[rows]  # sector of the next sample
         W = self.n_window
-        k = (sec_end[:, None] - W + np.arange(W)[None, :]) % self._S
+        start = (self.loop.sector[rows] - W) % self._S  # the window's first sample's sector
         j = 3
-        for cos_k, sin_k in self._harm_tables:
-            cc = 2.0 / W * (win * cos_k[k]).sum(axis=1)
-            ss = 2.0 / W * (win * sin_k[k]).sum(axis=1)
+        for cos_w, sin_w in self._harm_windows:
+            cc = 2.0 / W * (win * cos_w[start]).sum(axis=1)
+            ss = 2.0 / W * (win * sin_w[start]).sum(axis=1)
             amp = np.hypot(cc, ss)
             o[:, j] = amp / scale
             safe = np.where(amp > 0, amp, 1.0)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, replace
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -121,7 +121,11 @@ def plant_pool(drive: str, spread: PlantSpread) -> tuple[PlantVariation, ...]:
 
 def zone_offset(lines: ZoneLines, surface: int, track: int) -> int:
     """The line's harmonic offset in the zone of ``track`` on disk surface ``surface``."""
-    zone = int(track) // lines.zone_tracks
+    return _zone_offset(lines, int(surface), int(track) // lines.zone_tracks)
+
+
+@lru_cache(maxsize=4096)  # every member replaying an episode seeks to its tracks
+def _zone_offset(lines: ZoneLines, surface: int, zone: int) -> int:
     g = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(surface), zone, 0x5A4F_4E45])))  # "ZONE"
     return int(lines.offsets[int(g.integers(0, len(lines.offsets)))])
 

@@ -200,7 +200,7 @@ class ServoLoop:
         self.mG = np.zeros((B, M, 2))
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
-        self._versions = [-1] * B
+        self._versions = np.full(B, -1, dtype=np.int64)  # the stream version each member last copied (-2: none)
         self._observabilities: dict[tuple, tuple] = {}
         #: samples drawn ahead from each stream at a time (None: as many as a run needs); the
         #: env draws a whole episode at its first step, so a step gathers every member's inputs at
@@ -372,14 +372,16 @@ class ServoLoop:
         return ahead.take(n, np.array([st is not None for st in self.streams]))
 
     def _sync(self) -> None:
-        for b, st in enumerate(self.streams):
+        """Copy into the loop's arrays the tables and mode filters of the streams that changed
+        (a new stream or track) since the last block."""
+        now = np.array([-2 if st is None else st.version for st in self.streams])
+        for b in np.flatnonzero(now != self._versions):
+            st = self.streams[b]
             if st is None:
-                if self._versions[b] != -2:
-                    self.table[b] = 0.0
-                    self.mse[b] = 0.0
-                    self.mC[b] = 0.0
-                    self._versions[b] = -2
-            elif st.version != self._versions[b]:
+                self.table[b] = 0.0
+                self.mse[b] = 0.0
+                self.mC[b] = 0.0
+            else:
                 Phi, G, C, se = st.modes
                 m = len(Phi)
                 if m > self.mC.shape[1]:  # grow the mode arrays (new slots start at rest)
@@ -391,7 +393,7 @@ class ServoLoop:
                 self.table[b] = st.table
                 self.mPhi[b, :m], self.mG[b, :m], self.mC[b, :m], self.mse[b] = Phi, G, C, se
                 self.mPhi[b, m:], self.mG[b, m:], self.mC[b, m:] = 0.0, 0.0, 0.0
-                self._versions[b] = st.version
+            self._versions[b] = now[b]
 
     def _stage_bundles(self, gains: dict, B: int, rows: int, n_steps: int) -> list:
         unknown = set(gains) - set(kernel.SLOTS)
