@@ -818,6 +818,9 @@ def _args_certify(c) -> None:
     c.add_argument("--agents", action="store_true",
                    help="with --scenario field: also score every shipped population of each certified group on "
                    "the field bench's scored episodes, as trained and with the guard at the certified steady box")
+    c.add_argument("--switching", action="store_true",
+                   help="also certify each certified box for gains that change every decision: one quadratic "
+                   "Lyapunov function per plant for every decision map of the box (docs/deploy.md)")
     c.add_argument("--episodes", type=_count, default=64, help="--agents: scored episodes per member (default 64)")
     c.add_argument("--guard-step", type=float, default=None,
                    help="--agents: also limit each gain's move per decision to this factor (guard_step)")
@@ -870,6 +873,17 @@ def _certify(args) -> int:
             print(f"wrote {p}", file=sys.stderr)
     if bar:
         bar.close()
+    if args.switching:
+        from .harnesses.certify import certify_switching
+
+        for label, c in certs:
+            if c.ratio is None:
+                continue
+            env_id, kw = next((e, k) for lb, e, k, _ in chosen if lb == label)
+            sbar = _progress_bar(not args.no_progress, len(c.plants), f"switching {label} ({c.around})")
+            certify_switching(c, env_id=env_id, env_kwargs=kw, progress=sbar and (lambda d, t, b=sbar: b.update(d)))
+            if sbar:
+                sbar.close()
     table = format_certificates(certs)
     rows = [{"target": label, **c.as_dict()} for label, c in certs]
     if args.agents:

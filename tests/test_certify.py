@@ -149,3 +149,48 @@ def test_certify_cli_writes_its_table_and_refuses_to_overwrite(tmp_path, capsys)
     assert (tmp_path / "certify_thum2009_nominal.png").stat().st_size > 10_000
     assert main(argv) == 2
     assert "--overwrite" in capsys.readouterr().err
+
+
+def test_a_common_lyapunov_function_is_found_for_contractions_and_refused_for_an_unstable_switching_pair():
+    from hdd_rro_env.harnesses.switching import common_lyapunov, lyapunov_norms
+
+    rng = np.random.default_rng(3)
+    T = rng.standard_normal((4, 4))
+    # maps that contract in the norm of P = (T Tᵀ)⁻¹ (a common function exists, not the identity)
+    Q = [np.linalg.qr(rng.standard_normal((4, 4)))[0] * 0.97 for _ in range(3)]
+    M = np.array([T @ q @ np.linalg.inv(T) for q in Q])
+    assert np.max(np.linalg.norm(M, ord=2, axis=(1, 2))) > 1.0  # not in the Euclidean norm
+    assert lyapunov_norms(common_lyapunov(M), M).max() < 1.0
+    # two nilpotent maps (each stable, ρ = 0) whose product has eigenvalue 3.24: no P can do
+    A1 = np.array([[0.0, 1.8], [0.0, 0.0]])
+    pair = np.array([A1, A1.T])
+    assert lyapunov_norms(common_lyapunov(pair), pair).max() >= 1.0
+
+
+def test_one_lyapunov_function_certifies_switching_every_decision_in_the_certified_box(steady_nominal):
+    from hdd_rro_env.harnesses.certify import certify_switching, format_certificates
+    from hdd_rro_env.harnesses.switching import decision_maps
+
+    c = steady_nominal
+    binding = c.worst_inside.plant  # the plant whose margins bound the box
+    (check,) = certify_switching(c, env_id="HDDTrackFollow-v0", plants=[binding])
+    assert check.certified and check.plant == binding and check.points >= 81
+    assert "1 of 1 plants certified" in format_certificates([("thum2009", c)])
+    # independently: gains drawn anywhere in the box (not on its grid) shrink V = xᵀPx too
+    core = _gf_core()
+    comp, g0 = core.compensator, core.steady_rule_gains()
+    loops = FrozenLoops(comp, "thum2009", {binding: scenario_plants("thum2009", "nominal", _CASE_OPTIONS)[binding]},
+                        n_grid=2)
+    rng = np.random.default_rng(0)
+    inside = [g0 * c.ratio ** rng.uniform(-1, 1, 4) for _ in range(40)]
+    maps = decision_maps(lambda g: loops.closed_loop_A(g, 0), inside, core.n_interval, check.scale)
+    assert check.norms(maps).max() < 1.0
+    # and V shrinks along a random switching sequence of those gains, simulated sample by sample
+    P = check.L @ check.L.T
+    x = rng.standard_normal(len(P))
+    for _ in range(200):
+        A = loops.closed_loop_A(inside[rng.integers(len(inside))], 0) * check.scale[None, :] / check.scale[:, None]
+        v0 = x @ P @ x
+        for _sample in range(core.n_interval):
+            x = A @ x
+        assert x @ P @ x < v0

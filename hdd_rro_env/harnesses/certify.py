@@ -13,8 +13,9 @@ e ∈ [-1, 1]ⁿ, around the paper's rule ĝ(t) at every time of its schedule. T
 (up to the env's residual range) for which every grid point of the box (3ⁿ points for n ≤ 4,
 else the corners, the axes and the centre), and a local search from the worst of them, is
 certified on every plant is found by bisection on log r. A frozen-gain certificate is a
-statement about each frozen loop; that switching between certified gains keeps the PES bounded
-is shown by simulation (``tests/test_certify.py``), not proved.
+statement about each frozen loop; :func:`certify_switching` adds one for gains that change every
+decision inside the certified box (a common quadratic Lyapunov function per plant,
+:mod:`hdd_rro_env.harnesses.switching`).
 """
 
 from __future__ import annotations
@@ -29,9 +30,11 @@ from ..data.drives import PlantVariation
 from ..data.drives import spec as drive_spec
 from ..envs import scenarios
 from ..simulation.loop import load_drive
+from .switching import SwitchingCheck, switching_checks
 
 __all__ = ["MarginLimits", "DESIGN_LIMITS", "FrozenCheck", "Certificate", "FrozenLoops", "grid_margins",
-           "certify", "scenario_plants", "bench_plants", "targets", "margin_map", "format_certificates"]
+           "certify", "certify_switching", "scenario_plants", "bench_plants", "targets", "margin_map",
+           "format_certificates"]
 
 
 @dataclass(frozen=True)
@@ -159,6 +162,12 @@ class FrozenLoops:
         cb = (F.C @ V)[0] * np.linalg.solve(V, F.B)[:, 0]
         return (cb[None, :] / (self.z[:, None] - lam[None, :])).sum(axis=1) + F.D[0, 0]
 
+    def closed_loop_A(self, gains: np.ndarray | None, plant: int) -> np.ndarray:
+        """The frozen closed loop's state matrix at the PES rate (gains clipped as :meth:`check`)."""
+        F = None if gains is None else self.compensator.frozen_addon(
+            self.compensator.action_map.clip(np.asarray(gains, dtype=np.float64)))
+        return self.drives[plant].closed_loop(F).A
+
     def check(self, gains: np.ndarray | None, plant: int, t_s: float = 0.0) -> FrozenCheck:
         """The frozen loop at ``gains`` (clipped to what the action map reaches; None: the loop
         without add-on) on plant ``plant``."""
@@ -201,6 +210,13 @@ class Certificate:
     evaluations: int = 0
     notes: list[str] = field(default_factory=list)
     around: str = "schedule"
+    #: per plant, the switching certificate of the certified box (:func:`certify_switching`), or None
+    switching: list[SwitchingCheck] | None = None
+
+    @property
+    def switching_worst(self) -> SwitchingCheck | None:
+        """The plant with the largest γ of :attr:`switching` (None: not computed)."""
+        return max(self.switching, key=lambda c: c.gamma) if self.switching else None
 
     def as_dict(self) -> dict:
         def fc(c):
@@ -211,7 +227,10 @@ class Certificate:
                 "plants": self.plants, "limits": {"gm_db": self.limits.gm_db, "pm_deg": self.limits.pm_deg},
                 "rule": self.rule, "rule_times_s": list(self.rule_times_s), "rule_worst": fc(self.rule_worst),
                 "certified_ratio": self.ratio, "ratio_cap": self.ratio_cap, "worst_inside": fc(self.worst_inside),
-                "first_outside": fc(self.first_outside), "frozen_loops_evaluated": self.evaluations}
+                "first_outside": fc(self.first_outside), "frozen_loops_evaluated": self.evaluations,
+                "switching": None if self.switching is None else [
+                    {"plant": c.plant, "gamma": c.gamma, "certified": c.certified, "points": c.points,
+                     "worst_gains": list(c.worst_gains)} for c in self.switching]}
 
 
 def _box_points(n: int) -> np.ndarray:
@@ -355,6 +374,47 @@ def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, aroun
     return cert
 
 
+def certify_switching(cert: Certificate, *, env_id: str, env_kwargs: dict | None = None,
+                      plants: list[str] | None = None, progress=None) -> list[SwitchingCheck]:
+    """The switching certificate (:mod:`hdd_rro_env.harnesses.switching`) of ``cert``'s certified
+    box on each of its plants: one quadratic Lyapunov function per plant for the decision maps of
+    the box ĝ·r^[-1, 1] around the rule's gains at each of the certificate's times (the steady
+    gains for ``around="steady"``), so gains that change every decision anywhere among them keep
+    the loop exponentially stable where γ < 1. ``plants``: only these of the certificate's
+    (labels; default all). Stored in ``cert.switching`` and returned. ``progress(done, total)``
+    after each plant. Every BLAS call on one thread."""
+    from ..simulation.blas_threads import one_thread
+    from .evaluation import make_eval_env
+
+    if cert.ratio is None:
+        raise ValueError(f"certificate of {cert.compensator} on {cert.drive} has no certified box to check for "
+                         "switching (its ratio is None)")
+    kw = {k: v for k, v in (env_kwargs or {}).items() if k not in ("scenario", "compensator")}
+    every = bench_plants(cert.drive, cert.scenario)
+    unknown = sorted(set(plants or ()) - set(every))
+    if unknown:
+        raise ValueError(f"plants: {unknown[0]!r} is not a plant of this certificate; its plants: {list(every)}")
+    with one_thread():
+        core = make_eval_env(env_id, 1, compensator=cert.compensator, **kw).core
+        comp = core.compensator
+        loops = FrozenLoops(comp, cert.drive, {k: v for k, v in every.items() if plants is None or k in plants},
+                            n_grid=2)
+        if cert.around == "steady":
+            centres = core.steady_rule_gains()[None]
+        else:
+            dt = core.n_interval * core.drive.Ts
+            centres = comp.rules[cert.rule](np.asarray(cert.rule_times_s), np.ones(len(cert.rule_times_s), bool), dt)
+        E = _box_points(comp.action_map.n)
+        out = []
+        for p, label in enumerate(loops.labels):
+            out.append(switching_checks(lambda g, p=p: loops.closed_loop_A(g, p), label, centres, cert.ratio, E,
+                                        core.n_interval, clip=comp.action_map.clip))
+            if progress:
+                progress(p + 1, len(loops.labels))
+    cert.switching = out
+    return out
+
+
 def targets(scenario: str) -> list[tuple[str, str, dict, str]]:
     """(label, env id, env keywords, compensator) of the certificates ``hdd-rro certify --all``
     makes: every field group (``field``) or every drive preset with its own rule (``nominal``:
@@ -416,9 +476,11 @@ def _loop_text(c: FrozenCheck | None) -> str:
 
 def format_certificates(certs: list[tuple[str, Certificate]]) -> str:
     """A markdown table of (target label, certificate) pairs."""
+    switching = any(c.switching is not None for _, c in certs)
     lines = ["| target | compensator | plants | limits | around the rule's | its worst frozen loop | certified box | "
-             "worst loop in the box | first loop beyond it |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "worst loop in the box | first loop beyond it |" + (" switching in the box (one Lyapunov function "
+                                                                   "per plant) |" if switching else ""),
+             "|---|---|---|---|---|---|---|---|---|" + ("---|" if switching else "")]
     for label, c in certs:
         if not c.rule_times_s:
             box = "no LTI add-on: the loop without it"
@@ -431,5 +493,15 @@ def format_certificates(certs: list[tuple[str, Certificate]]) -> str:
                                                  else "whole schedule")
         lines.append(f"| {label} | {c.compensator} | {len(c.plants)} | GM ≥ {c.limits.gm_db:g} dB, PM ≥ "
                      f"{c.limits.pm_deg:g}° | {where} | {_loop_text(c.rule_worst)}{t} | {box} | "
-                     f"{_loop_text(c.worst_inside)} | {_loop_text(c.first_outside)} |")
+                     f"{_loop_text(c.worst_inside)} | {_loop_text(c.first_outside)} |"
+                     + (f" {_switching_text(c)} |" if switching else ""))
     return "\n".join(lines)
+
+
+def _switching_text(c: Certificate) -> str:
+    if not c.switching:
+        return "–"
+    w = c.switching_worst
+    ok = sum(x.certified for x in c.switching)
+    return (f"{ok} of {len(c.switching)} plants certified; largest γ = max ‖M(g)‖_P {w.gamma:.5f} "
+            f"({w.plant}, {w.points} decision maps)")

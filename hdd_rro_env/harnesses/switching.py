@@ -1,0 +1,169 @@
+"""Switching certificates: one quadratic Lyapunov function for gains that change every decision.
+
+A frozen-gain certificate (:mod:`hdd_rro_env.harnesses.certify`) says each loop of a box is
+stable with margins; it says nothing about a schedule or an agent that moves the gains every
+decision. The group filter's state is carried across a gain change (the trapezoidal filter's
+carried term p, Thum et al. eq. 28 as the kernel runs it, which is also the state of
+:meth:`~hdd_rro_env.compensators.group_filter.GroupFilter.discrete`), so the loop under switching
+gains is exactly x_{k+1} = A(g_k)·x_k at the PES rate, g_k held for a decision of n samples: the
+decision map is M(g) = A(g)ⁿ. If one positive definite P gives ‖M(g)‖_P < 1 for every g the
+gains may take, V(x) = xᵀPx shrinks at every decision whatever the order of the gains, and the
+switched loop is exponentially stable (a common quadratic Lyapunov function; e.g. Liberzon,
+*Switching in Systems and Control*, 2003, §2.1).
+
+P is searched per plant (a plant does not change inside an episode of the certified groups): the
+Cholesky factor L of P = LLᵀ minimizes a smooth maximum (log-sum-exp) of ‖Lᵀ M_i L⁻ᵀ‖₂ over the
+maps of the box's grid with L-BFGS-B and the exact gradient of the spectral norm, from the
+Lyapunov matrix of the box centre. Then a coordinate search (steps of 1/2, 1/4, 1/8 of the
+exponent) looks for the point of the box with the largest ‖M(g)‖_P; a point found above the
+grid's worst joins the set and P is searched again (at most ``rounds`` times). γ is the largest
+‖M(g)‖_P over every point evaluated: γ < 1 certifies switching among them, γ² is the least
+decrease of V per decision. Like the frozen certificate it is a statement on the points
+evaluated, a grid and a local search, not on the continuum of the box.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sl
+from scipy.optimize import minimize
+
+__all__ = ["SwitchingCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks"]
+
+#: the sharpness of the smooth maximum (per unit of ‖M‖_P): 1/β ~ the spread it blurs
+_BETA = 400.0
+
+
+@dataclass(frozen=True)
+class SwitchingCheck:
+    """One plant's switching certificate: γ = max ‖M(g)‖_P over the ``points`` decision maps
+    evaluated (the box's grid and the local search's), the gains where it is reached, and
+    whether γ < 1 (every order of those gains, one per decision, is exponentially stable)."""
+
+    plant: str
+    gamma: float
+    points: int
+    worst_gains: tuple[float, ...]
+    #: the Lyapunov function: P = L Lᵀ in the coordinates x/scale (``decision_maps``' ``scale``)
+    L: np.ndarray = field(repr=False, compare=False, default=None)
+    scale: np.ndarray = field(repr=False, compare=False, default=None)
+
+    def norms(self, maps: np.ndarray) -> np.ndarray:
+        """‖M‖_P of decision maps in this certificate's coordinates (``decision_maps(..., scale)``)."""
+        return lyapunov_norms(self.L, maps)
+
+    @property
+    def certified(self) -> bool:
+        return self.gamma < 1.0
+
+
+def decision_maps(closed_loop_A, gains, n: int, scale: np.ndarray | None = None) -> np.ndarray:
+    """M(g) = A(g)ⁿ (k, d, d) for each row of ``gains``, ``closed_loop_A(g)`` the loop's matrix at
+    the PES rate; in the coordinates x/scale (``scale``: a diagonal balancing, None: none)."""
+    out = []
+    for g in gains:
+        A = closed_loop_A(g)
+        if scale is not None:
+            A = A * scale[None, :] / scale[:, None]
+        out.append(np.linalg.matrix_power(A, n))
+    return np.array(out)
+
+
+def lyapunov_norms(L: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """‖M_i‖_P for P = LLᵀ: the spectral norm of Lᵀ M_i L⁻ᵀ (k,)."""
+    Lt_inv = sl.solve_triangular(L, np.eye(len(L)), lower=True).T
+    return np.linalg.norm(np.einsum("ji,kjl,lm->kim", L, M, Lt_inv), ord=2, axis=(1, 2))
+
+
+def _start(M: np.ndarray) -> np.ndarray:
+    """The Cholesky factor of the Lyapunov matrix of the maps' mean (MᵀPM − P = −I)."""
+    Mc = M.mean(axis=0)
+    if np.max(np.abs(np.linalg.eigvals(Mc))) >= 1.0:
+        Mc = M[0]
+    P = sl.solve_discrete_lyapunov(Mc.T, np.eye(len(Mc)), method="direct")
+    P = 0.5 * (P + P.T)
+    w, V = np.linalg.eigh(P)
+    return np.linalg.cholesky((V * np.maximum(w, 1e-12 * w.max())) @ V.T)
+
+
+def common_lyapunov(M: np.ndarray, *, L0: np.ndarray | None = None, iterations: int = 400) -> np.ndarray:
+    """The Cholesky factor L of a P = LLᵀ with max_i ‖M_i‖_P small: L-BFGS-B on a smooth maximum
+    of the norms with their exact gradient (∂σ/∂L = a uᵀ − b cᵀ with N = Lᵀ M L⁻ᵀ = σ u vᵀ + …,
+    a = M L⁻ᵀ v, b = L⁻ᵀ v, c = Nᵀu), L normalized to unit Frobenius norm (the norms do not
+    depend on its scale)."""
+    d = M.shape[1]
+    il = np.tril_indices(d)
+    L = _start(M) if L0 is None else L0
+    x0 = L[il] / np.linalg.norm(L)
+
+    def f(x):
+        L = np.zeros((d, d))
+        L[il] = x
+        try:
+            Lt_inv = sl.solve_triangular(L, np.eye(d), lower=True).T
+        except (np.linalg.LinAlgError, ValueError):
+            return 1e6, np.zeros_like(x)
+        N = np.einsum("ji,kjl,lm->kim", L, M, Lt_inv)
+        U, S, Vt = np.linalg.svd(N)
+        s, u, v = S[:, 0], U[:, :, 0], Vt[:, 0, :]
+        if not np.all(np.isfinite(s)):
+            return 1e6, np.zeros_like(x)
+        top = s.max()
+        w = np.exp(_BETA * (s - top))
+        val = top + math.log(w.sum()) / _BETA
+        w /= w.sum()
+        a = np.einsum("kjl,lm,km->kj", M, Lt_inv, v)
+        b = v @ Lt_inv.T
+        c = np.einsum("kji,kj->ki", N, u)
+        grad = np.einsum("k,ki,kj->ij", w, a, u) - np.einsum("k,ki,kj->ij", w, b, c)
+        return val, grad[il]
+
+    res = minimize(f, x0, jac=True, method="L-BFGS-B", options={"maxiter": iterations})
+    L = np.zeros((d, d))
+    L[il] = res.x
+    return L
+
+
+def switching_checks(loop_A, label: str, centre_gains, ratio: float, exponents: np.ndarray, n: int,
+                     clip=lambda g: g, rounds: int = 3) -> SwitchingCheck:
+    """The switching certificate of one plant on the box ``centre_gains``·ratio^e (each row of
+    ``centre_gains`` a centre, e.g. the rule at the times of its schedule; ``exponents`` the
+    box's grid e ∈ [-1, 1]ⁿ): ``loop_A(g)`` the closed loop's matrix at frozen gains g, ``n`` the
+    samples of a decision, ``clip`` the action map's clipping."""
+    centres = np.atleast_2d(np.asarray(centre_gains, dtype=np.float64))
+    pts = [clip(c * ratio ** e) for c in centres for e in exponents]
+    A_mid = loop_A(pts[len(exponents) // 2])
+    _, (scale, _) = sl.matrix_balance(A_mid, permute=False, separate=True)
+    M = decision_maps(loop_A, pts, n, scale)
+    L = common_lyapunov(M)
+    for _ in range(rounds):
+        norms = lyapunov_norms(L, M)
+        k = int(np.argmax(norms))
+        # local search from the worst point, in its centre's box
+        c = centres[k // len(exponents)]
+        e = np.array(exponents[k % len(exponents)], dtype=np.float64)
+        best, found = norms[k], None
+        for step in (0.5, 0.25, 0.125):
+            moved = True
+            while moved:
+                moved = False
+                for i in range(len(e)):
+                    for s in (-step, step):
+                        e2 = e.copy()
+                        e2[i] = np.clip(e2[i] + s, -1.0, 1.0)
+                        g = clip(c * ratio ** e2)
+                        Mg = decision_maps(loop_A, [g], n, scale)
+                        val = lyapunov_norms(L, Mg)[0]
+                        if val > best + 1e-12:
+                            best, e, moved, found = val, e2, True, (g, Mg)
+        if found is None:
+            break
+        pts.append(found[0])
+        M = np.concatenate([M, found[1]])
+        L = common_lyapunov(M, L0=L)
+    norms = lyapunov_norms(L, M)
+    k = int(np.argmax(norms))
+    return SwitchingCheck(label, float(norms[k]), len(M), tuple(map(float, pts[k])), L, scale)
