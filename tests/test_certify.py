@@ -130,8 +130,33 @@ def test_the_guard_projects_and_counts_in_info(steady_nominal):
         assert info["projected_decisions"] == k + 1
 
 
+def test_the_schedule_guard_keeps_the_gains_around_the_rule_of_each_interval():
+    r = 1.5
+    ep = make_eval_env("HDDTrackFollow-v0", 4, guard_ratio=r, guard_around="schedule", action_mode="residual")
+    core = ep.core
+    ep.reset_members(range(4), [1, 2, 3, 4])
+    rule = core.compensator.rules[core.compensator.spec.reference]
+    rng = np.random.default_rng(0)
+    outside = np.zeros(4, dtype=int)
+    for _ in range(30):
+        t_mid = core.interval_middle_s().copy()
+        a = rng.uniform(-1, 1, (4, core.act_dim))
+        wanted = core.gains_for(a)  # what the action asks for, unguarded
+        ref = rule(t_mid, np.ones(4, dtype=bool), core.n_interval * core.drive.Ts)  # the schedule, independently
+        core.step(a)
+        g = core.gains_applied
+        assert np.all(g >= ref / r * (1 - 1e-12)) and np.all(g <= ref * r * (1 + 1e-12))
+        inside = np.all((wanted >= ref / r) & (wanted <= ref * r), axis=1)
+        assert np.array_equal(g[inside], wanted[inside])  # a decision inside the box is left alone
+        outside += ~inside
+    assert np.array_equal(core.projected, outside) and outside.min() > 0
+    assert core.guard_box is None  # no fixed box: it moves with the schedule
+
+
 @pytest.mark.parametrize(("kw", "field"), [(dict(guard_step=1.5), "guard_step"), (dict(guard_ratio=0.5), "guard_ratio"),
                                            (dict(guard_ratio=2.0, guard_step=1.0), "guard_step"),
+                                           (dict(guard_around="schedule"), "guard_around"),
+                                           (dict(guard_ratio=2.0, guard_around="arrival"), "guard_around"),
                                            (dict(guard_ratio=2.0, compensator="afc-mfxlms"), "guard_ratio")])
 def test_guard_keywords_are_checked(kw, field):
     with pytest.raises(ValueError, match=field):

@@ -165,11 +165,14 @@ class TrackFollowConfig:
     residual_base: tuple[float, ...] | None = None
     strict_actions: bool = False  # True: an action outside [-1, 1] raises instead of being clipped
     # the guard: every decision's gains projected into the box ĝ·guard_ratio^[-1, 1] around the
-    # paper's rule at its steady gains ĝ (the box `hdd-rro certify` certifies, around="steady"),
-    # and, with guard_step, each gain moving at most ×guard_step (or ÷) from one decision to the
-    # next (within an episode). None: no guard. Needs an add-on that is LTI at frozen gains.
+    # paper's rule: at its steady gains ĝ (guard_around="steady": the box `hdd-rro certify`
+    # certifies, around="steady") or at its schedule ĝ(t) of the interval ("schedule": the box
+    # moves with the rule, `hdd-rro certify --schedule-switching`), and, with guard_step, each
+    # gain moving at most ×guard_step (or ÷) from one decision to the next (within an episode).
+    # None: no guard. Needs an add-on that is LTI at frozen gains.
     guard_ratio: float | None = None
     guard_step: float | None = None
+    guard_around: str = "steady"
 
     def _check_compensator_keywords(self, spec) -> None:
         """A keyword of one compensator family given with another is refused, not ignored. A value
@@ -248,6 +251,11 @@ class TrackFollowConfig:
         if self.guard_ratio is not None:
             _check("guard_ratio", math.isfinite(self.guard_ratio) and self.guard_ratio >= 1.0, ">= 1 (or None)",
                    self.guard_ratio)
+        _check("guard_around", self.guard_around in ("steady", "schedule"), "'steady' or 'schedule'",
+               self.guard_around)
+        if self.guard_around != "steady":
+            _check("guard_around", self.guard_ratio is not None, "'steady' unless guard_ratio is set",
+                   self.guard_around)
         if self.guard_step is not None:
             _check("guard_step", self.guard_ratio is not None, "None unless guard_ratio is set", self.guard_step)
             _check("guard_step", math.isfinite(self.guard_step) and self.guard_step > 1.0, "> 1 (or None)",

@@ -198,13 +198,15 @@ class BatchedCore:
         # the loop's records a step reads: the compensator's error signal and the runout parts
         # info reports (the compiled loop skips the others)
         self._records = (*self.compensator.records_read, *INFO_RECORDS)
-        self.guard_box = None  # (lo, hi) of the guard (EnvConfig.guard_ratio), or None
-        if c.guard_ratio is not None:
+        self.guard_box = None  # (lo, hi) of the steady guard (EnvConfig.guard_ratio, guard_around), or None
+        self.guarded = c.guard_ratio is not None
+        if self.guarded:
             if self.compensator.frozen_addon(self.compensator.nominal_gains) is None:
                 raise ValueError(f"guard_ratio: compensator {c.compensator!r} has no LTI add-on at frozen gains, so "
                                  "no certified box to guard (hdd-rro certify); use guard_ratio=None")
-            g = self.steady_rule_gains()
-            self.guard_box = (g / c.guard_ratio, g * c.guard_ratio)
+            if c.guard_around == "steady":
+                g = self.steady_rule_gains()
+                self.guard_box = (g / c.guard_ratio, g * c.guard_ratio)
         self._alloc()
 
     # ---- state ---------------------------------------------------------------------------------
@@ -543,7 +545,7 @@ class BatchedCore:
         self.check_ready(sel)
         self.action[sel] = a[sel]
         G = self.gains_for(self.action)
-        if self.guard_box is not None:
+        if self.guarded:
             G = self._guarded(G, sel)
         self.gains_applied[sel] = G[sel]
         n, N = self.n_interval, self.drive.N * self.drive.R
@@ -601,6 +603,13 @@ class BatchedCore:
         dt = self.n_interval * self.drive.Ts
         return self.compensator.steady_rule_gains(dt, self.steady_time_s())
 
+    def rule_schedule_gains(self) -> np.ndarray:
+        """The paper's rule's gains (B, n) for every member's next interval (its time since arrival
+        or its last seek): the centre of the guard with guard_around="schedule"."""
+        comp = self.compensator
+        return comp.rules[comp.spec.reference](self.interval_middle_s(), self.first_track(),
+                                               self.n_interval * self.drive.Ts)
+
     def steady_time_s(self) -> float:
         """When the paper's rule counts as settled: 1 s after arrival (every schedule of the
         presets settles within tens of ms), or 100 decisions if longer."""
@@ -610,8 +619,12 @@ class BatchedCore:
         """``G`` projected into the guard's box and, with ``guard_step``, within ×guard_step of
         the gains in force (after an episode's first decision); counts the members ``sel`` whose
         gains moved."""
-        lo = np.broadcast_to(self.guard_box[0], G.shape).copy()
-        hi = np.broadcast_to(self.guard_box[1], G.shape).copy()
+        if self.guard_box is not None:
+            lo = np.broadcast_to(self.guard_box[0], G.shape).copy()
+            hi = np.broadcast_to(self.guard_box[1], G.shape).copy()
+        else:  # around the rule's schedule at this interval
+            ref = self.rule_schedule_gains()
+            lo, hi = ref / self.cfg.guard_ratio, ref * self.cfg.guard_ratio
         step = self.cfg.guard_step
         if step is not None:
             on = self.step_count > 0
@@ -753,7 +766,7 @@ class BatchedCore:
             "gains": dict(zip(self.gain_names, G)),
             "unstable": bool(self.last_unstable[i]),
             "offtrack": bool(self.last_offtrack[i]),
-            **({"projected_decisions": int(self.projected[i])} if self.guard_box is not None else {}),
+            **({"projected_decisions": int(self.projected[i])} if self.guarded else {}),
             "track": int(self.tracks[i]),
             "t_s": float(self.step_count[i] * self.n_interval * self.drive.Ts),
             **({"case": int(self.case[i])} if self.n_cases else {}),
