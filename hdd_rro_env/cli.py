@@ -821,6 +821,11 @@ def _args_certify(c) -> None:
     c.add_argument("--switching", action="store_true",
                    help="also certify each certified box for gains that change every decision: one quadratic "
                    "Lyapunov function per plant for every decision map of the box (docs/deploy.md)")
+    c.add_argument("--schedule-ratio", type=float, default=None, metavar="R",
+                   help="also certify the box that follows the paper's schedule, rule(t)·R^[-1, 1] after each "
+                   "arrival or seek (guard_around='schedule'), for gains that change every decision: a Lyapunov "
+                   "function per schedule segment on every plant (time-varying; stability, not margins); with "
+                   "--agents, the agents are also scored with that guard")
     c.add_argument("--episodes", type=_count, default=64, help="--agents: scored episodes per member (default 64)")
     c.add_argument("--guard-step", type=float, default=None,
                    help="--agents: also limit each gain's move per decision to this factor (guard_step)")
@@ -886,6 +891,24 @@ def _certify(args) -> int:
                 sbar.close()
     table = format_certificates(certs)
     rows = [{"target": label, **c.as_dict()} for label, c in certs]
+    schedule_certs = []
+    if args.schedule_ratio is not None:
+        from .harnesses.certify import certify_schedule, format_schedule_certificates
+
+        for label, env_id, kw, comp in chosen:
+            if not next(c for lb, c in certs if lb == label).rule_times_s:
+                continue  # no LTI add-on (an adaptive table): nothing follows a schedule
+            sbar = _progress_bar(not args.no_progress, len(next(c for lb, c in certs if lb == label).plants),
+                                 f"schedule box {label}")
+            sc = certify_schedule(ratio=args.schedule_ratio, compensator=comp, env_id=env_id, scenario=args.scenario,
+                                  env_kwargs=kw, backend=args.backend, workers=args.workers,
+                                  progress=sbar and sbar.update)
+            if sbar:
+                sbar.close()
+            schedule_certs.append((label, sc))
+            rows.append({"target": label, **sc.as_dict()})
+        if schedule_certs:
+            table += "\n\n" + format_schedule_certificates(schedule_certs)
     if args.agents:
         if args.scenario != "field":
             raise ValueError("--agents scores the field groups' populations: use it with --scenario field")
@@ -895,6 +918,10 @@ def _certify(args) -> int:
         scores = [s for label, c in certs if (c.around == "steady" or len(c.rule_times_s) == 1) and c.ratio
                   for s in score_guarded(label, c.ratio, episodes=args.episodes, step=args.guard_step,
                                          backend=args.backend or DEFAULT_BACKEND, workers=args.workers)]
+        scores += [s for label, sc in schedule_certs
+                   for s in score_guarded(label, sc.ratio, episodes=args.episodes, step=args.guard_step,
+                                          around="schedule", backend=args.backend or DEFAULT_BACKEND,
+                                          workers=args.workers)]
         table += "\n\n" + format_guarded(scores)
         rows.append({"guarded_agents": [s.as_dict() for s in scores]})
     js = dumps(rows)

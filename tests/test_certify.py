@@ -219,3 +219,42 @@ def test_one_lyapunov_function_certifies_switching_every_decision_in_the_certifi
         for _sample in range(core.n_interval):
             x = A @ x
         assert x @ P @ x < v0
+
+
+def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box():
+    from hdd_rro_env.harnesses.switching import schedule_check
+
+    # a loop whose gain g couples a fast mode into a slow one; a large g (the schedule's start) is
+    # frozen-unstable, and the schedule decays to a gain where the loop is comfortably stable
+    def loop_A(g):
+        g = float(g[0])
+        return np.array([[0.8 + 0.12 * g, 0.5], [0.02, 0.6]])
+
+    def rule(t):
+        return (0.2 + 1.6 * np.exp(-np.asarray(t) / 0.004))[:, None]
+
+    assert np.max(np.abs(np.linalg.eigvals(loop_A([1.8])))) > 1.0  # the schedule's start: unstable frozen
+    dt, n, r = 0.001, 4, 1.2
+    times = [0.0, 0.002, 0.004, 0.008, 0.016, 0.03]
+    c = schedule_check(loop_A, "toy", rule, times, dt, r, np.array([[-1.0], [0.0], [1.0]]), n)
+    assert c.certified and c.steady_gamma < 1.0 and len(c.gammas) == len(times)
+    assert c.decisions == (2, 2, 4, 8, 14)
+    # random gain sequences inside the moving box, from random states: in the steady box's norm
+    # (the certificate's P_m, in its coordinates), growth until the steady box at most κ, then
+    # a decrease by γ_m every decision
+    Pm, sc = c.L @ c.L.T, c.scale
+    transient = sum(c.decisions)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        x0 = rng.standard_normal(2)
+        x = x0.copy()
+        norm = []
+        for k in range(transient + 20):
+            g = rule([(k + 0.5) * dt])[0] * r ** rng.uniform(-1, 1)
+            A = loop_A(g) * sc[None, :] / sc[:, None]
+            for _sample in range(n):
+                x = A @ x
+            norm.append(np.sqrt(x @ Pm @ x))
+        assert norm[transient - 1] <= c.transient_bound * np.sqrt(x0 @ Pm @ x0)
+        assert np.all(np.array(norm[transient:]) <= c.steady_gamma * np.array(norm[transient - 1:-1]) * (1 + 1e-12))
+    assert c.cycle_factor(transient + 200) < 1.0 and c.cycle_factor(3) == np.inf

@@ -33,8 +33,8 @@ from ..simulation.loop import load_drive
 from .switching import SwitchingCheck, switching_checks
 
 __all__ = ["MarginLimits", "DESIGN_LIMITS", "FrozenCheck", "Certificate", "FrozenLoops", "grid_margins",
-           "certify", "certify_switching", "scenario_plants", "bench_plants", "targets", "margin_map",
-           "format_certificates"]
+           "certify", "certify_switching", "certify_schedule", "ScheduleCertificate", "scenario_plants",
+           "bench_plants", "targets", "margin_map", "format_certificates", "format_schedule_certificates"]
 
 
 @dataclass(frozen=True)
@@ -260,8 +260,8 @@ def certify(*, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-
     schedule, then the largest ratio r ≤ ``ratio_cap`` (default the env's residual range) of the
     box ĝ(t)·r^[-1, 1] certified on every plant (``iterations`` bisection steps on log r).
     ``around``: ``schedule`` (every time of the rule's schedule) or ``steady`` (its last: the
-    LTI rule a time-varying schedule settles to, which :class:`~hdd_rro_env.envs.guard.Guard`
-    projects into).
+    LTI rule a time-varying schedule settles to, the env guard's centre with
+    ``guard_around="steady"``).
     ``progress(done, total)`` is called after each box tried. A compensator without an LTI
     add-on at frozen gains (one that adapts a table: AFC, ARC, RPTC) gets the certificate of
     the loop without its add-on, and a note saying so. Every BLAS call runs on one thread (the
@@ -413,6 +413,119 @@ def certify_switching(cert: Certificate, *, env_id: str, env_kwargs: dict | None
                 progress(p + 1, len(loops.labels))
     cert.switching = out
     return out
+
+
+@dataclass
+class ScheduleCertificate:
+    """The time-varying certificate of a box that follows the paper's schedule,
+    ĝ(t)·``ratio``^[-1, 1] after each arrival or seek (the env's ``guard_around="schedule"``):
+    one :class:`~hdd_rro_env.harnesses.switching.ScheduleCheck` per plant. Stability only: the
+    frozen loops of the transient keep less than the design margins (Thum's at arrival), which is
+    what a schedule is for. ``track_decisions``: the decisions between seeks (seek env; None:
+    track following)."""
+
+    compensator: str
+    drive: str
+    scenario: str
+    rule: str
+    ratio: float
+    checks: list
+    track_decisions: int | None = None
+
+    @property
+    def certified(self) -> bool:
+        """Every plant's steady γ < 1, and with seeks its cycle factor < 1."""
+        return all(c.certified and (self.track_decisions is None or c.cycle_factor(self.track_decisions) < 1.0)
+                   for c in self.checks)
+
+    def worst(self, key: str):
+        """The plant's check with the largest ``steady_gamma``, ``transient_bound`` or ``cycle``."""
+        f = {"steady_gamma": lambda c: c.steady_gamma, "transient_bound": lambda c: c.transient_bound,
+             "cycle": lambda c: c.cycle_factor(self.track_decisions or 0)}[key]
+        return max(self.checks, key=f)
+
+    def as_dict(self) -> dict:
+        return {"compensator": self.compensator, "drive": self.drive, "scenario": self.scenario, "rule": self.rule,
+                "around": "schedule (time-varying)", "ratio": self.ratio, "certified": self.certified,
+                "track_decisions": self.track_decisions,
+                "plants": [{"plant": c.plant, "segment_times_s": list(c.times_s), "gammas": list(c.gammas),
+                            "jumps": list(c.jumps), "decisions": list(c.decisions), "back": c.back,
+                            "steady_gamma": c.steady_gamma, "transient_bound": c.transient_bound,
+                            **({"cycle_factor": c.cycle_factor(self.track_decisions)}
+                               if self.track_decisions else {})} for c in self.checks]}
+
+
+def _schedule_core(env_id: str, compensator: str, kw: tuple):
+    from .evaluation import make_eval_env
+
+    return make_eval_env(env_id, 1, compensator=compensator, **dict(kw)).core
+
+
+def _schedule_task(args: tuple):
+    """One plant's :class:`ScheduleCheck` (a task of :func:`certify_schedule`)."""
+    from ..simulation.blas_threads import one_thread
+    from .switching import schedule_check
+
+    env_id, compensator, kw, drive, label, variation, ratio = args
+    with one_thread():
+        core = _schedule_core(env_id, compensator, kw)
+        comp = core.compensator
+        dt = core.n_interval * core.drive.Ts
+        rule_name = comp.spec.reference
+        times, _ = _rule_schedule(comp, rule_name, dt, core.steady_time_s())
+        loops = FrozenLoops(comp, drive, {label: variation}, n_grid=2)
+
+        def rule(t):
+            return comp.rules[rule_name](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
+
+        return schedule_check(lambda g: loops.closed_loop_A(g, 0), label, rule, times, dt, ratio,
+                              _box_points(comp.action_map.n), core.n_interval, clip=comp.action_map.clip)
+
+
+def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-v0",
+                     scenario: str = "field", env_kwargs: dict | None = None, plants: list[str] | None = None,
+                     backend: str | None = None, workers: int | None = None, progress=None) -> ScheduleCertificate:
+    """The :class:`ScheduleCertificate` of the box ĝ(t)·``ratio``^[-1, 1] that follows the
+    paper's rule of ``compensator`` in ``env_id`` with ``env_kwargs`` on every plant of
+    ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (about a
+    minute and a half each for the Thum drives' eleven schedule segments)."""
+    from .parallel import DEFAULT_BACKEND, run_tasks
+
+    if not (math.isfinite(ratio) and ratio >= 1.0):
+        raise ValueError(f"ratio must be a finite number >= 1, got {ratio!r}")
+    kw = {k: v for k, v in (env_kwargs or {}).items() if k not in ("scenario", "compensator")}
+    core = _schedule_core(env_id, compensator, tuple(sorted(kw.items())))
+    comp = core.compensator
+    if comp.frozen_addon(comp.nominal_gains) is None:
+        raise ValueError(f"compensator {compensator!r} has no LTI add-on at frozen gains: no schedule box to certify")
+    every = bench_plants(core.cfg.drive, scenario)
+    unknown = sorted(set(plants or ()) - set(every))
+    if unknown:
+        raise ValueError(f"plants: {unknown[0]!r} is not a plant of {core.cfg.drive} under {scenario}; its plants: "
+                         f"{list(every)}")
+    chosen = [(k, v) for k, v in every.items() if plants is None or k in plants]
+    tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, float(ratio)) for k, v in chosen]
+    checks = run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)
+    track = None
+    if core.seek:
+        track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
+    return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track)
+
+
+def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -> str:
+    """A markdown table of (target label, schedule certificate) pairs."""
+    lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
+             "cycle factor per track (seek) | segments' γ at arrival (largest) | certified |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for label, c in certs:
+        g, k = c.worst("steady_gamma"), c.worst("transient_bound")
+        cyc = "–" if c.track_decisions is None else (
+            f"{c.worst('cycle').cycle_factor(c.track_decisions):.3g} ({c.track_decisions} decisions)")
+        arr = max(c.checks, key=lambda x: x.gammas[0])
+        lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
+                     f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {arr.gammas[0]:.5f} ({arr.plant}) | "
+                     f"{'yes' if c.certified else 'no'} |")
+    return "\n".join(lines)
 
 
 def targets(scenario: str) -> list[tuple[str, str, dict, str]]:

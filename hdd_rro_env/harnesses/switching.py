@@ -167,3 +167,101 @@ def switching_checks(loop_A, label: str, centre_gains, ratio: float, exponents: 
     norms = lyapunov_norms(L, M)
     k = int(np.argmax(norms))
     return SwitchingCheck(label, float(norms[k]), len(M), tuple(map(float, pts[k])), L, scale)
+
+
+@dataclass(frozen=True)
+class ScheduleCheck:
+    """One plant's certificate for gains in a box that follows a decaying schedule, ĝ(t)·r^[-1, 1]
+    after each arrival (or seek): a Lyapunov function P_j per segment [t_j, t_{j+1}) of the
+    schedule's times (every P in the same coordinates), γ_j = max ‖M(g)‖_{P_j} over the segment's
+    box (the axis-aligned hull of the boxes of its decisions; γ_j > 1 where a frozen loop of the
+    transient is unstable or nearly so), μ_j = λ_max(P_j⁻¹ P_{j+1}) where the function changes,
+    and n_j the segment's decisions. Measured in the steady box's own norm ‖x‖_{P_m}, an arrival
+    (V changes from P_m to P_0: at most ×μ_back = λ_max(P_m⁻¹ P_0)) and the transient up to the
+    steady box amplify the state at most κ = (μ_back Π_j μ_j γ_j^(2 n_j))^(1/2); in the steady box,
+    held from then on, V shrinks by γ_m² per decision. So with every gain sequence inside the
+    moving box the loop is exponentially stable when γ_m < 1, its state amplified at most κ by
+    each arrival's transient; with the schedule restarted every ``track_decisions`` (a seek),
+    when the cycle factor κ²·γ_m^(2(track − Σn_j)) < 1. The bounds are those of quadratic
+    functions: loose, never optimistic."""
+
+    plant: str
+    ratio: float
+    times_s: tuple[float, ...]
+    gammas: tuple[float, ...]
+    jumps: tuple[float, ...]
+    decisions: tuple[int, ...]
+    back: float
+    #: the steady box's function P_m = L Lᵀ in the coordinates x/scale
+    L: np.ndarray = field(repr=False, compare=False, default=None)
+    scale: np.ndarray = field(repr=False, compare=False, default=None)
+
+    @property
+    def steady_gamma(self) -> float:
+        return self.gammas[-1]
+
+    @property
+    def transient_bound(self) -> float:
+        """κ: the most ‖x‖_{P_m} can grow from an arrival until the gains reach the steady box."""
+        log2 = math.log(self.back) + sum(math.log(m) for m in self.jumps) + sum(
+            2 * n * math.log(g) for g, n in zip(self.gammas[:-1], self.decisions))
+        return math.exp(0.5 * log2)
+
+    def cycle_factor(self, track_decisions: int) -> float:
+        """The most V = ‖x‖²_{P_m} can grow over one track of ``track_decisions`` decisions, the
+        schedule restarted at its start (a seek): < 1 is exponential stability with seeks that
+        often (inf: the track is shorter than the transient)."""
+        rest = track_decisions - sum(self.decisions)
+        if rest < 0:
+            return math.inf
+        return self.transient_bound**2 * self.steady_gamma ** (2 * rest)
+
+    @property
+    def certified(self) -> bool:
+        return self.steady_gamma < 1.0
+
+
+def _segment_box(rule, t_lo: float, t_hi: float | None, dt: float, ratio: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(lo, hi, decisions): the hull of the boxes rule(t)·ratio^[-1, 1] over the decisions whose
+    middle lies in [t_lo, t_hi) (t_hi None: the steady box at t_lo)."""
+    if t_hi is None:
+        g = rule(np.array([t_lo]))[0]
+        return g / ratio, g * ratio, 0
+    k = np.arange(int(math.floor(t_lo / dt - 0.5)) - 1, int(math.ceil(t_hi / dt)) + 1)
+    t = (k + 0.5) * dt
+    t = t[(t >= t_lo) & (t < t_hi)]
+    if len(t) == 0:
+        t = np.array([t_lo])
+    G = rule(t)
+    return G.min(axis=0) / ratio, G.max(axis=0) * ratio, len(t)
+
+
+def schedule_check(loop_A, label: str, rule, times_s, dt: float, ratio: float, exponents: np.ndarray, n: int,
+                   clip=lambda g: g) -> ScheduleCheck:
+    """The :class:`ScheduleCheck` of one plant: ``rule(t)`` the schedule's gains (len(t), n) at
+    times since arrival ``t`` (s), ``times_s`` the segments' start times (the first 0, the last
+    the steady time), ``dt`` the decision (s), ``exponents`` the grid of each segment's box
+    (e ∈ [-1, 1]ⁿ spans its log range), ``n`` samples a decision, ``loop_A(g)`` the closed loop
+    at frozen gains."""
+    times = [float(t) for t in times_s]
+    boxes = [_segment_box(rule, t0, t1, dt, ratio) for t0, t1 in zip(times, times[1:] + [None])]
+    lo, hi, _ = boxes[-1]
+    centre = clip(np.sqrt(lo * hi))
+    _, (scale, _) = sl.matrix_balance(loop_A(centre), permute=False, separate=True)
+    Ls, gammas = [], []
+    L = None
+    for lo, hi, _ in reversed(boxes):  # from the steady box back to arrival, each warm-started by the next
+        pts = [clip(np.exp(np.log(lo) + 0.5 * (e + 1.0) * (np.log(hi) - np.log(lo)))) for e in exponents]
+        M = decision_maps(loop_A, pts, n, scale)
+        L = common_lyapunov(M, L0=L)
+        Ls.append(L)
+        gammas.append(float(lyapunov_norms(L, M).max()))
+    Ls, gammas = Ls[::-1], gammas[::-1]
+    P = [x @ x.T for x in Ls]
+
+    def jump(a, b):  # λ_max(P_a⁻¹ P_b): the most V can grow when the function changes from a to b
+        return float(sl.eigh(P[b], P[a], eigvals_only=True)[-1])
+
+    jumps = tuple(jump(j, j + 1) for j in range(len(P) - 1))
+    return ScheduleCheck(label, ratio, tuple(times), tuple(gammas), jumps, tuple(b[2] for b in boxes[:-1]),
+                         jump(len(P) - 1, 0), Ls[-1], scale)
