@@ -895,6 +895,7 @@ def _certify(args) -> int:
     if args.schedule_ratio is not None:
         from .harnesses.certify import certify_schedule, format_schedule_certificates
 
+        known: dict = {}  # the plants' checks, shared by the groups on the same loop
         for label, env_id, kw, comp in chosen:
             if not next(c for lb, c in certs if lb == label).rule_times_s:
                 continue  # no LTI add-on (an adaptive table): nothing follows a schedule
@@ -902,7 +903,7 @@ def _certify(args) -> int:
                                  f"schedule box {label}")
             sc = certify_schedule(ratio=args.schedule_ratio, compensator=comp, env_id=env_id, scenario=args.scenario,
                                   env_kwargs=kw, backend=args.backend, workers=args.workers,
-                                  progress=sbar and sbar.update)
+                                  progress=sbar and sbar.update, known=known)
             if sbar:
                 sbar.close()
             schedule_certs.append((label, sc))

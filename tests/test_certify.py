@@ -257,4 +257,14 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box()
             norm.append(np.sqrt(x @ Pm @ x))
         assert norm[transient - 1] <= c.transient_bound * np.sqrt(x0 @ Pm @ x0)
         assert np.all(np.array(norm[transient:]) <= c.steady_gamma * np.array(norm[transient - 1:-1]) * (1 + 1e-12))
-    assert c.cycle_factor(transient + 200) < 1.0 and c.cycle_factor(3) == np.inf
+    assert c.cycle_factor(transient + 200) == pytest.approx(c.transient_bound**2 * c.steady_gamma ** 400)
+    assert c.cycle_factor(transient + 200) < 1.0
+    # a restart every 3 decisions: the arrival's segments (frozen-unstable) again and again
+    assert c.cycle_factor(3) > 1.0
+    x = rng.standard_normal(2)
+    for k in range(300):
+        g = rule([(k % 3 + 0.5) * dt])[0] * r  # the box's top corner, the schedule restarted every 3
+        A = loop_A(g) * sc[None, :] / sc[:, None]
+        for _sample in range(n):
+            x = A @ x
+    assert np.linalg.norm(x) > 1e3  # indeed it diverges

@@ -30,7 +30,7 @@ from ..data.drives import PlantVariation
 from ..data.drives import spec as drive_spec
 from ..envs import scenarios
 from ..simulation.loop import load_drive
-from .switching import SwitchingCheck, switching_checks
+from .switching import SwitchingCheck, coordinate_search, switching_checks
 
 __all__ = ["MarginLimits", "DESIGN_LIMITS", "FrozenCheck", "Certificate", "FrozenLoops", "grid_margins",
            "certify", "certify_switching", "certify_schedule", "ScheduleCertificate", "scenario_plants",
@@ -329,21 +329,11 @@ def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, aroun
         g0 = G[int(np.argmin(np.abs(times - t)))]
         e = np.log(np.maximum(np.asarray(w.gains), 1e-300) / np.maximum(g0, 1e-300)) / math.log(r)
         e = np.clip(np.nan_to_num(e), -1, 1)
-        best = w
-        for step in (0.5, 0.25, 0.125):
-            moved = True
-            while moved:
-                moved = False
-                for i in range(len(e)):
-                    for s in (-step, step):
-                        e2 = e.copy()
-                        e2[i] = np.clip(e2[i] + s, -1, 1)
-                        c = loops.check(g0 * r ** e2, p, t)
-                        if c.slack(limits) < best.slack(limits):
-                            best, e, moved = c, e2, True
-                            if c.slack(limits) < 0:
-                                return c
-        return best
+        def score(e2):
+            c = loops.check(g0 * r ** e2, p, t)
+            return -c.slack(limits), c
+
+        return coordinate_search(e, (-w.slack(limits), w), score, stop=lambda v: v > 0)[1]
 
     done = 0
     total = iterations + 1
@@ -484,11 +474,15 @@ def _schedule_task(args: tuple):
 
 def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-v0",
                      scenario: str = "field", env_kwargs: dict | None = None, plants: list[str] | None = None,
-                     backend: str | None = None, workers: int | None = None, progress=None) -> ScheduleCertificate:
+                     backend: str | None = None, workers: int | None = None, progress=None,
+                     known: dict | None = None) -> ScheduleCertificate:
     """The :class:`ScheduleCertificate` of the box ĝ(t)·``ratio``^[-1, 1] that follows the
     paper's rule of ``compensator`` in ``env_id`` with ``env_kwargs`` on every plant of
-    ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (about a
-    minute and a half each for the Thum drives' eleven schedule segments)."""
+    ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (about two
+    minutes each for the Thum drives' eleven schedule segments). ``known``: a dict that keeps
+    the plants' checks by everything they depend on (the drive, compensator, rule, decision,
+    ratio, plant), so a second env on the same loop (HDDTrackSeek beside HDDTrackFollow) reuses
+    them."""
     from .parallel import DEFAULT_BACKEND, run_tasks
 
     if not (math.isfinite(ratio) and ratio >= 1.0):
@@ -504,8 +498,15 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
         raise ValueError(f"plants: {unknown[0]!r} is not a plant of {core.cfg.drive} under {scenario}; its plants: "
                          f"{list(every)}")
     chosen = [(k, v) for k, v in every.items() if plants is None or k in plants]
-    tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, float(ratio)) for k, v in chosen]
-    checks = run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)
+    dt = core.n_interval * core.drive.Ts
+    keys = [(core.cfg.drive, compensator, comp.spec.reference, core.n_interval, dt, float(ratio), k, repr(v))
+            for k, v in chosen]
+    known = {} if known is None else known
+    todo = [i for i, key in enumerate(keys) if key not in known]
+    tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, *chosen[i], float(ratio)) for i in todo]
+    for i, c in zip(todo, run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)):
+        known[keys[i]] = c
+    checks = [known[key] for key in keys]
     track = None
     if core.seek:
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))

@@ -31,7 +31,8 @@ import numpy as np
 import scipy.linalg as sl
 from scipy.optimize import minimize
 
-__all__ = ["SwitchingCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks"]
+__all__ = ["SwitchingCheck", "ScheduleCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks",
+           "schedule_check", "coordinate_search"]
 
 #: the sharpness of the smooth maximum (per unit of ‖M‖_P): 1/β ~ the spread it blurs
 _BETA = 400.0
@@ -127,6 +128,28 @@ def common_lyapunov(M: np.ndarray, *, L0: np.ndarray | None = None, iterations: 
     return L
 
 
+def coordinate_search(e0, start: tuple, score, stop=lambda value: False, steps=(0.5, 0.25, 0.125)) -> tuple:
+    """The largest ``score`` found by coordinate steps from the exponents ``e0`` ∈ [-1, 1]ⁿ of a
+    box: ±step on one coordinate at a time, each improvement kept, each step size until no move
+    improves. ``score(e)`` returns (value, payload); ``start`` is e0's; ``stop(value)`` ends the
+    search at once. Returns (value, payload) of the best point (``start`` if none is better)."""
+    e, best = np.array(e0, dtype=np.float64), start
+    for step in steps:
+        moved = True
+        while moved:
+            moved = False
+            for i in range(len(e)):
+                for s in (-step, step):
+                    e2 = e.copy()
+                    e2[i] = np.clip(e2[i] + s, -1.0, 1.0)
+                    cand = score(e2)
+                    if cand[0] > best[0]:
+                        best, e, moved = cand, e2, True
+                        if stop(cand[0]):
+                            return best
+    return best
+
+
 def switching_checks(loop_A, label: str, centre_gains, ratio: float, exponents: np.ndarray, n: int,
                      clip=lambda g: g, rounds: int = 3) -> SwitchingCheck:
     """The switching certificate of one plant on the box ``centre_gains``·ratio^e (each row of
@@ -144,21 +167,13 @@ def switching_checks(loop_A, label: str, centre_gains, ratio: float, exponents: 
         k = int(np.argmax(norms))
         # local search from the worst point, in its centre's box
         c = centres[k // len(exponents)]
-        e = np.array(exponents[k % len(exponents)], dtype=np.float64)
-        best, found = norms[k], None
-        for step in (0.5, 0.25, 0.125):
-            moved = True
-            while moved:
-                moved = False
-                for i in range(len(e)):
-                    for s in (-step, step):
-                        e2 = e.copy()
-                        e2[i] = np.clip(e2[i] + s, -1.0, 1.0)
-                        g = clip(c * ratio ** e2)
-                        Mg = decision_maps(loop_A, [g], n, scale)
-                        val = lyapunov_norms(L, Mg)[0]
-                        if val > best + 1e-12:
-                            best, e, moved, found = val, e2, True, (g, Mg)
+
+        def score(e, c=c, L=L):
+            g = clip(c * ratio ** e)
+            Mg = decision_maps(loop_A, [g], n, scale)
+            return lyapunov_norms(L, Mg)[0], (g, Mg)
+
+        _, found = coordinate_search(exponents[k % len(exponents)], (norms[k] + 1e-12, None), score)
         if found is None:
             break
         pts.append(found[0])
@@ -182,7 +197,7 @@ class ScheduleCheck:
     held from then on, V shrinks by γ_m² per decision. So with every gain sequence inside the
     moving box the loop is exponentially stable when γ_m < 1, its state amplified at most κ by
     each arrival's transient; with the schedule restarted every ``track_decisions`` (a seek),
-    when the cycle factor κ²·γ_m^(2(track − Σn_j)) < 1. The bounds are those of quadratic
+    when the cycle factor (:meth:`cycle_factor`) is < 1. The bounds are those of quadratic
     functions: loose, never optimistic."""
 
     plant: str
@@ -192,9 +207,14 @@ class ScheduleCheck:
     jumps: tuple[float, ...]
     decisions: tuple[int, ...]
     back: float
-    #: the steady box's function P_m = L Lᵀ in the coordinates x/scale
-    L: np.ndarray = field(repr=False, compare=False, default=None)
+    #: every segment's function P_j = L_j L_jᵀ in the coordinates x/scale (the last: P_m)
+    Ls: tuple = field(repr=False, compare=False, default=())
     scale: np.ndarray = field(repr=False, compare=False, default=None)
+
+    @property
+    def L(self) -> np.ndarray:
+        """The steady box's factor (P_m = L Lᵀ)."""
+        return self.Ls[-1]
 
     @property
     def steady_gamma(self) -> float:
@@ -208,13 +228,21 @@ class ScheduleCheck:
         return math.exp(0.5 * log2)
 
     def cycle_factor(self, track_decisions: int) -> float:
-        """The most V = ‖x‖²_{P_m} can grow over one track of ``track_decisions`` decisions, the
-        schedule restarted at its start (a seek): < 1 is exponential stability with seeks that
-        often (inf: the track is shorter than the transient)."""
-        rest = track_decisions - sum(self.decisions)
-        if rest < 0:
-            return math.inf
-        return self.transient_bound**2 * self.steady_gamma ** (2 * rest)
+        """The most V can grow over one track of ``track_decisions`` decisions with the schedule
+        restarted at its start every track (a seek): from the function in force when the track
+        ends, P_J, to P_0 (×λ_max(P_J⁻¹ P_0)), then the segments up to the track's end. < 1 is
+        exponential stability with seeks that often."""
+        log2, left = 0.0, int(track_decisions)
+        J = len(self.gammas) - 1
+        for j, nj in enumerate(self.decisions):
+            if left <= nj:
+                J = j
+                break
+            log2 += math.log(self.jumps[j]) + 2 * nj * math.log(self.gammas[j])
+            left -= nj
+        log2 += 2 * left * math.log(self.gammas[J])
+        P = [x @ x.T for x in (self.Ls[J], self.Ls[0])]
+        return math.exp(log2) * float(sl.eigh(P[1], P[0], eigvals_only=True)[-1])
 
     @property
     def certified(self) -> bool:
@@ -264,4 +292,4 @@ def schedule_check(loop_A, label: str, rule, times_s, dt: float, ratio: float, e
 
     jumps = tuple(jump(j, j + 1) for j in range(len(P) - 1))
     return ScheduleCheck(label, ratio, tuple(times), tuple(gammas), jumps, tuple(b[2] for b in boxes[:-1]),
-                         jump(len(P) - 1, 0), Ls[-1], scale)
+                         jump(len(P) - 1, 0), tuple(Ls), scale)
