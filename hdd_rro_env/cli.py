@@ -908,6 +908,11 @@ def _certify(args) -> int:
                 sbar.close()
             schedule_certs.append((label, sc))
             rows.append({"target": label, **sc.as_dict()})
+            if args.out:
+                from .harnesses.plots import schedule_certificate_plot
+
+                p = schedule_certificate_plot(sc.as_dict(), out / f"certify_{label}_schedule_{args.scenario}.png")
+                print(f"wrote {p}", file=sys.stderr)
         if schedule_certs:
             table += "\n\n" + format_schedule_certificates(schedule_certs)
     if args.agents:

@@ -221,7 +221,7 @@ def test_one_lyapunov_function_certifies_switching_every_decision_in_the_certifi
         assert x @ P @ x < v0
 
 
-def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box():
+def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(tmp_path):
     from hdd_rro_env.harnesses.switching import schedule_check
 
     # a loop whose gain g couples a fast mode into a slow one; a large g (the schedule's start) is
@@ -268,3 +268,10 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box()
         for _sample in range(n):
             x = A @ x
     assert np.linalg.norm(x) > 1e3  # indeed it diverges
+    from hdd_rro_env.harnesses.certify import ScheduleCertificate, format_schedule_certificates
+    from hdd_rro_env.harnesses.plots import schedule_certificate_plot
+
+    sc = ScheduleCertificate("toy", "toy", "field", "decay", r, [c], track_decisions=3)
+    assert not sc.certified and sc.as_dict()["plants"][0]["cycle_factor"] > 1.0  # the 3-decision restarts
+    assert "| no |" in format_schedule_certificates([("toy", sc)])
+    assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000

@@ -10,6 +10,7 @@ reproductions name the paper and the figure they reproduce.
 from __future__ import annotations
 
 import io
+import math
 import textwrap
 from pathlib import Path
 
@@ -576,5 +577,48 @@ def certificate_plot(panels: dict[str, tuple[np.ndarray, np.ndarray, float | Non
         fig.colorbar(m, ax=ax, label="worst slack over the plants (dB)")
     fig.suptitle(f"{cert.compensator} on {cert.drive}, {cert.scenario}: {len(cert.plants)} plants, GM ≥ "
                  f"{cert.limits.gm_db:g} dB, PM ≥ {cert.limits.pm_deg:g}°; + the rule, grey unstable", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def schedule_certificate_plot(cert: dict, path: Path) -> Path:
+    """A schedule certificate (``ScheduleCertificate.as_dict()``): left, each plant's γ_j =
+    max ‖M(g)‖_{P_j} per segment of the schedule against the segment's start (γ > 1: V may grow
+    there); right, the bound on ‖x‖_{P_m} over the decisions after an arrival (the jumps between
+    the segments' functions and each segment's γ^n, from ×μ_back at the arrival), every plant."""
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for p in cert["plants"]:
+        t = np.asarray(p["segment_times_s"]) * 1e3
+        g = np.asarray(p["gammas"])
+        a1.step(np.append(np.maximum(t, 0.25), 2 * t[-1]), np.append(g, g[-1]), where="post", lw=1, alpha=0.7)
+        k, logv, xs, ys = 0, math.log(p["back"]), [0], [math.sqrt(p["back"])]
+        for gj, nj, mu in zip(g[:-1], p["decisions"], p["jumps"]):
+            for _ in range(nj):
+                logv += 2 * math.log(gj)
+                k += 1
+                xs.append(k)
+                ys.append(math.exp(0.5 * logv))
+            logv += math.log(mu)
+            xs.append(k)
+            ys.append(math.exp(0.5 * logv))
+        for _ in range(max(20, k // 4)):  # then the steady box: γ_m per decision
+            logv += 2 * math.log(g[-1])
+            k += 1
+            xs.append(k)
+            ys.append(math.exp(0.5 * logv))
+        a2.plot(xs, ys, lw=1, alpha=0.7)
+    a1.axhline(1.0, color="k", lw=1, ls="--")
+    a1.set_xscale("log")
+    a1.set_xlabel("segment start after arrival (ms; 0 drawn at 0.25)")
+    a1.set_ylabel("γ_j = max ‖M(g)‖ in the segment's norm")
+    a1.set_title("per decision: V shrinks where γ < 1 (dashed), may grow above", fontsize=9)
+    a2.set_yscale("log")
+    a2.axhline(1.0, color="k", lw=1, ls="--")
+    a2.set_xlabel("decisions after arrival")
+    a2.set_ylabel("bound on ‖x‖ growth (steady box's norm)")
+    a2.set_title("the transient's bound, then the steady box's decay", fontsize=9)
+    fig.suptitle(f"{cert['compensator']} on {cert['drive']}, {cert['scenario']}: the box rule(t)·×{cert['ratio']:g}^±1 "
+                 f"following {cert['rule']}, {len(cert['plants'])} plants", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
