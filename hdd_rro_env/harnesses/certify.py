@@ -302,18 +302,18 @@ def _certify(compensator, env_id, scenario, env_kwargs, limits, ratio_cap, aroun
         times, G = np.array([core.steady_time_s()]), core.steady_rule_gains()[None]
     P = range(len(plants))
 
-    def worst_of(points) -> FrozenCheck:
+    def worst_of(points, refuse_early: bool = True) -> FrozenCheck:
         worst = None
         for t, g in points:
             for p in P:
                 c = loops.check(g, p, t)
                 if worst is None or c.slack(limits) < worst.slack(limits):
                     worst = c
-                if c.slack(limits) < 0:
+                if refuse_early and c.slack(limits) < 0:
                     return c  # a failure: nothing more is needed to refuse this box
         return worst
 
-    rule_worst = worst_of(zip(times, G))
+    rule_worst = worst_of(zip(times, G), refuse_early=False)  # the rule's own worst loop, reported
     cert = Certificate(compensator, drive, scenario, list(plants), limits, rule, tuple(float(t) for t in times),
                        rule_worst, None, cap, None, None, around=around)
     E = _box_points(comp.action_map.n)
