@@ -11,15 +11,19 @@ gains may take, V(x) = xᵀPx shrinks at every decision whatever the order of th
 switched loop is exponentially stable (a common quadratic Lyapunov function; e.g. Liberzon,
 *Switching in Systems and Control*, 2003, §2.1).
 
-P is searched per plant (a plant does not change inside an episode of the certified groups): the
-Cholesky factor L of P = LLᵀ minimizes a smooth maximum (log-sum-exp) of ‖Lᵀ M_i L⁻ᵀ‖₂ over the
-maps of the box's grid with L-BFGS-B and the exact gradient of the spectral norm, from the
-Lyapunov matrix of the box centre. Then a coordinate search (steps of 1/2, 1/4, 1/8 of the
+P is searched per plant (inside an episode the plant changes only at a head switch of the seek
+scenario, which no certificate here covers): the Cholesky factor L of P = LLᵀ minimizes a smooth
+maximum (log-sum-exp) of ‖Lᵀ M_i L⁻ᵀ‖₂ over the maps of the box's grid with L-BFGS-B and the
+exact gradient of the spectral norm, from the Lyapunov matrix of the maps' mean. Then a
+coordinate search (steps of 1/2, 1/4, 1/8 of the
 exponent) looks for the point of the box with the largest ‖M(g)‖_P; a point found above the
 grid's worst joins the set and P is searched again (at most ``rounds`` times). γ is the largest
 ‖M(g)‖_P over every point evaluated: γ < 1 certifies switching among them, γ² is the least
 decrease of V per decision. Like the frozen certificate it is a statement on the points
 evaluated, a grid and a local search, not on the continuum of the box.
+
+For a box that follows a decaying schedule (:func:`schedule_check`), one function per segment
+of the schedule, the jumps between them and the bounds they give (:class:`ScheduleCheck`).
 """
 
 from __future__ import annotations
