@@ -836,6 +836,9 @@ def _certify(args) -> int:
     from .data.results_io import write_atomic
     from .harnesses.certify import MarginLimits, certify, format_certificates, margin_map, targets
 
+    r = args.schedule_ratio
+    if r is not None and not (math.isfinite(r) and r >= 1.0):
+        raise ValueError(f"--schedule-ratio must be a finite number >= 1 (the box rule(t)·R^[-1, 1]), got {r!r}")
     known = targets(args.scenario)
     labels = [t[0] for t in known]
     bad = [t for t in args.target if t not in labels]
@@ -897,10 +900,10 @@ def _certify(args) -> int:
 
         known: dict = {}  # the plants' checks, shared by the groups on the same loop
         for label, env_id, kw, comp in chosen:
-            if not next(c for lb, c in certs if lb == label).rule_times_s:
+            frozen = next(c for lb, c in certs if lb == label)
+            if not frozen.rule_times_s:
                 continue  # no LTI add-on (an adaptive table): nothing follows a schedule
-            sbar = _progress_bar(not args.no_progress, len(next(c for lb, c in certs if lb == label).plants),
-                                 f"schedule box {label}")
+            sbar = _progress_bar(not args.no_progress, len(frozen.plants), f"schedule box {label}")
             sc = certify_schedule(ratio=args.schedule_ratio, compensator=comp, env_id=env_id, scenario=args.scenario,
                                   env_kwargs=kw, backend=args.backend, workers=args.workers,
                                   progress=sbar and sbar.update, known=known)

@@ -163,6 +163,13 @@ def test_guard_keywords_are_checked(kw, field):
         gym.make("HDDTrackFollow-v0", **kw)
 
 
+@pytest.mark.parametrize("ratio", ["0.5", "nan"])
+def test_certify_cli_refuses_a_schedule_ratio_below_one_before_any_work(ratio, capsys):
+    assert main(["certify", "--schedule-ratio", ratio, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--schedule-ratio" in err[0]
+
+
 def test_certify_cli_writes_its_table_and_refuses_to_overwrite(tmp_path, capsys):
     argv = ["certify", "thum2009", "fujimoto2005", "--scenario", "nominal", "--format", "json", "--no-progress",
             "--out", str(tmp_path)]
