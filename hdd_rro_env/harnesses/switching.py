@@ -80,7 +80,7 @@ def decision_maps(closed_loop_A, gains, n: int, scale: np.ndarray | None = None)
 def lyapunov_norms(L: np.ndarray, M: np.ndarray) -> np.ndarray:
     """‖M_i‖_P for P = LLᵀ: the spectral norm of Lᵀ M_i L⁻ᵀ (k,)."""
     Lt_inv = sl.solve_triangular(L, np.eye(len(L)), lower=True).T
-    return np.linalg.norm(np.einsum("ji,kjl,lm->kim", L, M, Lt_inv), ord=2, axis=(1, 2))
+    return np.linalg.norm(L.T @ M @ Lt_inv, ord=2, axis=(1, 2))
 
 
 def _start(M: np.ndarray) -> np.ndarray:
@@ -88,7 +88,7 @@ def _start(M: np.ndarray) -> np.ndarray:
     Mc = M.mean(axis=0)
     if np.max(np.abs(np.linalg.eigvals(Mc))) >= 1.0:
         Mc = M[0]
-    P = sl.solve_discrete_lyapunov(Mc.T, np.eye(len(Mc)), method="direct")
+    P = sl.solve_discrete_lyapunov(Mc.T, np.eye(len(Mc)))  # Bartels-Stewart ("direct" is O(n⁶))
     P = 0.5 * (P + P.T)
     w, V = np.linalg.eigh(P)
     return np.linalg.cholesky((V * np.maximum(w, 1e-12 * w.max())) @ V.T)
@@ -111,7 +111,7 @@ def common_lyapunov(M: np.ndarray, *, L0: np.ndarray | None = None, iterations: 
             Lt_inv = sl.solve_triangular(L, np.eye(d), lower=True).T
         except (np.linalg.LinAlgError, ValueError):
             return 1e6, np.zeros_like(x)
-        N = np.einsum("ji,kjl,lm->kim", L, M, Lt_inv)
+        N = L.T @ M @ Lt_inv  # (matrix products: einsum of three operands would loop naively, O(k·d⁴))
         U, S, Vt = np.linalg.svd(N)
         s, u, v = S[:, 0], U[:, :, 0], Vt[:, 0, :]
         if not np.all(np.isfinite(s)):
@@ -120,8 +120,8 @@ def common_lyapunov(M: np.ndarray, *, L0: np.ndarray | None = None, iterations: 
         w = np.exp(_BETA * (s - top))
         val = top + math.log(w.sum()) / _BETA
         w /= w.sum()
-        a = np.einsum("kjl,lm,km->kj", M, Lt_inv, v)
         b = v @ Lt_inv.T
+        a = (M @ b[:, :, None])[:, :, 0]
         c = np.einsum("kji,kj->ki", N, u)
         grad = np.einsum("k,ki,kj->ij", w, a, u) - np.einsum("k,ki,kj->ij", w, b, c)
         return val, grad[il]
