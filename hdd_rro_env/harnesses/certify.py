@@ -478,8 +478,8 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
                      known: dict | None = None) -> ScheduleCertificate:
     """The :class:`ScheduleCertificate` of the box ĝ(t)·``ratio``^[-1, 1] that follows the
     paper's rule of ``compensator`` in ``env_id`` with ``env_kwargs`` on every plant of
-    ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (about two
-    minutes each for the Thum drives' eleven schedule segments). ``known``: a dict that keeps
+    ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (up to two and a
+    half minutes each for the Thum drives' eleven schedule segments). ``known``: a dict that keeps
     the plants' checks by everything they depend on (the drive, compensator, rule, decision,
     ratio, plant), so a second env on the same loop (HDDTrackSeek beside HDDTrackFollow) reuses
     them."""
