@@ -1583,7 +1583,7 @@ def head_position(fine, dfine, fail_step, N):
     position, every path's output (``fine`` (B, n·N, P), the loop's) plus the substep output
     disturbance ``dfine`` (B, n·N, or width 0: none) — zero after a member's ``fail_step`` when
     there is one — and then each path's own output. One pass over memory, where numpy's sum over
-    the short path axis and the concatenation took ~15× longer on the dual-stage records; the
+    the short path axis and the concatenation took ~5× longer on the dual-stage records; the
     same numbers as that sum (in order, as numpy sums fewer than 8 terms)."""
     B, n, P = fine.shape
     extra = P if P > 1 else 0
