@@ -10,7 +10,9 @@ applies, in four stages:
    SAC/TD3 with its tanh squash);
 3. the action clipped to [-1, 1] (SB3's ``predict`` clips or unscales to the action box);
 4. the compensator's gain laws (:class:`hdd_rro_env.compensators.base.GainLaw`): the action map
-   to physical gains, with the clipping and residual scaling of the env's ``decide``.
+   to physical gains, with the clipping and residual scaling of the env's ``decide``;
+5. for an agent trained with the env's guard (``guard_ratio``, ``guard_around``), the gains
+   projected into the certified box (:class:`GuardBox`), as the env's guard does.
 
 :meth:`DecisionPath.run` computes it in float32, the network by
 :func:`~hdd_rro_env.agents.network.forward_rows` (the loaded agents' pass, in the C export's order
@@ -29,7 +31,20 @@ from hdd_rro_env.compensators.base import GainLaw
 
 from .network import ACTIVATIONS, Dense, LSTMLayer, forward_rows, network_layers  # noqa: F401  (the path's API)
 
-__all__ = ["Dense", "LSTMLayer", "DecisionPath", "DecisionCost", "decision_path"]
+__all__ = ["Dense", "LSTMLayer", "DecisionPath", "DecisionCost", "GuardBox", "decision_path"]
+
+
+@dataclass(frozen=True)
+class GuardBox:
+    """The env's guard as an exported path applies it, after the gain laws: ``around="steady"``
+    clips each gain into [lo, hi] (the box ĝ·ratio^[-1, 1] around the rule's steady gains);
+    ``around="schedule"`` into [ref/ratio, ref·ratio], ref the rule's gains at the decision (the
+    path's ``ref`` input)."""
+
+    around: str
+    ratio: float
+    lo: tuple[float, ...] = ()
+    hi: tuple[float, ...] = ()
 
 @dataclass(frozen=True)
 class DecisionCost:
@@ -56,7 +71,7 @@ class DecisionPath:
     actor's dense layers to the action; ``squash``: a tanh on the last layer's output (SAC);
     ``laws``: one per gain, ``gain_names`` their names; ``meta``: what the agent was trained on
     (env id, compensator, action mode, scenario, drive) and the decision interval (s) and
-    spindle frequency (Hz) of its env."""
+    spindle frequency (Hz) of its env; ``guard``: the env's guard it was trained with, or None."""
 
     name: str
     obs_dim: int
@@ -69,11 +84,21 @@ class DecisionPath:
     laws: tuple[GainLaw, ...]
     gain_names: tuple[str, ...]
     meta: dict = field(default_factory=dict)
+    guard: GuardBox | None = None
 
     @property
     def relative(self) -> bool:
-        """Whether a decision reads the rule's gains (residual action mode)."""
-        return any(law.relative for law in self.laws)
+        """Whether a decision reads the rule's gains (``ref``: residual action mode, or a guard
+        that follows the rule's schedule)."""
+        return self.ref_dim > 0
+
+    @property
+    def ref_dim(self) -> int:
+        """Floats of ``ref``: the rule's gains the laws act around (residual mode), then the
+        guard's centre where it follows the schedule (the rule's gains as its own policy sets
+        them for the decision, the box's centre ``hdd-rro certify --schedule-ratio`` certifies)."""
+        laws = self.n_gains if any(law.relative for law in self.laws) else 0
+        return laws + (self.n_gains if self.guard is not None and self.guard.around == "schedule" else 0)
 
     @property
     def n_gains(self) -> int:
@@ -108,8 +133,18 @@ class DecisionPath:
     def gains(self, action: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
         """The physical gains for ``action`` (float32 arithmetic, as the exports)."""
         a = np.asarray(action, dtype=np.float32)
-        r = np.zeros(self.n_gains, np.float32) if ref is None else np.asarray(ref, dtype=np.float32)
-        return np.array([_law32(law, a[i], r[i]) for i, law in enumerate(self.laws)], dtype=np.float32)
+        n = self.n_gains
+        r = np.zeros(self.ref_dim or n, np.float32) if ref is None else np.asarray(ref, dtype=np.float32)
+        g = np.array([_law32(law, a[i], r[i]) for i, law in enumerate(self.laws)], dtype=np.float32)
+        b = self.guard
+        if b is None:
+            return g
+        if b.around == "schedule":
+            c = r[self.ref_dim - n:]
+            lo, hi = c / np.float32(b.ratio), c * np.float32(b.ratio)
+        else:
+            lo, hi = np.asarray(b.lo, np.float32), np.asarray(b.hi, np.float32)
+        return np.minimum(np.maximum(g, lo), hi).astype(np.float32)
 
     def run(self, obs, ref=None, state=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One decision: the gains, the action (float32) and the next state."""
@@ -142,6 +177,9 @@ class DecisionPath:
             other += {"linear": 3, "log": 3, "switch": 1, "scale": 4, "toggle": 3}[law.kind]
             trans += 1 if law.kind in ("log", "scale") else 0
         weights += 4 * 5 * n  # each law's constants
+        if self.guard is not None:  # two comparisons a gain; the box's bounds (two products, or constants)
+            other += 2 * n + (2 * n if self.guard.around == "schedule" else 0)
+            weights += 4 * (1 if self.guard.around == "schedule" else 2 * n)
         return DecisionCost(macs, other, trans, weights, 4 * self.state_dim)
 
 
@@ -188,9 +226,25 @@ def decision_path(model: str | Path) -> DecisionPath:
             "scenario": factory.scenario, "drive": core.drive.spec.name, "decision_s": core.n_interval * core.drive.Ts,
             "spindle_hz": core.drive.spec.spindle_hz, "algo": factory.files.meta["algo"]}
     return DecisionPath(
+        guard=_guard_box(model, core),
         name=str(model), obs_dim=int(ep.single_observation_space.shape[0]),
         obs_mean=None if n is None else np.asarray(n["obs_mean"], dtype=np.float32),
         obs_std=None if n is None else np.sqrt(np.asarray(n["obs_var"]) + n["epsilon"]).astype(np.float32),
         clip_obs=float(n["clip_obs"]) if n is not None else math.inf,
         lstm=lstm, layers=tuple(layers), squash=squash, laws=tuple(laws), gain_names=tuple(core.gain_names),
         meta=meta)
+
+
+def _guard_box(model, core) -> GuardBox | None:
+    """The guard of ``core``'s config as :class:`GuardBox` (None without one). A rate limit
+    (``guard_step``) needs the gains in force, which the exports do not carry: refused."""
+    c = core.cfg
+    if c.guard_ratio is None:
+        return None
+    if c.guard_step is not None:
+        raise ValueError(f"{model}: trained with guard_step={c.guard_step:g}; the exports apply the guard's box "
+                         "but not its rate limit (it needs the gains in force): export an agent trained without it")
+    if c.guard_around == "steady":
+        lo, hi = core.guard_box
+        return GuardBox("steady", float(c.guard_ratio), tuple(map(float, lo)), tuple(map(float, hi)))
+    return GuardBox("schedule", float(c.guard_ratio))

@@ -75,7 +75,7 @@ class CRunner:
     def run(self, obs, ref=None, state=None):
         p = self.path
         o = np.ascontiguousarray(obs, dtype=np.float32)
-        r = np.ascontiguousarray(np.zeros(p.n_gains) if ref is None else ref, dtype=np.float32)
+        r = np.ascontiguousarray(np.zeros(max(p.ref_dim, 1)) if ref is None else ref, dtype=np.float32)
         s = np.array(p.zero_state() if state is None else state, dtype=np.float32)  # a copy: updated in place
         g, a = np.zeros(p.n_gains, dtype=np.float32), np.zeros(p.n_gains, dtype=np.float32)
         ptr = lambda x: x.ctypes.data_as(self._ptr)  # noqa: E731
@@ -91,7 +91,7 @@ class _Recorder:
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         self.obs.append(np.array(obs, dtype=np.float32))
-        ref = self.core.residual_reference()
+        ref = self.core.decision_reference()
         self.refs.append(None if ref is None else np.array(ref))
         return self.learned.predict(obs, state, episode_start, deterministic)
 
@@ -107,7 +107,7 @@ class _ExportedPolicy:
         B = len(obs)
         if self.state is None:
             self.state = [self.path.zero_state() for _ in range(B)]
-        ref = self.core.residual_reference()
+        ref = self.core.decision_reference()
         act = np.zeros((B, self.path.n_gains))
         for i in range(B):
             _, act[i], self.state[i] = self.runner.run(obs[i], None if ref is None else ref[i], self.state[i])

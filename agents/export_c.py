@@ -3,15 +3,16 @@ header/source pair: float32 weights, no dependency beyond the C library's ``<mat
 
 The interface (``NAME`` the export's name)::
 
-    #define NAME_OBS_DIM, NAME_N_GAINS, NAME_STATE_DIM, NAME_RELATIVE
+    #define NAME_OBS_DIM, NAME_N_GAINS, NAME_STATE_DIM, NAME_RELATIVE, NAME_N_REF
     void NAME_reset(float state[]);   /* an episode's start (NAME_STATE_DIM floats; none: NULL) */
     void NAME_decide(const float obs[], const float ref[], float state[], float action[], float gains[]);
 
-``ref`` is the rule's gains at this decision when the agent acts relative to a rule
-(``NAME_RELATIVE`` 1; otherwise it is not read and may be NULL); ``state`` the LSTM's h and c,
-updated in place; ``action`` receives the deterministic action in [-1, 1], which the env's next
-observation carries (its action entries), and ``gains`` the physical gains. One call is one
-decision: normalization, network, clip and gain laws.
+``ref`` (``NAME_N_REF`` floats) is the rule's gains at this decision when the agent acts
+relative to a rule, then, for an agent trained with a guard that follows the rule's schedule,
+the guard's centre (``NAME_RELATIVE`` 1; otherwise it is not read and may be NULL); ``state``
+the LSTM's h and c, updated in place; ``action`` receives the deterministic action in [-1, 1],
+which the env's next observation carries (its action entries), and ``gains`` the physical gains.
+One call is one decision: normalization, network, clip, gain laws and the guard's box.
 """
 
 from __future__ import annotations
@@ -90,14 +91,16 @@ def write_c(path: DecisionPath, out_dir: str | Path, name: str | None = None) ->
 #define {P}_N_GAINS {path.n_gains}
 #define {P}_STATE_DIM {path.state_dim}
 #define {P}_RELATIVE {int(path.relative)}
+#define {P}_N_REF {path.ref_dim}
 
 extern const char *const {p}_gain_names[{P}_N_GAINS];
 
 /* the state at an episode's start (h = c = 0); state may be NULL when {P}_STATE_DIM is 0 */
 void {p}_reset(float state[]);
 
-/* one decision: obs ({P}_OBS_DIM floats, as the env gives them), ref (the rule's {P}_N_GAINS gains at
- * this decision; read only when {P}_RELATIVE, else may be NULL), state (updated in place) -> action
+/* one decision: obs ({P}_OBS_DIM floats, as the env gives them), ref ({P}_N_REF floats: the rule's
+ * gains at this decision, then the guard's centre where it follows the schedule; read only when
+ * {P}_RELATIVE, else may be NULL), state (updated in place) -> action
  * (the deterministic action in [-1, 1]: the next observation's action entries) and gains */
 void {p}_decide(const float obs[], const float ref[], float state[], float action[], float gains[]);
 
@@ -166,6 +169,16 @@ void {p}_decide(const float obs[], const float ref[], float state[], float actio
     squash = f"tanhf({src}[i])" if path.squash else f"{src}[i]"
     body.append(f"    for (int i = 0; i < {P}_N_GAINS; ++i) a[i] = clampf({squash}, -1.0f, 1.0f);")
     body += [_law_code(i, law) for i, law in enumerate(path.laws)]
+    g = path.guard
+    if g is not None:  # the guard: the gains into the certified box
+        if g.around == "schedule":
+            c = f"ref[{path.ref_dim - path.n_gains} + i]"
+            body.append(f"    for (int i = 0; i < {P}_N_GAINS; ++i) "
+                        f"gains[i] = clampf(gains[i], {c} / {_f(g.ratio)}, {c} * {_f(g.ratio)});")
+        else:
+            parts += [_array("GUARD_LO", np.array(g.lo)), _array("GUARD_HI", np.array(g.hi))]
+            body.append(f"    for (int i = 0; i < {P}_N_GAINS; ++i) "
+                        "gains[i] = clampf(gains[i], GUARD_LO[i], GUARD_HI[i]);")
     body.append("}")
     parts.append("\n" + "\n".join(body) + "\n")
     h_file, c_file = out / f"{p}.h", out / f"{p}.c"
@@ -199,12 +212,12 @@ _TIMER = r"""
 #include <time.h>
 #include "{p}.h"
 int main(void) {{
-    static float obs[{P}_OBS_DIM], ref[{P}_N_GAINS], state[{P}_STATE_DIM + 1], action[{P}_N_GAINS],
+    static float obs[{P}_OBS_DIM], ref[{P}_N_REF + 1], state[{P}_STATE_DIM + 1], action[{P}_N_GAINS],
         gains[{P}_N_GAINS];
     volatile float sink = 0.0f;
     struct timespec t0, t1;
     for (int i = 0; i < {P}_OBS_DIM; ++i) obs[i] = 0.1f * (float)(i % 7) - 0.3f;
-    for (int i = 0; i < {P}_N_GAINS; ++i) ref[i] = 0.05f;
+    for (int i = 0; i < {P}_N_REF; ++i) ref[i] = 0.05f;
     {p}_reset(state);
     double best = 1e30;
     for (int rep = 0; rep < 7; ++rep) {{

@@ -1,8 +1,9 @@
 """A decision path (:class:`~hdd_rro_env.agents.decision_path.DecisionPath`) as an ONNX model,
 through torch's exporter, and run with onnxruntime (the ``[export]`` extra).
 
-Inputs: ``obs`` (1, obs_dim) float32; ``ref`` (1, n_gains), the rule's gains at this decision,
-only when the agent acts relative to a rule; ``state`` (1, 2·hidden), the LSTM's [h, c], only for
+Inputs: ``obs`` (1, obs_dim) float32; ``ref`` (1, ref_dim), the rule's gains at this decision
+(residual mode) then the guard's centre (a guard that follows the schedule), only when the path
+reads them; ``state`` (1, 2·hidden), the LSTM's [h, c], only for
 a recurrent agent. Outputs: ``gains`` (1, n_gains), ``action`` (1, n_gains), the deterministic action in [-1, 1] (the
 observation's next action entries) and, for a recurrent agent, ``state_out``.
 """
@@ -42,6 +43,9 @@ def _module(path: DecisionPath):
                 self.register_buffer(f"W{k}", t(layer.weight))
                 self.register_buffer(f"B{k}", t(layer.bias))
             self.laws = path.laws
+            if path.guard is not None and path.guard.around == "steady":
+                self.register_buffer("guard_lo", t(np.array(path.guard.lo)[None]))
+                self.register_buffer("guard_hi", t(np.array(path.guard.hi)[None]))
 
         def forward(self, obs, ref=None, state=None):
             x = obs
@@ -79,6 +83,14 @@ def _module(path: DecisionPath):
                     g = torch.where(on, (ai > -0.5).to(a.dtype), (ai > 0.5).to(a.dtype))
                 cols.append(g)
             gains = torch.cat(cols, dim=1)
+            g = path.guard
+            if g is not None:  # the guard: the gains into the certified box
+                if g.around == "schedule":
+                    c = ref[:, path.ref_dim - path.n_gains:]
+                    lo, hi = c / g.ratio, c * g.ratio
+                else:
+                    lo, hi = self.guard_lo, self.guard_hi
+                gains = torch.minimum(torch.maximum(gains, lo), hi)
             return (gains, a) if new_state is None else (gains, a, new_state)
 
     return Decision().eval()
@@ -90,7 +102,7 @@ def _inputs(path: DecisionPath) -> tuple[list[str], tuple]:
     names, args = ["obs"], [torch.zeros(1, path.obs_dim)]
     if path.relative:
         names.append("ref")
-        args.append(torch.full((1, path.n_gains), 0.05))
+        args.append(torch.full((1, path.ref_dim), 0.05))
     if path.state_dim:
         names.append("state")
         args.append(torch.zeros(1, path.state_dim))

@@ -11,6 +11,9 @@ __all__ = ["load_agent", "LearnedPolicy", "ZOO", "POPULATIONS", "resolve", "ship
 
 #: the keywords that shape the observation, with their defaults: an agent sees what it was trained on
 OBSERVATION_KEYS = {"pes_bands_hz": (), "observe_case": False}
+#: the env keywords of training that set what an action does (its map to gains, and the guard
+#: that projects them): an agent is scored, and exported, with them
+ACTION_KEYS = ("action_mode", "residual_range", "residual_base", "guard_ratio", "guard_step", "guard_around")
 
 #: the shipped agents and the shipped populations of training seeds (installed as package data)
 ZOO = Path(__file__).resolve().parent / "zoo"
@@ -258,7 +261,7 @@ def load_agent(path: str | Path, env_id: str | None = None):
     if compensator not in registry.names():
         raise ValueError(f"{run / 'train.json'}: compensator must be one of {registry.names()}, got {compensator!r}")
     env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
-                  if k in ("action_mode", "residual_range", "residual_base")}
+                  if k in ACTION_KEYS}
     env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
     mode = env_kwargs.setdefault("action_mode", "absolute")  # said outright: a group's default may differ
     if mode not in ("absolute", "residual"):

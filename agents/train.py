@@ -189,6 +189,8 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
                    + (" --residual" if kw.get("action_mode") == "residual" else "")
                    + (" --residual-base " + " ".join(f"{x:g}" for x in kw["residual_base"])
                       if kw.get("residual_base") is not None else "")
+                   + (f" --guard-ratio {kw['guard_ratio']:g} --guard-around {kw.get('guard_around', 'steady')}"
+                      if kw.get("guard_ratio") is not None else "")
                    + (f" --scenario {scenario}" if scenario != "nominal" else "")
                    + _hyperparam_flags(hp_overrides),
     }

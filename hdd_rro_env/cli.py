@@ -435,9 +435,17 @@ def _train(args) -> int:
 
     if args.residual_base and not args.residual:
         raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
+    if args.guard_ratio is not None and not (math.isfinite(args.guard_ratio) and args.guard_ratio >= 1.0):
+        raise ValueError(f"--guard-ratio must be a finite number >= 1 (the box rule·R^[-1, 1]), "
+                         f"got {args.guard_ratio!r}")
+    if args.guard_around != "steady" and args.guard_ratio is None:
+        raise ValueError("--guard-around needs --guard-ratio (the box's ratio around the rule)")
+    env_kwargs = ({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
+                                                 if args.residual_base else {})) if args.residual else {}
+    if args.guard_ratio is not None:
+        env_kwargs |= {"guard_ratio": args.guard_ratio, "guard_around": args.guard_around}
     recipe = dict(algo=args.algo, env_id=args.env, timesteps=args.timesteps, compensator=args.compensator,
-                  env_kwargs=({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
-                                                             if args.residual_base else {})) if args.residual else None,
+                  env_kwargs=env_kwargs or None,
                   group=args.group, scenario=args.scenario, hp_overrides=_overrides(args.hyperparam))
     if args.seeds is None:
         writable_dir(args.out, "--out", RESULTS["train"], args.overwrite)
@@ -603,6 +611,13 @@ def _args_train(t) -> None:
                    help="with --residual: the rule to act around (e.g. the robust rule of hdd-rro bench --scenario "
                    "field): the group filter's constant action, one per gain; an RPTC's eight fixed-rule "
                    "parameters (or the first seven: no decay); default: the paper's rule")
+    t.add_argument("--guard-ratio", type=float, default=None, metavar="R",
+                   help="train with the env's guard on: every decision's gains projected into the box rule·R^±1 "
+                   "(the box hdd-rro certify certifies), so the agent learns what the guarded firmware will do; "
+                   "recorded in train.json, so evaluation and export apply it too")
+    t.add_argument("--guard-around", default="steady", choices=("steady", "schedule"),
+                   help="with --guard-ratio: around the rule's steady gains (default) or its schedule (the box "
+                   "certify --schedule-ratio certifies)")
     t.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="train on the field group of --env (with --group G: that paper group's field group, e.g. "
                    "--group nishina2009): the episodes of hdd-rro bench --scenario field")

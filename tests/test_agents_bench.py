@@ -64,6 +64,31 @@ def test_training_is_reproducible_by_seed(trained, tmp_path):
     assert np.array_equal(a.returns, b.returns)
 
 
+def test_an_agent_trained_with_the_guard_is_evaluated_and_retrained_with_it(tmp_path):
+    from hdd_rro_env.agents.load import load_agent
+    from hdd_rro_env.agents.train import train
+
+    kw = {"action_mode": "residual", "guard_ratio": 1.02, "guard_around": "schedule"}
+    out = train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=tmp_path / "g", progress_bar=False,
+                env_kwargs=kw)
+    meta = json.loads((out / "train.json").read_text())
+    assert {k: meta["env_kwargs"][k] for k in kw} == kw
+    assert meta["command"].endswith("--residual --guard-ratio 1.02 --guard-around schedule")
+    # the training conditions travel with the agent: its evaluation runs the guard, which moves
+    # the decisions of a barely trained policy outside rule(t)·1.02^±1 and says so per episode
+    r = evaluate_policy(load_agent(out), "HDDTrackFollow-v0", 3)
+    assert r.core.guarded and r.core.cfg.guard_around == "schedule" and r.core.cfg.guard_ratio == 1.02
+    with pytest.warns(UserWarning, match="guard_ratio"):
+        ref = evaluate_policy(load_agent(out), "HDDTrackFollow-v0", 3, guard_ratio=None, guard_around="steady")
+    assert r.core.projected.sum() > 0 and not np.array_equal(r.gains, ref.gains)
+    # the exports apply the guard too: the gains the env applies, projections included
+    pytest.importorskip("onnxruntime")
+    from hdd_rro_env.agents.export import check_export
+
+    for c in check_export(out, episodes=2, time_c=False):
+        assert c.max_rel_gain_error <= 1e-5 and c.J_rel_diff <= 5e-4, c
+
+
 def test_hyperparameter_overrides_replace_the_entry_and_merge_policy_keywords(tmp_path, capsys):
     from hdd_rro_env.agents.train import train
 

@@ -275,6 +275,8 @@ def test_every_bad_recording_is_one_value_error_naming_the_file(tmp_path, case, 
 # ---- CLI --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("argv,msg", [
     (["train", "--algo", "ppo", "--timesteps", "0"], "--timesteps: must be an integer >= 1, got 0"),
+    (["train", "--algo", "ppo", "--guard-ratio", "0.5"], "--guard-ratio must be a finite number >= 1"),
+    (["train", "--algo", "ppo", "--guard-around", "schedule"], "--guard-around needs --guard-ratio"),
     (["evaluate", "--model", "/nonexistent/run"], "/nonexistent/run: no such agent"),
     (["evaluate", "--policy", "none", "--episodes", "-1"], "--episodes: must be an integer >= 1"),
     (["perf", "--seconds", "inf"], "--seconds: must be a finite number > 0"),

@@ -268,6 +268,22 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
     assert c.cycle_factor(transient + 200) < 1.0
     # a restart every 3 decisions: the arrival's segments (frozen-unstable) again and again
     assert c.cycle_factor(3) > 1.0
+    # the dwell time: seeks at least min_dwell decisions apart, however spaced beyond, are
+    # certified (V in the arrival function shrinks from every track's start to the next's)
+    k_min = c.min_dwell()
+    assert 3 < k_min and c.cycle_factor(k_min - 1) >= 1.0
+    assert all(c.cycle_factor(k) < 1.0 for k in range(k_min, transient + 100))
+    P0 = c.Ls[0] @ c.Ls[0].T
+    x = rng.standard_normal(2)
+    for _track in range(40):
+        length = int(rng.integers(k_min, k_min + 30))
+        v0 = x @ P0 @ x
+        for k in range(length):
+            g = rule([(k + 0.5) * dt])[0] * r ** rng.choice([-1.0, 1.0])
+            A = loop_A(g) * sc[None, :] / sc[:, None]
+            for _sample in range(n):
+                x = A @ x
+        assert x @ P0 @ x <= c.cycle_factor(length) * v0 * (1 + 1e-9) < v0
     x = rng.standard_normal(2)
     for k in range(300):
         g = rule([(k % 3 + 0.5) * dt])[0] * r  # the box's top corner, the schedule restarted every 3
@@ -280,5 +296,7 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
 
     sc = ScheduleCertificate("toy", "toy", "field", "decay", r, [c], track_decisions=3)
     assert not sc.certified and sc.as_dict()["plants"][0]["cycle_factor"] > 1.0  # the 3-decision restarts
+    assert sc.min_dwell_decisions == k_min and sc.as_dict()["plants"][0]["min_dwell_decisions"] == k_min
     assert "| no |" in format_schedule_certificates([("toy", sc)])
+    assert f"| {k_min} decisions |" in format_schedule_certificates([("toy", sc)])
     assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000

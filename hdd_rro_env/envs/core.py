@@ -650,6 +650,15 @@ class BatchedCore:
         absolute mode): what an exported decision path reads beside the observation."""
         return self.compensator.residual_reference(self.interval_middle_s(), self.first_track())
 
+    def decision_reference(self) -> np.ndarray | None:
+        """What an exported decision path reads beside the observation at the next decision (its
+        ``ref``, (B, n) or (B, 2n)): the residual reference (residual mode), then, with a guard
+        that follows the schedule, its centre (:meth:`rule_schedule_gains`); None when neither."""
+        parts = [x for x in (self.residual_reference(),
+                             self.rule_schedule_gains() if self.guarded and self.cfg.guard_around == "schedule"
+                             else None) if x is not None]
+        return np.concatenate(parts, axis=1) if parts else None
+
     def first_track(self) -> np.ndarray:
         """Whether each member is on its episode's first track (no seek yet; the observation's
         seek_dist is 0 there)."""

@@ -421,6 +421,15 @@ class ScheduleCertificate:
     ratio: float
     checks: list
     track_decisions: int | None = None
+    decision_s: float | None = None  # one decision (s), for the dwell time in seconds
+
+    @property
+    def min_dwell_decisions(self) -> int | None:
+        """The fewest decisions between seeks for which every plant is certified, whatever the
+        spacing beyond (:meth:`~hdd_rro_env.harnesses.switching.ScheduleCheck.min_dwell`; None
+        when a plant's steady box is not)."""
+        d = [c.min_dwell() for c in self.checks]
+        return None if None in d else max(d)
 
     @property
     def certified(self) -> bool:
@@ -437,10 +446,12 @@ class ScheduleCertificate:
     def as_dict(self) -> dict:
         return {"compensator": self.compensator, "drive": self.drive, "scenario": self.scenario, "rule": self.rule,
                 "around": "schedule (time-varying)", "ratio": self.ratio, "certified": self.certified,
-                "track_decisions": self.track_decisions,
+                "track_decisions": self.track_decisions, "decision_s": self.decision_s,
+                "min_dwell_decisions": self.min_dwell_decisions,
                 "plants": [{"plant": c.plant, "segment_times_s": list(c.times_s), "gammas": list(c.gammas),
                             "jumps": list(c.jumps), "decisions": list(c.decisions), "back": c.back,
                             "steady_gamma": c.steady_gamma, "transient_bound": c.transient_bound,
+                            "min_dwell_decisions": c.min_dwell(),
                             **({"cycle_factor": c.cycle_factor(self.track_decisions)}
                                if self.track_decisions else {})} for c in self.checks]}
 
@@ -510,21 +521,27 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     track = None
     if core.seek:
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
-    return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track)
+    return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track,
+                               dt)
 
 
 def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -> str:
     """A markdown table of (target label, schedule certificate) pairs."""
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
-             "cycle factor per track (seek) | segments' γ at arrival (largest) | certified |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "cycle factor per track (seek) | seeks certified at least this far apart | segments' γ at arrival "
+             "(largest) | certified |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
         g, k = c.worst("steady_gamma"), c.worst("transient_bound")
         cyc = "–" if c.track_decisions is None else (
             f"{c.worst('cycle').cycle_factor(c.track_decisions):.3g} ({c.track_decisions} decisions)")
         arr = max(c.checks, key=lambda x: x.gammas[0])
+        dwell = c.min_dwell_decisions
+        dwell = "none (the steady box is not)" if dwell is None else f"{dwell} decisions" + (
+            f" ({1e3 * dwell * c.decision_s:.4g} ms)" if c.decision_s else "")
         lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
-                     f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {arr.gammas[0]:.5f} ({arr.plant}) | "
+                     f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {dwell} | {arr.gammas[0]:.5f} "
+                     f"({arr.plant}) | "
                      f"{'yes' if c.certified else 'no'} |")
     return "\n".join(lines)
 

@@ -248,6 +248,22 @@ class ScheduleCheck:
         P = [x @ x.T for x in (self.Ls[J], self.Ls[0])]
         return math.exp(log2) * float(sl.eigh(P[1], P[0], eigvals_only=True)[-1])
 
+    def min_dwell(self) -> int | None:
+        """The fewest decisions between restarts (seeks) for which the loop is certified whatever
+        the spacing beyond: the least k with :meth:`cycle_factor` < 1 at every k' ≥ k (V then
+        shrinks over every track, however long each is). Past the schedule's last segment the
+        factor falls by γ_m² per decision, so k' beyond it need no check. None when γ_m ≥ 1."""
+        if not self.certified:
+            return None
+        N = sum(self.decisions) + 1
+        c = self.cycle_factor(N)
+        if c >= 1.0:  # the steady box's decay has to make up the rest: solved in closed form
+            return N + math.floor(math.log(c) / (-2.0 * math.log(self.steady_gamma))) + 1
+        k = N
+        while k > 1 and self.cycle_factor(k - 1) < 1.0:
+            k -= 1
+        return k
+
     @property
     def certified(self) -> bool:
         return self.steady_gamma < 1.0
