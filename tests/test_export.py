@@ -131,3 +131,41 @@ def test_a_compensator_whose_action_map_has_no_laws_is_refused_with_its_name():
     comp.action_map = Opaque()
     with pytest.raises(ValueError, match="group-filter.*does not write itself as gain laws"):
         comp.gain_laws()
+
+
+@pytest.mark.parametrize("around", ["steady", "schedule"])
+def test_the_exports_project_into_the_guard_box_as_the_python_path(around, tmp_path):
+    from dataclasses import replace
+
+    from hdd_rro_env.agents.decision_path import GuardBox
+    from hdd_rro_env.agents.export import CRunner
+    from hdd_rro_env.agents.export_c import write_c
+    from hdd_rro_env.agents.export_onnx import OnnxRunner, write_onnx
+
+    plain = decision_path("follow-field-rppo-residual-seed0")
+    n = plain.n_gains
+    steady = np.array([0.15, 0.06, 0.0133, 0.0053])
+    guard = GuardBox("steady", 1.3, tuple(steady / 1.3), tuple(steady * 1.3)) if around == "steady" else \
+        GuardBox("schedule", 1.1)
+    path = replace(plain, guard=guard)
+    assert path.ref_dim == (n if around == "steady" else 2 * n) and path.cost().flops > plain.cost().flops
+    runners = [CRunner(write_c(path, tmp_path, name="guarded")[1], path, tmp_path),
+               OnnxRunner(write_onnx(path, tmp_path / "guarded.onnx"), path)]
+    rng = np.random.default_rng(3)
+    moved = 0
+    for _ in range(40):
+        obs = rng.standard_normal(plain.obs_dim).astype(np.float32)
+        rule = steady * 2.0 ** rng.uniform(-1, 1, n)
+        ref = rule if around == "steady" else np.concatenate([rule, rule * 2.0 ** rng.uniform(-0.3, 0.3, n)])
+        state = rng.standard_normal(path.state_dim).astype(np.float32) * 0.1
+        g, a, _ = path.run(obs, ref, state)
+        g0, a0, _ = plain.run(obs, ref[:n], state)
+        assert np.array_equal(a, a0)
+        centre = steady if around == "steady" else ref[n:].astype(np.float32)
+        assert np.all(g >= centre / np.float32(guard.ratio) * (1 - 1e-6))
+        assert np.all(g <= centre * np.float32(guard.ratio) * (1 + 1e-6))
+        moved += int(np.any(g != g0))
+        for r in runners:
+            gx, ax, _ = r.run(obs, ref, state)
+            np.testing.assert_allclose(gx, g, rtol=1e-5, atol=0)
+    assert moved > 5
