@@ -298,5 +298,22 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
     assert not sc.certified and sc.as_dict()["plants"][0]["cycle_factor"] > 1.0  # the 3-decision restarts
     assert sc.min_dwell_decisions == k_min and sc.as_dict()["plants"][0]["min_dwell_decisions"] == k_min
     assert "| no |" in format_schedule_certificates([("toy", sc)])
+    # and from the other side: with a restart every 3 decisions an in-box sequence diverges, at
+    # the growth the witness says; with tracks the certificate covers, none is found
+    from hdd_rro_env.harnesses.switching import track_witness
+
+    E = np.array([[-1.0], [0.0], [1.0]])
+    growth, picks = track_witness(loop_A, rule, dt, r, E, n, 3)
+    assert growth > 1.0 and picks.shape == (3, 1)
+    assert np.all(picks[:, 0] >= rule((np.arange(3) + 0.5) * dt)[:, 0] / r * (1 - 1e-12))
+    x = np.array([1.0, 0.0])
+    for k in range(600):
+        for _sample in range(n):
+            x = loop_A(picks[k % 3]) @ x
+    assert np.log(np.linalg.norm(x)) / 600 == pytest.approx(np.log(growth), rel=0.02)
+    assert track_witness(loop_A, rule, dt, r, E, n, k_min + 50)[0] < 1.0
+    refuted = ScheduleCertificate("toy", "toy", "field", "decay", r, [c], track_decisions=3, witnesses=(growth,))
+    assert refuted.refuted and "not stable" in format_schedule_certificates([("toy", refuted)])
+    assert not ScheduleCertificate("toy", "toy", "field", "decay", r, [c], 40, witnesses=(0.99,)).refuted
     assert f"| {k_min} decisions |" in format_schedule_certificates([("toy", sc)])
     assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000

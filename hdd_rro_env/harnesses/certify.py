@@ -422,6 +422,9 @@ class ScheduleCertificate:
     checks: list
     track_decisions: int | None = None
     decision_s: float | None = None  # one decision (s), for the dwell time in seconds
+    #: with seeks, per plant the growth per decision of an in-box gain sequence repeated every
+    #: track (:func:`~hdd_rro_env.harnesses.switching.track_witness`): above 1 the box diverges
+    witnesses: tuple[float, ...] | None = None
 
     @property
     def min_dwell_decisions(self) -> int | None:
@@ -430,6 +433,12 @@ class ScheduleCertificate:
         when a plant's steady box is not)."""
         d = [c.min_dwell() for c in self.checks]
         return None if None in d else max(d)
+
+    @property
+    def refuted(self) -> bool:
+        """Whether a gain sequence inside the box diverges with seeks this often on some plant:
+        then no certificate of the box can exist."""
+        return self.witnesses is not None and max(self.witnesses) > 1.0
 
     @property
     def certified(self) -> bool:
@@ -447,19 +456,41 @@ class ScheduleCertificate:
         return {"compensator": self.compensator, "drive": self.drive, "scenario": self.scenario, "rule": self.rule,
                 "around": "schedule (time-varying)", "ratio": self.ratio, "certified": self.certified,
                 "track_decisions": self.track_decisions, "decision_s": self.decision_s,
-                "min_dwell_decisions": self.min_dwell_decisions,
+                "min_dwell_decisions": self.min_dwell_decisions, "refuted": self.refuted,
                 "plants": [{"plant": c.plant, "segment_times_s": list(c.times_s), "gammas": list(c.gammas),
                             "jumps": list(c.jumps), "decisions": list(c.decisions), "back": c.back,
                             "steady_gamma": c.steady_gamma, "transient_bound": c.transient_bound,
                             "min_dwell_decisions": c.min_dwell(),
+                            **({"witness_growth_per_decision": w} if w is not None else {}),
                             **({"cycle_factor": c.cycle_factor(self.track_decisions)}
-                               if self.track_decisions else {})} for c in self.checks]}
+                               if self.track_decisions else {})}
+                           for c, w in zip(self.checks, self.witnesses or [None] * len(self.checks))]}
 
 
 def _schedule_core(env_id: str, compensator: str, kw: tuple):
     from .evaluation import make_eval_env
 
     return make_eval_env(env_id, 1, compensator=compensator, **dict(kw)).core
+
+
+def _witness_task(args: tuple) -> float:
+    """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` growth (a task of
+    :func:`certify_schedule` with seeks)."""
+    from ..simulation.blas_threads import one_thread
+    from .switching import track_witness
+
+    env_id, compensator, kw, drive, label, variation, ratio, track = args
+    with one_thread():
+        core = _schedule_core(env_id, compensator, kw)
+        comp = core.compensator
+        dt = core.n_interval * core.drive.Ts
+        loops = FrozenLoops(comp, drive, {label: variation}, n_grid=2)
+
+        def rule(t):
+            return comp.rules[comp.spec.reference](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
+
+        return track_witness(lambda g: loops.closed_loop_A(g, 0), rule, dt, ratio, _box_points(comp.action_map.n),
+                             core.n_interval, track, clip=comp.action_map.clip)[0]
 
 
 def _schedule_task(args: tuple):
@@ -518,19 +549,22 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     for i, c in zip(todo, run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)):
         known[keys[i]] = c
     checks = [known[key] for key in keys]
-    track = None
-    if core.seek:
+    track = witnesses = None
+    if core.seek:  # and the other side: an in-box gain sequence that diverges with seeks that often
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
+        witnesses = tuple(run_tasks(_witness_task, [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive,
+                                                     k, v, float(ratio), track) for k, v in chosen],
+                                    backend or DEFAULT_BACKEND, workers))
     return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track,
-                               dt)
+                               dt, witnesses)
 
 
 def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -> str:
     """A markdown table of (target label, schedule certificate) pairs."""
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
              "cycle factor per track (seek) | seeks certified at least this far apart | segments' γ at arrival "
-             "(largest) | certified |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "(largest) | certified | a diverging in-box sequence, seeks as the env's (growth per decision) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
         g, k = c.worst("steady_gamma"), c.worst("transient_bound")
         cyc = "–" if c.track_decisions is None else (
@@ -542,8 +576,19 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
         lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
                      f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {dwell} | {arr.gammas[0]:.5f} "
                      f"({arr.plant}) | "
-                     f"{'yes' if c.certified else 'no'} |")
+                     f"{'yes' if c.certified else 'no'} | {_witness_text(c)} |")
     return "\n".join(lines)
+
+
+def _witness_text(c: ScheduleCertificate) -> str:
+    """The table's witness cell: the largest growth per decision found, and on how many plants."""
+    if c.witnesses is None:
+        return "–"
+    w = max(range(len(c.witnesses)), key=lambda i: c.witnesses[i])
+    found = sum(x > 1.0 for x in c.witnesses)
+    if not found:
+        return f"none found (largest {c.witnesses[w]:.5f})"
+    return f"on {found} of {len(c.witnesses)} plants: {c.witnesses[w]:.5f} ({c.checks[w].plant}): not stable"
 
 
 def targets(scenario: str) -> list[tuple[str, str, dict, str]]:

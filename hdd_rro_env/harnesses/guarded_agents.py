@@ -59,7 +59,8 @@ def _member_task(args: tuple) -> tuple[float, float, int, int, int, int]:
     factory = load_agent(run)
     env_id, kw = trained_env(factory)
     plain = evaluate_policy(factory, env_id, episodes, **kw)
-    guarded = evaluate_policy(factory, env_id, episodes, **kw, guard_ratio=ratio, guard_step=step, guard_around=around)
+    guarded = evaluate_policy(factory, env_id, episodes,
+                              **{**kw, "guard_ratio": ratio, "guard_step": step, "guard_around": around})
     n = guarded.core.n_interval
     return (-plain.mean_return, -guarded.mean_return, int(plain.terminated.sum()), int(guarded.terminated.sum()),
             int(guarded.core.projected.sum()), int((guarded.lengths // n).sum()))

@@ -36,7 +36,7 @@ import scipy.linalg as sl
 from scipy.optimize import minimize
 
 __all__ = ["SwitchingCheck", "ScheduleCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks",
-           "schedule_check", "coordinate_search"]
+           "schedule_check", "coordinate_search", "track_witness"]
 
 #: the sharpness of the smooth maximum (per unit of ‖M‖_P): 1/β ~ the spread it blurs
 _BETA = 400.0
@@ -267,6 +267,27 @@ class ScheduleCheck:
     @property
     def certified(self) -> bool:
         return self.steady_gamma < 1.0
+
+
+def track_witness(loop_A, rule, dt: float, ratio: float, exponents: np.ndarray, n: int, track_decisions: int,
+                  clip=lambda g: g) -> tuple[float, np.ndarray]:
+    """A lower bound from the other side: a gain sequence inside the box ĝ(t)·``ratio``^[-1, 1]
+    of each decision of a track (``rule(t)`` at the decisions' middles, t since the seek), the
+    same on every track, and its growth per decision ρ(Φ)^(1/K), Φ = M(g_K)⋯M(g_1) the track's
+    map. Each g_k is the point of decision k's grid (``exponents``) with the largest frozen
+    spectral radius. Above 1 the loop diverges with these gains and a seek every
+    ``track_decisions`` decisions, so no certificate of the box can exist; at or below 1 this
+    sequence proves nothing. Returns (growth, the sequence's gains (K, n_gains))."""
+    K = int(track_decisions)
+    G = rule((np.arange(K) + 0.5) * dt)
+    Phi, picks = None, []
+    for g in G:
+        pts = [clip(g * ratio ** e) for e in exponents]
+        maps = [np.linalg.matrix_power(loop_A(q), n) for q in pts]
+        k = int(np.argmax([np.max(np.abs(np.linalg.eigvals(M))) for M in maps]))
+        picks.append(pts[k])
+        Phi = maps[k] if Phi is None else maps[k] @ Phi
+    return float(np.max(np.abs(np.linalg.eigvals(Phi))) ** (1.0 / K)), np.array(picks)
 
 
 def _segment_box(rule, t_lo: float, t_hi: float | None, dt: float, ratio: float) -> tuple[np.ndarray, np.ndarray, int]:
