@@ -918,7 +918,9 @@ def _certify(args) -> int:
             frozen = next(c for lb, c in certs if lb == label)
             if not frozen.rule_times_s:
                 continue  # no LTI add-on (an adaptive table): nothing follows a schedule
-            sbar = _progress_bar(not args.no_progress, len(frozen.plants), f"schedule box {label}")
+            # with seeks each plant may also get a periodic certificate over the track: two tasks a plant
+            steps = len(frozen.plants) * (2 if env_id == "HDDTrackSeek-v0" else 1)
+            sbar = _progress_bar(not args.no_progress, steps, f"schedule box {label}")
             sc = certify_schedule(ratio=args.schedule_ratio, compensator=comp, env_id=env_id, scenario=args.scenario,
                                   env_kwargs=kw, backend=args.backend, workers=args.workers,
                                   progress=sbar and sbar.update, known=known)

@@ -317,3 +317,42 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
     assert not ScheduleCertificate("toy", "toy", "field", "decay", r, [c], 40, witnesses=(0.99,)).refuted
     assert f"| {k_min} decisions |" in format_schedule_certificates([("toy", sc)])
     assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_a_periodic_certificate_over_the_track_closes_the_gap_to_a_diverging_sequence():
+    from hdd_rro_env.harnesses.switching import track_check, track_witness
+
+    def loop_A(g):  # the toy loop above: frozen-unstable at the schedule's start
+        g = float(g[0])
+        return np.array([[0.8 + 0.12 * g, 0.5], [0.02, 0.6]])
+
+    def rule(t):
+        return (0.2 + 1.6 * np.exp(-np.asarray(t) / 0.004))[:, None]
+
+    E, dt, n, r = np.array([[-1.0], [0.0], [1.0]]), 0.001, 4, 1.2
+    # a seek every 3 decisions: an in-box sequence diverges (refuted); every 4: the periodic
+    # functions certify it, where one function per schedule segment and their jumps could not
+    assert track_witness(loop_A, rule, dt, r, E, n, 3)[0] > 1.0
+    assert not track_check(loop_A, "toy", rule, dt, r, E, n, 3).certified
+    t = track_check(loop_A, "toy", rule, dt, r, E, n, 4)
+    assert t.certified and len(t.gammas) == 4
+    times = [0.0, 0.002, 0.004, 0.008, 0.016, 0.03]
+    from hdd_rro_env.harnesses.switching import schedule_check
+
+    assert schedule_check(loop_A, "toy", rule, times, dt, r, E, n).cycle_factor(4) > 1.0
+    # random gains inside each decision's box, a seek every 4 decisions: V in P_0 at each track's
+    # start shrinks at least by the cycle factor, and every decision by at most γ_k
+    P = [L @ L.T for L in t.Ls]
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        x = rng.standard_normal(2)
+        for _track in range(10):
+            v0 = x @ P[0] @ x
+            for k in range(4):
+                g = rule([(k + 0.5) * dt])[0] * r ** rng.uniform(-1, 1)
+                A = loop_A(g) * t.scale[None, :] / t.scale[:, None]
+                vk = x @ P[k] @ x
+                for _sample in range(n):
+                    x = A @ x
+                assert x @ P[(k + 1) % 4] @ x <= t.gammas[k] ** 2 * vk * (1 + 1e-9)
+            assert x @ P[0] @ x <= t.cycle * v0 * (1 + 1e-9)

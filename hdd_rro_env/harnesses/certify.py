@@ -425,6 +425,9 @@ class ScheduleCertificate:
     #: with seeks, per plant the growth per decision of an in-box gain sequence repeated every
     #: track (:func:`~hdd_rro_env.harnesses.switching.track_witness`): above 1 the box diverges
     witnesses: tuple[float, ...] | None = None
+    #: with seeks, per plant the periodic certificate over a track
+    #: (:class:`~hdd_rro_env.harnesses.switching.TrackCheck`)
+    tracks: tuple | None = None
 
     @property
     def min_dwell_decisions(self) -> int | None:
@@ -442,9 +445,11 @@ class ScheduleCertificate:
 
     @property
     def certified(self) -> bool:
-        """Every plant's steady γ < 1, and with seeks its cycle factor < 1."""
-        return all(c.certified and (self.track_decisions is None or c.cycle_factor(self.track_decisions) < 1.0)
-                   for c in self.checks)
+        """Every plant's steady γ < 1, and with seeks its per-segment cycle factor or its
+        periodic certificate's below 1."""
+        tracks = self.tracks or [None] * len(self.checks)
+        return all(c.certified and (self.track_decisions is None or c.cycle_factor(self.track_decisions) < 1.0
+                                    or (t is not None and t.certified)) for c, t in zip(self.checks, tracks))
 
     def worst(self, key: str):
         """The plant's check with the largest ``steady_gamma``, ``transient_bound`` or ``cycle``."""
@@ -462,9 +467,11 @@ class ScheduleCertificate:
                             "steady_gamma": c.steady_gamma, "transient_bound": c.transient_bound,
                             "min_dwell_decisions": c.min_dwell(),
                             **({"witness_growth_per_decision": w} if w is not None else {}),
+                            **({"periodic_gammas": list(t.gammas), "periodic_cycle": t.cycle} if t is not None else {}),
                             **({"cycle_factor": c.cycle_factor(self.track_decisions)}
                                if self.track_decisions else {})}
-                           for c, w in zip(self.checks, self.witnesses or [None] * len(self.checks))]}
+                           for c, w, t in zip(self.checks, self.witnesses or [None] * len(self.checks),
+                                              self.tracks or [None] * len(self.checks))]}
 
 
 def _schedule_core(env_id: str, compensator: str, kw: tuple):
@@ -473,13 +480,14 @@ def _schedule_core(env_id: str, compensator: str, kw: tuple):
     return make_eval_env(env_id, 1, compensator=compensator, **dict(kw)).core
 
 
-def _witness_task(args: tuple) -> float:
-    """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` growth (a task of
-    :func:`certify_schedule` with seeks)."""
+def _track_task(args: tuple):
+    """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` growth (``what`` =
+    "witness") or periodic :func:`~hdd_rro_env.harnesses.switching.track_check` ("periodic"): a
+    task of :func:`certify_schedule` with seeks."""
     from ..simulation.blas_threads import one_thread
-    from .switching import track_witness
+    from .switching import track_check, track_witness
 
-    env_id, compensator, kw, drive, label, variation, ratio, track = args
+    what, env_id, compensator, kw, drive, label, variation, ratio, track = args
     with one_thread():
         core = _schedule_core(env_id, compensator, kw)
         comp = core.compensator
@@ -489,8 +497,10 @@ def _witness_task(args: tuple) -> float:
         def rule(t):
             return comp.rules[comp.spec.reference](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
 
-        return track_witness(lambda g: loops.closed_loop_A(g, 0), rule, dt, ratio, _box_points(comp.action_map.n),
-                             core.n_interval, track, clip=comp.action_map.clip)[0]
+        args = (lambda g: loops.closed_loop_A(g, 0), rule, dt, ratio, _box_points(comp.action_map.n), core.n_interval)
+        if what == "witness":
+            return track_witness(*args, track, clip=comp.action_map.clip)[0]
+        return track_check(args[0], label, *args[1:], track, clip=comp.action_map.clip)
 
 
 def _schedule_task(args: tuple):
@@ -524,7 +534,9 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     half minutes each for the Thum drives' eleven schedule segments). ``known``: a dict that keeps
     the plants' checks by everything they depend on (the drive, compensator, rule, decision,
     ratio, plant), so a second env on the same loop (HDDTrackSeek beside HDDTrackFollow) reuses
-    them."""
+    them. With seeks (HDDTrackSeek) an in-box gain sequence per plant that diverges with a seek
+    every track refutes the box (seconds a plant); a box that none refutes gets each plant's
+    periodic certificate over the track (about three minutes a plant on the Thum drives)."""
     from .parallel import DEFAULT_BACKEND, run_tasks
 
     if not (math.isfinite(ratio) and ratio >= 1.0):
@@ -549,22 +561,32 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     for i, c in zip(todo, run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)):
         known[keys[i]] = c
     checks = [known[key] for key in keys]
-    track = witnesses = None
-    if core.seek:  # and the other side: an in-box gain sequence that diverges with seeks that often
+    if progress:  # the plants known from another env count as done
+        progress(len(keys))
+    track = witnesses = tracks = None
+    if core.seek:
+        # from the other side first (seconds a plant): an in-box gain sequence that diverges with
+        # a seek every track refutes the box; only a box that none refutes gets the periodic
+        # certificates over the track (minutes a plant)
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
-        witnesses = tuple(run_tasks(_witness_task, [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive,
-                                                     k, v, float(ratio), track) for k, v in chosen],
-                                    backend or DEFAULT_BACKEND, workers))
+        tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, float(ratio), track)
+                 for k, v in chosen]
+        witnesses = tuple(run_tasks(_track_task, [("witness", *t) for t in tasks], backend or DEFAULT_BACKEND,
+                                    workers))
+        if max(witnesses) <= 1.0:
+            tracks = tuple(run_tasks(_track_task, [("periodic", *t) for t in tasks], backend or DEFAULT_BACKEND,
+                                     workers, progress=(lambda k: progress(len(keys) + k)) if progress else None))
     return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track,
-                               dt, witnesses)
+                               dt, witnesses, tracks)
 
 
 def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -> str:
     """A markdown table of (target label, schedule certificate) pairs."""
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
-             "cycle factor per track (seek) | seeks certified at least this far apart | segments' γ at arrival "
-             "(largest) | certified | a diverging in-box sequence, seeks as the env's (growth per decision) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "cycle factor per track (seek) | periodic certificate per track (seek; largest Π γ_k²) | seeks "
+             "certified at least this far apart | segments' γ at arrival (largest) | certified | a diverging "
+             "in-box sequence, seeks as the env's (growth per decision) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
         g, k = c.worst("steady_gamma"), c.worst("transient_bound")
         cyc = "–" if c.track_decisions is None else (
@@ -573,8 +595,13 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
         dwell = c.min_dwell_decisions
         dwell = "none (the steady box is not)" if dwell is None else f"{dwell} decisions" + (
             f" ({1e3 * dwell * c.decision_s:.4g} ms)" if c.decision_s else "")
+        per = "–"
+        if c.tracks:
+            t = max(c.tracks, key=lambda x: x.cycle)
+            per = f"{t.cycle:.3g} ({t.plant}; {sum(x.certified for x in c.tracks)} of {len(c.tracks)} below 1)"
         lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
-                     f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {dwell} | {arr.gammas[0]:.5f} "
+                     f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {per} | {dwell} | "
+                     f"{arr.gammas[0]:.5f} "
                      f"({arr.plant}) | "
                      f"{'yes' if c.certified else 'no'} | {_witness_text(c)} |")
     return "\n".join(lines)

@@ -36,7 +36,8 @@ import scipy.linalg as sl
 from scipy.optimize import minimize
 
 __all__ = ["SwitchingCheck", "ScheduleCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks",
-           "schedule_check", "coordinate_search", "track_witness"]
+           "schedule_check", "coordinate_search", "track_witness", "TrackCheck", "track_check",
+           "periodic_lyapunov"]
 
 #: the sharpness of the smooth maximum (per unit of ‖M‖_P): 1/β ~ the spread it blurs
 _BETA = 400.0
@@ -267,6 +268,115 @@ class ScheduleCheck:
     @property
     def certified(self) -> bool:
         return self.steady_gamma < 1.0
+
+
+@dataclass(frozen=True)
+class TrackCheck:
+    """One plant's periodic certificate of the moving box over a track of K decisions, the
+    schedule restarted at each seek: one function P_k = L_k L_kᵀ per decision of the track (P_K =
+    P_0) and γ_k = max ‖L_{k+1}ᵀ M(g) L_k⁻ᵀ‖ over decision k's box, the most V can grow from
+    P_k's norm to P_{k+1}'s. Over a track V (in P_0) shrinks at least by the cycle factor Π γ_k²
+    whatever the gains do inside the boxes: below 1 the loop is exponentially stable with a seek
+    every K decisions. Tighter than :meth:`ScheduleCheck.cycle_factor` (the functions are fitted
+    to the track jointly, with no jumps between segments' functions to pay)."""
+
+    plant: str
+    ratio: float
+    gammas: tuple[float, ...]
+    points: int
+    #: the functions P_k = L_k L_kᵀ (K, d, d) in the coordinates x/scale
+    Ls: np.ndarray = field(repr=False, compare=False, default=None)
+    scale: np.ndarray = field(repr=False, compare=False, default=None)
+
+    @property
+    def cycle(self) -> float:
+        return math.exp(2.0 * sum(math.log(g) for g in self.gammas))
+
+    @property
+    def certified(self) -> bool:
+        return self.cycle < 1.0
+
+
+def _pair_norms(L_from: np.ndarray, L_to: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """‖L_toᵀ M_i L_from⁻ᵀ‖₂ (k,): the most xᵀP x can grow from P_from's to P_to's norm."""
+    Lt_inv = sl.solve_triangular(L_from, np.eye(len(L_from)), lower=True).T
+    return np.linalg.norm(L_to.T @ M @ Lt_inv, ord=2, axis=(1, 2))
+
+
+def periodic_lyapunov(M: np.ndarray, L0: np.ndarray, iterations: int = 300) -> np.ndarray:
+    """Cholesky factors L_k (K, d, d) of a periodic family P_k, P_K = P_0, with Σ_k log max_i
+    ‖L_{k+1}ᵀ M_{k,i} L_k⁻ᵀ‖ small (``M`` (K, m, d, d): decision k's maps): L-BFGS-B on a smooth
+    maximum per decision with the exact gradient of the spectral norms (as :func:`common_lyapunov`,
+    the left factor L_{k+1} and the right L_k each getting their part), from ``L0`` ((d, d) for
+    every k, or (K, d, d)). The sum does not change when one L_k is scaled, so no normalization is needed."""
+    K, m, d, _ = M.shape
+    il = np.tril_indices(d)
+
+    def unpack(x):
+        L = np.zeros((K, d, d))
+        L[:, il[0], il[1]] = x.reshape(K, -1)
+        return L
+
+    def f(x):
+        L = unpack(x)
+        try:
+            Lt_inv = np.stack([sl.solve_triangular(Lk, np.eye(d), lower=True).T for Lk in L])
+        except (np.linalg.LinAlgError, ValueError):
+            return 1e6, np.zeros_like(x)
+        nxt = np.roll(L, -1, axis=0)
+        N = np.swapaxes(nxt, 1, 2)[:, None] @ M @ Lt_inv[:, None]  # (K, m, d, d), matrix products
+        U, S, Vt = np.linalg.svd(N)
+        sig, u, v = S[..., 0], U[..., :, 0], Vt[..., 0, :]
+        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            return 1e6, np.zeros_like(x)
+        top = sig.max(axis=1)
+        w = np.exp(_BETA * (sig - top[:, None]))
+        Z = w.sum(axis=1)
+        val = top + np.log(Z) / _BETA
+        coef = (w / Z[:, None]) / val[:, None]  # ∂ Σ log(val_k) / ∂σ_ki
+        b = (Lt_inv[:, None] @ v[..., None])[..., 0]  # L_k⁻ᵀ v
+        a = (M @ b[..., None])[..., 0]
+        c = (np.swapaxes(N, 2, 3) @ u[..., None])[..., 0]  # Nᵀ u
+        g_next = np.swapaxes(coef[..., None] * a, 1, 2) @ u  # Σ_i coef a uᵀ: towards L_{k+1}
+        g_here = -(np.swapaxes(coef[..., None] * b, 1, 2) @ c)  # towards L_k
+        grad = g_here + np.roll(g_next, 1, axis=0)
+        return float(np.log(val).sum()), grad[:, il[0], il[1]].ravel()
+
+    L0 = np.broadcast_to(L0, (K, d, d))
+    x0 = (L0[:, il[0], il[1]] / np.linalg.norm(L0[0])).ravel()
+    res = minimize(f, x0, jac=True, method="L-BFGS-B", options={"maxiter": iterations})
+    return unpack(res.x)
+
+
+def track_check(loop_A, label: str, rule, dt: float, ratio: float, exponents: np.ndarray, n: int,
+                track_decisions: int, clip=lambda g: g, iterations: int = 300) -> TrackCheck:
+    """The :class:`TrackCheck` of one plant: each decision k of a track has the box
+    ``rule``(t_k)·``ratio``^[-1, 1] (t_k its middle, since the seek), on its grid ``exponents``;
+    after the periodic functions are fitted, a coordinate search per decision looks for a point
+    above its grid's worst, and the functions are fitted again with the points found."""
+    K = int(track_decisions)
+    G = rule((np.arange(K) + 0.5) * dt)
+    _, (scale, _) = sl.matrix_balance(loop_A(clip(G[-1])), permute=False, separate=True)
+    pts = [[clip(g * ratio ** e) for e in exponents] for g in G]
+    M = np.stack([decision_maps(loop_A, p, n, scale) for p in pts])
+    L = periodic_lyapunov(M, _start(M[-1]), iterations)
+    worse, add = False, []
+    for k in range(K):
+        norms = _pair_norms(L[k], L[(k + 1) % K], M[k])
+        i = int(np.argmax(norms))
+
+        def score(e, k=k):
+            Mg = decision_maps(loop_A, [clip(G[k] * ratio ** e)], n, scale)
+            return _pair_norms(L[k], L[(k + 1) % K], Mg)[0], Mg[0]
+
+        _, extra = coordinate_search(exponents[i], (norms[i] + 1e-12, None), score)
+        worse |= extra is not None
+        add.append(M[k, i] if extra is None else extra)  # a decision with nothing worse repeats its worst
+    if worse:
+        M = np.concatenate([M, np.stack(add)[:, None]], axis=1)
+        L = periodic_lyapunov(M, L, iterations)
+    gammas = tuple(float(_pair_norms(L[k], L[(k + 1) % K], M[k]).max()) for k in range(K))
+    return TrackCheck(label, float(ratio), gammas, int(M.shape[0] * M.shape[1]), L, scale)
 
 
 def track_witness(loop_A, rule, dt: float, ratio: float, exponents: np.ndarray, n: int, track_decisions: int,
