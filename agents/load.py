@@ -66,8 +66,19 @@ def validation_return(run: Path) -> float | None:
         return float(z["results"].mean(axis=1)[-1])
 
 
+def _guard_text(kw: dict) -> str | None:
+    """The guard an agent was trained with, in words (None: none)."""
+    r = kw.get("guard_ratio")
+    if r is None:
+        return None
+    step = kw.get("guard_step")
+    return (f"guard ×{r:g}^±1 around the {'schedule' if kw.get('guard_around') == 'schedule' else 'steady rule'}"
+            + (f", step ×{step:g}" if step else ""))
+
+
 def _agent_row(run: Path, name: str) -> dict:
-    """An agent folder's row: its path, env, compensator, algo, action mode, scenario, the steps
+    """An agent folder's row: its path, env, compensator, algo, action mode (and the guard it was
+    trained with), scenario, the steps
     trained, the training time (min) and its last validation return (EvalCallback's mean over the fixed
     validation episodes)."""
     m = json.loads((run / "train.json").read_text())
@@ -75,7 +86,7 @@ def _agent_row(run: Path, name: str) -> dict:
     return {"name": name, "path": str(run), "env": m["env_id"], "compensator": m.get("compensator", "group-filter"),
             "algo": m["algo"],
             "steps": _steps_trained(run), "action_mode": m["env_kwargs"].get("action_mode", "absolute"),
-            "scenario": m["env_kwargs"].get("scenario", "nominal"),
+            "guard": _guard_text(m["env_kwargs"]), "scenario": m["env_kwargs"].get("scenario", "nominal"),
             "train_min": round(m.get("wall_s", float("nan")) / 60, 1), "validation_return": last}
 
 
@@ -103,7 +114,7 @@ def shipped_populations(rows: list[dict] | None = None) -> list[dict]:
         v = [r["validation_return"] for r in ms if r["validation_return"] is not None]
         first = ms[0]
         out.append({"population": recipe, **{k: first[k] for k in ("env", "scenario", "compensator", "algo",
-                                                                     "action_mode")},
+                                                                     "action_mode", "guard")},
                     "seeds": [int(r["name"].rsplit("seed", 1)[1]) for r in ms], "steps": first["steps"],
                     "train_cpu_min": round(sum(r["train_min"] for r in ms), 1),
                     "validation_median": float(np.median(v)) if v else None,

@@ -389,7 +389,8 @@ def _zoo(args) -> int:
         v = "" if r["validation_return"] is None else f"{r['validation_return']:.2f}"
         d = ("" if r["bench_diff_vs_ref"] is None
              else f"{r['bench_diff_vs_ref']:.2f} ± {r['bench_diff_vs_ref_ci95']:.2f}")
-        print(f"| {r['name']} | {r['env']} | {r['scenario']} | {r['compensator']} | {r['algo']} | {r['action_mode']} | "
+        mode = r["action_mode"] + (f", {r['guard']}" if r.get("guard") else "")
+        print(f"| {r['name']} | {r['env']} | {r['scenario']} | {r['compensator']} | {r['algo']} | {mode} | "
               f"{r['steps']:,} | "
               f"{r['train_min']:g} | {v} | {d} | {r['bench_reference'] or ''} |")
     print("\nvalidation return: the last EvalCallback mean over the fixed validation episodes; J − J(ref) ± 95 % CI: "
@@ -406,8 +407,9 @@ def _zoo(args) -> int:
             seeds = f"{s[0]}–{s[-1]}" if s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
             v = ("" if p["validation_median"] is None else
                  f"{p['validation_median']:.2f} [{p['validation_min']:.2f}, {p['validation_max']:.2f}]")
+            mode = p["action_mode"] + (f", {p['guard']}" if p.get("guard") else "")
             print(f"| {p['population']} | {p['env']} | {p['scenario']} | {p['compensator']} | {p['algo']} | "
-                  f"{p['action_mode']} | {seeds} ({len(s)}) | {p['steps']:,} | {p['train_cpu_min']:g} | {v} |")
+                  f"{mode} | {seeds} ({len(s)}) | {p['steps']:,} | {p['train_cpu_min']:g} | {v} |")
         print("\na population: one recipe trained on several seeds (hdd-rro train --seeds); each member is an agent "
               f"folder, {POPULATIONS}/RECIPE/seedN (give its path to hdd-rro evaluate --model); both benches "
               "(hdd-rro bench, --scenario field) score each population as one row (IQM, probability of improvement).")

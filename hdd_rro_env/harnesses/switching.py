@@ -23,7 +23,11 @@ decrease of V per decision. Like the frozen certificate it is a statement on the
 evaluated, a grid and a local search, not on the continuum of the box.
 
 For a box that follows a decaying schedule (:func:`schedule_check`), one function per segment
-of the schedule, the jumps between them and the bounds they give (:class:`ScheduleCheck`).
+of the schedule, the jumps between them and the bounds they give (:class:`ScheduleCheck`). With
+the schedule restarted every track (seeks), one function per decision of the track fitted
+jointly (:func:`track_check`, a periodic Lyapunov family: :class:`TrackCheck`), and from the
+other side an in-box gain sequence whose track map diverges (:func:`track_witness`), which
+proves that no certificate of the box can exist.
 """
 
 from __future__ import annotations
