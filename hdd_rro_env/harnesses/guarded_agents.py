@@ -24,8 +24,9 @@ __all__ = ["GuardedScore", "score_guarded", "format_guarded"]
 @dataclass(frozen=True)
 class GuardedScore:
     """One population (or shipped agent) of a field group, over its ``members`` and the scored
-    episodes: J (−mean return) without and with the guard, the episodes that ended (off track or
-    unstable) both ways, and the decisions the guard projected out of all decided."""
+    episodes: J (−mean return) as trained (a population trained with a guard keeps its own) and
+    with the guard given, the episodes that ended (off track or unstable) both ways, and the
+    decisions the guard projected out of all decided."""
 
     group: str
     population: str
