@@ -584,7 +584,7 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
     """A markdown table of (target label, schedule certificate) pairs."""
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
              "cycle factor per track (seek) | periodic certificate per track (seek; largest Π γ_k²) | seeks "
-             "certified at least this far apart | segments' γ at arrival (largest) | certified | a diverging "
+             "certified at least this far apart (per-segment functions) | segments' γ at arrival (largest) | certified | a diverging "
              "in-box sequence, seeks as the env's (growth per decision) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
