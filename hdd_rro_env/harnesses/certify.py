@@ -584,8 +584,8 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
     """A markdown table of (target label, schedule certificate) pairs."""
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
              "cycle factor per track (seek) | periodic certificate per track (seek; largest Π γ_k²) | seeks "
-             "certified at least this far apart (per-segment functions) | segments' γ at arrival (largest) | certified | a diverging "
-             "in-box sequence, seeks as the env's (growth per decision) |",
+             "certified at least this far apart (per-segment functions) | segments' γ at arrival (largest) | "
+             "certified | a diverging in-box sequence, seeks as the env's (growth per decision) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
         g, k = c.worst("steady_gamma"), c.worst("transient_bound")
@@ -601,9 +601,7 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
             per = f"{t.cycle:.3g} ({t.plant}; {sum(x.certified for x in c.tracks)} of {len(c.tracks)} below 1)"
         lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
                      f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {per} | {dwell} | "
-                     f"{arr.gammas[0]:.5f} "
-                     f"({arr.plant}) | "
-                     f"{'yes' if c.certified else 'no'} | {_witness_text(c)} |")
+                     f"{arr.gammas[0]:.5f} ({arr.plant}) | {'yes' if c.certified else 'no'} | {_witness_text(c)} |")
     return "\n".join(lines)
 
 
