@@ -38,8 +38,8 @@ __all__ = ["Dense", "LSTMLayer", "DecisionPath", "DecisionCost", "GuardBox", "de
 class GuardBox:
     """The env's guard as an exported path applies it, after the gain laws: ``around="steady"``
     clips each gain into [lo, hi] (the box ĝ·ratio^[-1, 1] around the rule's steady gains);
-    ``around="schedule"`` into [ref/ratio, ref·ratio], ref the rule's gains at the decision (the
-    path's ``ref`` input)."""
+    ``around="schedule"`` into [c/ratio, c·ratio], c the rule's gains at the decision as its
+    own policy sets them (the last n floats of the path's ``ref`` input)."""
 
     around: str
     ratio: float

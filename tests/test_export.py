@@ -169,3 +169,13 @@ def test_the_exports_project_into_the_guard_box_as_the_python_path(around, tmp_p
             gx, ax, _ = r.run(obs, ref, state)
             np.testing.assert_allclose(gx, g, rtol=1e-5, atol=0)
     assert moved > 5
+
+
+def test_an_export_of_an_agent_trained_with_a_rate_limit_is_refused_by_name():
+    from hdd_rro_env.agents.decision_path import _guard_box
+
+    core = make_eval_env("HDDTrackFollow-v0", 1, guard_ratio=2.0, guard_step=1.1).core
+    with pytest.raises(ValueError, match="guard_step=1.1"):
+        _guard_box("agent", core)
+    box = _guard_box("agent", make_eval_env("HDDTrackFollow-v0", 1, guard_ratio=2.0).core)
+    assert box.around == "steady" and np.allclose(np.array(box.hi) / np.array(box.lo), 4.0)
