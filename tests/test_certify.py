@@ -319,7 +319,7 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
     assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000
 
 
-def test_a_periodic_certificate_over_the_track_closes_the_gap_to_a_diverging_sequence():
+def test_a_periodic_certificate_over_the_track_closes_the_gap_to_a_diverging_sequence(tmp_path):
     from hdd_rro_env.harnesses.switching import track_check, track_witness
 
     def loop_A(g):  # the toy loop above: frozen-unstable at the schedule's start
@@ -339,7 +339,16 @@ def test_a_periodic_certificate_over_the_track_closes_the_gap_to_a_diverging_seq
     times = [0.0, 0.002, 0.004, 0.008, 0.016, 0.03]
     from hdd_rro_env.harnesses.switching import schedule_check
 
-    assert schedule_check(loop_A, "toy", rule, times, dt, r, E, n).cycle_factor(4) > 1.0
+    seg = schedule_check(loop_A, "toy", rule, times, dt, r, E, n)
+    assert seg.cycle_factor(4) > 1.0
+    from hdd_rro_env.harnesses.certify import ScheduleCertificate, format_schedule_certificates
+    from hdd_rro_env.harnesses.plots import schedule_certificate_plot
+
+    w = track_witness(loop_A, rule, dt, r, E, n, 4)[0]
+    sc = ScheduleCertificate("toy", "toy", "field", "decay", r, [seg], 4, dt, (w,), (t,))
+    assert sc.certified and not sc.refuted and "1 of 1 below 1" in format_schedule_certificates([("toy", sc)])
+    assert sc.as_dict()["plants"][0]["periodic_cycle"] == t.cycle
+    assert schedule_certificate_plot(sc.as_dict(), tmp_path / "p.png").stat().st_size > 10_000
     # random gains inside each decision's box, a seek every 4 decisions: V in P_0 at each track's
     # start shrinks at least by the cycle factor, and every decision by at most γ_k
     P = [L @ L.T for L in t.Ls]

@@ -584,10 +584,14 @@ def certificate_plot(panels: dict[str, tuple[np.ndarray, np.ndarray, float | Non
 def schedule_certificate_plot(cert: dict, path: Path) -> Path:
     """A schedule certificate (``ScheduleCertificate.as_dict()``): left, each plant's γ_j =
     max ‖M(g)‖_{P_j} per segment of the schedule against the segment's start (γ > 1: V may grow
-    there); right, the bound on ‖x‖_{P_m} over the decisions after an arrival (the jumps between
-    the segments' functions and each segment's γ^n, from ×μ_back at the arrival), every plant."""
+    there); middle, the bound on ‖x‖_{P_m} over the decisions after an arrival (the jumps between
+    the segments' functions and each segment's γ^n, from ×μ_back at the arrival), every plant;
+    with seeks and periodic certificates, right: the bound on ‖x‖ in the track's own functions
+    over one track, Π γ_k up to each decision (below 1 at the track's end: certified)."""
     plt = _plt()
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    periodic = [p for p in cert["plants"] if "periodic_gammas" in p]
+    fig, axes = plt.subplots(1, 3 if periodic else 2, figsize=(16 if periodic else 11, 4.2))
+    a1, a2 = axes[0], axes[1]
     for p in cert["plants"]:
         t = np.asarray(p["segment_times_s"]) * 1e3
         g = np.asarray(p["gammas"])
@@ -618,6 +622,16 @@ def schedule_certificate_plot(cert: dict, path: Path) -> Path:
     a2.set_xlabel("decisions after arrival")
     a2.set_ylabel("bound on ‖x‖ growth (steady box's norm)")
     a2.set_title("the transient's bound, then the steady box's decay", fontsize=9)
+    if periodic:
+        a3 = axes[2]
+        for p in periodic:
+            g = np.asarray(p["periodic_gammas"])
+            a3.plot(np.arange(len(g) + 1), np.concatenate([[1.0], np.cumprod(g)]), lw=1, alpha=0.7)
+        a3.axhline(1.0, color="k", lw=1, ls="--")
+        a3.set_yscale("log")
+        a3.set_xlabel(f"decisions after a seek (a seek every {cert.get('track_decisions')})")
+        a3.set_ylabel("bound on ‖x‖ growth (the track's functions)")
+        a3.set_title("periodic certificate over a track: below 1 at its end", fontsize=9)
     fig.suptitle(f"{cert['compensator']} on {cert['drive']}, {cert['scenario']}: the box rule(t)·×{cert['ratio']:g}^±1 "
                  f"following {cert['rule']}, {len(cert['plants'])} plants", fontsize=10)
     fig.tight_layout()
