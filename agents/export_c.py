@@ -80,9 +80,12 @@ def write_c(path: DecisionPath, out_dir: str | Path, name: str | None = None) ->
     H = path.lstm.hidden if path.lstm is not None else 0
     widths = [layer.weight.shape[0] for layer in path.layers] + [H, path.obs_dim]
     names = ", ".join(f'"{n}"' for n in path.gain_names)
+    g = path.guard
+    guard = "" if g is None else (f" with the guard x{g.ratio:g}^+-1 around the "
+                                  f"{'schedule' if g.around == 'schedule' else 'steady rule'}")
     header = f"""/* {p}.h: the decision path of the agent {path.name}, exported by hdd-rro export.
  * trained on {path.meta.get('env_id')} ({path.meta.get('drive')}, {path.meta.get('scenario')} episodes),
- * compensator {path.meta.get('compensator')}, action mode {path.meta.get('action_mode')}, one decision
+ * compensator {path.meta.get('compensator')}, action mode {path.meta.get('action_mode')}{guard}, one decision
  * every {1e3 * path.meta.get('decision_s', float('nan')):.6g} ms. Gains in order: {', '.join(path.gain_names)}. */
 #ifndef {P}_H
 #define {P}_H
