@@ -316,6 +316,14 @@ def test_the_schedule_certificate_bounds_every_gain_sequence_in_the_moving_box(t
     assert refuted.refuted and "not stable" in format_schedule_certificates([("toy", refuted)])
     assert not ScheduleCertificate("toy", "toy", "field", "decay", r, [c], 40, witnesses=(0.99,)).refuted
     assert f"| {k_min} decisions |" in format_schedule_certificates([("toy", sc)])
+    # a box so wide that its steady part holds a frozen-unstable loop: refuted, whatever the seeks
+    assert c.steady_frozen_growth < 1.0 and not sc.refuted
+    wide = schedule_check(loop_A, "toy", rule, times, dt, 9.0, E, n)
+    top = rule([times[-1]])[0] * 9.0  # the steady box's largest gain: the most unstable of its loops
+    assert wide.steady_frozen_growth == pytest.approx(np.max(np.abs(np.linalg.eigvals(loop_A(top)))) ** n)
+    held = ScheduleCertificate("toy", "toy", "field", "decay", 9.0, [wide])
+    assert wide.steady_frozen_growth > 1.0 and held.refuted and not held.certified
+    assert "held in the steady box, on 1 of 1 plants" in format_schedule_certificates([("toy", held)])
     assert schedule_certificate_plot(sc.as_dict(), tmp_path / "s.png").stat().st_size > 10_000
 
 

@@ -439,9 +439,11 @@ class ScheduleCertificate:
 
     @property
     def refuted(self) -> bool:
-        """Whether a gain sequence inside the box diverges with seeks this often on some plant:
-        then no certificate of the box can exist."""
-        return self.witnesses is not None and max(self.witnesses) > 1.0
+        """Whether gains inside the box diverge on some plant: a frozen loop of the steady box
+        that is unstable (held once the schedule has settled), or with seeks an in-box sequence
+        repeated every track. Then no certificate of the box can exist."""
+        return (any(c.steady_frozen_growth > 1.0 for c in self.checks)
+                or (self.witnesses is not None and max(self.witnesses) > 1.0))
 
     @property
     def certified(self) -> bool:
@@ -465,7 +467,7 @@ class ScheduleCertificate:
                 "plants": [{"plant": c.plant, "segment_times_s": list(c.times_s), "gammas": list(c.gammas),
                             "jumps": list(c.jumps), "decisions": list(c.decisions), "back": c.back,
                             "steady_gamma": c.steady_gamma, "transient_bound": c.transient_bound,
-                            "min_dwell_decisions": c.min_dwell(),
+                            "min_dwell_decisions": c.min_dwell(), "steady_frozen_growth": c.steady_frozen_growth,
                             **({"witness_growth_per_decision": w} if w is not None else {}),
                             **({"periodic_gammas": list(t.gammas), "periodic_cycle": t.cycle} if t is not None else {}),
                             **({"cycle_factor": c.cycle_factor(self.track_decisions)}
@@ -585,7 +587,8 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
     lines = ["| target | compensator | plants | box | steady γ (largest) | transient bound κ (largest) | "
              "cycle factor per track (seek) | periodic certificate per track (seek; largest Π γ_k²) | seeks "
              "certified at least this far apart (per-segment functions) | segments' γ at arrival (largest) | "
-             "certified | a diverging in-box sequence, seeks as the env's (growth per decision) |",
+             "certified | diverging gains in the box (growth per decision; with seeks, a sequence repeated every "
+             "track) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in certs:
         g, k = c.worst("steady_gamma"), c.worst("transient_bound")
@@ -606,14 +609,21 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
 
 
 def _witness_text(c: ScheduleCertificate) -> str:
-    """The table's witness cell: the largest growth per decision found, and on how many plants."""
-    if c.witnesses is None:
-        return "–"
-    w = max(range(len(c.witnesses)), key=lambda i: c.witnesses[i])
-    found = sum(x > 1.0 for x in c.witnesses)
-    if not found:
-        return f"none found (largest {c.witnesses[w]:.5f})"
-    return f"on {found} of {len(c.witnesses)} plants: {c.witnesses[w]:.5f} ({c.checks[w].plant}): not stable"
+    """The table's refutation cell: gains in the steady box whose frozen loop diverges, and with
+    seeks the in-box sequence's largest growth per decision, each on how many plants."""
+    held = [x.steady_frozen_growth for x in c.checks]
+    parts = []
+    if max(held) > 1.0:
+        i = int(np.argmax(held))
+        parts.append(f"held in the steady box, on {sum(x > 1.0 for x in held)} of {len(held)} plants: "
+                     f"{held[i]:.5f} ({c.checks[i].plant}): not stable")
+    if c.witnesses is not None:
+        w = max(range(len(c.witnesses)), key=lambda i: c.witnesses[i])
+        found = sum(x > 1.0 for x in c.witnesses)
+        parts.append(f"none found (largest {c.witnesses[w]:.5f})" if not found else
+                     f"on {found} of {len(c.witnesses)} plants: {c.witnesses[w]:.5f} ({c.checks[w].plant}): "
+                     "not stable")
+    return "; ".join(parts) or "none found in the steady box"
 
 
 def targets(scenario: str) -> list[tuple[str, str, dict, str]]:

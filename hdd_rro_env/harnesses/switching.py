@@ -219,6 +219,9 @@ class ScheduleCheck:
     #: every segment's function P_j = L_j L_jᵀ in the coordinates x/scale (the last: P_m)
     Ls: tuple = field(repr=False, compare=False, default=())
     scale: np.ndarray = field(repr=False, compare=False, default=None)
+    #: the largest frozen spectral radius per decision, ρ(M(g)), over the steady box's grid: above
+    #: 1, holding those gains after the schedule has settled diverges, so no certificate can exist
+    steady_frozen_growth: float = 0.0
 
     @property
     def L(self) -> np.ndarray:
@@ -432,10 +435,12 @@ def schedule_check(loop_A, label: str, rule, times_s, dt: float, ratio: float, e
     centre = clip(np.sqrt(lo * hi))
     _, (scale, _) = sl.matrix_balance(loop_A(centre), permute=False, separate=True)
     Ls, gammas = [], []
-    L = None
+    L = steady_growth = None
     for lo, hi, _ in reversed(boxes):  # from the steady box back to arrival, each warm-started by the next
         pts = [clip(np.exp(np.log(lo) + 0.5 * (e + 1.0) * (np.log(hi) - np.log(lo)))) for e in exponents]
         M = decision_maps(loop_A, pts, n, scale)
+        if steady_growth is None:  # the steady box's frozen loops: held forever, one above 1 diverges
+            steady_growth = float(np.max(np.abs(np.linalg.eigvals(M))))
         L = common_lyapunov(M, L0=L)
         Ls.append(L)
         gammas.append(float(lyapunov_norms(L, M).max()))
@@ -447,4 +452,4 @@ def schedule_check(loop_A, label: str, rule, times_s, dt: float, ratio: float, e
 
     jumps = tuple(jump(j, j + 1) for j in range(len(P) - 1))
     return ScheduleCheck(label, ratio, tuple(times), tuple(gammas), jumps, tuple(b[2] for b in boxes[:-1]),
-                         jump(len(P) - 1, 0), tuple(Ls), scale)
+                         jump(len(P) - 1, 0), tuple(Ls), scale, steady_growth)
