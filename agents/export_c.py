@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hdd_rro_env.envs.config import guard_text
+
 from .decision_path import DecisionPath
 
 __all__ = ["write_c", "compile_shared", "time_per_decision", "CCompilerMissing", "c_identifier"]
@@ -81,8 +83,8 @@ def write_c(path: DecisionPath, out_dir: str | Path, name: str | None = None) ->
     widths = [layer.weight.shape[0] for layer in path.layers] + [H, path.obs_dim]
     names = ", ".join(f'"{n}"' for n in path.gain_names)
     g = path.guard
-    guard = "" if g is None else (f" with the guard x{g.ratio:g}^+-1 around the "
-                                  f"{'schedule' if g.around == 'schedule' else 'steady rule'}")
+    # the header stays ASCII: a compiler for a servo processor need not read UTF-8 comments
+    guard = "" if g is None else " with the guard " + guard_text(g.ratio, g.around).replace("×", "x").replace("±", "+-")
     header = f"""/* {p}.h: the decision path of the agent {path.name}, exported by hdd-rro export.
  * trained on {path.meta.get('env_id')} ({path.meta.get('drive')}, {path.meta.get('scenario')} episodes),
  * compensator {path.meta.get('compensator')}, action mode {path.meta.get('action_mode')}{guard}, one decision

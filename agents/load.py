@@ -68,12 +68,10 @@ def validation_return(run: Path) -> float | None:
 
 def _guard_text(kw: dict) -> str | None:
     """The guard an agent was trained with, in words (None: none)."""
+    from hdd_rro_env.envs.config import guard_text
+
     r = kw.get("guard_ratio")
-    if r is None:
-        return None
-    step = kw.get("guard_step")
-    return (f"guard ×{r:g}^±1 around the {'schedule' if kw.get('guard_around') == 'schedule' else 'steady rule'}"
-            + (f", step ×{step:g}" if step else ""))
+    return None if r is None else "guard " + guard_text(r, kw.get("guard_around", "steady"), kw.get("guard_step"))
 
 
 def _agent_row(run: Path, name: str) -> dict:

@@ -82,7 +82,6 @@ def test_an_agent_trained_with_the_guard_is_evaluated_and_retrained_with_it(tmp_
         ref = evaluate_policy(load_agent(out), "HDDTrackFollow-v0", 3, guard_ratio=None, guard_around="steady")
     assert r.core.projected.sum() > 0 and not np.array_equal(r.gains, ref.gains)
     # the exports apply the guard too: the gains the env applies, projections included
-    pytest.importorskip("onnxruntime")
     from hdd_rro_env.agents.export import check_export
 
     for c in check_export(out, episodes=2, time_c=False):

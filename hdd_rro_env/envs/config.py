@@ -93,6 +93,13 @@ def _check_types(cfg) -> None:
             raise TypeError(f"{f.name} must be {want}, got {v!r} ({type(v).__name__})")
 
 
+def guard_text(ratio: float, around: str = "steady", step: float | None = None) -> str:
+    """The env's guard in words (``guard_ratio``, ``guard_around``, ``guard_step``), as the
+    tables and listings print it."""
+    return (f"×{ratio:.3g}^±1 around the {'schedule' if around == 'schedule' else 'steady rule'}"
+            + (f", step ×{step:g}" if step else ""))
+
+
 def _whole_multiple(name: str, value_ms: float, period_ms: float, what: str) -> int:
     """The number of ``period_ms`` periods in ``value_ms``; ValueError naming the nearest valid
     values when it is not a whole number (1e-9 relative tolerance for decimal round-off)."""

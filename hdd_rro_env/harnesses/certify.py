@@ -482,6 +482,21 @@ def _schedule_core(env_id: str, compensator: str, kw: tuple):
     return make_eval_env(env_id, 1, compensator=compensator, **dict(kw)).core
 
 
+def _plant_schedule(env_id: str, compensator: str, kw: tuple, drive: str, label: str, variation):
+    """What a schedule task of one plant works on: the env core, the closed loop at frozen gains
+    ``loop_A(g)``, the paper's rule ``rule(t)`` (gains at times since arrival, s) and the
+    decision (s)."""
+    core = _schedule_core(env_id, compensator, kw)
+    comp = core.compensator
+    dt = core.n_interval * core.drive.Ts
+    loops = FrozenLoops(comp, drive, {label: variation}, n_grid=2)
+
+    def rule(t):
+        return comp.rules[comp.spec.reference](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
+
+    return core, (lambda g: loops.closed_loop_A(g, 0)), rule, dt
+
+
 def _track_task(args: tuple):
     """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` growth (``what`` =
     "witness") or periodic :func:`~hdd_rro_env.harnesses.switching.track_check` ("periodic"): a
@@ -491,18 +506,12 @@ def _track_task(args: tuple):
 
     what, env_id, compensator, kw, drive, label, variation, ratio, track = args
     with one_thread():
-        core = _schedule_core(env_id, compensator, kw)
-        comp = core.compensator
-        dt = core.n_interval * core.drive.Ts
-        loops = FrozenLoops(comp, drive, {label: variation}, n_grid=2)
-
-        def rule(t):
-            return comp.rules[comp.spec.reference](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
-
-        args = (lambda g: loops.closed_loop_A(g, 0), rule, dt, ratio, _box_points(comp.action_map.n), core.n_interval)
+        core, loop_A, rule, dt = _plant_schedule(env_id, compensator, kw, drive, label, variation)
+        amap = core.compensator.action_map
+        grid = (dt, ratio, _box_points(amap.n), core.n_interval, track)
         if what == "witness":
-            return track_witness(*args, track, clip=comp.action_map.clip)[0]
-        return track_check(args[0], label, *args[1:], track, clip=comp.action_map.clip)
+            return track_witness(loop_A, rule, *grid, clip=amap.clip)[0]
+        return track_check(loop_A, label, rule, *grid, clip=amap.clip)
 
 
 def _schedule_task(args: tuple):
@@ -512,18 +521,11 @@ def _schedule_task(args: tuple):
 
     env_id, compensator, kw, drive, label, variation, ratio = args
     with one_thread():
-        core = _schedule_core(env_id, compensator, kw)
+        core, loop_A, rule, dt = _plant_schedule(env_id, compensator, kw, drive, label, variation)
         comp = core.compensator
-        dt = core.n_interval * core.drive.Ts
-        rule_name = comp.spec.reference
-        times, _ = _rule_schedule(comp, rule_name, dt, core.steady_time_s())
-        loops = FrozenLoops(comp, drive, {label: variation}, n_grid=2)
-
-        def rule(t):
-            return comp.rules[rule_name](np.asarray(t, dtype=np.float64), np.ones(len(t), dtype=bool), dt)
-
-        return schedule_check(lambda g: loops.closed_loop_A(g, 0), label, rule, times, dt, ratio,
-                              _box_points(comp.action_map.n), core.n_interval, clip=comp.action_map.clip)
+        times, _ = _rule_schedule(comp, comp.spec.reference, dt, core.steady_time_s())
+        return schedule_check(loop_A, label, rule, times, dt, ratio, _box_points(comp.action_map.n), core.n_interval,
+                              clip=comp.action_map.clip)
 
 
 def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-v0",

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..envs.config import guard_text
 from .parallel import DEFAULT_BACKEND, run_tasks
 
 __all__ = ["GuardedScore", "score_guarded", "format_guarded"]
@@ -95,8 +96,7 @@ def format_guarded(scores: list[GuardedScore]) -> str:
              "unstable): as trained → guarded | decisions projected |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in scores:
-        guard = (f"×{s.guard_ratio:.3g}^±1 around the {'schedule' if s.guard_around == 'schedule' else 'steady rule'}"
-                 + (f", step ×{s.guard_step:g}" if s.guard_step else ""))
+        guard = guard_text(s.guard_ratio, s.guard_around, s.guard_step)
         lines.append(f"| {s.group} | {s.population} | {s.members} × {s.episodes} | {guard} | {s.J:.4f} | "
                      f"{s.J_guarded:.4f} | {s.J_change_pct:+.2f} % | {s.ended} → {s.ended_guarded} | "
                      f"{s.projected} of {s.decisions} ({100 * s.projected / max(s.decisions, 1):.1f} %) |")
