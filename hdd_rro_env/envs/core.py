@@ -647,7 +647,8 @@ class BatchedCore:
 
     def residual_reference(self) -> np.ndarray | None:
         """The rule's gains (B, n) that the next actions act around in residual mode (None in
-        absolute mode): what an exported decision path reads beside the observation."""
+        absolute mode): the first part of what an exported decision path reads beside the
+        observation (:meth:`decision_reference`)."""
         return self.compensator.residual_reference(self.interval_middle_s(), self.first_track())
 
     def decision_reference(self) -> np.ndarray | None:
