@@ -84,8 +84,13 @@ def decision_maps(closed_loop_A, gains, n: int, scale: np.ndarray | None = None)
 
 def lyapunov_norms(L: np.ndarray, M: np.ndarray) -> np.ndarray:
     """‖M_i‖_P for P = LLᵀ: the spectral norm of Lᵀ M_i L⁻ᵀ (k,)."""
-    Lt_inv = sl.solve_triangular(L, np.eye(len(L)), lower=True).T
-    return np.linalg.norm(L.T @ M @ Lt_inv, ord=2, axis=(1, 2))
+    return _pair_norms(L, L, M)
+
+
+def _pair_norms(L_from: np.ndarray, L_to: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """‖L_toᵀ M_i L_from⁻ᵀ‖₂ (k,): the most the norm can grow from P_from's to P_to's."""
+    Lt_inv = sl.solve_triangular(L_from, np.eye(len(L_from)), lower=True).T
+    return np.linalg.norm(L_to.T @ M @ Lt_inv, ord=2, axis=(1, 2))
 
 
 def _start(M: np.ndarray) -> np.ndarray:
@@ -302,12 +307,6 @@ class TrackCheck:
     @property
     def certified(self) -> bool:
         return self.cycle < 1.0
-
-
-def _pair_norms(L_from: np.ndarray, L_to: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """‖L_toᵀ M_i L_from⁻ᵀ‖₂ (k,): the most xᵀP x can grow from P_from's to P_to's norm."""
-    Lt_inv = sl.solve_triangular(L_from, np.eye(len(L_from)), lower=True).T
-    return np.linalg.norm(L_to.T @ M @ Lt_inv, ord=2, axis=(1, 2))
 
 
 def periodic_lyapunov(M: np.ndarray, L0: np.ndarray, iterations: int = 300) -> np.ndarray:
