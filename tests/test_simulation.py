@@ -73,6 +73,41 @@ def test_batched_members_equal_single_runs():
         assert np.array_equal(both.y[i], single.y[0])
 
 
+@pytest.mark.parametrize("members", [3, 40])  # member by member, and batch-innermost (tiled)
+def test_the_loop_given_plain_tuples_computes_what_it_computes_given_the_named_bundles(members, monkeypatch):
+    """kernel.run_block hands the bundles to the compiled loop as plain tuples and names them again
+    there: the same records and carried states, bit for bit, as run_loop called with the named
+    bundles, over blocks that carry state from one to the next (with 40 members the plain tuples
+    go to the batch-innermost loop)."""
+    from hdd_rro_env.simulation import kernel
+
+    drive = load_drive("thum2009")
+    var = load_drive("thum2009", drives.PlantVariation(freq=1.05, damping=0.95, gain=1.05))
+    gf = GroupFilter.for_drive(drive, THUM2009)
+    K, Z = THUM2009.gains_at(np.arange(60) * drive.Ts)
+    gains = {"K": np.repeat(K[None], members, axis=0), "zeta": np.repeat(Z[None], members, axis=0)}
+
+    def blocks():
+        ds = [drive if b % 2 else var for b in range(members)]
+        loop = ServoLoop(ds, gf, streams=[RunoutStream(d, seed=b) for b, d in enumerate(ds)])
+        out = [loop.run(20, hold=5, group_filter={k: v[:, 20 * i:20 * (i + 1):5] for k, v in gains.items()})
+               for i in range(3)]
+        return out, (loop.xf, loop.xc, loop.state["group_filter"].gp)
+
+    plain = blocks()
+
+    def named(n_steps, hold, limit, plant, loop, inputs, out, stages, tiled):
+        kernel.run_loop(n_steps, hold, limit, plant, loop, inputs, out, *stages)
+
+    monkeypatch.setattr(kernel, "run_block", named)
+    by_name = blocks()
+    for a, b in zip(plain[0], by_name[0]):
+        for f in ("z", "y", "u", "uf", "rro", "fail_step"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    for a, b in zip(plain[1], by_name[1]):
+        assert np.array_equal(a, b)
+
+
 def test_unstable_loop_stops_with_flag_and_no_nan():
     drive = load_drive("thum2009")
     gf = GroupFilter.for_drive(drive, THUM2009)

@@ -145,22 +145,25 @@ def tiled_kernel_speed(batch: int = 128, seconds: float = 0.2, repeat: int = 3) 
         """Seconds in the compiled loop for ``calls`` calls of ``per_call`` samples (default: one
         call of the workload's samples), the last call's block and the samples."""
         loop, n, gains = workloads[workload]()
-        spent, run_tiled = [], kernel.run_tiled
+        spent, run_block = [], kernel.run_block
 
-        def timed(width, *args):
+        def timed(*args, **_):
             t0 = time.perf_counter()
-            run_tiled(width, *args) if tiled else kernel.run_loop(*args)
+            if tiled:
+                run_block(*args, tiled=True)
+            else:  # the loop as it was called before the tiles: the named bundles handed to run_loop
+                kernel.run_loop(*args[:-1], *args[-1])
             spent.append(time.perf_counter() - t0)
 
         threshold = kernel.TILED_FROM
-        kernel.run_tiled, kernel.TILED_FROM = timed, 1  # whatever the batch
+        kernel.run_block, kernel.TILED_FROM = timed, 1  # whatever the batch
         try:
             m = per_call or n
             for _ in range(calls):
                 block = loop.run(m, hold=m, records=records, **gains)
             return block, m * calls, sum(spent)
         finally:
-            kernel.run_tiled, kernel.TILED_FROM = run_tiled, threshold
+            kernel.run_block, kernel.TILED_FROM = run_block, threshold
 
     out = {}
     for name in workloads:
@@ -335,7 +338,7 @@ def _clocked(parts: dict[str, float], targets):
 def env_throughput(batches=(32, 256), repeat: int = 3, workloads=None) -> dict:
     """PES samples/s of ``evaluate_policy`` (a constant policy, fresh held-out seeds each run) for
     each of ``ENV_WORKLOADS`` and batch size, against the compiled loop's own samples/s inside the
-    same run (its time in ``kernel.run_loop``), and the shares of the time in episode resets, noise
+    same run (its time in ``kernel.run_block``), and the shares of the time in episode resets, noise
     draws, the loop and the rest (Python: stepping, observations, rewards, seeks). Each figure is
     the run with the shortest total of ``repeat``."""
     from ..envs.core import BatchedCore
@@ -344,7 +347,7 @@ def env_throughput(batches=(32, 256), repeat: int = 3, workloads=None) -> dict:
     from .evaluation import evaluate_policy
 
     out = {}
-    targets = [(kernel, "run_loop", "kernel"), (kernel, "run_tiled", "kernel"), (ServoLoop, "_draw_inputs", "draws"),
+    targets = [(kernel, "run_block", "kernel"), (ServoLoop, "_draw_inputs", "draws"),
                (BatchedCore, "reset_members", "reset")]
     for name, (env_id, kw) in (workloads or ENV_WORKLOADS).items():
         evaluate_policy(_ZeroPolicy, env_id, 2, **kw)  # compile, build the drives

@@ -53,8 +53,8 @@ from numba import njit
 
 from .adaptive_filters import inverse_qr_rls_update, lms_update, ring_dot
 
-__all__ = ["run_loop", "run_tiled", "TILE", "afc_output", "afc_update", "arc_step", "rptc_reference", "rptc_learn",
-           "Plant", "LoopState", "Inputs", "Records", "Stage", "GroupFilterParams", "GroupFilterState",
+__all__ = ["run_block", "run_loop", "run_tiled", "TILE", "afc_output", "afc_update", "arc_step", "rptc_reference",
+           "rptc_learn", "Plant", "LoopState", "Inputs", "Records", "Stage", "GroupFilterParams", "GroupFilterState",
            "AFCParams", "AFCState", "ARCParams", "ARCState", "RPTCParams", "RPTCState", "LinearParams",
            "LinearState", "SLOTS"]
 
@@ -379,7 +379,8 @@ MIN_TILE = 4
 #: 1.08–1.09× at 12, 1.22–1.23× at 16, 1.76–1.78× at 32; the dual-stage loop 1.50× at 8, 1.72× at
 #: 12, 3.2–3.4× at 16), but it compiles in ~70 s per combination of compensator slots on an empty
 #: cache, against ~30 s for the member-by-member loop: from 32 members, a single env, a 16-env
-#: training run and the quick bench's 12-episode batches never compile it
+#: training run and the quick bench's 12-episode batches never compile it (its IEEJ 2022 rows, 36
+#: episodes of the dual-stage loop, do: 48 s of its first run's 83 s of compilation)
 TILED_FROM = 32
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
@@ -471,12 +472,20 @@ def run_loop(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linea
 
 
 @njit(cache=True)
-def run_tiled(width, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
+def run_tiled(width, n_steps, hold, limit, plant_t, loop_t, inputs_t, out_t, group_filter_t, linear_t, afc_t, arc_t,
+              rptc_t):
     """:func:`run_loop` batch-innermost: the active members grouped by plant layout, each group in
     tiles of at most ``width`` members (:data:`TILE`) whose states and coefficients are held
     member-last, so each step of the loop runs over a tile's members in contiguous vectors
     (:func:`_run_tile`); a tile of fewer than :data:`MIN_TILE` members runs member by member. The
-    same numbers as :func:`run_loop` bit for bit, whatever the width."""
+    same numbers as :func:`run_loop` bit for bit, whatever the width. The bundles come as plain
+    tuples (:func:`run_block`) and are named here, not in a compiled wrapper, which would
+    re-optimize all the code it links in (the member-by-member loop's wrapper,
+    :func:`_run_loop_tuples`: ~5 s more on an empty cache)."""
+    plant, loop, inputs, out = Plant(*plant_t), LoopState(*loop_t), Inputs(*inputs_t), Records(*out_t)
+    group_filter = _stage(GroupFilterParams, GroupFilterState, group_filter_t)
+    linear, afc = _stage(LinearParams, LinearState, linear_t), _stage(AFCParams, AFCState, afc_t)
+    arc, rptc = _stage(ARCParams, ARCState, arc_t), _stage(RPTCParams, RPTCState, rptc_t)
     NR = plant.N * plant.R
     for b in range(loop.active.shape[0]):
         if not loop.active[b]:
@@ -489,6 +498,37 @@ def run_tiled(width, n_steps, hold, limit, plant, loop, inputs, out, group_filte
                          rptc)
         else:
             _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc)
+
+
+def run_block(n_steps: int, hold: int, limit: float, plant: Plant, loop: LoopState, inputs: Inputs, out: Records,
+              stages, tiled: bool) -> None:
+    """Advance the batch ``n_steps`` samples, batch-innermost (:func:`run_tiled`, tiles of
+    :data:`TILE`) or one member after another (:func:`run_loop`). ``stages``: the five
+    :class:`Stage` bundles in :data:`SLOTS`' order. The bundles reach the compiled loop as plain
+    tuples and are named again there: numba's dispatcher types a named tuple of arrays much more
+    slowly than a plain one (these bundles: ~22 against ~9 µs a call, about a tenth of a
+    20-sample call of the tiled loop on 128 members)."""
+    flat = (tuple(plant), tuple(loop), tuple(inputs), tuple(out)) + \
+        tuple((tuple(st.params), tuple(st.state), st.gains) for st in stages)
+    if tiled:
+        run_tiled(TILE, n_steps, hold, limit, *flat)
+    else:
+        _run_loop_tuples(n_steps, hold, limit, *flat)
+
+
+@njit(cache=True, inline="always")
+def _stage(params, state, st):
+    """A slot's :class:`Stage` from its plain tuple (params, state, gains), named by its bundle
+    classes ``params`` and ``state``."""
+    return Stage(params(*st[0]), state(*st[1]), st[2])
+
+
+@njit(cache=True)
+def _run_loop_tuples(n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
+    """:func:`run_loop` on the bundles as plain tuples (:func:`run_block`)."""
+    run_loop(n_steps, hold, limit, Plant(*plant), LoopState(*loop), Inputs(*inputs), Records(*out),
+             _stage(GroupFilterParams, GroupFilterState, group_filter), _stage(LinearParams, LinearState, linear),
+             _stage(AFCParams, AFCState, afc), _stage(ARCParams, ARCState, arc), _stage(RPTCParams, RPTCState, rptc))
 
 
 # ---- one tile: every per-member array member-last ([..., lane]) -------------------------------
@@ -1176,7 +1216,11 @@ def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_
     """``n_steps`` samples of each of ``members`` in turn, one member's samples after another (the
     episode-outermost order, scalars in registers): the loop for a tile too narrow to fill a
     vector, and the reference the tiled loop (:func:`_run_tile`) equals bit for bit — the same
-    operations in the same order for every member."""
+    operations in the same order for every member. One function, not a helper per stage as the
+    tile has: written as eight inlined helpers it ran thum2009 at 2.4–2.8 against 12.7–13.7 M
+    samples/s (measured alternately; most likely the reference counts numba takes on the arrays
+    each helper is handed, which a tile pays once a sample for all its lanes and a member once a
+    sample for itself)."""
     N = plant.N
     R = plant.R
     NR = N * R

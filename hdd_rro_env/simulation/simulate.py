@@ -464,10 +464,7 @@ class ServoLoop:
         inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,
                              out.fine, out.fail_step)
-        if B >= kernel.TILED_FROM:  # batch-innermost
-            kernel.run_tiled(kernel.TILE, n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
-        else:
-            kernel.run_loop(n_steps, hold, self.limit, plant, loop, inputs, rec, *bundles)
+        kernel.run_block(n_steps, hold, self.limit, plant, loop, inputs, rec, bundles, tiled=B >= kernel.TILED_FROM)
         if fine:  # the head position (every path's output plus the substep output disturbance), each path's
             out.fine = kernel.head_position(out.fine, dfine, out.fail_step, N)
         else:
