@@ -187,19 +187,45 @@ def test_an_agent_against_a_rule_gives_the_paired_difference_on_the_same_episode
 def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_path, distinct_lines):
     from dataclasses import replace
 
+    from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train_population
 
     from hdd_rro_env.harnesses import field_bench, headroom
+    from hdd_rro_env.harnesses.evaluation import evaluate_policy
     from hdd_rro_env.harnesses.plots import field_plots
 
-    group = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)))
+    # a guard tighter than the group's (×2 around the schedule) so that the tiny agents' actions leave it
+    assert headroom.field_group("trackfollow").guard == {"guard_ratio": 2.0, "guard_around": "schedule"}
+    group = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)),
+                    guard={"guard_ratio": 1.05, "guard_around": "schedule"})
     train_population([0, 1], tmp_path / "pops" / "tiny-field", backend="serial", progress=False, scenario="field",
                      env_kwargs={"action_mode": "residual"}, **TINY)
+    train_population([0], tmp_path / "pops" / "tiny-field-guarded", backend="serial", progress=False,
+                     scenario="field", env_kwargs={"action_mode": "residual", **group.guard}, **TINY)
     (tmp_path / "zoo").mkdir()
     rows, results, _ = field_bench.run_field_bench(3, 3, groups=(group,), zoo=tmp_path / "zoo", progress=False,
                                                    backend="serial", populations=tmp_path / "pops")
     pop_rows = [r for r in rows if r.kind == "population"]
-    assert [r.policy for r in pop_rows] == ["tiny-field (2 seeds)"] and not any(r.kind == "member" for r in rows)
+    assert [r.policy for r in pop_rows] == ["tiny-field (2 seeds)", "tiny-field-guarded (1 seed)"]
+    assert not any(r.kind == "member" for r in rows)
+    # the population trained without the guard again under the group's certified one: its members
+    # scored with every decision's gains projected into the box, as an env with the guard on scores
+    # them (the population trained with it is guarded as it stands)
+    guarded = [r for r in rows if r.kind == "guarded"]
+    assert [r.policy for r in guarded] == ["tiny-field + guard ×1.05^±1 around the schedule (2 seeds)"]
+    shares, ended = [], 0
+    for s in (0, 1):
+        factory = load_agent(tmp_path / "pops" / "tiny-field" / f"seed{s}")
+        r = evaluate_policy(factory, group.env_id, 3, **{**group.kwargs, **group.guard})
+        member = f"tiny-field + guard ×1.05^±1 around the schedule/seed{s}"
+        assert np.array_equal(results[(guarded[0].env, member)].returns, r.returns)
+        shares.append(100.0 * r.core.projected.sum() / (r.lengths // r.core.n_interval).sum())
+        ended += int(r.terminated.sum())
+    assert guarded[0].projected_pct == pytest.approx(np.mean(shares)) and 0 < guarded[0].projected_pct <= 100
+    assert guarded[0].ended == ended and pop_rows[0].ended == 0
+    assert 0 < pop_rows[1].projected_pct <= 100
+    assert all(np.isnan(r.projected_pct) for r in rows if r.kind not in ("guarded", "population"))
+    assert np.isnan(pop_rows[0].projected_pct)
     row = pop_rows[0]
     env = row.env
     M = np.array([-results[(env, f"tiny-field/seed{s}")].returns for s in (0, 1)])

@@ -572,3 +572,11 @@ def test_the_pes_spectrum_tells_the_ieej2022_temperature_and_not_a_label_it_does
     assert headroom.identifiability(g, robust, lambda d: (d.case - 1) % 3, episodes=96, samples=250) > 0.9
     # a label drawn independently of the PES (a far digit of the NRRO level): chance, 1/2
     assert headroom.identifiability(g, robust, lambda d: int(d.nrro_level * 1e9) % 2, episodes=96) < 0.75
+
+
+@pytest.mark.parametrize("guard", [{"guard_around": "schedule"}, {"guard_ratio": 2.0, "guard_box": 1.0}])
+def test_a_field_grid_refuses_a_guard_without_its_ratio_or_with_other_keywords(guard):
+    from hdd_rro_env.compensators.base import FieldGrid
+
+    with pytest.raises(ValueError, match="guard must hold guard_ratio"):
+        FieldGrid("g", "HDDTrackFollow-v0", "thum-ltv", ((0.0,),), guard=guard)

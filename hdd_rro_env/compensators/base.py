@@ -489,6 +489,10 @@ FINE_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 COARSE_LEVELS = (-0.5, 0.0, 0.5)
 
 
+#: the env keywords of a guard (``TrackFollowConfig.guard_ratio`` and its companions)
+GUARD_KEYWORDS = frozenset({"guard_ratio", "guard_around", "guard_step"})
+
+
 @dataclass(frozen=True)
 class FieldGrid:
     """A compensator's field group (data; ``hdd-rro bench --scenario field`` and its headroom):
@@ -498,8 +502,11 @@ class FieldGrid:
     component i of a constant action or, with ``rule_params``, of the parameters of the
     compensator's fixed-rule family (``Compensator.fixed_rule``: for decisions that are events a
     constant action cannot time); ``unused_when_zero`` (i, j): component j has no effect where
-    component i is 0 (the grid keeps j's first level there, not copies of one rule). Declared in
-    the compensator's spec, beside its family; ``headroom.FIELD_GROUPS`` is built from them."""
+    component i is 0 (the grid keeps j's first level there, not copies of one rule); ``guard``:
+    the env's guard keywords (``guard_ratio``, ``guard_around``, ``guard_step``) of the box
+    ``hdd-rro certify`` certifies for the group, under which the field bench also scores its
+    learned agents (None: no certified box). Declared in the compensator's spec, beside its
+    family; ``headroom.FIELD_GROUPS`` is built from them."""
 
     label: str
     env_id: str
@@ -511,8 +518,12 @@ class FieldGrid:
     scenario: str = "field"
     rule_params: tuple[str, ...] = ()
     unused_when_zero: tuple[tuple[int, int], ...] = ()
+    guard: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
+        if self.guard is not None and (not set(self.guard) <= GUARD_KEYWORDS or "guard_ratio" not in self.guard):
+            raise ValueError(f"FieldGrid {self.label!r}: guard must hold guard_ratio and may hold "
+                             f"{sorted(GUARD_KEYWORDS - {'guard_ratio'})}, got {sorted(self.guard)}")
         if not self.levels or any(not lv for lv in self.levels):
             raise ValueError(f"FieldGrid {self.label!r}: levels must give at least one value per component")
         if self.rule_params and len(self.rule_params) != len(self.levels):

@@ -291,7 +291,8 @@ def _ieej2022_field() -> FieldGrid:
     dec = 50 / fs * 1e3  # ms: 50 samples
     return FieldGrid("ieej2022", "HDDTrackFollow-v0", "thum-ltv", (FINE_LEVELS, COARSE_LEVELS) * 2,
                      env=dict(drive="ieej2022", action_mode="residual", episode_ms=100 * dec, decision_ms=dec,
-                              harmonic_window_ms=2 * dec, pes_bands_hz=third_octave_bands(2000.0, fs / 2)))
+                              harmonic_window_ms=2 * dec, pes_bands_hz=third_octave_bands(2000.0, fs / 2)),
+                     guard=dict(guard_ratio=1.1))  # certified at the design limits, GM ≥ 1 dB, PM ≥ 20°
 
 
 # The Thum environments' field groups (700 Hz and 2 kHz), in residual mode: the action
@@ -302,9 +303,13 @@ def _ieej2022_field() -> FieldGrid:
 # line one harmonic off, on a plant with the margin for it): with the gains on ×1/2 … ×2 only, the
 # oracle's headroom on the 96 scored episodes was 14.6 % and 9.0 % instead of 20.1 % and 12.4 %, the
 # robust rules the same.
+# Their certified guards follow the schedule (docs/deploy.md, `hdd-rro certify --schedule-switching`):
+# ×2 around it is proved stable for gains that change every decision on the 22 field plants; with
+# a seek every 20 ms ×2 is refuted (an in-box sequence diverges) and ×1.1 is certified.
 _THUM_FIELD = tuple(FieldGrid(label, env_id, "thum-ltv", (FINE_LEVELS,) * 4, ("thum-lti1", "thum-lti2"),
-                              env=dict(action_mode="residual"))
-                    for label, env_id in (("trackfollow", "HDDTrackFollow-v0"), ("trackseek", "HDDTrackSeek-v0")))
+                              env=dict(action_mode="residual"), guard=dict(guard_ratio=ratio, guard_around="schedule"))
+                    for label, env_id, ratio in (("trackfollow", "HDDTrackFollow-v0", 2.0),
+                                                 ("trackseek", "HDDTrackSeek-v0", 1.1)))
 
 register(CompensatorSpec(
     "group-filter", "group-filter", "Thum et al.'s LTV group filter: K and ζ of each sub-filter",

@@ -247,7 +247,8 @@ def population_row(recipe: str, members: list, J: dict, paper, robust, **fields)
     mean = {k: float(np.mean([getattr(m, k) for m in members])) for k in
             ("mean_return", "sigma3_pct_pitch", "sigma3_worst_pct_pitch", "head_sigma3_worst_pct_pitch",
              "sigma_rpes_nm", "sigma_nrpes_nm", "gm_db", "pm_deg", "settle_ms")}
-    row = type(members[0])(members[0].env, members[0].compensator, f"{recipe} ({len(members)} seeds)", True,
+    n = len(members)
+    row = type(members[0])(members[0].env, members[0].compensator, f"{recipe} ({n} seed{'s' * (n != 1)})", True,
                            members[0].episodes, return_ci95=ci95(-M.mean(axis=0)), **mean, **fields)
     for k, v in stats_.as_dict().items():
         setattr(row, k, tuple(v) if isinstance(v, list) else (float("nan") if v is None else v))

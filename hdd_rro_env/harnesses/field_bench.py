@@ -17,7 +17,13 @@ line and heads from its seed), so every difference is paired:
   kind ``population`` every trained population of a recipe for the group (``agents/populations``,
                    ``hdd-rro train --seeds``): its members' means and the population statistics of
                    :mod:`hdd_rro_env.harnesses.population` (IQM J, probabilities of improvement, their
-                   stratified-bootstrap CIs, worst and median seed).
+                   stratified-bootstrap CIs, worst and median seed);
+  kind ``guarded`` each of those agents and populations again with the env's guard at the group's
+                   certified box (``FieldGroup.guard``: every decision's gains projected into it),
+                   unless it was trained with a guard (its own row is guarded already).
+
+Every row also counts the episodes that ended (off track or unstable; a population: over its
+members) and, where a guard is on, the share of the decisions it projected.
 
 Each row carries ``headroom_pct`` (the group's (J_robust − J_oracle)/J_robust, measured before any
 training), ``hindsight_pct`` (the same with J_hindsight) and the paired differences J − J_paper
@@ -34,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.results_io import dumps, write_atomic
+from ..envs.config import guard_text
 from .bench import (
     BenchRow,
     _cell,
@@ -67,6 +74,8 @@ class FieldRow(BenchRow):
     diff_vs_paper_ci95: float = float("nan")
     diff_vs_robust: float = float("nan")
     diff_vs_robust_ci95: float = float("nan")
+    ended: float = float("nan")  # episodes that ended off track or unstable (a population: all its members')
+    projected_pct: float = float("nan")  # decisions the guard projected, % of all decided (no guard: nan)
 
 
 def field_agents(group: FieldGroup, zoo: Path | None = None) -> list[Path]:
@@ -86,14 +95,21 @@ def field_populations(group: FieldGroup, root: Path | None = None) -> dict[str, 
                                group.scenario, root)
 
 
+def trained_with_guard(run: Path) -> bool:
+    """Whether the agent in the run directory ``run`` was trained with the env's guard on
+    (its train.json's env keywords)."""
+    return json.loads((Path(run) / "train.json").read_text()).get("env_kwargs", {}).get("guard_ratio") is not None
+
+
 def _row_task(args: tuple) -> tuple[FieldRow, object]:
-    """One row: its policy on the group's held-out episodes (result detached for the parent)."""
-    group, name, kind, what, episodes, detach = args
-    if kind in ("agent", "member"):
+    """One row: its policy on the group's held-out episodes (result detached for the parent);
+    ``guard``: env guard keywords over the agent's own conditions, or None."""
+    group, name, kind, what, guard, episodes, detach = args
+    if kind in ("agent", "member", "guarded"):
         from hdd_rro_env.agents.load import load_agent
 
         factory = load_agent(what, group.env_id)
-        kw = {**group.kwargs, **factory.env_kwargs}
+        kw = {**group.kwargs, **factory.env_kwargs, **(guard or {})}
     elif kind in ("robust", "oracle", "hindsight"):
         factory, kw = group.policy(what), group.kwargs
     else:  # a rule sets physical gains: absolute action mode (residual may not reach them)
@@ -103,9 +119,12 @@ def _row_task(args: tuple) -> tuple[FieldRow, object]:
         if kind == "none":  # the same episodes with no add-on: the group filter at K = 0
             kw.pop("compensator", None)
     r = evaluate_policy(factory, group.env_id, episodes, seed0=EVAL_SEED0, **kw)
-    base = _row(group.env_label, name, kind in ("agent", "member"), r, r.core, 1)
+    core = r.core
+    base = _row(group.env_label, name, kind in ("agent", "member", "guarded"), r, core, 1)
+    decided = (r.lengths // core.n_interval).sum()
     row = FieldRow(**{k: getattr(base, k) for k in BenchRow.__dataclass_fields__}, scenario=group.scenario,
-                   group=group.label, kind=kind)
+                   group=group.label, kind=kind, ended=int(r.terminated.sum()),
+                   projected_pct=100.0 * core.projected.sum() / max(decided, 1) if core.guarded else float("nan"))
     return row, (r.detached() if detach else r)
 
 
@@ -117,7 +136,8 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
     :func:`hdd_rro_env.harnesses.bench.run_bench`'s. Each population of ``populations`` (default
     :func:`~hdd_rro_env.harnesses.bench.populations_dir`) trained for a group gives one row of kind
     ``population`` (its members are scored like agents, on the same episodes, and kept in
-    ``results`` under ``recipe/seedN``)."""
+    ``results`` under ``recipe/seedN``); with the group's certified guard (``FieldGroup.guard``)
+    each agent and population not trained with one gives a row of kind ``guarded`` too."""
     workers = cap_workers(workers) if backend != "ray" else max(1, workers or default_workers())
     rows, results, rooms = [], {}, {}
     bar = _progress_bar(progress, len(groups))
@@ -131,18 +151,32 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
                      (f"oracle (knows the draw; {h.replicas} replay{'s' * (h.replicas != 1)})", "oracle",
                       h.oracle_actions),
                      ("hindsight (knows the noise too)", "hindsight", h.hindsight_actions)]
+            specs = [(n, k, w, None) for n, k, w in specs]
             pops = field_populations(g, populations)
-            specs += [(run.name, "agent", str(run)) for run in without_populated(field_agents(g, zoo), pops)]
-            specs += [(f"{recipe}/{m.name}", "member", str(m)) for recipe, ms in pops.items() for m in ms]
+            agents = without_populated(field_agents(g, zoo), pops)
+            scored = [(recipe, ms, None) for recipe, ms in pops.items()]  # (row name, members, guard)
+            specs += [(run.name, "agent", str(run), None) for run in agents]
+            if g.guard is not None:
+                guarded = " + guard " + guard_text(g.guard["guard_ratio"], g.guard.get("guard_around", "steady"),
+                                                   g.guard.get("guard_step"))
+                specs += [(run.name + guarded, "guarded", str(run), g.guard) for run in agents
+                          if not trained_with_guard(run)]
+                scored += [(recipe + guarded, ms, g.guard) for recipe, ms in pops.items()
+                           if not trained_with_guard(ms[0])]
+            specs += [(f"{name}/{m.name}", "member", str(m), guard) for name, ms, guard in scored for m in ms]
             remote = backend != "serial" and workers > 1
-            done = run_tasks(_row_task, [(g, n, k, w, episodes, remote) for n, k, w in specs], backend, workers)
+            done = run_tasks(_row_task, [(g, n, k, w, guard, episodes, remote) for n, k, w, guard in specs],
+                             backend, workers)
             J = {row.policy: -r.returns for row, r in done}
             paper, robust = J[g.paper], J[specs[2 + len(g.other_rules)][0]]
             none = J["none"]
-            for recipe in pops:
-                members = [row for row, _ in done if row.kind == "member" and row.policy.startswith(recipe + "/")]
-                row = population_row(recipe, members, J, paper, robust, scenario=g.scenario, group=g.label,
-                                     kind="population", robust_rule=specs[2 + len(g.other_rules)][0])
+            for name, _, guard in scored:
+                members = [row for row, _ in done if row.kind == "member" and row.policy.rsplit("/", 1)[0] == name]
+                row = population_row(name, members, J, paper, robust, scenario=g.scenario, group=g.label,
+                                     kind="population" if guard is None else "guarded",
+                                     robust_rule=specs[2 + len(g.other_rules)][0],
+                                     ended=sum(m.ended for m in members))
+                row.projected_pct = float(np.mean([m.projected_pct for m in members]))  # the members' mean
                 J[row.policy] = np.mean([J[m.policy] for m in members], axis=0)
                 done.append((row, None))
             for row, r in done:
@@ -150,7 +184,7 @@ def run_field_bench(episodes: int = 64, tuning_episodes: int = 64, groups=FIELD_
                     results[(row.env, row.policy)] = r
                     continue
                 j = J[row.policy]
-                if row.kind != "population":  # a rule's or an agent's IQM over the episodes, beside the populations'
+                if not row.seeds:  # a rule's or an agent's IQM over the episodes, beside the populations'
                     row.iqm_J = iqm(j)
                 row.benefit = float(np.mean(none - j))
                 row.headroom_pct, row.hindsight_pct = h.headroom_pct, h.hindsight_pct
@@ -172,7 +206,8 @@ FIELD_COLUMNS = (("env", "env", None), ("policy", "policy", None), ("kind", "kin
                  ("benefit", "B ↑", 2), ("headroom_pct", "headroom [%]", 1), ("hindsight_pct", "hindsight [%]", 1),
                  ("diff_vs_paper", "J − J(paper) ↓", 2), ("diff_vs_paper_ci95", "± 95 % CI", 2),
                  ("diff_vs_robust", "J − J(robust) ↓", 2), ("diff_vs_robust_ci95", "± 95 % CI", 2),
-                 ("iqm_J", "IQM J ↓", 2), ("p_improve_vs_robust", "P(J < J(robust)) ↑", 2))
+                 ("iqm_J", "IQM J ↓", 2), ("p_improve_vs_robust", "P(J < J(robust)) ↑", 2),
+                 ("ended", "ended ↓", 0), ("projected_pct", "projected [%]", 1))
 FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) − J; headroom = (J(robust) − "
                 "J(oracle)) / J(robust), measured before training: robust = the grid's best fixed rule (a constant "
                 "action; on the RPTC groups a learning rule) tuned on tuning episodes, oracle = per episode the "
@@ -181,7 +216,10 @@ FIELD_LEGEND = ("J = −(mean return per episode), lower is better; B = J(none) 
                 "J − J(robust): paired per-episode differences with 95 % confidence intervals, negative = better; "
                 "IQM J: the interquartile mean of J over the episodes (a population: over seeds × episodes); a "
                 "population row (N seeds): the means of its members, and P(J < J(robust)) the probability that a "
-                "member beats the robust rule on an episode (their stratified-bootstrap CIs in bench_field.json).")
+                "member beats the robust rule on an episode (their stratified-bootstrap CIs in bench_field.json); "
+                "ended: episodes that ended off track or unstable (a population: over its members' episodes); "
+                "guarded: the agents again with every decision's gains projected into the group's certified box "
+                "(docs/deploy.md), projected: the share of decisions the guard moved.")
 
 
 def format_field_markdown(rows: list[FieldRow]) -> str:

@@ -74,6 +74,8 @@ class FieldGroup:
     #: (i, j): component j has no effect where component i is 0 (the weight of a window of length
     #: 0): there the grid keeps only j's first level, not copies of one rule
     unused_when_zero: tuple[tuple[int, int], ...] = ()
+    #: the env's guard keywords of the group's certified box (FieldGrid.guard), or None
+    guard: dict | None = None
 
     @property
     def scenario(self) -> str:
@@ -123,7 +125,8 @@ def field_groups(plugins: bool = True) -> tuple[FieldGroup, ...]:
             kw = {**(paper[fg.paper_group] if fg.paper_group else {}),
                   **({"compensator": spec.name} if spec.name != default else {}), "scenario": fg.scenario, **fg.env}
             out.append(FieldGroup(fg.label, fg.env_id, kw, fg.paper, fg.levels, fg.other_rules,
-                                  rule_params=fg.rule_params, unused_when_zero=fg.unused_when_zero))
+                                  rule_params=fg.rule_params, unused_when_zero=fg.unused_when_zero,
+                                  guard=None if fg.guard is None else dict(fg.guard)))
     return tuple(out)
 
 
