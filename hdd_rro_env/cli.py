@@ -981,7 +981,8 @@ def _args_bench(b) -> None:
                    "--scenario field: scored and tuning episodes per group, default 96, --quick 16)")
     b.add_argument("--scenario", default="nominal", choices=("nominal", "field"),
                    help="nominal: the papers' conditions (every paper group); field: the field groups with the "
-                   "none / paper / robust / oracle / hindsight / agent rows and the headroom (docs/scenarios.md)")
+                   "none / paper / robust / oracle / hindsight / agent rows, the agents again under the group's "
+                   "certified guard, and the headroom (docs/scenarios.md)")
     _replays_arg(b)
     labels = [g.label for g in FIELD_GROUPS]
     b.add_argument("--group", nargs="+", default=None, choices=labels, metavar="G",

@@ -409,7 +409,7 @@ def test_the_wu2007_field_group_scores_its_paper_rule_and_no_compensation_on_the
     assert g.kwargs["compensator"] == "afc-mfxlms-kalman" and g.actions().shape == (45, 2)
     rows = {}
     for name, kind, what in (("none", "none", "none"), ("afc-paper", "paper", "afc-paper")):
-        row, r = field_bench._row_task((g, name, kind, what, 2, False))
+        row, r = field_bench._row_task((g, name, kind, what, None, 2, False))
         rows[kind] = (row, r)
     assert rows["none"][0].compensator == "group-filter"  # no add-on: the group filter at K = 0
     assert np.all(rows["none"][1].gains[:, :, :2] == 0.0)
@@ -422,7 +422,7 @@ def test_field_plots_draw_an_agent_whose_compensator_differs_from_the_none_row(t
 
     g = headroom.field_group("wu2007")
     agent = field_bench.field_agents(g)[0]
-    done = [field_bench._row_task((g, name, kind, what, 2, False)) for name, kind, what in
+    done = [field_bench._row_task((g, name, kind, what, None, 2, False)) for name, kind, what in
             (("none", "none", "none"), ("afc-paper", "paper", "afc-paper"), (agent.name, "agent", str(agent)))]
     rows = [row for row, _ in done]
     for row in rows:

@@ -412,7 +412,12 @@ def _field_label(r, width: int = 60) -> str:
     """A field row's name with its kind, once (``robust: a = …`` already says it), wrapped at
     ``width`` characters (a learning rule's parameters run long)."""
 
-    label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
+    if r.kind == "guarded":  # "recipe + guard ×2^±1 around the schedule (10 seeds)": the guard's box first, short
+        name, _, guard = r.policy.partition(" + guard ")
+        box, _, rest = guard.partition(" ")
+        label = f"guarded {box}: {name}" + (f" ({rest.rsplit(' (', 1)[1]}" if " (" in rest else "")
+    else:
+        label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
     return "\n".join(textwrap.wrap(label, width, subsequent_indent="  "))
 
 
@@ -422,9 +427,15 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     plt = _plt()
     rs = [r for r in rows if r.kind != "none"]
     none = next((r for r in rows if r.kind == "none"), None)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.8 * len(rs)), 4.5))
     d = np.array([r.diff_vs_robust for r in rs])
-    ax.errorbar(range(len(rs)), d, yerr=[r.diff_vs_robust_ci95 for r in rs], fmt="o", capsize=4)
+    guarded = np.array([r.kind == "guarded" for r in rs])
+    for sel, style in ((~guarded, {"fmt": "o", "color": "k"}),
+                       (guarded, {"fmt": "s", "color": OKABE_ITO[1], "label": "guarded: every decision's gains "
+                                  "projected into the certified box"})):
+        if sel.any():
+            ax.errorbar(np.flatnonzero(sel), d[sel], yerr=[r.diff_vs_robust_ci95 for r, s in zip(rs, sel) if s],
+                        capsize=4, **style)
     ax.axhline(0.0, color="0.5", lw=0.8)
     # the robust rule's full parameters are in the table; the axis names it by its kind
     ax.set_xticks(range(len(rs)), ["robust rule" if r.kind == "robust" else _field_label(r, 32) for r in rs],
@@ -433,6 +444,7 @@ def field_vs_robust_plot(rows, path: Path) -> Path:
     scale = max([abs(r.diff_vs_robust) for r in rs if r.kind in ("oracle", "hindsight")], default=0.0)
     if oracle < 0:  # what an agent must reach to take half of the headroom
         ax.axhline(0.5 * oracle, color="tab:green", lw=0.8, ls=":", label="half of the oracle's gain")
+    if oracle < 0 or guarded.any():
         ax.legend(loc="upper left", fontsize=8)
     if scale > 0 and np.abs(d).max() > 20 * scale:  # a printed rule far above: keep the headroom's scale visible
         ax.set_yscale("symlog", linthresh=2 * scale)
