@@ -169,10 +169,37 @@ def linear_peak():
 def test_the_batch_innermost_loop_gives_the_member_by_member_numbers(loop, linear_peak, monkeypatch):
     """19 members: the tiled loop runs full vectors and a remainder; the same episodes with every
     member stepped one after another (kernel.run_loop) give the same numbers bit for bit."""
+    _tiled_equals_member_by_member(loop, 19, monkeypatch)
+
+
+@pytest.mark.parametrize("loop, B", [("group-filter", 1), ("group-filter", 3), ("dual-stage", 2),
+                                     ("group-filter", 65)])
+def test_narrow_and_split_tiles_give_the_member_by_member_numbers(loop, B, monkeypatch):
+    """A tile of 1-3 members (narrower than a vector) and a batch cut into two tiles (65 members:
+    32 and 33) give the member-by-member numbers bit for bit too."""
+    _tiled_equals_member_by_member(loop, B, monkeypatch)
+
+
+def test_a_layout_group_is_cut_into_the_fewest_tiles_of_nearly_equal_size(monkeypatch):
+    from hdd_rro_env.simulation import kernel
+
+    seen = []
+    run_block = kernel.run_block
+    monkeypatch.setattr(kernel, "run_block", lambda *a, **k: (seen.append(a[3:5]), run_block(*a, **k)))
+    for B in (5, 64, 65, 130):
+        batch = make_eval_env("HDDTrackFollow-v0", B)
+        batch.reset_members(range(B), list(range(B)))
+        batch.core.step(np.zeros((B, batch.core.act_dim)))
+        plant, loop = seen[-1]
+        members, starts = kernel._tiles(plant, loop.active, kernel.TILE)
+        assert sorted(members) == list(range(B))
+        assert list(np.diff(starts)) == {5: [5], 64: [64], 65: [32, 33], 130: [43, 43, 44]}[B]
+
+
+def _tiled_equals_member_by_member(loop: str, B: int, monkeypatch) -> None:
     from hdd_rro_env.simulation import kernel
 
     env_id, kw = LOOPS[loop]
-    B = 19
     seeds = [int(s) for s in np.random.default_rng(1).integers(0, 1000, B)]
 
     def episodes():

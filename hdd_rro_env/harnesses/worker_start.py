@@ -5,10 +5,11 @@ Single-threaded numerics (the fork server starts with one-thread BLAS settings,
 :func:`hdd_rro_env.harnesses.parallel.run_tasks`; torch takes them at its import here), the harness
 modules, torch and Stable-Baselines3 where the ``[train]`` extra is installed (the agents' rows
 need them; importing them in each worker cost seconds), and the
-member-by-member loop and the runout streams loaded from numba's cache by one environment step on a
-single-stage and a dual-stage drive (loading them in each worker cost about as much again). The
-batch-innermost loop is loaded by a worker at its first large batch (warming it here would compile
-it on a fresh machine for every command, the quick bench too, which never uses it)."""
+batch-innermost loop and the runout streams loaded from numba's cache by one environment step of a
+batch on a single-stage and a dual-stage drive (loading them in each worker cost about as much
+again; on a fresh machine they compile here, once, before any worker starts). The benches' and
+the harnesses' batches take that loop (:data:`~hdd_rro_env.simulation.kernel.TILED_FROM`); a
+worker loads the member-by-member loop at its first smaller batch."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+from ..simulation.kernel import TILED_FROM  # noqa: E402
 from . import bench, evaluation  # noqa: E402,F401
 
 try:  # the agents' rows
@@ -31,9 +33,9 @@ except ImportError:  # pragma: no cover - without the [train] extra
     pass
 
 for _drive in ("thum2009", "ieej2022"):  # the loop, the runout streams and the observation code
-    _ep = evaluation.make_eval_env("HDDTrackFollow-v0", 1, drive=_drive)
-    _ep.reset_member(0, 0)
-    _ep.core.step(np.zeros((1, _ep.core.act_dim)))
+    _ep = evaluation.make_eval_env("HDDTrackFollow-v0", TILED_FROM, drive=_drive)
+    _ep.reset_members(range(TILED_FROM), list(range(TILED_FROM)))
+    _ep.core.step(np.zeros((TILED_FROM, _ep.core.act_dim)))
 del _ep, _drive
 
 # everything loaded so far lives as long as the worker: out of the garbage collector's way (its

@@ -370,18 +370,15 @@ def _linear_step(lp, g, x, y, tmp):
 #: first cache levels (thum2009: 12 plant states × 64 members × 8 B = 6 kB a state vector) and its
 #: loops over members run on contiguous lanes (4 doubles a vector with AVX2, 8 with AVX-512)
 TILE = 64
-#: a tile of fewer members runs one member after another (:func:`_run_members`): the lanes' loops
-#: would not fill a vector
-MIN_TILE = 4
 #: the batch size from which :class:`~hdd_rro_env.simulation.simulate.ServoLoop` takes :func:`run_tiled`.
 #: In calls of 20 samples (an env step's) the tiled loop is faster from 12 members (two runs on the
 #: 2-core machine: thum2009 with the group filter 0.96–0.97× member by member's speed at 8 members,
 #: 1.08–1.09× at 12, 1.22–1.23× at 16, 1.76–1.78× at 32; the dual-stage loop 1.50× at 8, 1.72× at
-#: 12, 3.2–3.4× at 16), but it compiles in ~70 s per combination of compensator slots on an empty
-#: cache, against ~30 s for the member-by-member loop: from 32 members, a single env, a 16-env
-#: training run and the quick bench's 12-episode batches never compile it (its IEEJ 2022 rows, 36
-#: episodes of the dual-stage loop, do: 48 s of its first run's 83 s of compilation)
-TILED_FROM = 32
+#: 12, 3.2–3.4× at 16). Each loop compiles on an empty cache (the tiled one in ~44 s, the
+#: member-by-member one in ~30 s), and a process pays for every loop it calls: from 12, the
+#: quick bench's batches (12 and 36 episodes), a 16-env training run and the field bench all take
+#: the tiled loop only, and a single env or a few envs the member-by-member one only.
+TILED_FROM = 12
 #: samples per chunk of a tile's inputs and records (8 doubles: one cache line of a member's row)
 _CHUNK = 8
 
@@ -416,7 +413,8 @@ def _same_layout(plant, a, b):
 @njit(cache=True)
 def _tiles(plant, active, width):
     """The active members grouped by plant layout (:func:`_same_layout`), in batch order within a
-    group, each group cut into tiles of at most ``width`` members: (members, tile starts)."""
+    group, each group cut into the fewest tiles of at most ``width`` members, of sizes that differ
+    by at most one (65 members: 32 and 33, not 64 and a lone one): (members, tile starts)."""
     B = active.shape[0]
     group = np.full(B, -1, dtype=np.int64)
     first = np.empty(B, dtype=np.int64)
@@ -437,15 +435,16 @@ def _tiles(plant, active, width):
     n = 0
     n_tiles = 0
     for g in range(n_groups):
-        c = 0
+        size = 0
         for b in range(B):
             if group[b] == g:
-                if c % width == 0:
-                    starts[n_tiles] = n
-                    n_tiles += 1
-                members[n] = b
-                n += 1
-                c += 1
+                members[n + size] = b
+                size += 1
+        k = (size + width - 1) // width  # tiles of the group
+        for t in range(k):
+            starts[n_tiles] = n + t * size // k
+            n_tiles += 1
+        n += size
     starts[n_tiles] = n
     return members[:n], starts[:n_tiles + 1]
 
@@ -477,8 +476,11 @@ def run_tiled(width, n_steps, hold, limit, plant_t, loop_t, inputs_t, out_t, gro
     """:func:`run_loop` batch-innermost: the active members grouped by plant layout, each group in
     tiles of at most ``width`` members (:data:`TILE`) whose states and coefficients are held
     member-last, so each step of the loop runs over a tile's members in contiguous vectors
-    (:func:`_run_tile`); a tile of fewer than :data:`MIN_TILE` members runs member by member. The
-    same numbers as :func:`run_loop` bit for bit, whatever the width. The bundles come as plain
+    (:func:`_run_tile`), a tile of one member too: linking the member-by-member loop in for
+    narrow tiles cost ~10 s more compilation (54 against 44 s on an empty cache), and
+    :func:`_tiles` balances the tiles so that only a layout group of fewer than four members
+    makes one narrower than a vector (a 1–3-member tile runs 1.3–2.6× slower than member by
+    member). The same numbers as :func:`run_loop` bit for bit, whatever the width. The bundles come as plain
     tuples (:func:`run_block`) and are named here, not in a compiled wrapper, which would
     re-optimize all the code it links in (the member-by-member loop's wrapper,
     :func:`_run_loop_tuples`: ~5 s more on an empty cache)."""
@@ -492,12 +494,8 @@ def run_tiled(width, n_steps, hold, limit, plant_t, loop_t, inputs_t, out_t, gro
             _zero_from(0, b, NR, out)
     members, starts = _tiles(plant, loop.active, width)
     for t in range(starts.shape[0] - 1):
-        lanes = members[starts[t]:starts[t + 1]]
-        if lanes.shape[0] < MIN_TILE:
-            _run_members(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc,
-                         rptc)
-        else:
-            _run_tile(lanes, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc)
+        _run_tile(members[starts[t]:starts[t + 1]], n_steps, hold, limit, plant, loop, inputs, out, group_filter,
+                  linear, afc, arc, rptc)
 
 
 def run_block(n_steps: int, hold: int, limit: float, plant: Plant, loop: LoopState, inputs: Inputs, out: Records,
@@ -1214,8 +1212,8 @@ def _rest_lanes(which, s0, s1, x, xc, xh, xm, gp):
 @njit(cache=True, fastmath=_FASTMATH)
 def _run_members(members, n_steps, hold, limit, plant, loop, inputs, out, group_filter, linear, afc, arc, rptc):
     """``n_steps`` samples of each of ``members`` in turn, one member's samples after another (the
-    episode-outermost order, scalars in registers): the loop for a tile too narrow to fill a
-    vector, and the reference the tiled loop (:func:`_run_tile`) equals bit for bit — the same
+    episode-outermost order, scalars in registers): the loop for a batch too small to fill a
+    vector (:data:`TILED_FROM`), and the reference the tiled loop (:func:`_run_tile`) equals bit for bit — the same
     operations in the same order for every member. One function, not a helper per stage as the
     tile has: written as eight inlined helpers it ran thum2009 at 2.4–2.8 against 12.7–13.7 M
     samples/s (measured alternately; most likely the reference counts numba takes on the arrays
