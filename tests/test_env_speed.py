@@ -218,3 +218,15 @@ def _tiled_equals_member_by_member(loop: str, B: int, monkeypatch) -> None:
             assert np.array_equal(x, y)
     if loop == "failing":
         assert any(np.any(step[2]) for step in tiled)  # some members ended off track
+
+
+def test_one_member_gives_the_same_record_on_either_loop():
+    """simulate(..., tiled=True) runs one member through the batch-innermost loop (the adaptive-
+    repetitive tuning record does so where the environment's batch does): the member-by-member
+    numbers bit for bit, over blocks that carry the state."""
+    from hdd_rro_env.simulation.simulate import RunoutStream, simulate
+
+    drive = load_drive("perez2008")
+    a, b = (simulate(drive, 3 * drive.spec.sectors, RunoutStream(drive, seed=4), block=drive.spec.sectors,
+                     tiled=tiled) for tiled in (True, False))
+    assert np.array_equal(a.y, b.y) and np.array_equal(a.u, b.u) and np.array_equal(a.fail_step, b.fail_step)

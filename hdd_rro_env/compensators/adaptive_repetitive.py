@@ -454,7 +454,12 @@ def tuning_record(ctx: BuildContext, revs: int) -> np.ndarray:
 
     o = ctx.options or ARCOptions()
     st = RunoutStream(ctx.drive, ctx.rro, ctx.nrro, seed=o.tuning_seed, track=o.tuning_track)
-    return simulate(ctx.drive, revs * ctx.drive.spec.sectors, st).y[0]
+    # the loop the environment's batch will run, for this one member too: the same record, and a
+    # process that builds the compensator compiles one loop, not two (the other would take ~30-44 s
+    # on an empty cache for a few milliseconds of samples)
+    from ..simulation.kernel import TILED_FROM
+
+    return simulate(ctx.drive, revs * ctx.drive.spec.sectors, st, tiled=ctx.num_envs >= TILED_FROM).y[0]
 
 
 class ARCCompensator(Compensator):

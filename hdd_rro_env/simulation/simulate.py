@@ -418,7 +418,7 @@ class ServoLoop:
         return out
 
     def run(self, n_steps: int, *, hold: int = 1, d=None, w=None, sensor=None, fine: bool = False,
-            records=None, **gains) -> Block:
+            records=None, tiled: bool | None = None, **gains) -> Block:
         """Advance every member ``n_steps`` PES samples with its runout stream.
 
         ``gains``: per kernel slot, the stage's gains by name (each broadcastable to (B, rows)
@@ -432,7 +432,9 @@ class ServoLoop:
         record the head position and each path's output at every plant substep (``Block.fine``).
         ``records``: the names of the :class:`Block` records to keep (of :data:`RECORDS`; default
         all); the others are None, and the compiled loop does not write them (the same numbers
-        otherwise: records are outputs only).
+        otherwise: records are outputs only). ``tiled``: the batch-innermost loop (True) or the
+        member-by-member one (False) whatever the batch size; None: by the batch size
+        (:data:`~hdd_rro_env.simulation.kernel.TILED_FROM`). The same numbers either way.
         """
         B, N = self.B, self.N * self.R
         hold = int(hold)
@@ -464,7 +466,8 @@ class ServoLoop:
         inputs = kernel.Inputs(self.table, self.mPhi, self.mG, self.mC, self.mse, em, dd, sen, ww, dfine)
         rec = kernel.Records(out.z, out.y, out.u, out.uf, out.ul, out.rro, out.nrro_out, out.a, out.ar,
                              out.fine, out.fail_step)
-        kernel.run_block(n_steps, hold, self.limit, plant, loop, inputs, rec, bundles, tiled=B >= kernel.TILED_FROM)
+        kernel.run_block(n_steps, hold, self.limit, plant, loop, inputs, rec, bundles,
+                         tiled=B >= kernel.TILED_FROM if tiled is None else bool(tiled))
         if fine:  # the head position (every path's output plus the substep output disturbance), each path's
             out.fine = kernel.head_position(out.fine, dfine, out.fail_step, N)
         else:
@@ -540,13 +543,14 @@ _EMPTY = {"group_filter": kernel.empty_group_filter, "linear": kernel.empty_line
 
 
 def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None, *stages, block: int | None = None,
-             offtrack_limit_nm: float = np.inf, d=None, w=None, **gains) -> Block:
+             offtrack_limit_nm: float = np.inf, d=None, w=None, tiled: bool | None = None, **gains) -> Block:
     """Simulate one member for ``n_steps`` PES samples from rest (optionally in blocks of
     ``block``) and return its records with a leading batch axis of 1. ``stages``: kernel stages
     (see :class:`ServoLoop`); ``gains``: per slot, gains by name as :meth:`ServoLoop.run` takes
     them, each with a leading time axis of n_steps (or broadcastable), e.g.
     ``group_filter={"K": K, "zeta": Z}`` with K, Z (n_steps, n); ``d``/``w``: optional extra
-    output disturbance (nm, n_steps) and plant-input signal (n_steps·N)."""
+    output disturbance (nm, n_steps) and plant-input signal (n_steps·N); ``tiled``: the loop to
+    run (:meth:`ServoLoop.run`; None: the member-by-member one, for one member)."""
     loop = ServoLoop([drive], *stages, offtrack_limit_nm=offtrack_limit_nm, streams=[stream])
     N = drive.N * drive.R
     block = block or n_steps
@@ -561,7 +565,7 @@ def simulate(drive: Drive, n_steps: int, stream: RunoutStream | None = None, *st
         g = {slot: (None if gv is None else {k: window(v, s0, m) for k, v in gv.items()})
              for slot, gv in gains.items()}
         b = loop.run(m, d=None if d is None else np.asarray(d)[None, s0:s0 + m],
-                     w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N], **g)
+                     w=None if w is None else np.asarray(w)[None, s0 * N:(s0 + m) * N], tiled=tiled, **g)
         b.fail_step = np.where(b.fail_step >= 0, b.fail_step + s0, -1)
         parts.append(b)
     fields = ("z", "y", "u", "uf", "rro", "nrro_out", "sensor", "a", "ar", "ul")
