@@ -914,7 +914,7 @@ def _certify(args) -> int:
     rows = [{"target": label, **c.as_dict()} for label, c in certs]
     schedule_certs = []
     if args.schedule_ratio is not None:
-        from .harnesses.certify import certify_schedule, format_schedule_certificates
+        from .harnesses.certify import certify_schedule, format_schedule_certificates, schedule_steps
 
         known: dict = {}  # the plants' checks, shared by the groups on the same loop
         for label, env_id, kw, comp in chosen:
@@ -922,7 +922,7 @@ def _certify(args) -> int:
             if not frozen.rule_times_s:
                 continue  # no LTI add-on (an adaptive table): nothing follows a schedule
             # with seeks each plant may also get a periodic certificate over the track: two tasks a plant
-            steps = len(frozen.plants) * (2 if env_id == "HDDTrackSeek-v0" else 1)
+            steps = schedule_steps(env_id, args.scenario, kw, len(frozen.plants))
             sbar = _progress_bar(not args.no_progress, steps, f"schedule box {label}")
             sc = certify_schedule(ratio=args.schedule_ratio, compensator=comp, env_id=env_id, scenario=args.scenario,
                                   env_kwargs=kw, backend=args.backend, workers=args.workers,

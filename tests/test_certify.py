@@ -3,6 +3,7 @@ margins, and switching between them keeps the PES bounded."""
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import gymnasium as gym
@@ -373,3 +374,115 @@ def test_a_periodic_certificate_over_the_track_closes_the_gap_to_a_diverging_seq
                     x = A @ x
                 assert x @ P[(k + 1) % 4] @ x <= t.gammas[k] ** 2 * vk * (1 + 1e-9)
             assert x @ P[0] @ x <= t.cycle * v0 * (1 + 1e-9)
+
+
+def test_max_cycle_mean_is_the_heaviest_cycle_of_the_graph():
+    from hdd_rro_env.harnesses.switching import max_cycle_mean
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        n = int(rng.integers(2, 6))
+        W = rng.normal(size=(n, n))
+        W[rng.random((n, n)) < 0.3] = -np.inf
+        best = -np.inf
+        for k in range(1, n + 1):  # the heaviest mean is reached on a simple cycle
+            for cyc in itertools.permutations(range(n), k):
+                if cyc[0] == min(cyc):
+                    best = max(best, np.mean([W[cyc[i], cyc[(i + 1) % k]] for i in range(k)]))
+        assert max_cycle_mean(W) == pytest.approx(best, abs=1e-12)
+    assert max_cycle_mean(np.array([[-np.inf, 1.0], [-np.inf, -np.inf]])) == -np.inf  # no cycle
+
+
+def _two_heads(switch):
+    """Two toy plants of the decaying-schedule loop above, the second the first in other
+    coordinates (A_b = S A_a S⁻¹), and the switch maps T_ab, T_ba ``switch(S)``."""
+    from hdd_rro_env.harnesses.switching import schedule_check, track_check, track_witness
+
+    S = np.array([[1.0, 5.0], [0.0, 1.0]])
+
+    def loop_a(g):
+        return np.array([[0.8 + 0.12 * float(g[0]), 0.5], [0.02, 0.6]])
+
+    def loop_b(g):
+        return S @ loop_a(g) @ np.linalg.inv(S)
+
+    def rule(t):
+        return (0.2 + 1.6 * np.exp(-np.asarray(t) / 0.004))[:, None]
+
+    E, dt, n, r, K = np.array([[-1.0], [0.0], [1.0]]), 0.001, 4, 1.2, 5
+    tracks = [track_check(A, label, rule, dt, r, E, n, K) for A, label in ((loop_a, "a"), (loop_b, "b"))]
+    T = np.broadcast_to(np.eye(2), (2, 2, 2, 2)).copy()
+    T[0, 1], T[1, 0] = switch(S)
+    Phi = []
+    for A in (loop_a, loop_b):
+        picks = track_witness(A, rule, dt, r, E, n, K)[1]
+        Phi.append(np.linalg.multi_dot([np.linalg.matrix_power(A(g), n) for g in picks[::-1]]))
+    R = T[1, 0] @ Phi[1] @ T[0, 1] @ Phi[0]
+    witness = (float(np.max(np.abs(np.linalg.eigvals(R)))) ** (1 / (2 * K)), ("a", "b"))
+    times = [0.0, 0.002, 0.004, 0.008, 0.016, 0.03]
+    checks = [schedule_check(A, label, rule, times, dt, r, E, n) for A, label in ((loop_a, "a"), (loop_b, "b"))]
+    return tracks, T, witness, (loop_a, loop_b), rule, (E, dt, n, r, K), checks
+
+
+def test_a_head_switch_that_only_changes_coordinates_is_certified_by_functions_fitted_jointly():
+    from hdd_rro_env.harnesses.certify import ScheduleCertificate, format_head_switches
+    from hdd_rro_env.harnesses.switching import head_switch_check
+
+    tracks, T, witness, loops, rule, (E, dt, n, r, K), checks = _two_heads(lambda S: (S, np.linalg.inv(S)))
+    assert all(t.certified for t in tracks)
+    steps = []
+    h, Ls = head_switch_check(tracks, T, iterations=200, witness=witness, progress=steps.append)
+    assert all(len(L) == K + 1 for L in Ls)
+    # each plant's own functions do not fit each other's coordinates; fitted jointly they do
+    assert h.separate_growth > 1.0 > h.growth and h.certified and h.min_dwell_tracks() == 1
+    assert steps[-1] == 200 and witness[0] < 1.0
+    # the certificate's bound on simulated sequences: random in-box gains, the head switched at
+    # random seeks; V in the functions of the head in use (P_0 at a track's start, P_K at its end)
+    # never exceeds the product of the jumps and the tracks' factors
+    rng = np.random.default_rng(2)
+    sc = [t.scale for t in tracks]
+
+    def V(x, head, k):
+        z = x / sc[head]
+        return z @ Ls[head][k] @ Ls[head][k].T @ z
+
+    for _ in range(20):
+        head, x = 0, rng.standard_normal(2)
+        bound = V(x, 0, 0)
+        for _track in range(30):
+            for k in range(K):
+                g = rule([(k + 0.5) * dt])[0] * r ** rng.uniform(-1, 1)
+                for _sample in range(n):
+                    x = loops[head](g) @ x
+            bound *= h.cycles[head]
+            assert V(x, head, K) <= bound * (1 + 1e-9)
+            new = int(rng.integers(0, 2))  # the seek: the same head or the other one
+            x = T[head, new] @ x
+            bound *= h.jumps[head, new]
+            head = new
+            assert V(x, head, 0) <= bound * (1 + 1e-9)
+    cert = ScheduleCertificate("toy", "toy", "field", "decay", r, checks, K, dt, (0.9, 0.9), tuple(tracks), h)
+    assert cert.as_dict()["head_switches"]["certified"] and not cert.refuted
+    assert "| 1 | yes | none found" in format_head_switches([("toy", cert)])
+
+
+def test_head_switches_that_amplify_the_state_are_refuted_and_certified_only_apart():
+    from hdd_rro_env.harnesses.certify import ScheduleCertificate, format_head_switches
+    from hdd_rro_env.harnesses.switching import head_switch_check
+
+    # each switch multiplies the state by 6 (the loop's own coordinates), more than a track decays
+    tracks, T, witness, *_, checks = _two_heads(lambda S: (6.0 * S, 6.0 * np.linalg.inv(S)))
+    h, _ = head_switch_check(tracks, T, iterations=50, witness=witness)
+    assert witness[0] > 1.0 and not h.certified
+    # with enough tracks between switches the tracks' decay pays for the jumps
+    m = h.min_dwell_tracks()
+    assert m > 1
+
+    def round_trip(tracks):  # log of V's growth over a → b, tracks on b, b → a, tracks on a
+        stay = np.log(np.diag(h.jumps) * h.cycles)
+        return sum(np.log(h.jumps[i, j] * h.cycles[j]) + (tracks - 1) * stay[j] for i, j in ((0, 1), (1, 0)))
+
+    assert round_trip(m) < 0.0 <= round_trip(m - 1)
+    cert = ScheduleCertificate("toy", "toy", "field", "decay", 1.2, checks, 5, 0.001, (0.9, 0.9), tuple(tracks), h)
+    assert cert.refuted and not cert.certified
+    assert f"| {m} | no | not stable" in format_head_switches([("toy", cert)])

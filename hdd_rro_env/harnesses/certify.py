@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sl
 
 from ..data.drives import PlantVariation
 from ..data.drives import spec as drive_spec
@@ -428,6 +429,9 @@ class ScheduleCertificate:
     #: with seeks, per plant the periodic certificate over a track
     #: (:class:`~hdd_rro_env.harnesses.switching.TrackCheck`)
     tracks: tuple | None = None
+    #: with head switches at seeks (the scenario's), the certificate across the plants
+    #: (:class:`~hdd_rro_env.harnesses.switching.HeadSwitchCheck`)
+    head_switches: object | None = None
 
     @property
     def min_dwell_decisions(self) -> int | None:
@@ -440,16 +444,21 @@ class ScheduleCertificate:
     @property
     def refuted(self) -> bool:
         """Whether gains inside the box diverge on some plant: a frozen loop of the steady box
-        that is unstable (held once the schedule has settled), or with seeks an in-box sequence
-        repeated every track. Then no certificate of the box can exist."""
+        that is unstable (held once the schedule has settled), with seeks an in-box sequence
+        repeated every track, or with head switches such sequences on two plants with the head
+        switched at every seek. Then no certificate of the box can exist."""
+        hs = self.head_switches
         return (any(c.steady_frozen_growth > 1.0 for c in self.checks)
-                or (self.witnesses is not None and max(self.witnesses) > 1.0))
+                or (self.witnesses is not None and max(self.witnesses) > 1.0)
+                or (hs is not None and hs.witness is not None and hs.witness > 1.0))
 
     @property
     def certified(self) -> bool:
         """Every plant's steady γ < 1, and with seeks its per-segment cycle factor or its
         periodic certificate's below 1."""
         tracks = self.tracks or [None] * len(self.checks)
+        if self.head_switches is not None and not self.head_switches.certified:
+            return False
         return all(c.certified and (self.track_decisions is None or c.cycle_factor(self.track_decisions) < 1.0
                                     or (t is not None and t.certified)) for c, t in zip(self.checks, tracks))
 
@@ -473,7 +482,16 @@ class ScheduleCertificate:
                             **({"cycle_factor": c.cycle_factor(self.track_decisions)}
                                if self.track_decisions else {})}
                            for c, w, t in zip(self.checks, self.witnesses or [None] * len(self.checks),
-                                              self.tracks or [None] * len(self.checks))]}
+                                              self.tracks or [None] * len(self.checks))],
+                **({"head_switches": _head_switch_dict(self.head_switches)} if self.head_switches is not None else {})}
+
+
+def _head_switch_dict(h) -> dict:
+    return {"plants": list(h.plants), "track_cycles": list(h.cycles), "growth_per_switch": h.growth,
+            "separate_growth_per_switch": h.separate_growth, "worst_pair": list(h.worst_pair),
+            "largest_jump": float(h.jumps.max()), "min_dwell_tracks": h.min_dwell_tracks(),
+            "certified": h.certified, "witness_growth_per_decision": h.witness,
+            "witness_pair": list(h.witness_pair) if h.witness_pair else None}
 
 
 def _schedule_core(env_id: str, compensator: str, kw: tuple):
@@ -498,20 +516,29 @@ def _plant_schedule(env_id: str, compensator: str, kw: tuple, drive: str, label:
 
 
 def _track_task(args: tuple):
-    """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` growth (``what`` =
-    "witness") or periodic :func:`~hdd_rro_env.harnesses.switching.track_check` ("periodic"): a
-    task of :func:`certify_schedule` with seeks."""
+    """One plant's :func:`~hdd_rro_env.harnesses.switching.track_witness` (``what`` = "witness":
+    its growth per decision and the track map Φ of its gain sequence), periodic
+    :func:`~hdd_rro_env.harnesses.switching.track_check` ("periodic", in the coordinates of a
+    given scale) or its loop's balancing ("scale"): a task of :func:`certify_schedule` with
+    seeks."""
     from ..simulation.blas_threads import one_thread
     from .switching import track_check, track_witness
 
-    what, env_id, compensator, kw, drive, label, variation, ratio, track = args
+    what, env_id, compensator, kw, drive, label, variation, ratio, track, *scale = args
     with one_thread():
         core, loop_A, rule, dt = _plant_schedule(env_id, compensator, kw, drive, label, variation)
         amap = core.compensator.action_map
         grid = (dt, ratio, _box_points(amap.n), core.n_interval, track)
+        if what == "scale":  # the balancing of the loop at the track's last gains
+            g = amap.clip(rule(np.array([(track - 0.5) * dt]))[0])
+            return sl.matrix_balance(loop_A(g), permute=False, separate=True)[1][0]
         if what == "witness":
-            return track_witness(loop_A, rule, *grid, clip=amap.clip)[0]
-        return track_check(loop_A, label, rule, *grid, clip=amap.clip)
+            growth, picks = track_witness(loop_A, rule, *grid, clip=amap.clip)
+            Phi = np.eye(len(loop_A(picks[0])))
+            for g in picks:
+                Phi = np.linalg.matrix_power(loop_A(g), core.n_interval) @ Phi
+            return growth, Phi
+        return track_check(loop_A, label, rule, *grid, clip=amap.clip, scale=scale[0] if scale else None)
 
 
 def _schedule_task(args: tuple):
@@ -575,13 +602,86 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
         tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, float(ratio), track)
                  for k, v in chosen]
-        witnesses = tuple(run_tasks(_track_task, [("witness", *t) for t in tasks], backend or DEFAULT_BACKEND,
-                                    workers))
+        found = run_tasks(_track_task, [("witness", *t) for t in tasks], backend or DEFAULT_BACKEND, workers)
+        witnesses = tuple(w for w, _ in found)
         if max(witnesses) <= 1.0:
-            tracks = tuple(run_tasks(_track_task, [("periodic", *t) for t in tasks], backend or DEFAULT_BACKEND,
+            # every plant's functions in one set of coordinates (the nominal plant's balancing), so
+            # that a head switch between two plants compares like with like
+            ref = next((t for t, (_, v) in zip(tasks, chosen) if v == PlantVariation()), tasks[0])
+            scale = _track_task(("scale", *ref))
+            tracks = tuple(run_tasks(_track_task, [("periodic", *t, scale) for t in tasks], backend or DEFAULT_BACKEND,
                                      workers, progress=(lambda k: progress(len(keys) + k)) if progress else None))
+    heads = None
+    if tracks is not None and _has_head_switches(env_id, scenario, core.cfg.drive) and len(chosen) > 1:
+        heads = certify_head_switches(core.cfg.drive, [v for _, v in chosen], tracks, [Phi for _, Phi in found],
+                                      progress=(lambda k: progress(2 * len(keys) + k)) if progress else None)
     return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track,
-                               dt, witnesses, tracks)
+                               dt, witnesses, tracks, heads)
+
+
+#: the joint fit of the head-switch certificate: L-BFGS-B steps, and the functions refitted (those
+#: within this many decisions of the seek)
+HEAD_SWITCH_FIT = (600, 8)
+
+
+def _has_head_switches(env_id: str, scenario: str, drive: str) -> bool:
+    if env_id != "HDDTrackSeek-v0" or scenario == scenarios.NOMINAL:
+        return False
+    return scenarios.get(scenario, drive).head_switches is not None
+
+
+def schedule_steps(env_id: str, scenario: str, env_kwargs: dict, plants: int) -> int:
+    """The progress steps :func:`certify_schedule` reports for ``plants`` plants: one a plant,
+    with seeks two (the periodic certificate), with head switches the joint fit's steps too."""
+    steps = plants * (2 if env_id == "HDDTrackSeek-v0" else 1)
+    if _has_head_switches(env_id, scenario, (env_kwargs or {}).get("drive", "thum2009")):
+        steps += HEAD_SWITCH_FIT[0]
+    return steps
+
+
+def head_switch_maps(drive: str, variations: list, dim: int) -> np.ndarray:
+    """T_ab (n, n, dim, dim): the closed loop's state map of a bumpless head switch from plant a
+    to plant b of ``drive`` (``variations``: the n plants; ``dim``: the loop's state dimension
+    with its add-on), x_b = T_ab·x_a in the coordinates of
+    :meth:`~hdd_rro_env.simulation.loop.Drive.closed_loop` — the fast plant state through
+    :func:`~hdd_rro_env.simulation.simulate.bumpless_state_map` (what ``ServoLoop.switch_drive``
+    applies), the command-filter, controller and add-on states carried as they are."""
+    from ..simulation.simulate import bumpless_state_map
+
+    ds = [load_drive(drive, v) for v in variations]
+    fast = [x.fast_system() for x in ds]
+    nh, nf = ds[0].command_filters().order, fast[0].order
+    if any(f.order != nf for f in fast):
+        raise ValueError(f"head switches on {drive}: the plants' orders differ ({sorted({f.order for f in fast})}); "
+                         "the certificate needs one state dimension")
+    T = np.broadcast_to(np.eye(dim), (len(ds), len(ds), dim, dim)).copy()
+    for a, fa in enumerate(fast):
+        for b, fb in enumerate(fast):
+            if a != b:
+                T[a, b, nh:nh + nf, nh:nh + nf] = bumpless_state_map(fa, fb)
+    return T
+
+
+def certify_head_switches(drive: str, variations: list, tracks, track_maps, *, progress=None):
+    """The :class:`~hdd_rro_env.harnesses.switching.HeadSwitchCheck` of a seek scenario whose
+    head may change at every seek: ``tracks`` the plants' periodic track certificates,
+    ``track_maps`` each plant's track map Φ of its witness sequence (for the pair witness,
+    ρ(T_ba Φ_b T_ab Φ_a)^(1/2K) over every pair). The joint fit runs in this process
+    (:data:`HEAD_SWITCH_FIT`; each step evaluates every plant's maps)."""
+    from .switching import head_switch_check
+
+    T = head_switch_maps(drive, variations, tracks[0].Ls.shape[1])
+    K = len(tracks[0].gammas)
+    best = (-math.inf, None)
+    for a in range(len(tracks)):
+        for b in range(a + 1, len(tracks)):
+            R = T[b, a] @ track_maps[b] @ T[a, b] @ track_maps[a]
+            g = float(np.max(np.abs(np.linalg.eigvals(R)))) ** (1.0 / (2 * K))
+            if g > best[0]:
+                best = (g, (tracks[a].plant, tracks[b].plant))
+    iterations, window = HEAD_SWITCH_FIT
+    return head_switch_check(list(tracks), T, iterations=iterations, window=window, witness=best,
+                             progress=progress)[0]
 
 
 def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -> str:
@@ -607,6 +707,29 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
         lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
                      f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {per} | {dwell} | "
                      f"{arr.gammas[0]:.5f} ({arr.plant}) | {'yes' if c.certified else 'no'} | {_witness_text(c)} |")
+    heads = format_head_switches(certs)
+    return "\n".join(lines) + ("\n\n" + heads if heads else "")
+
+
+def format_head_switches(certs: list[tuple[str, ScheduleCertificate]]) -> str:
+    """A markdown table of the head-switch certificates of (target label, schedule certificate)
+    pairs that have one; '' when none has."""
+    rows = [(label, c, c.head_switches) for label, c in certs if c.head_switches is not None]
+    if not rows:
+        return ""
+    lines = ["| target | plants | box | decisions a track | largest Π γ_k² of a track | largest jump μ at a switch | "
+             "growth of V per switch, each plant's own functions | growth of V per switch, functions fitted jointly "
+             "(worst round trip) | head switches certified at least this many tracks apart | certified with a switch "
+             "at any seek | switched in-box sequences that diverge (largest growth per decision, plants) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, c, h in rows:
+        dwell = h.min_dwell_tracks()
+        w = "–" if h.witness is None else (f"{'none found' if h.witness <= 1.0 else 'not stable'}: {h.witness:.5f} "
+                                           f"({h.witness_pair[0]} ↔ {h.witness_pair[1]})")
+        a, b = h.worst_pair
+        lines.append(f"| {label} | {len(h.plants)} | ĝ(t)·×{c.ratio:.3g}^±1 | {h.track_decisions} | "
+                     f"{max(h.cycles):.4g} | {h.jumps.max():.3g} | {h.separate_growth:.4g} | {h.growth:.4g} "
+                     f"({a} ↔ {b}) | {'none' if dwell is None else dwell} | {'yes' if h.certified else 'no'} | {w} |")
     return "\n".join(lines)
 
 

@@ -12,7 +12,7 @@ switched loop is exponentially stable (a common quadratic Lyapunov function; e.g
 *Switching in Systems and Control*, 2003, §2.1).
 
 P is searched per plant (inside an episode the plant changes only at a head switch of the seek
-scenario, which no certificate here covers): the Cholesky factor L of P = LLᵀ minimizes a smooth
+scenario: :func:`head_switch_check` below): the Cholesky factor L of P = LLᵀ minimizes a smooth
 maximum (log-sum-exp) of ‖Lᵀ M_i L⁻ᵀ‖₂ over the maps of the box's grid with L-BFGS-B and the
 exact gradient of the spectral norm, from the Lyapunov matrix of the maps' mean. Then a
 coordinate search (steps of 1/2, 1/4, 1/8 of the
@@ -27,13 +27,17 @@ of the schedule, the jumps between them and the bounds they give (:class:`Schedu
 the schedule restarted every track (seeks), one function per decision of the track fitted
 jointly (:func:`track_check`, a periodic Lyapunov family: :class:`TrackCheck`), and from the
 other side an in-box gain sequence whose track map diverges (:func:`track_witness`), which
-proves that no certificate of the box can exist.
+proves that no certificate of the box can exist. With the head (hence the plant) changing at
+seeks, the plants' track functions joined by the jumps of V at a bumpless switch, the switch
+graph's heaviest cycle bounding the growth over any sequence of heads (:class:`HeadSwitchCheck`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg as sl
@@ -41,7 +45,7 @@ from scipy.optimize import minimize
 
 __all__ = ["SwitchingCheck", "ScheduleCheck", "decision_maps", "common_lyapunov", "lyapunov_norms", "switching_checks",
            "schedule_check", "coordinate_search", "track_witness", "TrackCheck", "track_check",
-           "periodic_lyapunov"]
+           "periodic_lyapunov", "HeadSwitchCheck", "head_switch_check", "max_cycle_mean"]
 
 #: the sharpness of the smooth maximum (per unit of ‖M‖_P): 1/β ~ the spread it blurs
 _BETA = 400.0
@@ -299,6 +303,9 @@ class TrackCheck:
     #: the functions P_k = L_k L_kᵀ (K, d, d) in the coordinates x/scale
     Ls: np.ndarray = field(repr=False, compare=False, default=None)
     scale: np.ndarray = field(repr=False, compare=False, default=None)
+    #: the decision maps the functions were fitted to (K, m, d, d), same coordinates: the grid of
+    #: each decision's box and the local search's worst point
+    maps: np.ndarray = field(repr=False, compare=False, default=None)
 
     @property
     def cycle(self) -> float:
@@ -309,12 +316,47 @@ class TrackCheck:
         return self.cycle < 1.0
 
 
+def _chain_terms(L: np.ndarray, M: np.ndarray, periodic: bool = True) -> tuple[float, np.ndarray] | None:
+    """Σ_k log s_k, s_k the smooth maximum over decision k's maps of ‖L_{k+1}ᵀ M_{k,i} L_k⁻ᵀ‖
+    (``M`` (K, m, d, d)), and its exact gradient with respect to every L_k (the left factor
+    L_{k+1} and the right L_k each getting their part, as in :func:`common_lyapunov`): a periodic
+    family L (K, d, d), P_K = P_0, or (``periodic`` False) a chain L (K + 1, d, d). None where a
+    factor is singular or a norm not finite."""
+    K, _, d, _ = M.shape
+    try:
+        Lt_inv = np.stack([sl.solve_triangular(Lk, np.eye(d), lower=True).T for Lk in L[:K]])
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    nxt = np.roll(L, -1, axis=0) if periodic else L[1:]
+    N = np.swapaxes(nxt, 1, 2)[:, None] @ M @ Lt_inv[:, None]  # (K, m, d, d), matrix products
+    U, S, Vt = np.linalg.svd(N)
+    sig, u, v = S[..., 0], U[..., :, 0], Vt[..., 0, :]
+    if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+        return None
+    top = sig.max(axis=1)
+    w = np.exp(_BETA * (sig - top[:, None]))
+    Z = w.sum(axis=1)
+    val = top + np.log(Z) / _BETA
+    coef = (w / Z[:, None]) / val[:, None]  # ∂ Σ log(val_k) / ∂σ_ki
+    b = (Lt_inv[:, None] @ v[..., None])[..., 0]  # L_k⁻ᵀ v
+    a = (M @ b[..., None])[..., 0]
+    c = (np.swapaxes(N, 2, 3) @ u[..., None])[..., 0]  # Nᵀ u
+    g_next = np.swapaxes(coef[..., None] * a, 1, 2) @ u  # Σ_i coef a uᵀ: towards L_{k+1}
+    g_here = -(np.swapaxes(coef[..., None] * b, 1, 2) @ c)  # towards L_k
+    if periodic:
+        return float(np.log(val).sum()), g_here + np.roll(g_next, 1, axis=0)
+    grad = np.zeros_like(L)
+    grad[:K] += g_here
+    grad[1:] += g_next
+    return float(np.log(val).sum()), grad
+
+
 def periodic_lyapunov(M: np.ndarray, L0: np.ndarray, iterations: int = 300) -> np.ndarray:
     """Cholesky factors L_k (K, d, d) of a periodic family P_k, P_K = P_0, with Σ_k log max_i
     ‖L_{k+1}ᵀ M_{k,i} L_k⁻ᵀ‖ small (``M`` (K, m, d, d): decision k's maps): L-BFGS-B on a smooth
-    maximum per decision with the exact gradient of the spectral norms (as :func:`common_lyapunov`,
-    the left factor L_{k+1} and the right L_k each getting their part), from ``L0`` ((d, d) for
-    every k, or (K, d, d)). The sum does not change when one L_k is scaled, so no normalization is needed."""
+    maximum per decision with the exact gradient of the spectral norms (:func:`_periodic_terms`),
+    from ``L0`` ((d, d) for every k, or (K, d, d)). The sum does not change when one L_k is
+    scaled, so no normalization is needed."""
     K, m, d, _ = M.shape
     il = np.tril_indices(d)
 
@@ -324,29 +366,10 @@ def periodic_lyapunov(M: np.ndarray, L0: np.ndarray, iterations: int = 300) -> n
         return L
 
     def f(x):
-        L = unpack(x)
-        try:
-            Lt_inv = np.stack([sl.solve_triangular(Lk, np.eye(d), lower=True).T for Lk in L])
-        except (np.linalg.LinAlgError, ValueError):
+        out = _chain_terms(unpack(x), M)
+        if out is None:
             return 1e6, np.zeros_like(x)
-        nxt = np.roll(L, -1, axis=0)
-        N = np.swapaxes(nxt, 1, 2)[:, None] @ M @ Lt_inv[:, None]  # (K, m, d, d), matrix products
-        U, S, Vt = np.linalg.svd(N)
-        sig, u, v = S[..., 0], U[..., :, 0], Vt[..., 0, :]
-        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
-            return 1e6, np.zeros_like(x)
-        top = sig.max(axis=1)
-        w = np.exp(_BETA * (sig - top[:, None]))
-        Z = w.sum(axis=1)
-        val = top + np.log(Z) / _BETA
-        coef = (w / Z[:, None]) / val[:, None]  # ∂ Σ log(val_k) / ∂σ_ki
-        b = (Lt_inv[:, None] @ v[..., None])[..., 0]  # L_k⁻ᵀ v
-        a = (M @ b[..., None])[..., 0]
-        c = (np.swapaxes(N, 2, 3) @ u[..., None])[..., 0]  # Nᵀ u
-        g_next = np.swapaxes(coef[..., None] * a, 1, 2) @ u  # Σ_i coef a uᵀ: towards L_{k+1}
-        g_here = -(np.swapaxes(coef[..., None] * b, 1, 2) @ c)  # towards L_k
-        grad = g_here + np.roll(g_next, 1, axis=0)
-        return float(np.log(val).sum()), grad[:, il[0], il[1]].ravel()
+        return out[0], out[1][:, il[0], il[1]].ravel()
 
     L0 = np.broadcast_to(L0, (K, d, d))
     x0 = (L0[:, il[0], il[1]] / np.linalg.norm(L0[0])).ravel()
@@ -355,14 +378,17 @@ def periodic_lyapunov(M: np.ndarray, L0: np.ndarray, iterations: int = 300) -> n
 
 
 def track_check(loop_A, label: str, rule, dt: float, ratio: float, exponents: np.ndarray, n: int,
-                track_decisions: int, clip=lambda g: g, iterations: int = 300) -> TrackCheck:
+                track_decisions: int, clip=lambda g: g, iterations: int = 300,
+                scale: np.ndarray | None = None) -> TrackCheck:
     """The :class:`TrackCheck` of one plant: each decision k of a track has the box
     ``rule``(t_k)·``ratio``^[-1, 1] (t_k its middle, since the seek), on its grid ``exponents``;
     after the periodic functions are fitted, a coordinate search per decision looks for a point
-    above its grid's worst, and the functions are fitted again with the points found."""
+    above its grid's worst, and the functions are fitted again with the points found. ``scale``:
+    the coordinates x/scale (None: the balancing of the loop at the track's last gains)."""
     K = int(track_decisions)
     G = rule((np.arange(K) + 0.5) * dt)
-    _, (scale, _) = sl.matrix_balance(loop_A(clip(G[-1])), permute=False, separate=True)
+    if scale is None:
+        _, (scale, _) = sl.matrix_balance(loop_A(clip(G[-1])), permute=False, separate=True)
     pts = [[clip(g * ratio ** e) for e in exponents] for g in G]
     M = np.stack([decision_maps(loop_A, p, n, scale) for p in pts])
     L = periodic_lyapunov(M, _start(M[-1]), iterations)
@@ -382,7 +408,7 @@ def track_check(loop_A, label: str, rule, dt: float, ratio: float, exponents: np
         M = np.concatenate([M, np.stack(add)[:, None]], axis=1)
         L = periodic_lyapunov(M, L, iterations)
     gammas = tuple(float(_pair_norms(L[k], L[(k + 1) % K], M[k]).max()) for k in range(K))
-    return TrackCheck(label, float(ratio), gammas, int(M.shape[0] * M.shape[1]), L, scale)
+    return TrackCheck(label, float(ratio), gammas, int(M.shape[0] * M.shape[1]), L, scale, M)
 
 
 def track_witness(loop_A, rule, dt: float, ratio: float, exponents: np.ndarray, n: int, track_decisions: int,
@@ -404,6 +430,233 @@ def track_witness(loop_A, rule, dt: float, ratio: float, exponents: np.ndarray, 
         picks.append(pts[k])
         Phi = maps[k] if Phi is None else maps[k] @ Phi
     return float(np.max(np.abs(np.linalg.eigvals(Phi))) ** (1.0 / K)), np.array(picks)
+
+
+def max_cycle_mean(W: np.ndarray) -> float:
+    """The largest mean edge weight over the cycles of the directed graph with weights ``W``
+    (n, n; W[a, b] the edge a → b, -inf where there is none): Karp's algorithm (Karp, *Discrete
+    Math.* 23, 1978), with D_k(v) the heaviest walk of k edges ending at v from any start,
+    λ = max_v min_k (D_n(v) − D_k(v)) / (n − k). -inf for a graph without cycles."""
+    W = np.asarray(W, dtype=np.float64)
+    n = len(W)
+    D = np.full((n + 1, n), -np.inf)
+    D[0] = 0.0
+    for k in range(1, n + 1):
+        D[k] = np.max(D[k - 1][:, None] + W, axis=0)
+    with np.errstate(invalid="ignore"):
+        r = (D[n][None, :] - D[:n]) / (n - np.arange(n))[:, None]
+    r = np.where(np.isnan(r), np.inf, r).min(axis=0)
+    r[~np.isfinite(D[n])] = -np.inf
+    return float(r.max())
+
+
+@dataclass(frozen=True)
+class HeadSwitchCheck:
+    """The certificate of a track-following box on a drive whose head (hence plant) may change
+    at every seek. Each plant a has functions P_{a,k} = L_{a,k} L_{a,k}ᵀ over the decisions of a
+    track, from P_{a,0} at its start to P_{a,K} at its end, and V grows over a track of plant a
+    at most by c_a = Π_k γ_{a,k}² (``cycles``). At the seek that ends a track on plant a, the
+    state maps through the bumpless switch x_b = T_ab·x_a
+    (:func:`~hdd_rro_env.simulation.simulate.bumpless_state_map`; T_aa = I: no switch) and V
+    from P_{a,K} to P_{b,0} grows at most by μ_ab = ‖L_{b,0}ᵀ T_ab L_{a,K}⁻ᵀ‖² (``jumps``, the
+    functions' coordinates; μ_aa = 1 for a periodic family, P_{a,K} = P_{a,0}). Over any
+    sequence of heads V grows at most by the product of μ_ab·c_b along it, so the loop is
+    exponentially stable with the head changing at any seek when every cycle of that graph has a
+    product below 1: ``growth``, the largest geometric mean per track over the graph's cycles
+    (:func:`max_cycle_mean`; it does not depend on each plant's function's scale), < 1.
+    ``separate_growth``: the same with each plant's own periodic functions, fitted alone.
+    ``witness``: from the other side, the largest growth per decision over pairs a, b of the track
+    maps of in-box gain sequences with the head switched at every seek, ρ(T_ba Φ_b T_ab
+    Φ_a)^(1/2K); above 1 no certificate can exist. Like the others, a statement on the maps
+    evaluated."""
+
+    plants: tuple[str, ...]
+    cycles: tuple[float, ...]
+    jumps: np.ndarray = field(repr=False)
+    separate_growth: float = math.inf
+    witness: float | None = None
+    witness_pair: tuple[str, str] | None = None
+    track_decisions: int = 0
+
+    @property
+    def stays(self) -> np.ndarray:
+        """μ_aa·c_a: the most V grows over a track of plant a with no switch at its seek."""
+        return np.diag(self.jumps) * np.asarray(self.cycles)
+
+    def _log_weights(self, tracks: int) -> np.ndarray:
+        """log of a switch a → b followed by ``tracks`` tracks on b: μ_ab·c_b·(μ_bb c_b)^(tracks-1);
+        the diagonal (no switch, a track at a time) only for ``tracks`` = 1."""
+        W = np.log(self.jumps) + np.log(np.asarray(self.cycles))[None, :] + (tracks - 1) * np.log(self.stays)[None, :]
+        if tracks > 1:
+            np.fill_diagonal(W, -np.inf)
+        return W
+
+    @property
+    def growth(self) -> float:
+        """The most V can grow per track, a switch at every seek possible (geometric mean over
+        the worst cycle of the switch graph); below 1 is certified."""
+        return math.exp(max_cycle_mean(self._log_weights(1)))
+
+    @property
+    def worst_pair(self) -> tuple[str, str]:
+        """The two plants whose round trip a → b → a grows V the most."""
+        W = self._log_weights(1)
+        W = W + W.T
+        np.fill_diagonal(W, -np.inf)
+        a, b = np.unravel_index(int(np.argmax(W)), W.shape)
+        return self.plants[a], self.plants[b]
+
+    @property
+    def certified(self) -> bool:
+        return self.growth < 1.0
+
+    def min_dwell_tracks(self) -> int | None:
+        """The fewest tracks between head switches for which the loop is certified: the least m
+        with every cycle of switches, each followed by m tracks, below 1 (None when a track of
+        some plant with no switch is not)."""
+        if np.max(self.stays) >= 1.0:
+            return None
+        if self.certified:
+            return 1
+        lo, hi = 1, 2
+        while max_cycle_mean(self._log_weights(hi)) >= 0.0:
+            lo, hi = hi, 2 * hi
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if max_cycle_mean(self._log_weights(mid)) < 0.0 else (mid, hi)
+        return hi
+
+
+def _switch_jumps(L_end: list, L_start: list, switch_maps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """σ_ab = ‖L_{b,0}ᵀ T_ab L_{a,K}⁻ᵀ‖ (n, n) for the maps ``switch_maps`` (n, n, d, d) in the
+    functions' coordinates (``L_end``: each plant's L_{a,K}, ``L_start``: its L_{a,0}), and the
+    gradients of log σ_ab towards L_{a,K} and towards L_{b,0} (n, n, d, d each)."""
+    d = L_end[0].shape[0]
+    Lt_inv = np.stack([sl.solve_triangular(L, np.eye(d), lower=True).T for L in L_end])
+    L0 = np.stack(L_start)
+    N = np.swapaxes(L0, 1, 2)[None, :] @ switch_maps @ Lt_inv[:, None]  # [a, b]: L_b0ᵀ T_ab L_aK⁻ᵀ
+    U, S, Vt = np.linalg.svd(N)
+    sig, u, v = S[..., 0], U[..., :, 0], Vt[..., 0, :]
+    b = (Lt_inv[:, None] @ v[..., None])[..., 0]
+    a = (switch_maps @ b[..., None])[..., 0]
+    c = (np.swapaxes(N, 2, 3) @ u[..., None])[..., 0]
+    g_to = a[..., :, None] * u[..., None, :] / sig[..., None, None]
+    g_from = -b[..., :, None] * c[..., None, :] / sig[..., None, None]
+    return sig, g_from, g_to
+
+
+def _head_check(labels, chains, maps, scaled, separate, witness) -> HeadSwitchCheck:
+    """The :class:`HeadSwitchCheck` of the functions ``chains`` (per plant (K + 1, d, d)), every
+    γ and μ evaluated on all of ``maps``."""
+    sig = _switch_jumps([L[-1] for L in chains], [L[0] for L in chains], scaled)[0]
+    cycles = tuple(math.exp(2.0 * sum(math.log(float(_pair_norms(L[k], L[k + 1], M[k]).max())) for k in range(len(M))))
+                   for L, M in zip(chains, maps))
+    return HeadSwitchCheck(labels, cycles, sig**2, separate, *(witness or (None, None)), track_decisions=len(maps[0]))
+
+
+def head_switch_check(tracks: list, switch_maps: np.ndarray, *, iterations: int = 300, window: int | None = None,
+                      witness: tuple[float, tuple[str, str]] | None = None, progress=None) -> tuple:
+    """The :class:`HeadSwitchCheck` of plants with their periodic track certificates ``tracks``
+    (:class:`TrackCheck`, each with its maps; one state dimension, one ``scale`` for all) and
+    the bumpless switch maps ``switch_maps`` (n, n, d, d) in the loop's own coordinates (x_b =
+    T_ab x_a; the diagonal is not used). With the plants' own functions first; when those do not
+    certify switching, the functions within ``window`` decisions of the seek (None: all) are
+    fitted again, every plant's jointly, the function at a track's end P_{a,K} now apart from
+    the one at its start: L-BFGS-B on a smooth maximum over the switch graph's edges a → b
+    (a = b included), log σ_ab + s_b − s_a + ½ log c_b, each plant's functions also scaled by
+    e^(s_a) (the heaviest cycle does not depend on the scales, the largest edge does), from the
+    separate functions (``iterations`` steps); then every γ and μ evaluated on all the maps.
+    ``witness``: the pair witness (growth, plants); ``progress(k)``: the L-BFGS-B steps done.
+    Returns (the check, the functions used: a list of (K + 1, d, d))."""
+    n = len(tracks)
+    d = tracks[0].Ls.shape[1]
+    if any(t.Ls.shape[1] != d for t in tracks):
+        raise ValueError("head switches: every plant's loop must have the same state dimension")
+    labels = tuple(t.plant for t in tracks)
+    scaled = np.asarray(switch_maps, dtype=np.float64) * np.stack([t.scale for t in tracks])[:, None, None, :] \
+        / np.stack([t.scale for t in tracks])[None, :, :, None]  # [a, b]: diag(1/s_b) T_ab diag(s_a)
+    for i in range(n):
+        scaled[i, i] = np.eye(d)
+    maps = [t.maps for t in tracks]
+    chains = [np.concatenate([t.Ls, t.Ls[:1]]) for t in tracks]  # P_K = P_0
+    first = _head_check(labels, chains, maps, scaled, math.nan, witness)
+    first = replace(first, separate_growth=first.growth)
+    if first.certified:
+        if progress:
+            progress(iterations)
+        return first, chains
+    K = len(maps[0])
+    w = K if window is None else max(int(window), 1)
+    full = 2 * w >= K
+    free = np.arange(K + 1) if full else np.r_[0:w, K - w + 1:K + 1]
+    segments = [(0, K)] if full else [(0, w), (K - w, K)]  # (first, last function) of each chain computed
+    fixed = [0.0 if full else _chain_terms(L[w:K - w + 1], M[w:K - w], periodic=False)[0]
+             for L, M in zip(chains, maps)]  # the decisions away from the seek: their part of ½ log c_a
+    il = np.tril_indices(d)
+    size = len(free) * len(il[0])
+    beta = 100.0  # the edges' smooth maximum, per unit of log σ: it blurs log(n²)/β at most
+
+    def unpack(x):  # every plant's chain with its free functions from x, and each plant's scale
+        out = []
+        for i, L in enumerate(chains):
+            L = L.copy()
+            F = np.zeros((len(free), d, d))
+            F[:, il[0], il[1]] = x[i * size:(i + 1) * size].reshape(len(free), -1)
+            L[free] = F
+            out.append(L)
+        return out, x[n * size:]
+
+    def pack(Ls, scales):
+        return np.concatenate([L[free][:, il[0], il[1]].ravel() for L in Ls] + [scales])
+
+    def plant_terms(i, L):  # ½ log c_i and its gradient
+        c, g = fixed[i], np.zeros_like(L)
+        for lo, hi in segments:
+            out = _chain_terms(L[lo:hi + 1], maps[i][lo:hi], periodic=False)
+            if out is None:
+                return None
+            c += out[0]
+            g[lo:hi + 1] += out[1]
+        return c, g
+
+    def f(x):
+        Ls, scales = unpack(x)
+        terms = list(pool.map(plant_terms, range(n), Ls))  # numpy's SVDs and products release the GIL
+        if any(t is None for t in terms):
+            return 1e6, np.zeros_like(x)
+        c, grads = np.array([t[0] for t in terms]), [t[1] for t in terms]
+        try:
+            sig, g_from, g_to = _switch_jumps([L[-1] for L in Ls], [L[0] for L in Ls], scaled)
+        except (np.linalg.LinAlgError, ValueError):
+            return 1e6, np.zeros_like(x)
+        with np.errstate(divide="ignore"):
+            E = np.log(sig) + scales[None, :] - scales[:, None] + c[None, :]  # ½ log(μ_ab c_b), scaled
+        if not np.all(np.isfinite(E)):
+            return 1e6, np.zeros_like(x)
+        top = E.max()
+        wt = np.exp(beta * (E - top))
+        Z = wt.sum()
+        wt /= Z
+        for i in range(n):
+            grads[i] *= wt[:, i].sum()  # every edge into i carries ½ log c_i
+            grads[i][-1] += np.einsum("b,bij->ij", wt[i], g_from[i])
+            grads[i][0] += np.einsum("a,aij->ij", wt[:, i], g_to[:, i])
+        return float(top + math.log(Z) / beta), pack(grads, wt.sum(axis=0) - wt.sum(axis=1))
+
+    done = [0]
+
+    def step(*_):
+        done[0] += 1
+        progress(done[0])
+
+    with ThreadPoolExecutor(min(n, os.cpu_count() or 1)) as pool:
+        res = minimize(f, pack(chains, np.zeros(n)), jac=True, method="L-BFGS-B", options={"maxiter": iterations},
+                       callback=step if progress else None)
+    if progress:
+        progress(iterations)
+    Ls, scales = unpack(res.x)
+    Ls = [L * math.exp(sc) for L, sc in zip(Ls, scales)]
+    return _head_check(labels, Ls, maps, scaled, first.growth, witness), Ls
 
 
 def _segment_box(rule, t_lo: float, t_hi: float | None, dt: float, ratio: float) -> tuple[np.ndarray, np.ndarray, int]:

@@ -21,7 +21,7 @@ from .generators import Generators
 from .loop import Drive
 from .runout import NRROModel, NRROSpec, RROSpec, TrackRunout
 
-__all__ = ["ServoLoop", "RunoutStream", "Block", "simulate", "RECORDS"]
+__all__ = ["ServoLoop", "RunoutStream", "Block", "simulate", "RECORDS", "bumpless_state_map"]
 
 #: the per-sample records of a :class:`Block` that :meth:`ServoLoop.run` may skip (``records``)
 RECORDS = ("z", "y", "u", "uf", "rro", "nrro_out", "a", "ar", "ul")
@@ -32,6 +32,31 @@ def reset_members(state: tuple, fresh: tuple, members) -> None:
     new state of len(members) members)."""
     for a, f in zip(state, fresh):
         a[members] = f
+
+
+def bumpless_state_map(old, new) -> np.ndarray:
+    """The (new.order, old.order) matrix T of a bumpless plant switch, x_new = T·x_old: the new
+    plant's state whose free response — every output of the fast systems (position, plant
+    input) over 4 × the larger order in substeps — matches the old plant's in least squares,
+    rows scaled to the old plant's RMS per output and columns equilibrated. The two realizations
+    have different coordinates (each plant's own modal form), so copying the state would not do;
+    for the same plant T = I up to rounding. ``old``, ``new``: the drives' ``fast_system()``."""
+    m = 4 * max(old.order, new.order)
+
+    def observability(sys) -> np.ndarray:  # stacked C A^k, k = 0..m-1
+        out, Ak = [], np.eye(sys.order)
+        for _ in range(m):
+            out.append(sys.C @ Ak)
+            Ak = sys.A @ Ak
+        return np.vstack(out)
+
+    obs_old, obs_new = observability(old), observability(new)
+    rms = np.sqrt(np.mean(obs_old.reshape(m, old.C.shape[0], -1) ** 2, axis=(0, 2)))  # per output
+    rows = np.tile(1.0 / np.maximum(rms, 1e-300), m)[:, None]
+    obs_new = obs_new * rows
+    cols = np.maximum(np.linalg.norm(obs_new, axis=0), 1e-300)
+    T, *_ = np.linalg.lstsq(obs_new / cols, obs_old * rows, rcond=None)
+    return T / cols[:, None]
 
 
 @dataclass
@@ -201,7 +226,7 @@ class ServoLoop:
         self.mC = np.zeros((B, M, 2))
         self.mse = np.zeros(B)
         self._versions = np.full(B, -1, dtype=np.int64)  # the stream version each member last copied (-2: none)
-        self._observabilities: dict[tuple, tuple] = {}
+        self._switch_maps: dict[tuple, tuple] = {}
         #: samples drawn ahead from each stream at a time (None: as many as a run needs); the
         #: env draws a whole episode at its first step, so a step gathers every member's inputs at
         #: once. Drawing ahead changes no number: each stream's draws are the same sequence
@@ -247,42 +272,20 @@ class ServoLoop:
 
     def switch_drive(self, member: int, drive: Drive) -> None:
         """Give ``member`` another plant in the middle of an episode (a head switch) without a jump:
-        :meth:`set_drive`, then the new plant state whose free response — every fast output
-        (position, plant input) over 4 × the order in substeps — matches the old plant's in least
-        squares (rows scaled to unit RMS, columns equilibrated). The two realizations have
-        different coordinates (each plant's own modal form), so copying the state would not do;
-        switching to the same plant keeps the state exactly. Controller and add-on states carry
-        over as they are: they run on the PES, which stays continuous."""
-        old = self.drives[member].fast_system()
+        :meth:`set_drive`, then the new plant state :func:`bumpless_state_map` gives (the one whose
+        free response matches the old plant's). Controller and add-on states carry over as they
+        are: they run on the PES, which stays continuous."""
+        old, new = self.drives[member].fast_system(), drive.fast_system()
+        key = (id(old), id(new))
+        hit = self._switch_maps.get(key)
+        if hit is None or hit[0] is not old or hit[1] is not new:  # kept per pair: heads return to the same few plants
+            if len(self._switch_maps) >= 64:
+                self._switch_maps.clear()
+            hit = self._switch_maps[key] = (old, new, bumpless_state_map(old, new))
         x = self.xf[member, :old.order].copy()
         self.set_drive(member, drive)
-        new = drive.fast_system()
-        m = 4 * max(old.order, new.order)
-
-        obs_old, obs_new = self._observability(old, m), self._observability(new, m)
-        p = old.C.shape[0]
-        rms = np.sqrt(np.mean(obs_old.reshape(m, p, -1) ** 2, axis=(0, 2)))  # per output
-        rows = np.tile(1.0 / np.maximum(rms, 1e-300), m)
-        obs_new, y = obs_new * rows[:, None], (obs_old @ x) * rows
-        cols = np.maximum(np.linalg.norm(obs_new, axis=0), 1e-300)
-        z, *_ = np.linalg.lstsq(obs_new / cols, y, rcond=None)
         self.xf[member] = 0.0
-        self.xf[member, :new.order] = z / cols
-
-    def _observability(self, sys, m: int) -> np.ndarray:
-        """Stacked C A^k, k = 0..m-1, of a drive's fast system (kept per system: head switches
-        return to the same few plants)."""
-        key = (id(sys), m)
-        hit = self._observabilities.get(key)
-        if hit is None or hit[0] is not sys:
-            out, Ak = [], np.eye(sys.order)
-            for _ in range(m):
-                out.append(sys.C @ Ak)
-                Ak = sys.A @ Ak
-            if len(self._observabilities) >= 64:
-                self._observabilities.clear()
-            hit = self._observabilities[key] = (sys, np.vstack(out))
-        return hit[1]
+        self.xf[member, :new.order] = hit[2] @ x
 
     def _alloc_layout(self) -> None:
         B, nf, nq, nh = self.Af.shape[0], self.Af.shape[1], self.Cq.shape[1], self.Ah.shape[1]
