@@ -843,7 +843,9 @@ def _args_certify(c) -> None:
                    "arrival or seek (guard_around='schedule'), for gains that change every decision: a Lyapunov "
                    "function per schedule segment on every plant (time-varying; stability, not margins); with "
                    "seeks (trackseek) first an in-box gain sequence that may refute the box, then one function per "
-                   "decision of a track; with --agents, the agents are also scored with that guard")
+                   "decision of a track; with head switches at seeks (trackseek field) those functions joined "
+                   "across the plants by the bumpless switch; with --agents, the agents are also scored with that "
+                   "guard")
     c.add_argument("--episodes", type=_count, default=64, help="--agents: scored episodes per member (default 64)")
     c.add_argument("--guard-step", type=float, default=None,
                    help="--agents: also limit each gain's move per decision to this factor (guard_step)")

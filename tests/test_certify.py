@@ -12,6 +12,7 @@ import pytest
 
 import hdd_rro_env  # noqa: F401  (registers the envs)
 from hdd_rro_env.cli import main
+from hdd_rro_env.data.drives import PlantVariation
 from hdd_rro_env.harnesses.bench import _CASE_OPTIONS, PAPER_GROUPS
 from hdd_rro_env.harnesses.certify import FrozenLoops, certify, grid_margins, scenario_plants
 from hdd_rro_env.harnesses.evaluation import make_eval_env
@@ -486,3 +487,21 @@ def test_head_switches_that_amplify_the_state_are_refuted_and_certified_only_apa
     cert = ScheduleCertificate("toy", "toy", "field", "decay", 1.2, checks, 5, 0.001, (0.9, 0.9), tuple(tracks), h)
     assert cert.refuted and not cert.certified
     assert f"| {m} | no | not stable" in format_head_switches([("toy", cert)])
+
+
+def test_head_switch_maps_move_the_plant_state_and_carry_the_controller():
+    from hdd_rro_env.harnesses.certify import HEAD_SWITCH_FIT, head_switch_maps, schedule_steps
+    from hdd_rro_env.simulation.loop import load_drive
+    from hdd_rro_env.simulation.simulate import bumpless_state_map
+
+    plants = [PlantVariation(), PlantVariation(1.1, 1.2, 1.1)]
+    T = head_switch_maps("thum2009", plants, 20)
+    fast = [load_drive("thum2009", p).fast_system() for p in plants]
+    nf = fast[0].order
+    np.testing.assert_array_equal(T[0, 0], np.eye(20))
+    np.testing.assert_array_equal(T[0, 1, :nf, :nf], bumpless_state_map(fast[0], fast[1]))
+    np.testing.assert_array_equal(T[0, 1, nf:, nf:], np.eye(20 - nf))  # controller and add-on carried
+    assert not T[0, 1, :nf, nf:].any() and not T[0, 1, nf:, :nf].any()
+    # the progress of a seek certificate with head switches counts the joint fit's steps
+    assert schedule_steps("HDDTrackSeek-v0", "field", {}, 22) == 44 + HEAD_SWITCH_FIT[0]
+    assert schedule_steps("HDDTrackFollow-v0", "field", {}, 22) == 22

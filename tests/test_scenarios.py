@@ -16,6 +16,7 @@ from hdd_rro_env.harnesses import field_bench, headroom
 from hdd_rro_env.harnesses.evaluation import make_eval_env
 from hdd_rro_env.simulation.loop import load_drive
 from hdd_rro_env.simulation.runout import TrackRunout
+from hdd_rro_env.simulation.simulate import bumpless_state_map
 
 FIELD = dict(scenario="field", action_mode="residual")
 
@@ -110,7 +111,11 @@ def test_switch_drive_to_the_same_plant_keeps_the_state_and_to_another_has_no_ju
     assert np.max(np.abs(x1 - x0)) <= 1e-12 * np.max(np.abs(x0))
     _, _, pes_ref = run(None)
     np.testing.assert_allclose(np.concatenate(pes_same), np.concatenate(pes_ref), rtol=1e-9, atol=1e-9)
-    _, _, pes_other = run(PlantVariation(1.1, 1.2, 1.0))
+    x0, x1, pes_other = run(PlantVariation(1.1, 1.2, 1.0))
+    # the state map is the certificate's (harnesses.certify.head_switch_maps builds on it)
+    old = load_drive("thum2009", PlantVariation()).fast_system()
+    new = load_drive("thum2009", PlantVariation(1.1, 1.2, 1.0)).fast_system()
+    np.testing.assert_array_equal(x1[:new.order], bumpless_state_map(old, new) @ x0[:old.order])
     # a different plant from the switch on: the PES stays within a fraction of a track of the
     # unswitched one (copying the modal state instead sends it off-track at once)
     assert np.max(np.abs(np.concatenate(pes_other) - np.concatenate(pes_ref))) < 0.1 * core.pitch
