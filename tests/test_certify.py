@@ -425,8 +425,9 @@ def _two_heads(switch):
     return tracks, T, witness, (loop_a, loop_b), rule, (E, dt, n, r, K), checks
 
 
-def test_a_head_switch_that_only_changes_coordinates_is_certified_by_functions_fitted_jointly():
+def test_a_head_switch_that_only_changes_coordinates_is_certified_by_functions_fitted_jointly(tmp_path):
     from hdd_rro_env.harnesses.certify import ScheduleCertificate, format_head_switches
+    from hdd_rro_env.harnesses.plots import schedule_certificate_plot
     from hdd_rro_env.harnesses.switching import head_switch_check
 
     tracks, T, witness, loops, rule, (E, dt, n, r, K), checks = _two_heads(lambda S: (S, np.linalg.inv(S)))
@@ -465,6 +466,7 @@ def test_a_head_switch_that_only_changes_coordinates_is_certified_by_functions_f
     cert = ScheduleCertificate("toy", "toy", "field", "decay", r, checks, K, dt, (0.9, 0.9), tuple(tracks), h)
     assert cert.as_dict()["head_switches"]["certified"] and not cert.refuted
     assert "| 1 | yes | none found" in format_head_switches([("toy", cert)])
+    assert schedule_certificate_plot(cert.as_dict(), tmp_path / "h.png").stat().st_size > 10_000
 
 
 def test_head_switches_that_amplify_the_state_are_refuted_and_certified_only_apart():

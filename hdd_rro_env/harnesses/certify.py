@@ -487,9 +487,9 @@ class ScheduleCertificate:
 
 
 def _head_switch_dict(h) -> dict:
-    return {"plants": list(h.plants), "track_cycles": list(h.cycles), "growth_per_switch": h.growth,
-            "separate_growth_per_switch": h.separate_growth, "worst_pair": list(h.worst_pair),
-            "largest_jump": float(h.jumps.max()), "min_dwell_tracks": h.min_dwell_tracks(),
+    return {"plants": list(h.plants), "track_cycles": list(h.cycles), "growth_per_track": h.growth,
+            "separate_growth_per_track": h.separate_growth, "worst_pair": list(h.worst_pair),
+            "largest_jump": float(h.jumps.max()), "jumps": h.jumps.tolist(), "min_dwell_tracks": h.min_dwell_tracks(),
             "certified": h.certified, "witness_growth_per_decision": h.witness,
             "witness_pair": list(h.witness_pair) if h.witness_pair else None}
 
@@ -718,9 +718,10 @@ def format_head_switches(certs: list[tuple[str, ScheduleCertificate]]) -> str:
     if not rows:
         return ""
     lines = ["| target | plants | box | decisions a track | largest Π γ_k² of a track | largest jump μ at a switch | "
-             "growth of V per switch, each plant's own functions | growth of V per switch, functions fitted jointly "
-             "(worst round trip) | head switches certified at least this many tracks apart | certified with a switch "
-             "at any seek | switched in-box sequences that diverge (largest growth per decision, plants) |",
+             "growth of V per track, a switch at any seek: each plant's own functions | the same, functions "
+             "fitted jointly (worst round trip) | head switches certified at least this many tracks apart | "
+             "certified with a switch at any seek | switched in-box sequences that diverge (largest growth per "
+             "decision, plants) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c, h in rows:
         dwell = h.min_dwell_tracks()

@@ -598,11 +598,15 @@ def schedule_certificate_plot(cert: dict, path: Path) -> Path:
     max ‖M(g)‖_{P_j} per segment of the schedule against the segment's start (γ > 1: V may grow
     there); middle, the bound on ‖x‖_{P_m} over the decisions after an arrival (the jumps between
     the segments' functions and each segment's γ^n, from ×μ_back at the arrival), every plant;
-    with seeks and periodic certificates, right: the bound on ‖x‖ in the track's own functions
-    over one track, Π γ_k up to each decision (below 1 at the track's end: certified)."""
+    with seeks and periodic certificates, next: the bound on ‖x‖ in the track's own functions
+    over one track, Π γ_k up to each decision (below 1 at the track's end: certified); with head
+    switches, right: V's growth over a switch a → b and the track on b that follows, μ_ab·c_b,
+    for every pair of plants (the diagonal: no switch)."""
     plt = _plt()
     periodic = [p for p in cert["plants"] if "periodic_gammas" in p]
-    fig, axes = plt.subplots(1, 3 if periodic else 2, figsize=(16 if periodic else 11, 4.2))
+    heads = cert.get("head_switches")
+    n = 2 + bool(periodic) + bool(heads)
+    fig, axes = plt.subplots(1, n, figsize=({2: 11, 3: 16, 4: 21}[n], 4.2))
     a1, a2 = axes[0], axes[1]
     for p in cert["plants"]:
         t = np.asarray(p["segment_times_s"]) * 1e3
@@ -644,6 +648,20 @@ def schedule_certificate_plot(cert: dict, path: Path) -> Path:
         a3.set_xlabel(f"decisions after a seek (a seek every {cert.get('track_decisions')})")
         a3.set_ylabel("bound on ‖x‖ growth (the track's functions)")
         a3.set_title("periodic certificate over a track: below 1 at its end", fontsize=9)
+    if heads:
+        a4 = axes[-1]
+        W = np.log10(np.asarray(heads["jumps"]) * np.asarray(heads["track_cycles"])[None, :])
+        top = float(np.abs(W).max())
+        im = a4.imshow(W, cmap="RdBu_r", vmin=-top, vmax=top)
+        fig.colorbar(im, ax=a4, fraction=0.046, pad=0.04, label="log₁₀ μ_ab·c_b")
+        a4.grid(False)
+        ticks = np.arange(len(W))[:: max(1, len(W) // 8)]
+        a4.set_xticks(ticks)
+        a4.set_yticks(ticks)
+        a4.set_xlabel("plant b (after the switch)")
+        a4.set_ylabel("plant a (before)")
+        a4.set_title(f"head switch a → b, then a track on b: V ×{10 ** W.min():.2g} … ×{10 ** W.max():.2g}\n"
+                     f"every cycle below 1 on average: ×{heads['growth_per_track']:.3g} a track at worst", fontsize=9)
     fig.suptitle(f"{cert['compensator']} on {cert['drive']}, {cert['scenario']}: the box rule(t)·×{cert['ratio']:g}^±1 "
                  f"following {cert['rule']}, {len(cert['plants'])} plants", fontsize=10)
     fig.tight_layout()
