@@ -39,10 +39,11 @@ class GuardBox:
     """The env's guard as an exported path applies it, after the gain laws: ``around="steady"``
     clips each gain into [lo, hi] (the box ĝ·ratio^[-1, 1] around the rule's steady gains);
     ``around="schedule"`` into [c/ratio, c·ratio], c the rule's gains at the decision as its
-    own policy sets them (the last n floats of the path's ``ref`` input)."""
+    own policy sets them (the last n floats of the path's ``ref`` input). ``ratio``: one for
+    every gain, or a tuple of one per gain."""
 
     around: str
-    ratio: float
+    ratio: float | tuple[float, ...]
     lo: tuple[float, ...] = ()
     hi: tuple[float, ...] = ()
 
@@ -141,7 +142,8 @@ class DecisionPath:
             return g
         if b.around == "schedule":
             c = r[self.ref_dim - n:]
-            lo, hi = c / np.float32(b.ratio), c * np.float32(b.ratio)
+            r = np.asarray(b.ratio, dtype=np.float32)
+            lo, hi = c / r, c * r
         else:
             lo, hi = np.asarray(b.lo, np.float32), np.asarray(b.hi, np.float32)
         return np.minimum(np.maximum(g, lo), hi).astype(np.float32)
@@ -179,7 +181,7 @@ class DecisionPath:
         weights += 4 * 5 * n  # each law's constants
         if self.guard is not None:  # two comparisons a gain; the box's bounds (two products, or constants)
             other += 2 * n + (2 * n if self.guard.around == "schedule" else 0)
-            weights += 4 * (1 if self.guard.around == "schedule" else 2 * n)
+            weights += 4 * (np.size(self.guard.ratio) if self.guard.around == "schedule" else 2 * n)
         return DecisionCost(macs, other, trans, weights, 4 * self.state_dim)
 
 
@@ -246,5 +248,9 @@ def _guard_box(model, core) -> GuardBox | None:
                          "but not its rate limit (it needs the gains in force): export an agent trained without it")
     if c.guard_around == "steady":
         lo, hi = core.guard_box
-        return GuardBox("steady", float(c.guard_ratio), tuple(map(float, lo)), tuple(map(float, hi)))
-    return GuardBox("schedule", float(c.guard_ratio))
+        return GuardBox("steady", _ratio(c.guard_ratio), tuple(map(float, lo)), tuple(map(float, hi)))
+    return GuardBox("schedule", _ratio(c.guard_ratio))
+
+
+def _ratio(r) -> float | tuple[float, ...]:
+    return tuple(map(float, r)) if isinstance(r, (tuple, list)) else float(r)

@@ -178,8 +178,13 @@ void {p}_decide(const float obs[], const float ref[], float state[], float actio
     if g is not None:  # the guard: the gains into the certified box
         if g.around == "schedule":
             c = f"ref[{path.ref_dim - path.n_gains} + i]"
+            if isinstance(g.ratio, tuple):  # a ratio per gain
+                parts.append(_array("GUARD_RATIO", np.array(g.ratio)))
+                r = "GUARD_RATIO[i]"
+            else:
+                r = _f(g.ratio)
             body.append(f"    for (int i = 0; i < {P}_N_GAINS; ++i) "
-                        f"gains[i] = clampf(gains[i], {c} / {_f(g.ratio)}, {c} * {_f(g.ratio)});")
+                        f"gains[i] = clampf(gains[i], {c} / {r}, {c} * {r});")
         else:
             parts += [_array("GUARD_LO", np.array(g.lo)), _array("GUARD_HI", np.array(g.hi))]
             body.append(f"    for (int i = 0; i < {P}_N_GAINS; ++i) "

@@ -87,7 +87,8 @@ def _module(path: DecisionPath):
             if g is not None:  # the guard: the gains into the certified box
                 if g.around == "schedule":
                     c = ref[:, path.ref_dim - path.n_gains:]
-                    lo, hi = c / g.ratio, c * g.ratio
+                    r = torch.tensor(g.ratio, dtype=c.dtype) if isinstance(g.ratio, tuple) else g.ratio
+                    lo, hi = c / r, c * r
                 else:
                     lo, hi = self.guard_lo, self.guard_hi
                 gains = torch.minimum(torch.maximum(gains, lo), hi)

@@ -132,9 +132,10 @@ def test_the_guard_projects_and_counts_in_info(steady_nominal):
         assert info["projected_decisions"] == k + 1
 
 
-def test_the_schedule_guard_keeps_the_gains_around_the_rule_of_each_interval():
-    r = 1.5
+@pytest.mark.parametrize("r", [1.5, (1.5, 3.0, 1.5, 2.0)])
+def test_the_schedule_guard_keeps_the_gains_around_the_rule_of_each_interval(r):
     ep = make_eval_env("HDDTrackFollow-v0", 4, guard_ratio=r, guard_around="schedule", action_mode="residual")
+    r = np.asarray(r)  # one ratio, or one per gain: each gain in its own box
     core = ep.core
     ep.reset_members(range(4), [1, 2, 3, 4])
     rule = core.compensator.rules[core.compensator.spec.reference]
@@ -159,7 +160,9 @@ def test_the_schedule_guard_keeps_the_gains_around_the_rule_of_each_interval():
                                            (dict(guard_ratio=2.0, guard_step=1.0), "guard_step"),
                                            (dict(guard_around="schedule"), "guard_around"),
                                            (dict(guard_ratio=2.0, guard_around="arrival"), "guard_around"),
-                                           (dict(guard_ratio=2.0, compensator="afc-mfxlms"), "guard_ratio")])
+                                           (dict(guard_ratio=2.0, compensator="afc-mfxlms"), "guard_ratio"),
+                                           (dict(guard_ratio=(1.5, 3.0)), "guard_ratio"),
+                                           (dict(guard_ratio=(1.5, 0.5, 1.5, 2.0)), "guard_ratio")])
 def test_guard_keywords_are_checked(kw, field):
     with pytest.raises(ValueError, match=field):
         gym.make("HDDTrackFollow-v0", **kw)

@@ -133,7 +133,7 @@ def test_a_compensator_whose_action_map_has_no_laws_is_refused_with_its_name():
         comp.gain_laws()
 
 
-@pytest.mark.parametrize("around", ["steady", "schedule"])
+@pytest.mark.parametrize("around", ["steady", "schedule", "schedule per gain"])
 def test_the_exports_project_into_the_guard_box_as_the_python_path(around, tmp_path):
     from dataclasses import replace
 
@@ -145,8 +145,10 @@ def test_the_exports_project_into_the_guard_box_as_the_python_path(around, tmp_p
     plain = decision_path("follow-field-rppo-residual-seed0")
     n = plain.n_gains
     steady = np.array([0.15, 0.06, 0.0133, 0.0053])
-    guard = GuardBox("steady", 1.3, tuple(steady / 1.3), tuple(steady * 1.3)) if around == "steady" else \
-        GuardBox("schedule", 1.1)
+    guard = {"steady": GuardBox("steady", 1.3, tuple(steady / 1.3), tuple(steady * 1.3)),
+             "schedule": GuardBox("schedule", 1.1),
+             "schedule per gain": GuardBox("schedule", (1.1, 1.5, 1.05, 1.3))}[around]
+    around = guard.around
     path = replace(plain, guard=guard)
     assert path.ref_dim == (n if around == "steady" else 2 * n) and path.cost().flops > plain.cost().flops
     runners = [CRunner(write_c(path, tmp_path, name="guarded")[1], path, tmp_path),
@@ -162,8 +164,8 @@ def test_the_exports_project_into_the_guard_box_as_the_python_path(around, tmp_p
         g0, a0, _ = plain.run(obs, ref[:n], state)
         assert np.array_equal(a, a0)
         centre = steady if around == "steady" else ref[n:].astype(np.float32)
-        assert np.all(g >= centre / np.float32(guard.ratio) * (1 - 1e-6))
-        assert np.all(g <= centre * np.float32(guard.ratio) * (1 + 1e-6))
+        r = np.asarray(guard.ratio, dtype=np.float32)
+        assert np.all(g >= centre / r * (1 - 1e-6)) and np.all(g <= centre * r * (1 + 1e-6))
         moved += int(np.any(g != g0))
         for r in runners:
             gx, ax, _ = r.run(obs, ref, state)

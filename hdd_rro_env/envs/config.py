@@ -93,10 +93,11 @@ def _check_types(cfg) -> None:
             raise TypeError(f"{f.name} must be {want}, got {v!r} ({type(v).__name__})")
 
 
-def guard_text(ratio: float, around: str = "steady", step: float | None = None) -> str:
+def guard_text(ratio: float | tuple[float, ...], around: str = "steady", step: float | None = None) -> str:
     """The env's guard in words (``guard_ratio``, ``guard_around``, ``guard_step``), as the
-    tables and listings print it."""
-    return (f"×{ratio:.3g}^±1 around the {'schedule' if around == 'schedule' else 'steady rule'}"
+    tables and listings print it (a ratio per gain in brackets, in the gains' order)."""
+    r = "(" + ", ".join(f"{x:.3g}" for x in ratio) + ")" if isinstance(ratio, (tuple, list)) else f"{ratio:.3g}"
+    return (f"×{r}^±1 around the {'schedule' if around == 'schedule' else 'steady rule'}"
             + (f", step ×{step:g}" if step else ""))
 
 
@@ -176,8 +177,9 @@ class TrackFollowConfig:
     # certifies, around="steady") or at its schedule ĝ(t) of the interval ("schedule": the box
     # moves with the rule, `hdd-rro certify --schedule-switching`), and, with guard_step, each
     # gain moving at most ×guard_step (or ÷) from one decision to the next (within an episode).
-    # None: no guard. Needs an add-on that is LTI at frozen gains.
-    guard_ratio: float | None = None
+    # guard_ratio: one number for every gain, or a tuple of one per gain (the compensator's gain
+    # order). None: no guard. Needs an add-on that is LTI at frozen gains.
+    guard_ratio: float | tuple[float, ...] | None = None
     guard_step: float | None = None
     guard_around: str = "steady"
 
@@ -256,8 +258,10 @@ class TrackFollowConfig:
                self.action_mode)
         _check("residual_range", 1.0 < self.residual_range <= 100.0, "in (1, 100]", self.residual_range)
         if self.guard_ratio is not None:
-            _check("guard_ratio", math.isfinite(self.guard_ratio) and self.guard_ratio >= 1.0, ">= 1 (or None)",
-                   self.guard_ratio)
+            r = self.guard_ratio
+            ok = (all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 1.0 for x in r) and len(r) > 0
+                  if isinstance(r, (tuple, list)) else isinstance(r, (int, float)) and math.isfinite(r) and r >= 1.0)
+            _check("guard_ratio", ok, ">= 1, or a tuple of one such ratio per gain (or None)", r)
         _check("guard_around", self.guard_around in ("steady", "schedule"), "'steady' or 'schedule'",
                self.guard_around)
         if self.guard_around != "steady":

@@ -204,9 +204,14 @@ class BatchedCore:
             if self.compensator.frozen_addon(self.compensator.nominal_gains) is None:
                 raise ValueError(f"guard_ratio: compensator {c.compensator!r} has no LTI add-on at frozen gains, so "
                                  "no certified box to guard (hdd-rro certify); use guard_ratio=None")
+            n = len(self.compensator.nominal_gains)
+            if np.ndim(c.guard_ratio) and len(c.guard_ratio) != n:  # a tuple (a list from a train.json)
+                raise ValueError(f"guard_ratio: one ratio, or one per gain {list(self.gain_names)} ({n}), got "
+                                 f"{c.guard_ratio!r}")
+            self.guard_ratio = np.asarray(c.guard_ratio, dtype=np.float64)  # () or (n,): broadcast per gain
             if c.guard_around == "steady":
                 g = self.steady_rule_gains()
-                self.guard_box = (g / c.guard_ratio, g * c.guard_ratio)
+                self.guard_box = (g / self.guard_ratio, g * self.guard_ratio)
         self._alloc()
 
     # ---- state ---------------------------------------------------------------------------------
@@ -624,7 +629,7 @@ class BatchedCore:
             hi = np.broadcast_to(self.guard_box[1], G.shape).copy()
         else:  # around the rule's schedule at this interval
             ref = self.rule_schedule_gains()
-            lo, hi = ref / self.cfg.guard_ratio, ref * self.cfg.guard_ratio
+            lo, hi = ref / self.guard_ratio, ref * self.guard_ratio
         step = self.cfg.guard_step
         if step is not None:
             on = self.step_count > 0

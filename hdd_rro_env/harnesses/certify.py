@@ -412,14 +412,14 @@ class ScheduleCertificate:
     ĝ(t)·``ratio``^[-1, 1] after each arrival or seek (the env's ``guard_around="schedule"``):
     one :class:`~hdd_rro_env.harnesses.switching.ScheduleCheck` per plant. Stability only: the
     frozen loops of the transient keep less than the design margins (Thum's at arrival), which is
-    what a schedule is for. ``track_decisions``: the decisions between seeks (seek env; None:
-    track following)."""
+    what a schedule is for. ``ratio``: one for every gain, or a tuple of one per gain.
+    ``track_decisions``: the decisions between seeks (seek env; None: track following)."""
 
     compensator: str
     drive: str
     scenario: str
     rule: str
-    ratio: float
+    ratio: float | tuple[float, ...]
     checks: list
     track_decisions: int | None = None
     decision_s: float | None = None  # one decision (s), for the dwell time in seconds
@@ -528,7 +528,7 @@ def _track_task(args: tuple):
     with one_thread():
         core, loop_A, rule, dt = _plant_schedule(env_id, compensator, kw, drive, label, variation)
         amap = core.compensator.action_map
-        grid = (dt, ratio, _box_points(amap.n), core.n_interval, track)
+        grid = (dt, np.asarray(ratio, dtype=np.float64), _box_points(amap.n), core.n_interval, track)
         if what == "scale":  # the balancing of the loop at the track's last gains
             g = amap.clip(rule(np.array([(track - 0.5) * dt]))[0])
             return sl.matrix_balance(loop_A(g), permute=False, separate=True)[1][0]
@@ -551,15 +551,17 @@ def _schedule_task(args: tuple):
         core, loop_A, rule, dt = _plant_schedule(env_id, compensator, kw, drive, label, variation)
         comp = core.compensator
         times, _ = _rule_schedule(comp, comp.spec.reference, dt, core.steady_time_s())
-        return schedule_check(loop_A, label, rule, times, dt, ratio, _box_points(comp.action_map.n), core.n_interval,
+        return schedule_check(loop_A, label, rule, times, dt, np.asarray(ratio, dtype=np.float64),
+                              _box_points(comp.action_map.n), core.n_interval,
                               clip=comp.action_map.clip)
 
 
-def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id: str = "HDDTrackFollow-v0",
-                     scenario: str = "field", env_kwargs: dict | None = None, plants: list[str] | None = None,
-                     backend: str | None = None, workers: int | None = None, progress=None,
-                     known: dict | None = None) -> ScheduleCertificate:
-    """The :class:`ScheduleCertificate` of the box ĝ(t)·``ratio``^[-1, 1] that follows the
+def certify_schedule(*, ratio: float | tuple[float, ...], compensator: str = "group-filter",
+                     env_id: str = "HDDTrackFollow-v0", scenario: str = "field", env_kwargs: dict | None = None,
+                     plants: list[str] | None = None, backend: str | None = None, workers: int | None = None,
+                     progress=None, known: dict | None = None) -> ScheduleCertificate:
+    """The :class:`ScheduleCertificate` of the box ĝ(t)·``ratio``^[-1, 1] (one ratio for every
+    gain, or one per gain in the order of the compensator's gains) that follows the
     paper's rule of ``compensator`` in ``env_id`` with ``env_kwargs`` on every plant of
     ``scenario`` (``plants``: only these labels), one plant per task on ``backend`` (up to two and a
     half minutes each for the Thum drives' eleven schedule segments). ``known``: a dict that keeps
@@ -570,11 +572,10 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     periodic certificate over the track (about three minutes a plant on the Thum drives)."""
     from .parallel import DEFAULT_BACKEND, run_tasks
 
-    if not (math.isfinite(ratio) and ratio >= 1.0):
-        raise ValueError(f"ratio must be a finite number >= 1, got {ratio!r}")
     kw = {k: v for k, v in (env_kwargs or {}).items() if k not in ("scenario", "compensator")}
     core = _schedule_core(env_id, compensator, tuple(sorted(kw.items())))
     comp = core.compensator
+    ratio = box_ratio(ratio, core.gain_names)
     if comp.frozen_addon(comp.nominal_gains) is None:
         raise ValueError(f"compensator {compensator!r} has no LTI add-on at frozen gains: no schedule box to certify")
     every = bench_plants(core.cfg.drive, scenario)
@@ -584,11 +585,11 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
                          f"{list(every)}")
     chosen = [(k, v) for k, v in every.items() if plants is None or k in plants]
     dt = core.n_interval * core.drive.Ts
-    keys = [(core.cfg.drive, compensator, comp.spec.reference, core.n_interval, dt, float(ratio), k, repr(v))
+    keys = [(core.cfg.drive, compensator, comp.spec.reference, core.n_interval, dt, ratio, k, repr(v))
             for k, v in chosen]
     known = {} if known is None else known
     todo = [i for i, key in enumerate(keys) if key not in known]
-    tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, *chosen[i], float(ratio)) for i in todo]
+    tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, *chosen[i], ratio) for i in todo]
     for i, c in zip(todo, run_tasks(_schedule_task, tasks, backend or DEFAULT_BACKEND, workers, progress=progress)):
         known[keys[i]] = c
     checks = [known[key] for key in keys]
@@ -600,7 +601,7 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
         # a seek every track refutes the box; only a box that none refutes gets the periodic
         # certificates over the track (minutes a plant)
         track = int(round(core.reset_period_s / (core.n_interval * core.drive.Ts)))
-        tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, float(ratio), track)
+        tasks = [(env_id, compensator, tuple(sorted(kw.items())), core.cfg.drive, k, v, ratio, track)
                  for k, v in chosen]
         found = run_tasks(_track_task, [("witness", *t) for t in tasks], backend or DEFAULT_BACKEND, workers)
         witnesses = tuple(w for w, _ in found)
@@ -615,8 +616,24 @@ def certify_schedule(*, ratio: float, compensator: str = "group-filter", env_id:
     if tracks is not None and _has_head_switches(env_id, scenario, core.cfg.drive) and len(chosen) > 1:
         heads = certify_head_switches(core.cfg.drive, [v for _, v in chosen], tracks, [Phi for _, Phi in found],
                                       progress=(lambda k: progress(2 * len(keys) + k)) if progress else None)
-    return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, float(ratio), checks, track,
+    return ScheduleCertificate(compensator, core.cfg.drive, scenario, comp.spec.reference, ratio, checks, track,
                                dt, witnesses, tracks, heads)
+
+
+def box_ratio(ratio, gain_names) -> float | tuple[float, ...]:
+    """A schedule box's ratio checked: one number for every gain, or one per gain (in the order of
+    ``gain_names``), each finite and >= 1; a per-gain ratio with every entry equal becomes one."""
+    r = np.atleast_1d(np.asarray(ratio, dtype=np.float64))
+    if r.ndim != 1 or len(r) not in (1, len(gain_names)) or not np.all(np.isfinite(r) & (r >= 1.0)):
+        raise ValueError(f"ratio must be a finite number >= 1, or one per gain {list(gain_names)}, got {ratio!r}")
+    return float(r[0]) if np.all(r == r[0]) else tuple(map(float, r))
+
+
+def box_text(ratio) -> str:
+    """ĝ(t)·×r^±1, or with a ratio per gain ĝ(t)·×(r_1, …, r_n)^±1."""
+    if isinstance(ratio, tuple):
+        return "ĝ(t)·×(" + ", ".join(f"{r:.3g}" for r in ratio) + ")^±1"
+    return f"ĝ(t)·×{ratio:.3g}^±1"
 
 
 #: the joint fit of the head-switch certificate: L-BFGS-B steps, and the functions refitted (those
@@ -704,7 +721,7 @@ def format_schedule_certificates(certs: list[tuple[str, ScheduleCertificate]]) -
         if c.tracks:
             t = max(c.tracks, key=lambda x: x.cycle)
             per = f"{t.cycle:.3g} ({t.plant}; {sum(x.certified for x in c.tracks)} of {len(c.tracks)} below 1)"
-        lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | ĝ(t)·×{c.ratio:.3g}^±1 | {g.steady_gamma:.5f} "
+        lines.append(f"| {label} | {c.compensator} | {len(c.checks)} | {box_text(c.ratio)} | {g.steady_gamma:.5f} "
                      f"({g.plant}) | {k.transient_bound:.3g} ({k.plant}) | {cyc} | {per} | {dwell} | "
                      f"{arr.gammas[0]:.5f} ({arr.plant}) | {'yes' if c.certified else 'no'} | {_witness_text(c)} |")
     heads = format_head_switches(certs)
@@ -728,7 +745,7 @@ def format_head_switches(certs: list[tuple[str, ScheduleCertificate]]) -> str:
         w = "–" if h.witness is None else (f"{'none found' if h.witness <= 1.0 else 'not stable'}: {h.witness:.5f} "
                                            f"({h.witness_pair[0]} ↔ {h.witness_pair[1]})")
         a, b = h.worst_pair
-        lines.append(f"| {label} | {len(h.plants)} | ĝ(t)·×{c.ratio:.3g}^±1 | {h.track_decisions} | "
+        lines.append(f"| {label} | {len(h.plants)} | {box_text(c.ratio)} | {h.track_decisions} | "
                      f"{max(h.cycles):.4g} | {h.jumps.max():.3g} | {h.separate_growth:.4g} | {h.growth:.4g} "
                      f"({a} ↔ {b}) | {'none' if dwell is None else dwell} | {'yes' if h.certified else 'no'} | {w} |")
     return "\n".join(lines)

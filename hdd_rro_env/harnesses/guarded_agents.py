@@ -33,7 +33,7 @@ class GuardedScore:
     population: str
     members: int
     episodes: int
-    guard_ratio: float
+    guard_ratio: float | tuple[float, ...]
     guard_step: float | None
     guard_around: str
     J: float

@@ -662,7 +662,9 @@ def schedule_certificate_plot(cert: dict, path: Path) -> Path:
         a4.set_ylabel("plant a (before)")
         a4.set_title(f"head switch a → b, then a track on b: V ×{10 ** W.min():.2g} … ×{10 ** W.max():.2g}\n"
                      f"every cycle below 1 on average: ×{heads['growth_per_track']:.3g} a track at worst", fontsize=9)
-    fig.suptitle(f"{cert['compensator']} on {cert['drive']}, {cert['scenario']}: the box rule(t)·×{cert['ratio']:g}^±1 "
+    r = cert["ratio"]
+    r = f"({', '.join(f'{x:g}' for x in r)})" if isinstance(r, (list, tuple)) else f"{r:g}"
+    fig.suptitle(f"{cert['compensator']} on {cert['drive']}, {cert['scenario']}: the box rule(t)·×{r}^±1 "
                  f"following {cert['rule']}, {len(cert['plants'])} plants", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
