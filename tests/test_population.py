@@ -194,8 +194,10 @@ def test_a_field_population_is_one_row_with_its_statistics_and_a_profile(tmp_pat
     from hdd_rro_env.harnesses.evaluation import evaluate_policy
     from hdd_rro_env.harnesses.plots import field_plots
 
-    # a guard tighter than the group's (×2.1 around the schedule) so that the tiny agents' actions leave it
-    assert headroom.field_group("trackfollow").guard == {"guard_ratio": 2.1, "guard_around": "schedule"}
+    # a guard tighter than the group's (a ratio per gain around the schedule) so that the tiny agents' actions
+    # leave it
+    tf_guard = {"guard_ratio": (1.24, 3.3, 1.24, 3.0), "guard_around": "schedule"}
+    assert headroom.field_group("trackfollow").guard == tf_guard
     group = replace(headroom.field_group("trackfollow"), levels=((0.0,), (0.0,), (-1.0, 0.0, 1.0), (-1.0, 1.0)),
                     guard={"guard_ratio": 1.05, "guard_around": "schedule"})
     train_population([0, 1], tmp_path / "pops" / "tiny-field", backend="serial", progress=False, scenario="field",

@@ -303,13 +303,16 @@ def _ieej2022_field() -> FieldGrid:
 # line one harmonic off, on a plant with the margin for it): with the gains on ×1/2 … ×2 only, the
 # oracle's headroom on the 96 scored episodes was 14.6 % and 9.0 % instead of 20.1 % and 12.4 %, the
 # robust rules the same.
-# Their certified guards follow the schedule (docs/deploy.md, `hdd-rro certify --schedule-ratio R`):
-# ×2.1 around it is proved stable for gains that change every decision on the 22 field plants
-# (×2.25 is refuted: a steady loop of the box diverges if held); with a seek every 20 ms ×2 is
-# refuted (an in-box sequence diverges) and ×1.1 is certified.
+# Their certified guards follow the schedule (docs/deploy.md, `certify_schedule(ratio=R)`): on
+# track following a box per gain, ×(1.24, 3.3, 1.24, 3) on K1, K2, ζ1, ζ2 — K2, the 2 kHz
+# sub-filter's gain whose line moves by zone, is where the learned schedules act — proved stable
+# for gains that change every decision on the 22 field plants (one ratio for every gain is refuted
+# from ×2.25: a steady loop of the box diverges if held; ×2.1 is certified); with a seek every
+# 20 ms ×2 is refuted (an in-box sequence diverges) and ×1.1 is certified, the head switched at
+# any seek included.
 _THUM_FIELD = tuple(FieldGrid(label, env_id, "thum-ltv", (FINE_LEVELS,) * 4, ("thum-lti1", "thum-lti2"),
                               env=dict(action_mode="residual"), guard=dict(guard_ratio=ratio, guard_around="schedule"))
-                    for label, env_id, ratio in (("trackfollow", "HDDTrackFollow-v0", 2.1),
+                    for label, env_id, ratio in (("trackfollow", "HDDTrackFollow-v0", (1.24, 3.3, 1.24, 3.0)),
                                                  ("trackseek", "HDDTrackSeek-v0", 1.1)))
 
 register(CompensatorSpec(

@@ -414,7 +414,8 @@ def _field_label(r, width: int = 60) -> str:
 
     if r.kind == "guarded":  # "recipe + guard ×2^±1 around the schedule (10 seeds)": the guard's box first, short
         name, _, guard = r.policy.partition(" + guard ")
-        box, _, rest = guard.partition(" ")
+        end = guard.find("^±1") + 3 if "^±1" in guard else guard.find(" ")  # a ratio per gain has spaces
+        box, rest = guard[:end], guard[end:]
         label = f"guarded {box}: {name}" + (f" ({rest.rsplit(' (', 1)[1]}" if " (" in rest else "")
     else:
         label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
