@@ -416,6 +416,8 @@ def _field_label(r, width: int = 60) -> str:
         name, _, guard = r.policy.partition(" + guard ")
         end = guard.find("^±1") + 3 if "^±1" in guard else guard.find(" ")  # a ratio per gain has spaces
         box, rest = guard[:end], guard[end:]
+        if "(" in box:  # a ratio per gain: compact, so that the label wraps like the others
+            box = box.replace(", ", ",").replace("^±1", "")
         label = f"guarded {box}: {name}" + (f" ({rest.rsplit(' (', 1)[1]}" if " (" in rest else "")
     else:
         label = r.policy if r.policy.startswith(r.kind) else f"{r.kind}: {r.policy}"
