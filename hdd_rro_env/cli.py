@@ -53,6 +53,22 @@ def _count_or_zero(text: str) -> int:
     return _integer(text, 0)
 
 
+def _box_ratio(text: str) -> float | tuple[float, ...]:
+    """A box's ratio: one number for every gain ("2.1"), or one per gain, comma-separated in the
+    compensator's gain order ("1.24,3.3,1.24,3"); :func:`_check_box_ratio` checks the values."""
+    try:
+        r = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a number, or one per gain separated by commas, got {text!r}") from None
+    return r[0] if len(r) == 1 else tuple(r)
+
+
+def _check_box_ratio(option: str, r, box: str) -> None:
+    if r is not None and not all(math.isfinite(x) and x >= 1.0 for x in (r if isinstance(r, tuple) else (r,))):
+        raise ValueError(f"{option} must be a finite number >= 1 (the box {box}), or one such number per gain "
+                         f"separated by commas, got {r!r}")
+
+
 def _resolves(text: str, resolve) -> str:
     """``text`` if ``resolve(text)`` finds it (argparse: its ValueError as one line otherwise)."""
     try:
@@ -437,9 +453,7 @@ def _train(args) -> int:
 
     if args.residual_base and not args.residual:
         raise ValueError("--residual-base needs --residual (it is the action residual mode acts around)")
-    if args.guard_ratio is not None and not (math.isfinite(args.guard_ratio) and args.guard_ratio >= 1.0):
-        raise ValueError(f"--guard-ratio must be a finite number >= 1 (the box rule·R^[-1, 1]), "
-                         f"got {args.guard_ratio!r}")
+    _check_box_ratio("--guard-ratio", args.guard_ratio, "rule·R^[-1, 1]")
     if args.guard_around != "steady" and args.guard_ratio is None:
         raise ValueError("--guard-around needs --guard-ratio (the box's ratio around the rule)")
     env_kwargs = ({"action_mode": "residual"} | ({"residual_base": tuple(args.residual_base)}
@@ -613,9 +627,10 @@ def _args_train(t) -> None:
                    help="with --residual: the rule to act around (e.g. the robust rule of hdd-rro bench --scenario "
                    "field): the group filter's constant action, one per gain; an RPTC's eight fixed-rule "
                    "parameters (or the first seven: no decay); default: the paper's rule")
-    t.add_argument("--guard-ratio", type=float, default=None, metavar="R",
+    t.add_argument("--guard-ratio", type=_box_ratio, default=None, metavar="R",
                    help="train with the env's guard on: every decision's gains projected into the box rule·R^±1 "
-                   "(the box hdd-rro certify certifies), so the agent learns what the guarded firmware will do; "
+                   "(R one ratio, or one per gain: R1,R2,...; the box hdd-rro certify certifies), so the agent "
+                   "learns what the guarded firmware will do; "
                    "recorded in train.json, so evaluation and export apply it too")
     t.add_argument("--guard-around", default="steady", choices=("steady", "schedule"),
                    help="with --guard-ratio: around the rule's steady gains (default) or its schedule (the box "
@@ -838,9 +853,10 @@ def _args_certify(c) -> None:
     c.add_argument("--switching", action="store_true",
                    help="also certify each certified box for gains that change every decision: one quadratic "
                    "Lyapunov function per plant for every decision map of the box (docs/deploy.md)")
-    c.add_argument("--schedule-ratio", type=float, default=None, metavar="R",
-                   help="also certify the box that follows the paper's schedule, rule(t)·R^[-1, 1] after each "
-                   "arrival or seek (guard_around='schedule'), for gains that change every decision: a Lyapunov "
+    c.add_argument("--schedule-ratio", type=_box_ratio, default=None, metavar="R",
+                   help="also certify the box that follows the paper's schedule, rule(t)·R^[-1, 1] (R one ratio, "
+                   "or one per gain: R1,R2,... in the compensator's gain order) after each arrival or seek "
+                   "(guard_around='schedule'), for gains that change every decision: a Lyapunov "
                    "function per schedule segment on every plant (time-varying; stability, not margins); with "
                    "seeks (trackseek) first an in-box gain sequence that may refute the box, then one function per "
                    "decision of a track; with head switches at seeks (trackseek field) those functions joined "
@@ -856,9 +872,7 @@ def _certify(args) -> int:
     from .data.results_io import write_atomic
     from .harnesses.certify import MarginLimits, certify, format_certificates, margin_map, targets
 
-    r = args.schedule_ratio
-    if r is not None and not (math.isfinite(r) and r >= 1.0):
-        raise ValueError(f"--schedule-ratio must be a finite number >= 1 (the box rule(t)·R^[-1, 1]), got {r!r}")
+    _check_box_ratio("--schedule-ratio", args.schedule_ratio, "rule(t)·R^[-1, 1]")
     known = targets(args.scenario)
     labels = [t[0] for t in known]
     bad = [t for t in args.target if t not in labels]

@@ -510,3 +510,15 @@ def test_head_switch_maps_move_the_plant_state_and_carry_the_controller():
     # the progress of a seek certificate with head switches counts the joint fit's steps
     assert schedule_steps("HDDTrackSeek-v0", "field", {}, 22) == 44 + HEAD_SWITCH_FIT[0]
     assert schedule_steps("HDDTrackFollow-v0", "field", {}, 22) == 22
+
+
+def test_the_cli_takes_a_ratio_per_gain_for_the_guard_and_the_schedule_box(capsys):
+    from hdd_rro_env.cli import _box_ratio
+
+    assert _box_ratio("2.1") == 2.1 and _box_ratio("1.24,3.3,1.24,3") == (1.24, 3.3, 1.24, 3.0)
+    assert main(["certify", "--schedule-ratio", "1.24,0.5,1.24,3", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--schedule-ratio must be a finite number >= 1" in err[0] and "per gain" in err[0]
+    with pytest.raises(SystemExit) as exc:
+        main(["certify", "--schedule-ratio", "1.24,x", "--no-progress"])
+    assert exc.value.code == 2 and "one per gain separated by commas" in capsys.readouterr().err
