@@ -269,8 +269,8 @@ def load_agent(path: str | Path, env_id: str | None = None):
     compensator = meta.get("compensator", "group-filter")
     if compensator not in registry.names():
         raise ValueError(f"{run / 'train.json'}: compensator must be one of {registry.names()}, got {compensator!r}")
-    env_kwargs = {k: v for k, v in meta["env_kwargs"].items()
-                  if k in ACTION_KEYS}
+    env_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["env_kwargs"].items()
+                  if k in ACTION_KEYS}  # JSON keeps a tuple (residual_base, a guard ratio per gain) as a list
     env_kwargs.update({k: meta["env_kwargs"].get(k, default) for k, default in OBSERVATION_KEYS.items()})
     mode = env_kwargs.setdefault("action_mode", "absolute")  # said outright: a group's default may differ
     if mode not in ("absolute", "residual"):

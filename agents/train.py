@@ -30,6 +30,10 @@ VALIDATION_SEED0 = 500_000  # EvalCallback's episodes: disjoint from training an
 TRAIN_DISK_SEED = 1
 
 
+def _ratio_arg(r) -> str:
+    """A guard ratio as ``hdd-rro train --guard-ratio`` reads it: R, or R1,R2,... per gain."""
+    return ",".join(f"{x:g}" for x in r) if isinstance(r, (tuple, list)) else f"{r:g}"
+
 def training_env(compensator: str, group: str | None = None) -> tuple[str | None, dict]:
     """(env id or None, env keywords) an agent for ``compensator`` trains on: in ``group`` (a bench
     group label) or by default its own paper group, on that group's drive and episodes (the same
@@ -189,7 +193,8 @@ def train(algo: str, env_id: str = "HDDTrackFollow-v0", timesteps: int | None = 
                    + (" --residual" if kw.get("action_mode") == "residual" else "")
                    + (" --residual-base " + " ".join(f"{x:g}" for x in kw["residual_base"])
                       if kw.get("residual_base") is not None else "")
-                   + (f" --guard-ratio {kw['guard_ratio']:g} --guard-around {kw.get('guard_around', 'steady')}"
+                   + (f" --guard-ratio {_ratio_arg(kw['guard_ratio'])}"
+                      f" --guard-around {kw.get('guard_around', 'steady')}"
                       if kw.get("guard_ratio") is not None else "")
                    + (f" --scenario {scenario}" if scenario != "nominal" else "")
                    + _hyperparam_flags(hp_overrides),

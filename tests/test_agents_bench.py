@@ -64,20 +64,22 @@ def test_training_is_reproducible_by_seed(trained, tmp_path):
     assert np.array_equal(a.returns, b.returns)
 
 
-def test_an_agent_trained_with_the_guard_is_evaluated_and_retrained_with_it(tmp_path):
+@pytest.mark.parametrize(("ratio", "arg"), [(1.02, "1.02"), ((1.02, 1.05, 1.02, 1.03), "1.02,1.05,1.02,1.03")])
+def test_an_agent_trained_with_the_guard_is_evaluated_and_retrained_with_it(ratio, arg, tmp_path):
     from hdd_rro_env.agents.load import load_agent
     from hdd_rro_env.agents.train import train
 
-    kw = {"action_mode": "residual", "guard_ratio": 1.02, "guard_around": "schedule"}
+    kw = {"action_mode": "residual", "guard_ratio": ratio, "guard_around": "schedule"}
     out = train("ppo", "HDDTrackFollow-v0", timesteps=2048, seed=3, out=tmp_path / "g", progress_bar=False,
                 env_kwargs=kw)
     meta = json.loads((out / "train.json").read_text())
-    assert {k: meta["env_kwargs"][k] for k in kw} == kw
-    assert meta["command"].endswith("--residual --guard-ratio 1.02 --guard-around schedule")
+    assert {k: meta["env_kwargs"][k] for k in kw} == json.loads(json.dumps(kw))
+    assert meta["command"].endswith(f"--residual --guard-ratio {arg} --guard-around schedule")
+    assert load_agent(out).env_kwargs["guard_ratio"] == ratio  # a tuple again, not JSON's list
     # the training conditions travel with the agent: its evaluation runs the guard, which moves
     # the decisions of a barely trained policy outside rule(t)·1.02^±1 and says so per episode
     r = evaluate_policy(load_agent(out), "HDDTrackFollow-v0", 3)
-    assert r.core.guarded and r.core.cfg.guard_around == "schedule" and r.core.cfg.guard_ratio == 1.02
+    assert r.core.guarded and r.core.cfg.guard_around == "schedule" and r.core.cfg.guard_ratio == ratio
     with pytest.warns(UserWarning, match="guard_ratio"):
         ref = evaluate_policy(load_agent(out), "HDDTrackFollow-v0", 3, guard_ratio=None, guard_around="steady")
     assert r.core.projected.sum() > 0 and not np.array_equal(r.gains, ref.gains)
